@@ -15,6 +15,7 @@ exactly the signals of an uninterrupted one).
 from __future__ import annotations
 
 import dataclasses as _dc
+import json
 import math
 import sys
 from pathlib import Path
@@ -39,6 +40,7 @@ class Result:
     specs: list
     final_state: dict | None = None
     snapshots: dict | None = None
+    stopped: dict = _dc.field(default_factory=dict)
 
     @property
     def spec(self):
@@ -90,13 +92,16 @@ def _state_host(system):
     return {k: np.asarray(v) for k, v in system.state.__dict__.items()}
 
 
-def _snapshot(system):
+def _snapshot(system, stopped=()):
     st = system.state
     pos = np.asarray(st.pos, dtype=np.float64).copy()
     vel = np.asarray(st.vel, dtype=np.float64).copy()
     mask = np.asarray(st.mask)
     pos[~mask] = np.nan
     vel[~mask] = np.nan
+    for b in stopped:
+        pos[b] = np.nan
+        vel[b] = np.nan
     t = np.asarray(st.step) * np.array([sp["dt"] for sp in system.specs])
     if not system.batched:
         t = t[0]
@@ -105,8 +110,15 @@ def _snapshot(system):
 
 def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool = False,
         overwrite: bool = False, chunk_steps: int = 10000, progress: bool = True,
-        verbose: bool = True, remat: bool = False) -> Result:
-    """Warm up, then record ``duration`` seconds of simulated time."""
+        verbose: bool = True, remat: bool = False, keep_going: bool = False) -> Result:
+    """Warm up, then record ``duration`` seconds of simulated time.
+
+    ``keep_going`` (batches): a system that fails a check (NaN, overlap above
+    25% of d, skin bound, cover out of the cell) is stopped and the others go
+    on; its records from the failing chunk on are NaN, and the reason is in
+    ``Result.stopped`` and the file's ``stopped_json`` attribute.  Without
+    it the first failure stops the run (SimulationError).
+    """
     specs = system.specs
     if duration <= 0:
         raise P.ParameterError(f"duration must be > 0 s, got {duration}")
@@ -123,7 +135,10 @@ def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool 
             print(f"  WARNING: the cover's start-up ramp ({ramp:g} s) is longer than the "
                   f"warm-up ({warmup:g} s): the recorded signals begin before the cover "
                   "reaches its velocity", flush=True)
-    runner = Runner(system, remat=remat, verbose=verbose)
+    runner = Runner(system, remat=remat, verbose=verbose, keep_going=keep_going)
+    if verbose and runner.n_devices > 1:
+        print(f"batch of {system.size} sharded over {runner.n_devices} devices "
+              f"({jax.devices()[0].platform})", flush=True)
     mult = runner.records_multiple
     spec = specs[0]
     # One chunk length for the whole run (one compilation): the warm-up and
@@ -163,12 +178,14 @@ def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool 
                 raise P.ParameterError("--resume: duration, warmup and chunking must match the "
                                        f"interrupted run ({meta})")
             done = meta["done"]
+            stopped_meta = meta.get("stopped", {})
             # Rebuild the state (capacity may have grown before the kill).
             cap = st["nbr_idx"].shape[-1]
             while system.builder.capacity < cap:
                 runner._grow()
             system.state = State(**{k: jnp.asarray(v) for k, v in st.items()})
             runner._setup()
+            runner.restore_stopped(stopped_meta)
             # One snapshot per recorded chunk: cut /snapshots back too (a kill
             # between the append and the checkpoint leaves one too many).
             writer.truncate(dict(done, snapshots=done["signals"] // chunk))
@@ -190,13 +207,15 @@ def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool 
             if writer is not None:
                 writer.append_signals(phase, sig)
                 if phase == "signals":
-                    writer.append_snapshot(*_snapshot(system))
+                    writer.append_snapshot(*_snapshot(system, runner.stopped))
             collected[phase].append(sig)
             done[phase] += k
             if ckpt is not None:
                 jio.save_checkpoint(ckpt, system.state, dict(
-                    done=done, n_warm=n_warm, n_main=n_main, chunk=chunk))
-            fx = np.mean(sig["cover_force_x"])
+                    done=done, n_warm=n_warm, n_main=n_main, chunk=chunk,
+                    stopped={str(b): v for b, v in runner.stopped.items()}))
+            fx = np.nanmean(sig["cover_force_x"]) if np.any(np.isfinite(sig["cover_force_x"])) \
+                else float("nan")
             bar.update((done["warmup"] + done["signals"]) * rec, f"<Fx> {fx:9.3g} dyn")
     bar.close()
 
@@ -215,15 +234,16 @@ def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool 
     steady = steady_report(warm) if warm else dict(steady=False, reason="no warm-up")
     final = _state_host(system)
     if writer is not None:
-        writer.finish(final, {"steady_json": __import__("json").dumps(steady)})
+        writer.finish(final, {"steady_json": json.dumps(steady),
+                              "stopped_json": json.dumps({str(b): v for b, v in runner.stopped.items()})})
         ckpt.unlink(missing_ok=True)
     if verbose:
-        summary(sig, steady, specs, batched=system.batched)
+        summary(sig, steady, specs, batched=system.batched, stopped=runner.stopped)
     return Result(signals=sig, warmup=warm, steady=steady, path=str(out) if out else None,
-                  specs=specs, final_state=final)
+                  specs=specs, final_state=final, stopped=dict(runner.stopped))
 
 
-def summary(sig, steady, specs, *, batched=False, file=None):
+def summary(sig, steady, specs, *, batched=False, file=None, stopped=None):
     file = sys.stdout if file is None else file
     fx = np.atleast_2d(sig["cover_force_x"])
     fy = np.atleast_2d(sig["cover_force_y"])
@@ -240,6 +260,8 @@ def summary(sig, steady, specs, *, batched=False, file=None):
               f"mu_eff = {fx[b].mean() / max(abs(fy[b].mean()), 1e-30):.3f}, "
               f"cover at {hy[b].mean() / d:.3f} d, contacts {nc[b].mean():.0f}, bonds {nb[b].mean():.0f}",
               file=file)
+        if stopped and b in stopped:
+            print(f"    STOPPED at t = {stopped[b]['time']:.6g} s: {stopped[b]['reason']}", file=file)
     if "steady" in steady:
         print(f"  warm-up steady: {steady['steady']}"
               + (f" ({steady.get('reason')})" if steady.get("reason") else
@@ -252,11 +274,11 @@ def load(path) -> Result:
     data = jio.read(path)
     steady = {}
     if "steady_json" in data["attrs"]:
-        import json
         steady = json.loads(data["attrs"]["steady_json"])
+    stopped = {int(b): v for b, v in json.loads(data["attrs"].get("stopped_json", "{}")).items()}
     return Result(signals=data.get("signals", {}), warmup=data.get("warmup", {}), steady=steady,
                   path=str(path), specs=data["specs"], final_state=data.get("final_state"),
-                  snapshots=data.get("snapshots"))
+                  snapshots=data.get("snapshots"), stopped=stopped)
 
 
 def window_mean_fn(system, n_records: int, *, signal: str = "cover_force_x",

@@ -1,4 +1,4 @@
-"""Command line: ``jaxgran run | presets | diagnose``.
+"""Command line: ``jaxgran run | sweep | analyze | reproduce | presets | diagnose``.
 
 Bad input ends with one line naming the parameter and the allowed range,
 exit code 2, no traceback. A run that goes wrong (NaN, explosion, skin
@@ -57,6 +57,55 @@ def build_parser():
     r.add_argument("--no-cache", action="store_true", help="settle afresh, ignore the packing cache")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    sw = sub.add_parser("sweep", help="run a grid of presets x cover velocities as one vmapped batch",
+                        description="Every (preset, velocity) pair of the grid as one system of one "
+                        "padded, vmapped batch (sharded over the visible devices), with the chunked "
+                        "driver of `run`. All systems share the warm-up and duration (in s): slow "
+                        "shear rates cover less cover travel; `jaxgran analyze` flags them. A system "
+                        "that fails a check is stopped (NaN records, reason in the file) and the "
+                        "others go on, unless --stop-on-failure.")
+    sw.add_argument("--presets", default="paper-720,paper-1080", metavar="A,B",
+                    help="comma-separated presets (default paper-720,paper-1080)")
+    sw.add_argument("--velocities", default="0.2,1,2,4,8,16,30,60,120", metavar="V1,V2",
+                    help="comma-separated cover velocities in mm/s (default 0.2,1,2,4,8,16,30,60,120)")
+    sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a parameter of every system, repeatable (CGS units)")
+    sw.add_argument("--seed", type=int, default=0, help="packing seed (default 0)")
+    sw.add_argument("--duration", type=float, required=True, metavar="SECONDS",
+                    help="simulated time recorded after the warm-up, in s")
+    sw.add_argument("--warmup", type=float, default=DEFAULT_WARMUP, metavar="SECONDS",
+                    help=f"simulated shearing time before recording, in s (default {DEFAULT_WARMUP:g})")
+    sw.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 output file")
+    sw.add_argument("--overwrite", action="store_true", help="replace an existing result file")
+    sw.add_argument("--resume", action="store_true",
+                    help="continue an interrupted sweep from its checkpoint")
+    sw.add_argument("--chunk-steps", type=int, default=2000, metavar="STEPS",
+                    help="steps per compiled chunk; one snapshot per recorded chunk (default 2000)")
+    sw.add_argument("--stop-on-failure", action="store_true",
+                    help="stop the whole sweep when one system fails a check")
+    sw.add_argument("--no-cache", action="store_true", help="settle afresh, ignore the packing cache")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    an = sub.add_parser("analyze", help="spectra, peak test, profiles of a run or sweep file",
+                        description="Per system: power spectrum of the cover force, the red-noise "
+                        "peak test and characteristic frequency, density and velocity profiles, "
+                        "layering height and shear-band width. Stored under /analysis in the file.")
+    an.add_argument("file", metavar="FILE.h5")
+    an.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    an.add_argument("--significance", type=float, default=0.99,
+                    help="confidence level of the peak test (default 0.99)")
+    an.add_argument("--no-store", action="store_true", help="do not write /analysis into the file")
+
+    rp = sub.add_parser("reproduce", help="run the paper's sweep and draw Figures 2-6",
+                        description="Runs the sweep of the paper (both boxes, both cohesion readings), "
+                        "analyses it and writes the figures and their data into DIR. --quick: a "
+                        "short, smaller sweep (a couple of minutes on a 2-core CPU).")
+    rp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    rp.add_argument("--quick", action="store_true", help="small, short sweep (smoke test)")
+    rp.add_argument("--resume", action="store_true",
+                    help="continue an interrupted sweep (a complete one is reused)")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+
     pr = sub.add_parser("presets", help="list presets (and parameters with --params)",
                         description="List the presets; with --params, every parameter with its unit and range.")
     pr.add_argument("--params", action="store_true", help="list parameter names, units and ranges")
@@ -114,6 +163,74 @@ def _cmd_run(args):
     return 0
 
 
+def _csv(text, name, conv=str):
+    from .params import ParameterError
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise ParameterError(f"--{name} needs at least one value")
+    try:
+        return [conv(t) for t in items]
+    except ValueError:
+        raise ParameterError(f"--{name}: cannot read {text!r} as comma-separated numbers") from None
+
+
+def _check_out(out, args):
+    from . import io as jio
+    from pathlib import Path
+    out = Path(out)
+    if out.exists() and not (args.overwrite or args.resume):
+        import h5py
+        try:
+            with h5py.File(out, "r") as f:
+                has = "signals" in f and len(f["signals"]) > 0
+        except OSError:
+            raise jio.OutputExistsError(f"{out} exists and is not an HDF5 file; pass --overwrite") from None
+        if has:
+            raise jio.OutputExistsError(f"{out} already holds results; pass --overwrite to replace "
+                                        "it or --resume to continue it")
+
+
+def _cmd_sweep(args):
+    from .params import ParameterError
+    from .sweep import run_sweep
+    presets = _csv(args.presets, "presets")
+    velocities = _csv(args.velocities, "velocities", float)
+    if args.duration <= 0:
+        raise ParameterError(f"--duration must be > 0 s, got {args.duration}")
+    if args.warmup < 0:
+        raise ParameterError(f"--warmup must be >= 0 s, got {args.warmup}")
+    if args.chunk_steps < 1:
+        raise ParameterError(f"--chunk-steps must be >= 1, got {args.chunk_steps}")
+    _check_out(args.out, args)
+    run_sweep(presets, velocities, duration=args.duration, warmup=args.warmup, out=args.out,
+              overrides=args.overrides, seed=args.seed, resume=args.resume,
+              overwrite=args.overwrite, chunk_steps=args.chunk_steps,
+              keep_going=not args.stop_on_failure, cache=not args.no_cache,
+              progress=not args.quiet)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_analyze(args):
+    import json
+    from .params import ParameterError
+    from .report import analyze_file, format_table
+    if not (0.0 < args.significance < 1.0):
+        raise ParameterError(f"--significance must be in (0, 1), got {args.significance}")
+    res = analyze_file(args.file, significance=args.significance, store=not args.no_store)
+    if args.json:
+        print(json.dumps(res, indent=1, default=float))
+    else:
+        print(format_table(res))
+    return 0
+
+
+def _cmd_reproduce(args):
+    from .reproduce import reproduce
+    reproduce(args.out, quick=args.quick, resume=args.resume, progress=not args.quiet)
+    return 0
+
+
 def _cmd_presets(args):
     from .params import CONFIG_DOC, PARAM_DOC, PRESET_DOC
     for k, v in PRESET_DOC.items():
@@ -148,7 +265,9 @@ def main(argv=None):
     from .io import OutputExistsError
     from .params import ParameterError
     try:
-        return {"run": _cmd_run, "presets": _cmd_presets, "diagnose": _cmd_diagnose}[args.cmd](args)
+        return {"run": _cmd_run, "sweep": _cmd_sweep, "analyze": _cmd_analyze,
+                "reproduce": _cmd_reproduce, "presets": _cmd_presets,
+                "diagnose": _cmd_diagnose}[args.cmd](args)
     except (ParameterError, OutputExistsError, FileNotFoundError) as e:
         print(f"jaxgran: error: {e}", file=sys.stderr)
         return 2

@@ -79,18 +79,34 @@ class Progress:
 class Runner:
     """Advances a System chunk by chunk with overflow recovery and checks."""
 
-    def __init__(self, system, *, remat: bool = False, verbose: bool = True):
+    def __init__(self, system, *, remat: bool = False, verbose: bool = True,
+                 keep_going: bool = False, shard: bool = True):
         self.system = system
         self.remat = remat
         self.verbose = verbose
+        # keep_going (batches only): a system that fails a check is stopped
+        # (its records become NaN, its slot recomputes a copy of a healthy
+        # member so the batch keeps its shape) and the others go on.
+        self.keep_going = keep_going and system.batched
+        self.stopped: dict[int, dict] = {}
         self._compiled = {}
+        self.sharding = _batch_sharding(system.size) if (shard and system.batched) else None
         self._setup()
+
+    @property
+    def n_devices(self) -> int:
+        return 1 if self.sharding is None else len(self.sharding.mesh.devices.ravel())
 
     def _setup(self):
         sysm = self.system
         self.advance_fn, _ = make_advance(sysm.config, sysm.builder, remat=self.remat)
         self.records_multiple = self.advance_fn.records_multiple
         self._compiled = {}
+
+    def _place(self, tree):
+        if self.sharding is None:
+            return tree
+        return jax.device_put(tree, self.sharding)
 
     def _fn(self, n_records: int):
         if n_records not in self._compiled:
@@ -100,6 +116,30 @@ class Runner:
                 f = jax.vmap(f)
             self._compiled[n_records] = jax.jit(f)
         return self._compiled[n_records]
+
+    def stop_systems(self, failures: dict):
+        """Stop the systems ``{b: info}``: refill their slots (params and
+        state) with a copy of the first healthy member."""
+        sysm = self.system
+        self.stopped.update(failures)
+        alive = [b for b in range(sysm.size) if b not in self.stopped]
+        if not alive:
+            why = "; ".join(f"system {b}: {v['reason']}" for b, v in sorted(self.stopped.items()))
+            raise SimulationError(f"every system of the batch stopped ({why})")
+        donor = alive[0]
+        dead = np.array(sorted(self.stopped), dtype=np.int32)
+        for b in self.stopped:
+            self.stopped[b]["donor"] = donor
+        refill = lambda x: x.at[dead].set(jnp.broadcast_to(x[donor], (len(dead),) + x.shape[1:]))
+        sysm.params = self._place(jax.tree_util.tree_map(refill, sysm.params))
+        sysm.state = self._place(jax.tree_util.tree_map(refill, sysm.state))
+
+    def restore_stopped(self, stopped: dict):
+        """After a resume: the checkpointed state already holds the refilled
+        slots; refill the parameters too."""
+        self.stopped = {int(b): dict(v) for b, v in stopped.items()}
+        if self.stopped:
+            self.stop_systems({})
 
     def _grow(self):
         sysm = self.system
@@ -120,92 +160,146 @@ class Runner:
         if n_records % self.records_multiple:
             raise ValueError(f"chunk length must be a multiple of {self.records_multiple} records")
         sysm = self.system
-        for attempt in range(8):
+        grown = 0
+        for attempt in range(16):
             start = sysm.state
             start = start.set(nbr_error=jnp.zeros_like(start.nbr_error),
                               disp_ratio=jnp.zeros_like(start.disp_ratio),
                               ov_max=jnp.zeros_like(start.ov_max))
-            state, sig = self._fn(n_records)(sysm.params, start)
+            start = self._place(start)
+            params = self._place(sysm.params)
+            state, sig = self._fn(n_records)(params, start)
             err = error_code(state.nbr_error)
             if err & int(partition.PEC.CELL_SIZE_TOO_SMALL):
                 raise SimulationError(
                     "neighbour cells smaller than the cutoff (jax-md CELL_SIZE_TOO_SMALL): a "
                     "system's box is smaller than the one the list was allocated for")
+            sig = {k: np.array(v) for k, v in sig.items()}
+            sig["time"] = self._time(start, n_records)
             # NaN positions land in arbitrary cells and overflow the cell list:
-            # growing cannot help, and _check below names the first bad step.
-            if err and all(bool(np.all(np.isfinite(np.asarray(v)))) for v in sig.values()):
+            # growing cannot help, and the checks below name the first bad step.
+            finite = all(bool(np.all(np.isfinite(v))) for v in sig.values())
+            if err and finite and grown < 8:
                 old = sysm.builder.capacity
                 sysm.state = start
                 self._grow()
+                grown += 1
                 if self.verbose:
                     print(f"\n  neighbour list overflow (jax-md code {err}): capacity {old} -> "
                           f"{sysm.builder.capacity}, cell capacity -> "
                           f"{sysm.builder.template.cell_list_capacity}; redoing the chunk",
                           file=sys.stderr, flush=True)
                 continue
+            fails = self._failures(start, state, sig)
+            if err and not fails:
+                raise SimulationError("neighbour list kept overflowing after 8 reallocations: "
+                                      "the packing is probably exploding")
+            if fails and self.keep_going:
+                sysm.state = start
+                new = {}
+                for b, (step, msg) in fails.items():
+                    new[b] = dict(step=int(step), time=float(step * sysm.specs[b]["dt"]),
+                                  reason=msg)
+                    if self.verbose:
+                        sp = sysm.specs[b]
+                        print(f"\n  system {b} [{sp.get('preset', '?')}, v = "
+                              f"{10 * sp['cover_velocity']:g} mm/s] stopped: {msg}; its records "
+                              "from this chunk on are NaN, the others go on",
+                              file=sys.stderr, flush=True)
+                self.stop_systems(new)
+                continue
+            if fails:
+                raise SimulationError(next(iter(fails.values()))[1])
             break
         else:
-            raise SimulationError("neighbour list kept overflowing after 8 reallocations: "
-                                  "the packing is probably exploding")
-        sig = {k: np.asarray(v) for k, v in sig.items()}
+            raise SimulationError("a chunk could not be completed after 16 attempts "
+                                  "(overflows and stopped systems)")
+        for b in self.stopped:
+            for k in sig:
+                if k != "time":
+                    sig[k][b] = np.nan
+        sysm.state = state
+        return sig
+
+    def _time(self, start, n_records):
         # Time from the integer step count, in float64 on the host: a float32
         # t = step * dt loses the resolution an FFT of a long run needs.
+        sysm = self.system
         rec = sysm.config.record_every
         steps0 = np.asarray(start.step, dtype=np.int64)
         k = rec * np.arange(1, n_records + 1, dtype=np.int64)
         dts = np.array([sp["dt"] for sp in sysm.specs], dtype=np.float64)
         if sysm.batched:
-            sig["time"] = (steps0[:, None] + k[None, :]) * dts[:, None]
-        else:
-            sig["time"] = (int(steps0) + k) * dts[0]
-        self._check(start, state, sig)
-        sysm.state = state
-        return sig
+            return (steps0[:, None] + k[None, :]) * dts[:, None]
+        return (int(steps0) + k) * dts[0]
 
-    def _check(self, start, state, sig):
+    def _failures(self, start, state, sig) -> dict:
+        """Checks of a finished chunk: ``{system: (step, message)}`` for every
+        (not already stopped) system that went wrong, with its first bad step."""
         sysm = self.system
         rec = sysm.config.record_every
-        step0 = int(np.min(np.atleast_1d(np.asarray(start.step))))
-        bad = np.zeros(sig["time"].shape, bool)
+        B = sysm.size
+        batched = sysm.batched
+        steps0 = np.atleast_1d(np.asarray(start.step, dtype=np.int64))
+        as2 = (lambda a: a) if batched else (lambda a: np.asarray(a)[None])
+        bad = np.zeros(as2(sig["time"]).shape, bool)
         for k, v in sig.items():
-            bad |= ~np.isfinite(v)
+            bad |= ~np.isfinite(as2(v))
         dmax = max(sp["d"] for sp in sysm.specs)
-        bad_ov = sig["max_overlap"] > 0.25 * dmax
+        bad_ov = as2(sig["max_overlap"]) > 0.25 * dmax
         top = np.asarray([cell_top(s0) for s0 in np.atleast_1d(np.asarray(sysm.cover_y0))])
-        ch = sig["cover_height"]
-        bad_top = ch > (top[:, None] if ch.ndim == 2 else top)
-        for what, mask, cause in (
-            ("NaN/inf in the signals", bad,
-             "time step too large for the contact stiffness (check 'steps per contact'), "
-             "or overlapping disks in the initial state"),
-            ("overlap above 25% of d", bad_ov,
-             "contacts too soft for the load or the impact speed (see 'overlap under the load')"),
-            ("cover rose out of the cell", bad_top,
-             "an explosion (dt too large, or strongly overlapping start)"),
-        ):
-            if np.any(mask):
-                flat = np.argwhere(mask)[0]
-                k = flat[-1]
-                which = f" in system {flat[0]}" if mask.ndim == 2 else ""
-                step = step0 + (k + 1) * rec
-                raise SimulationError(
-                    f"{what}{which} at step {step} (t = {step * float(np.max(sysm.spec['dt'])):.6g} s); "
-                    f"likely cause: {cause}. Data written before this chunk are kept.")
+        bad_top = as2(sig["cover_height"]) > top[:, None]
         ov = np.atleast_1d(np.asarray(state.ov_max))
-        if np.any(ov > 0.25 * dmax):
-            b = int(np.argmax(ov))
-            which = f" in system {b}" if sysm.batched else ""
-            raise SimulationError(
-                f"overlap of {ov[b] / dmax:.2f} d{which} during the chunk starting at step {step0} "
-                "(seen between records); likely cause: contacts too soft for the load or the "
-                "impact speed (see the diagnostics). Data written before this chunk are kept.")
-        ratio = float(np.max(np.asarray(state.disp_ratio)))
-        if ratio > 1.0:
-            raise SimulationError(
-                f"skin bound violated between rebuilds in the chunk starting at step {step0}: "
-                f"a disk moved {ratio:.2f} x skin/2 between two rebuilds, so the neighbour "
-                "list may have missed pairs. Lower rebuild_every or raise skin "
-                "(--set rebuild_every=... / --set skin=...). Data written before this chunk are kept.")
+        ratio = np.atleast_1d(np.asarray(state.disp_ratio)).reshape(B, -1).max(-1)
+        t_of = lambda step: step * float(sysm.specs[0]["dt"])
+        out = {}
+        for b in range(B):
+            if b in self.stopped:
+                continue
+            which = f" in system {b}" if batched else ""
+            for what, mask, cause in (
+                ("NaN/inf in the signals", bad[b],
+                 "time step too large for the contact stiffness (check 'steps per contact'), "
+                 "or overlapping disks in the initial state"),
+                ("overlap above 25% of d", bad_ov[b],
+                 "contacts too soft for the load or the impact speed (see 'overlap under the load')"),
+                ("cover rose out of the cell", bad_top[b],
+                 "an explosion (dt too large, or strongly overlapping start)"),
+            ):
+                if np.any(mask):
+                    step = int(steps0[b] + (int(np.argmax(mask)) + 1) * rec)
+                    msg = (f"{what}{which} at step {step} (t = {t_of(step):.6g} s); likely "
+                           f"cause: {cause}. Data written before this chunk are kept.")
+                    if b not in out or step < out[b][0]:
+                        out[b] = (step, msg)
+            if b in out:
+                continue
+            if ov[b] > 0.25 * dmax:
+                out[b] = (int(steps0[b]), (
+                    f"overlap of {ov[b] / dmax:.2f} d{which} during the chunk starting at step "
+                    f"{int(steps0[b])} (seen between records); likely cause: contacts too soft for "
+                    "the load or the impact speed (see the diagnostics). Data written before this "
+                    "chunk are kept."))
+            elif ratio[b] > 1.0:
+                out[b] = (int(steps0[b]), (
+                    f"skin bound violated{which} between rebuilds in the chunk starting at step "
+                    f"{int(steps0[b])}: a disk moved {ratio[b]:.2f} x skin/2 between two rebuilds, "
+                    "so the neighbour list may have missed pairs. Lower rebuild_every or raise skin "
+                    "(--set rebuild_every=... / --set skin=...). Data written before this chunk "
+                    "are kept."))
+        return out
+
+
+def _batch_sharding(batch: int):
+    """NamedSharding of the batch axis over the visible devices (None for
+    one device).  Uses the largest device count that divides the batch."""
+    devs = jax.devices()
+    k = max(c for c in range(1, len(devs) + 1) if batch % c == 0)
+    if k == 1:
+        return None
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    mesh = Mesh(np.array(devs[:k]), ("batch",))
+    return NamedSharding(mesh, PartitionSpec("batch"))
 
 
 def steady_report(sig: dict, n_windows: int = 4) -> dict:

@@ -191,6 +191,11 @@ _CONF = dict(n_blades=4, rotation=False, rebuild_every=10, record_every=20,
 PRESETS: dict[str, dict] = {
     "paper-720": {**_PAPER_COMMON, **_RESCALED, **_BOX1, **_CONF},
     "paper-1080": {**_PAPER_COMMON, **_RESCALED, **_BOX2, **_CONF},
+    # Weak-cohesion reading: rescaled contacts, the paper's literal K, so the
+    # capillary force / disk weight keeps the paper's value 1.5e-3 (instead of
+    # keeping K/Y, which makes it 46).  See docs/model.md, reading C2.
+    "paper-720-weak": {**_PAPER_COMMON, **_RESCALED, **_BOX1, **_CONF, "K": _LITERAL["K"]},
+    "paper-1080-weak": {**_PAPER_COMMON, **_RESCALED, **_BOX2, **_CONF, "K": _LITERAL["K"]},
     "paper-720-literal": {**_PAPER_COMMON, **_LITERAL, **_BOX1, **_CONF},
     "paper-1080-literal": {**_PAPER_COMMON, **_LITERAL, **_BOX2, **_CONF},
     # A small cell for tests and quick looks: same material as paper-720.
@@ -200,6 +205,8 @@ PRESETS: dict[str, dict] = {
 PRESET_DOC = {
     "paper-720": "box 1 (N=720, L=8 mm, h=1 mm), rescaled stiffness (use this)",
     "paper-1080": "box 2 (N=1080, L=12 mm, h=1.5 mm), rescaled stiffness (use this)",
+    "paper-720-weak": "paper-720 with the literal K = 41.4 (capillary force / weight 1.5e-3)",
+    "paper-1080-weak": "paper-1080 with the literal K = 41.4 (capillary force / weight 1.5e-3)",
     "paper-720-literal": "box 1 with the paper's literal Y, K, gamma (degenerate)",
     "paper-1080-literal": "box 2 with the paper's literal Y, K, gamma (degenerate)",
     "small": "200 disks, L=4 mm, h=0.4 mm, 2 blades; paper-720 material, no start-up ramp",

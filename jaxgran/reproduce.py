@@ -1,0 +1,94 @@
+"""``jaxgran reproduce``: the paper's sweep, its analysis and Figures 2-6.
+
+One sweep (:func:`jaxgran.sweep.run_sweep`) of both boxes under both
+cohesion readings (docs/model.md: C1 keeps K/Y, presets ``paper-720`` /
+``paper-1080``; C2 keeps the paper's capillary force / weight, presets
+``paper-*-weak``) over the paper's cover velocities, then
+:func:`jaxgran.report.analyze_file`, then the figure scripts of
+``experiments/`` (each writes its PNG and the HDF5 data it plots).
+
+Modes (simulated seconds; wall times in docs/reproduction.md):
+
+* ``FULL``: 4 presets x 9 velocities = 36 systems, 0.04 s warm-up + 0.36 s
+  recorded.
+* ``QUICK``: 2 presets x 3 velocities, 2 ms + 4 ms: a smoke test of the whole
+  chain (the figures are drawn, their content is not meaningful).
+
+``--resume`` continues an interrupted sweep; a complete ``sweep.h5`` with the
+same parameters is reused, so the figures can be redrawn without rerunning.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+import time
+from pathlib import Path
+
+FULL = dict(presets=["paper-720", "paper-1080", "paper-720-weak", "paper-1080-weak"],
+            velocities=[0.2, 1, 2, 4, 8, 16, 30, 60, 120],
+            warmup=0.04, duration=0.36, chunk_steps=2000)
+QUICK = dict(presets=["paper-720", "paper-1080"], velocities=[0.2, 8, 120],
+             warmup=0.002, duration=0.004, chunk_steps=400)
+
+FIGURES = ["fig2_stress_signal", "fig3_density_profiles", "fig4_5_velocity_profiles",
+           "fig6_frequencies", "fig_snapshot", "fig_spectra"]
+
+
+def experiments_dir() -> Path:
+    """experiments/ of the source tree (the package is installed editable)."""
+    return Path(__file__).resolve().parent.parent / "experiments"
+
+
+def _load_script(name: str):
+    path = experiments_dir() / f"{name}.py"
+    if not path.exists():
+        raise FileNotFoundError(f"figure script {path} not found (jaxgran reproduce needs the "
+                                "source tree: pip install -e .)")
+    spec = importlib.util.spec_from_file_location(f"jaxgran_experiments_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def sweep_command(mode: dict, out) -> str:
+    """The equivalent ``jaxgran sweep`` command line (for the docs)."""
+    return (f"jaxgran sweep --presets {','.join(mode['presets'])} --velocities "
+            f"{','.join(f'{v:g}' for v in mode['velocities'])} --warmup {mode['warmup']:g} "
+            f"--duration {mode['duration']:g} --chunk-steps {mode['chunk_steps']} --out {out}")
+
+
+def reproduce(out_dir, *, quick: bool = False, resume: bool = False, progress: bool = True):
+    from . import io as jio
+    from .sweep import run_sweep
+    mode = QUICK if quick else FULL
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    h5 = out_dir / "sweep.h5"
+    t0 = time.time()
+    print(f"reproduce ({'quick' if quick else 'full'}): {sweep_command(mode, h5)}", flush=True)
+    if h5.exists() and jio.is_complete(h5):
+        resume = True           # a complete sweep is reused (checked against the parameters)
+    run_sweep(mode["presets"], mode["velocities"], duration=mode["duration"],
+              warmup=mode["warmup"], out=h5, resume=resume, overwrite=not resume,
+              chunk_steps=mode["chunk_steps"], progress=progress)
+    t_sweep = time.time() - t0
+    from .report import analyze_file
+    res = analyze_file(h5, store=True)
+    (out_dir / "analysis.json").write_text(json.dumps(res, indent=1, default=float))
+    written = []
+    for name in FIGURES:
+        mod = _load_script(name)
+        written += mod.make(h5, out_dir, analysis=res)
+    t_all = time.time() - t0
+    summary = dict(mode="quick" if quick else "full", sweep_wall_s=t_sweep, total_wall_s=t_all,
+                   files=[str(p) for p in written], command=sweep_command(mode, h5))
+    (out_dir / "reproduce.json").write_text(json.dumps(summary, indent=1))
+    print(f"reproduce: sweep {t_sweep:.0f} s, total {t_all:.0f} s; wrote "
+          + ", ".join(Path(p).name for p in written), flush=True)
+    return summary
+
+
+if __name__ == "__main__":  # pragma: no cover
+    reproduce(sys.argv[1], quick="--quick" in sys.argv)
