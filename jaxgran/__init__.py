@@ -1,8 +1,9 @@
 """jaxgran: differentiable, batched 2D DEM of cohesive frictional disks in a
 bladed shear cell (Olivi-Tran, Pozo, Fraysse), in JAX.
 
-Public API (see docs/api.md):
-    build_system, build_batch, run, load, Result, PRESETS
+Public API (README.md, "Python API"):
+    build_system, build_batch, run, load, Result, PRESETS,
+    build_sweep, run_sweep (sweeps), analyze_file (spectra, profiles)
 """
 
 __version__ = "0.1.0"
@@ -30,6 +31,9 @@ if _os.environ.get("JAXGRAN_XLA_CACHE", "1") != "0":
 from .params import PRESETS, ParameterError  # noqa: E402
 from .api import Result, build_batch, build_system, load, run, window_mean_fn  # noqa: E402
 from .driver import SimulationError  # noqa: E402
+from .sweep import build_sweep, run_sweep  # noqa: E402
+from .report import analyze_file  # noqa: E402
 
 __all__ = ["PRESETS", "ParameterError", "Result", "build_batch", "build_system", "load", "run",
-           "SimulationError", "window_mean_fn", "__version__"]
+           "SimulationError", "window_mean_fn", "build_sweep", "run_sweep", "analyze_file",
+           "__version__"]

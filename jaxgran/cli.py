@@ -217,12 +217,31 @@ def _cmd_analyze(args):
     from .report import analyze_file, format_table
     if not (0.0 < args.significance < 1.0):
         raise ParameterError(f"--significance must be in (0, 1), got {args.significance}")
+    from pathlib import Path
+    if not Path(args.file).exists():
+        raise FileNotFoundError(f"{args.file}: no such file")
     res = analyze_file(args.file, significance=args.significance, store=not args.no_store)
+    from .report import frequency_fits
+    res["frequency_fits"] = frequency_fits(res)
     if args.json:
-        print(json.dumps(res, indent=1, default=float))
+        print(json.dumps(_json_safe(res), indent=1, allow_nan=False))
     else:
         print(format_table(res))
     return 0
+
+
+def _json_safe(x):
+    """NaN/inf -> null, numpy scalars -> Python (strict JSON for other tools)."""
+    import math
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if hasattr(x, "item"):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
 
 
 def _cmd_reproduce(args):

@@ -203,8 +203,9 @@ class Runner:
                     if self.verbose:
                         sp = sysm.specs[b]
                         print(f"\n  system {b} [{sp.get('preset', '?')}, v = "
-                              f"{10 * sp['cover_velocity']:g} mm/s] stopped: {msg}; its records "
-                              "from this chunk on are NaN, the others go on",
+                              f"{10 * sp['cover_velocity']:g} mm/s] stopped: "
+                              f"{msg.split(' Data written')[0]} Its records from this chunk on "
+                              "are NaN; the other systems go on.",
                               file=sys.stderr, flush=True)
                 self.stop_systems(new)
                 continue

@@ -75,6 +75,19 @@ BAD = {
     "zero chunk steps": (["run", "--chunk-steps", "0"], ["--chunk-steps must be >= 1"]),
     "bad dtype": (["run", "--set", "dtype=float16"], ["dtype must be float32 or float64"]),
     "unknown command": (["simulate"], ["invalid choice", "run"]),
+    "sweep: unknown preset": (["sweep", "--presets", "paper-720,nope", "--duration", "0.1",
+                               "--out", "x.h5"], ["unknown preset 'nope'", "allowed"]),
+    "sweep: negative velocity": (["sweep", "--velocities", "8,-1", "--duration", "0.1",
+                                  "--out", "x.h5"], ["--velocities must be >= 0", "mm/s"]),
+    "sweep: non-numeric velocities": (["sweep", "--velocities", "8,fast", "--duration", "0.1",
+                                       "--out", "x.h5"], ["--velocities", "'8,fast'"]),
+    "sweep: zero duration": (["sweep", "--duration", "0", "--out", "x.h5"],
+                             ["--duration must be > 0", " s"]),
+    "sweep: bad --set": (["sweep", "--duration", "0.1", "--out", "x.h5", "--set", "K=-1"],
+                         ["K must be >= 0"]),
+    "analyze: significance": (["analyze", "x.h5", "--significance", "1.5"],
+                              ["--significance must be in (0, 1)"]),
+    "analyze: missing file": (["analyze", "does-not-exist.h5"], ["does-not-exist.h5", "no such file"]),
 }
 
 

@@ -1,0 +1,297 @@
+"""``jaxgran analyze``: the analysis of a run or sweep file, system by system.
+
+``analyze_file(path)`` reads a jaxgran HDF5 file (one system or a sweep with
+a leading system axis), applies :mod:`jaxgran.analysis` to every system and
+returns (and stores under ``/analysis``) a JSON-able dict::
+
+    {"file": ..., "significance": 0.99,
+     "systems": [ {per-system numbers, see below}, ... ]}
+
+Per system (units in the key names or stated here):
+
+* identity: ``preset``, ``velocity_mm_s``, ``N``, ``L_cm``, ``h_cm``, ``d_cm``,
+  ``stopped`` (reason, or null) and ``steady`` (the warm-up test);
+* record: ``n_records``, ``record_dt_s``, ``duration_s``, ``cover_travel_d``
+  (v T / d), ``blade_passages`` (v T / blade spacing, spacing L / n_blades),
+  ``short`` (True when fewer than one blade passage is recorded or fewer than
+  64 records: the spectral verdict is then *undetermined*);
+* stress signal (the horizontal force the grains exert on the cover, resisting
+  its motion: ``-cover_force_x``, dyn): ``force_mean_dyn``, ``force_std_dyn``,
+  ``mu_eff`` (<-F_x> / <F_y>);
+* spectrum (:func:`jaxgran.analysis.characteristic_peak`, Hann window, linear
+  detrend, AR(1) red-noise background, Sidak-corrected chi^2_2 test at
+  ``significance``, ordinates from ``fmin = 2 / T`` up, i.e. at least two
+  periods in the record): ``periodic`` (bool, or null when ``short``),
+  ``peak_frequency_hz``, ``peak_ratio`` (P / background at the peak),
+  ``peak_threshold``, ``peak_significance_p`` (the family-wise p-value of
+  the largest ordinate: 1 - (1 - exp(-ratio))^M), ``ar1``, ``soft_peak_hz``
+  (:func:`jaxgran.analysis.soft_peak_frequency`, whitened), and
+  ``blade_frequency_hz`` = v / spacing for comparison;
+* profiles (pooled over the snapshots of the recorded phase, one per chunk):
+  ``layering_height_d`` and ``n_layers`` (:func:`~jaxgran.analysis.layering_height`
+  of the density of centres in bins of d/10, smoothed by 0.05 d),
+  ``shear_band_width_d`` (10 %-90 % rise of the time-averaged <v_x>/v,
+  :func:`~jaxgran.analysis.shear_band_width`), ``backward_fraction_bottom``
+  (fraction of disk samples below 5 d with v_x < 0) and
+  ``backward_fraction_bulk`` (the same above 5 d and below the cover blades'
+  tips), ``cover_height_d``.
+
+The profiles themselves are stored in the file (``/analysis/density``,
+``/analysis/vx_mean`` ... with their bin centres) and returned under
+``"profiles"`` when ``profiles=True``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import analysis as A
+from . import api
+
+MIN_RECORDS = 64
+DENSITY_BIN = 0.1      # d
+VELOCITY_BIN = 0.5     # d
+BOTTOM_ZONE = 5.0      # d: "near the bottom" of claim 4
+
+
+def _valid_prefix(x):
+    """Number of leading finite samples (a stopped system's records end in NaN)."""
+    ok = np.isfinite(x)
+    return int(np.argmin(ok)) if not ok.all() else len(x)
+
+
+def spectrum_stats(signal, dt, *, significance=0.99):
+    """Peak test and soft peak of one signal [T] (numpy in, floats out)."""
+    T = len(signal)
+    fmin = 2.0 / (T * dt)
+    x = jnp.asarray(signal, jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
+    pk = A.characteristic_peak(x, dt, significance=significance, fmin=fmin)
+    soft = A.soft_peak_frequency(x, dt, fmin=fmin, whiten=True)
+    freqs, power = A.psd(x, dt)
+    m = float(pk["n_tested"])
+    ratio = float(pk["ratio"])
+    # Family-wise p-value of the largest of M Exp(1) ordinates.
+    p = -math.expm1(m * math.log1p(-math.exp(-ratio))) if ratio < 700 else 0.0
+    return dict(periodic=bool(pk["periodic"]), peak_frequency_hz=float(pk["frequency"]),
+                peak_ratio=ratio, peak_threshold=float(pk["threshold"]),
+                peak_significance_p=p, ar1=float(pk["r"]), n_tested=int(m),
+                soft_peak_hz=float(soft), fmin_hz=fmin), np.asarray(freqs), np.asarray(power)
+
+
+def _profiles(pos, vel, mask_real, d, y_max, v_cover, blade_top):
+    y = pos[..., 1]
+    vx = vel[..., 0]
+    ok = np.isfinite(y) & mask_real[None, :]
+    c_rho, rho = A.density_profile(y, d, y_max, bin_width=DENSITY_BIN, mask=ok)
+    lay = A.layering_height(c_rho, rho, d, smooth=0.05, bin_width=DENSITY_BIN)
+    c_v, vmean, vstd = A.velocity_profile(y, vx, d, y_max, bin_width=VELOCITY_BIN, mask=ok)
+    width = A.shear_band_width(c_v, vmean, v_cover) if v_cover > 0 else jnp.nan
+    # The last snapshot alone: the instantaneous profile of Figs. 4-5.
+    _, vinst, _ = A.velocity_profile(y[-1:], vx[-1:], d, y_max, bin_width=VELOCITY_BIN,
+                                     mask=ok[-1:])
+    yd = y / d
+    bottom = ok & (yd < BOTTOM_ZONE)
+    bulk = ok & (yd >= BOTTOM_ZONE) & (y < blade_top)
+    frac = lambda m: float(np.sum(m & (vx < 0)) / max(1, np.sum(m)))
+    return dict(
+        layering_height_d=float(lay["height"]), n_layers=int(lay["n_layers"]),
+        shear_band_width_d=float(width),
+        backward_fraction_bottom=frac(bottom), backward_fraction_bulk=frac(bulk),
+    ), dict(density_centres_d=np.asarray(c_rho), density=np.asarray(rho),
+            velocity_centres_d=np.asarray(c_v), vx_mean=np.asarray(vmean),
+            vx_std=np.asarray(vstd), vx_inst=np.asarray(vinst))
+
+
+def analyze_file(path, *, significance: float = 0.99, store: bool = True,
+                 profiles: bool = False) -> dict:
+    """Analyse every system of a jaxgran file; see the module docstring."""
+    r = api.load(path)
+    if not r.signals:
+        raise ValueError(f"{path} has no recorded signals")
+    sig = {k: np.atleast_2d(np.asarray(v, np.float64)) for k, v in r.signals.items()}
+    B = sig["time"].shape[0]
+    snaps = r.snapshots or {}
+    spos = snaps.get("pos")
+    svel = snaps.get("vel")
+    if spos is not None and spos.ndim == 3:
+        spos, svel = spos[None], svel[None]
+    steady_each = r.steady.get("steady_each", [None] * B)
+    out, prof_all, spec_all = [], [], []
+    for b in range(B):
+        sp = r.specs[b]
+        d, v = sp["d"], sp["cover_velocity"]
+        spacing = sp["L"] / sp["n_blades"]
+        fx = -sig["cover_force_x"][b]
+        n = _valid_prefix(fx)
+        t = sig["time"][b][:n]
+        rdt = float(sp["dt"] * sp["record_every"])
+        T = n * rdt
+        row = dict(system=b, preset=sp.get("preset", ""), velocity_mm_s=10.0 * v, N=sp["N"],
+                   L_cm=sp["L"], h_cm=sp["h"], d_cm=d, n_blades=sp["n_blades"],
+                   stopped=(r.stopped.get(b) or {}).get("reason"),
+                   steady=steady_each[b] if b < len(steady_each) else None,
+                   n_records=n, record_dt_s=rdt, duration_s=T,
+                   t_start_s=float(t[0]) if n else float("nan"),
+                   cover_travel_d=v * T / d, blade_passages=v * T / spacing,
+                   blade_frequency_hz=v / spacing)
+        row["short"] = bool(n < MIN_RECORDS or row["blade_passages"] < 1.0)
+        if n >= 8:
+            fy = sig["cover_force_y"][b][:n]
+            row.update(force_mean_dyn=float(fx[:n].mean()), force_std_dyn=float(fx[:n].std()),
+                       mu_eff=float(fx[:n].mean() / max(abs(fy.mean()), 1e-30)),
+                       cover_height_d=float(sig["cover_height"][b][:n].mean() / d))
+            st, freqs, power = spectrum_stats(fx[:n], rdt, significance=significance)
+            if row["short"]:
+                st["periodic"] = None
+            row.update(st)
+        else:
+            freqs, power = np.zeros(0), np.zeros(0)
+        spec_all.append((freqs, power))
+        if spos is not None:
+            p_b, v_b = spos[b], svel[b]
+            keep = np.isfinite(p_b[:, :, 1]).any(axis=1)
+            p_b, v_b = p_b[keep], v_b[keep]
+            if len(p_b):
+                mask_real = np.arange(p_b.shape[1]) < sp["N"]
+                y_max = float(np.nanmax(p_b[..., 1])) + d
+                cover_y = float(np.nanmean(sig["cover_height"][b][:n])) if n else y_max
+                stats, prof = _profiles(p_b, v_b, mask_real, d, y_max, v, cover_y - sp["h"])
+                row.update(stats)
+                row["n_snapshots"] = int(len(p_b))
+                prof_all.append(prof)
+            else:
+                prof_all.append(None)
+        out.append(row)
+    res = dict(file=str(path), significance=significance, systems=out)
+    if store:
+        _store(path, res, prof_all, spec_all)
+    if profiles:
+        res["profiles"] = prof_all
+        res["spectra"] = spec_all
+    return res
+
+
+def _padded(arrs):
+    """Stack 1-D arrays of different lengths, NaN-padded; [B, max len]."""
+    m = max([len(a) for a in arrs if a is not None] + [0])
+    out = np.full((len(arrs), m), np.nan)
+    for i, a in enumerate(arrs):
+        if a is not None:
+            out[i, :len(a)] = a
+    return out
+
+
+def _store(path, res, prof_all, spec_all):
+    with h5py.File(path, "a") as f:
+        if "analysis" in f:
+            del f["analysis"]
+        g = f.create_group("analysis")
+        g.attrs["json"] = json.dumps({k: v for k, v in res.items()}, default=float)
+        g.attrs["significance"] = res["significance"]
+        keys = [k for k, v in res["systems"][0].items() if isinstance(v, (int, float, bool))
+                and not isinstance(v, str)]
+        for k in keys:
+            vals = [s.get(k) for s in res["systems"]]
+            g[k] = np.array([np.nan if x is None else float(x) for x in vals])
+        g["spectrum_freq_hz"] = _padded([s[0] for s in spec_all])
+        g["spectrum_power"] = _padded([s[1] for s in spec_all])
+        if prof_all and any(p is not None for p in prof_all):
+            for k in ("density_centres_d", "density", "velocity_centres_d", "vx_mean",
+                      "vx_std", "vx_inst"):
+                g[k] = _padded([None if p is None else p[k] for p in prof_all])
+
+
+def read_analysis(path) -> dict:
+    """The stored ``/analysis`` of a file: the JSON dict plus its arrays."""
+    with h5py.File(path, "r") as f:
+        g = f["analysis"]
+        res = json.loads(g.attrs["json"])
+        res["arrays"] = {k: g[k][()] for k in g.keys()}
+    return res
+
+
+def format_table(res: dict) -> str:
+    """One line per system: the numbers a reader checks first."""
+    head = (f"{'sys':>3} {'preset':16} {'v mm/s':>7} {'T s':>6} {'travel d':>8} {'periodic':>9} "
+            f"{'f_peak Hz':>9} {'P/bg':>7} {'thr':>5} {'p':>8} {'f_blade':>7} {'layers d':>8} "
+            f"{'band d':>6} {'mu_eff':>6}  note")
+    lines = [f"analysis of {res['file']} (peak test at {res['significance']:g})", head]
+    for s in res["systems"]:
+        per = s.get("periodic")
+        per = "?" if per is None else ("yes" if per else "no")
+        note = []
+        if s.get("stopped"):
+            note.append("STOPPED: " + s["stopped"].split(";")[0])
+        if s.get("short"):
+            note.append("short record")
+        if s.get("steady") is False:
+            note.append("warm-up not steady")
+        g = lambda k, fmt: (format(s[k], fmt) if isinstance(s.get(k), (int, float))
+                            and math.isfinite(s[k]) else "-")
+        lines.append(
+            f"{s['system']:>3} {s['preset']:16} {s['velocity_mm_s']:>7g} {g('duration_s', '6.3f')} "
+            f"{g('cover_travel_d', '8.2f')} {per:>9} {g('peak_frequency_hz', '9.1f')} "
+            f"{g('peak_ratio', '7.1f')} {g('peak_threshold', '5.1f')} {g('peak_significance_p', '8.1e')} "
+            f"{g('blade_frequency_hz', '7.1f')} {g('layering_height_d', '8.1f')} "
+            f"{g('shear_band_width_d', '6.1f')} {g('mu_eff', '6.3f')}  {'; '.join(note)}")
+    return "\n".join(lines)
+
+
+def linear_fit(x, y):
+    """Ordinary least squares y = a + b x with standard errors and R^2.
+
+    Returns dict(slope, slope_se, intercept, intercept_se, r2, n); the
+    standard errors are the usual ones from the residual variance with n - 2
+    degrees of freedom (NaN for n < 3).
+    """
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    n = len(x)
+    if n < 2:
+        return dict(slope=float("nan"), slope_se=float("nan"), intercept=float("nan"),
+                    intercept_se=float("nan"), r2=float("nan"), n=n)
+    xm, ym = x.mean(), y.mean()
+    sxx = np.sum((x - xm) ** 2)
+    b = np.sum((x - xm) * (y - ym)) / sxx
+    a = ym - b * xm
+    res = y - a - b * x
+    ss_tot = np.sum((y - ym) ** 2)
+    r2 = 1.0 - np.sum(res ** 2) / ss_tot if ss_tot > 0 else float("nan")
+    if n > 2:
+        s2 = np.sum(res ** 2) / (n - 2)
+        b_se = math.sqrt(s2 / sxx)
+        a_se = math.sqrt(s2 * (1.0 / n + xm ** 2 / sxx))
+    else:
+        b_se = a_se = float("nan")
+    return dict(slope=float(b), slope_se=b_se, intercept=float(a), intercept_se=a_se,
+                r2=float(r2), n=n)
+
+
+def frequency_fits(res: dict, *, v_min: float = 8.0, v_max: float = 120.0) -> dict:
+    """Claim 6/7 numbers: per preset, a linear fit of the characteristic
+    frequency against v over the systems in [v_min, v_max] mm/s that passed
+    the peak test (not stopped, not short); slopes in Hz per (mm/s).
+
+    Also the fit of *all* peak frequencies in the range (significant or not),
+    and the blade-passage slope n_blades / L for comparison."""
+    out = {}
+    for pr in dict.fromkeys(s["preset"] for s in res["systems"]):
+        rows = [s for s in res["systems"] if s["preset"] == pr
+                and v_min <= s["velocity_mm_s"] <= v_max and not s.get("stopped")
+                and s.get("peak_frequency_hz") is not None]
+        per = [s for s in rows if s.get("periodic")]
+        fit = linear_fit([s["velocity_mm_s"] for s in per], [s["peak_frequency_hz"] for s in per])
+        fit_all = linear_fit([s["velocity_mm_s"] for s in rows],
+                             [s["peak_frequency_hz"] for s in rows])
+        s0 = next(s for s in res["systems"] if s["preset"] == pr)
+        out[pr] = dict(periodic=fit, all_peaks=fit_all,
+                       velocities_periodic=[s["velocity_mm_s"] for s in per],
+                       n_in_range=len(rows),
+                       blade_slope_hz_per_mm_s=s0["n_blades"] / (10.0 * s0["L_cm"]))
+    return out
