@@ -224,3 +224,44 @@ def test_velocity_profile_and_shear_band_width():
     ms = jnp.stack([m, jnp.asarray(v * np.clip((np.asarray(c) - 2.0) / 4.0, 0, 1))])
     wb = jax.jit(jax.vmap(lambda p: A.shear_band_width(c, p, v)))(ms)
     np.testing.assert_allclose(np.asarray(wb), [w, 0.8 * 4.0], atol=1e-9)
+
+
+# ---------------------------------------------------------------------------
+# Frequency-vs-velocity fits (claims 6 and 7)
+# ---------------------------------------------------------------------------
+
+def test_linear_fit_exact_line_and_standard_errors():
+    from jaxgran.report import linear_fit
+    x = np.array([8.0, 16, 30, 60, 120])
+    f = linear_fit(x, 0.25 * x + 1.5)
+    assert f["slope"] == pytest.approx(0.25, rel=1e-14)
+    assert f["intercept"] == pytest.approx(1.5, rel=1e-13)
+    assert f["r2"] == pytest.approx(1.0, abs=1e-14)
+    assert f["slope_se"] == pytest.approx(0.0, abs=1e-12)
+    # Noisy: estimates and standard errors equal numpy's scaled covariance
+    # (residual variance over n - 2), R^2 the squared correlation.
+    rng = np.random.default_rng(0)
+    x = np.linspace(8, 120, 7)
+    y = 0.3 * x + 2 + rng.normal(0, 1, 7)
+    f = linear_fit(x, y)
+    p, c = np.polyfit(x, y, 1, cov=True)
+    np.testing.assert_allclose([f["slope"], f["intercept"]], p, rtol=1e-12)
+    np.testing.assert_allclose([f["slope_se"], f["intercept_se"]], np.sqrt(np.diag(c)), rtol=1e-10)
+    assert f["r2"] == pytest.approx(np.corrcoef(x, y)[0, 1] ** 2, rel=1e-12)
+    assert np.isnan(linear_fit([1.0, 2.0], [1.0, 3.0])["slope_se"])
+
+
+def test_frequency_fits_select_periodic_systems_in_range():
+    from jaxgran.report import frequency_fits
+
+    def row(v, f, per, stopped=None):
+        return dict(preset="p", velocity_mm_s=v, peak_frequency_hz=f, periodic=per,
+                    stopped=stopped, n_blades=4, L_cm=0.8)
+    res = {"systems": [row(0.2, 99.0, False), row(4, 50.0, True), row(8, 10.0, True),
+                       row(16, 20.0, True), row(30, 37.5, True), row(60, 500.0, False),
+                       row(120, 1.0, True, stopped="overlap")]}
+    fit = frequency_fits(res)["p"]
+    assert fit["velocities_periodic"] == [8, 16, 30]
+    assert fit["periodic"]["slope"] == pytest.approx(1.25)
+    assert fit["all_peaks"]["n"] == 4
+    assert fit["blade_slope_hz_per_mm_s"] == pytest.approx(0.5)   # 4 blades / 8 mm
