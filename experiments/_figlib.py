@@ -85,6 +85,24 @@ class Sweep:
         return t, pos[b, i, :N], vel[b, i, :N]
 
 
+BOX1 = ["paper-720", "paper-720-weak", "small"]
+
+
+def box1_presets(sw):
+    """The box-1 presets of a sweep (both readings), else its first preset."""
+    return [p for p in BOX1 if p in sw.presets()] or sw.presets()[:1]
+
+
+def finish(fig, out_dir, name, data, units, attrs=None, dpi=130):
+    """Save the figure as OUT/name.png and its data as OUT/name.h5."""
+    fig.tight_layout()
+    out = Path(out_dir)
+    png = out / f"{name}.png"
+    fig.savefig(png, dpi=dpi)
+    plt.close(fig)
+    return [png, save_data(out / f"{name}.h5", data, units, attrs)]
+
+
 def save_data(path, arrays: dict, units: dict, attrs=None):
     """The data of a figure: one dataset per array, its unit as an attribute."""
     with h5py.File(path, "w") as f:

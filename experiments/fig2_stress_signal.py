@@ -18,12 +18,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _figlib as F  # noqa: E402
 
-BOX1 = ["paper-720", "paper-720-weak", "small"]
-
 
 def make(sweep_h5, out_dir, analysis=None):
     sw = F.Sweep(sweep_h5, analysis)
-    rows = [p for p in BOX1 if p in sw.presets()] or sw.presets()[:1]
+    rows = F.box1_presets(sw)
     vs = sorted({v for p in rows for v in sw.velocities(p)})
     cols = [vs[0], 30.0]
     fig, axes = F.plt.subplots(len(rows), 2, figsize=(11, 3.2 * len(rows)), squeeze=False)
@@ -47,15 +45,8 @@ def make(sweep_h5, out_dir, analysis=None):
             key = f"{pr}/v{s['velocity_mm_s']:g}"
             data[f"{key}/time"] = t
             data[f"{key}/force"] = f
-    fig.tight_layout()
-    out = Path(out_dir)
-    png = out / "fig2_stress_signal.png"
-    fig.savefig(png, dpi=130)
-    F.plt.close(fig)
-    h5 = F.save_data(out / "fig2_stress_signal.h5", data, units,
-                     {"description": "force the grains exert against the cover motion, -F_x"})
-    return [png, h5]
-
+    return F.finish(fig, out_dir, "fig2_stress_signal", data, units, {
+        "description": "force the grains exert against the cover motion, -F_x"})
 
 if __name__ == "__main__":
     F.main(make)

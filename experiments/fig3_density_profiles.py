@@ -17,12 +17,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _figlib as F  # noqa: E402
 
-BOX1 = ["paper-720", "paper-720-weak", "small"]
-
 
 def make(sweep_h5, out_dir, analysis=None):
     sw = F.Sweep(sweep_h5, analysis)
-    rows = [p for p in BOX1 if p in sw.presets()] or sw.presets()[:1]
+    rows = F.box1_presets(sw)
     prof = sw.profiles["profiles"]
     fig, axes = F.plt.subplots(1, len(rows), figsize=(6.5 * len(rows), 4), squeeze=False)
     data, units = {}, {"height": "d", "density": "disks per d of height per snapshot"}
@@ -49,12 +47,7 @@ def make(sweep_h5, out_dir, analysis=None):
         ax.set_ylabel("disk centres per d of height")
         ax.set_title(F.label({"preset": pr}), fontsize=9)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    out = Path(out_dir)
-    png = out / "fig3_density_profiles.png"
-    fig.savefig(png, dpi=130)
-    F.plt.close(fig)
-    return [png, F.save_data(out / "fig3_density_profiles.h5", data, units)]
+    return F.finish(fig, out_dir, "fig3_density_profiles", data, units, dpi=130)
 
 
 if __name__ == "__main__":

@@ -21,12 +21,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _figlib as F  # noqa: E402
 from jaxgran import analysis as A  # noqa: E402
 
-BOX1 = ["paper-720", "paper-720-weak", "small"]
-
 
 def make(sweep_h5, out_dir, analysis=None):
     sw = F.Sweep(sweep_h5, analysis)
-    rows = [p for p in BOX1 if p in sw.presets()] or sw.presets()[:1]
+    rows = F.box1_presets(sw)
     prof = sw.profiles["profiles"]
     vs = sorted({v for p in rows for v in sw.velocities(p)})
     cols = [vs[0], vs[-1]]
@@ -66,12 +64,7 @@ def make(sweep_h5, out_dir, analysis=None):
             data[f"{key}/vx_over_v"] = vel[:, 0] / vc
             data[f"{key}/mean_height"] = p["velocity_centres_d"]
             data[f"{key}/mean_vx_over_v"] = p["vx_mean"] / vc
-    fig.tight_layout()
-    out = Path(out_dir)
-    png = out / "fig4_5_velocity_profiles.png"
-    fig.savefig(png, dpi=130)
-    F.plt.close(fig)
-    return [png, F.save_data(out / "fig4_5_velocity_profiles.h5", data, units)]
+    return F.finish(fig, out_dir, "fig4_5_velocity_profiles", data, units, dpi=130)
 
 
 if __name__ == "__main__":

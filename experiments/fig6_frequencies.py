@@ -61,16 +61,9 @@ def make(sweep_h5, out_dir, analysis=None):
     ax.set_ylabel("characteristic frequency (Hz)")
     ax.set_title("filled: peak significant at 99 %; open: not significant", fontsize=9)
     ax.legend(fontsize=6.5)
-    fig.tight_layout()
-    out = Path(out_dir)
-    png = out / "fig6_frequencies.png"
-    fig.savefig(png, dpi=130)
-    F.plt.close(fig)
     import json
-    h5 = F.save_data(out / "fig6_frequencies.h5", data, units,
-                     {"fits_json": json.dumps(fits, default=float)})
-    return [png, h5]
-
+    return F.finish(fig, out_dir, "fig6_frequencies", data, units,
+                    {"fits_json": json.dumps(fits, default=float)})
 
 if __name__ == "__main__":
     F.main(make)

@@ -20,12 +20,10 @@ import _figlib as F  # noqa: E402
 from matplotlib.collections import PatchCollection  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-BOX1 = ["paper-720", "paper-720-weak", "small"]
-
 
 def make(sweep_h5, out_dir, analysis=None):
     sw = F.Sweep(sweep_h5, analysis)
-    rows = [p for p in BOX1 if p in sw.presets()] or sw.presets()[:1]
+    rows = F.box1_presets(sw)
     vs = sorted({v for p in rows for v in sw.velocities(p)})
     cols = [vs[0], vs[-1]]
     fig, axes = F.plt.subplots(len(rows), 2, figsize=(13, 3.3 * len(rows)), squeeze=False)
@@ -74,12 +72,7 @@ def make(sweep_h5, out_dir, analysis=None):
             data[f"{key}/x"] = pos[:, 0] / d
             data[f"{key}/y"] = pos[:, 1] / d
             data[f"{key}/vx_over_v"] = u
-    fig.tight_layout()
-    out = Path(out_dir)
-    png = out / "fig_snapshot.png"
-    fig.savefig(png, dpi=120)
-    F.plt.close(fig)
-    return [png, F.save_data(out / "fig_snapshot.h5", data, units)]
+    return F.finish(fig, out_dir, "fig_snapshot", data, units, dpi=120)
 
 
 if __name__ == "__main__":

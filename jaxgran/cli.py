@@ -35,6 +35,27 @@ def _add_system_args(p):
     p.add_argument("--seed", type=int, default=0, help="packing seed (default 0)")
 
 
+def _add_run_args(p, *, duration, chunk):
+    """Options shared by run and sweep: times, output, resume, chunking."""
+    if duration is None:
+        p.add_argument("--duration", type=float, required=True, metavar="SECONDS",
+                       help="simulated time recorded after the warm-up, in s")
+    else:
+        p.add_argument("--duration", type=float, default=duration, metavar="SECONDS",
+                       help=f"simulated time recorded after the warm-up, in s (default {duration:g})")
+    p.add_argument("--warmup", type=float, default=DEFAULT_WARMUP, metavar="SECONDS",
+                   help=f"simulated shearing time before recording, in s (default {DEFAULT_WARMUP:g})")
+    p.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 output file")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing result file")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run from its checkpoint (FILE.h5.ckpt.npz)")
+    p.add_argument("--chunk-steps", type=int, default=chunk, metavar="STEPS",
+                   help="steps per compiled chunk between checks/appends; one snapshot per "
+                        f"recorded chunk (default {chunk})")
+    p.add_argument("--no-cache", action="store_true", help="settle afresh, ignore the packing cache")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def build_parser():
     ap = _Parser(prog="jaxgran", description="2D cohesive frictional disks in a bladed shear cell "
                  "(Olivi-Tran, Pozo, Fraysse), in JAX.")
@@ -44,18 +65,7 @@ def build_parser():
                        f"{DEFAULT_VELOCITY:g} mm/s ({DEFAULT_WARMUP:g} s warm-up, "
                        f"{DEFAULT_DURATION:g} s recorded).")
     _add_system_args(r)
-    r.add_argument("--duration", type=float, default=DEFAULT_DURATION, metavar="SECONDS",
-                   help=f"simulated time recorded after the warm-up, in s (default {DEFAULT_DURATION:g})")
-    r.add_argument("--warmup", type=float, default=DEFAULT_WARMUP, metavar="SECONDS",
-                   help=f"simulated shearing time before recording, in s (default {DEFAULT_WARMUP:g})")
-    r.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 output file")
-    r.add_argument("--overwrite", action="store_true", help="replace an existing result file")
-    r.add_argument("--resume", action="store_true",
-                   help="continue an interrupted run from its checkpoint (FILE.h5.ckpt.npz)")
-    r.add_argument("--chunk-steps", type=int, default=10000, metavar="STEPS",
-                   help="steps per compiled chunk between checks/appends (default 10000)")
-    r.add_argument("--no-cache", action="store_true", help="settle afresh, ignore the packing cache")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_run_args(r, duration=DEFAULT_DURATION, chunk=10000)
 
     sw = sub.add_parser("sweep", help="run a grid of presets x cover velocities as one vmapped batch",
                         description="Every (preset, velocity) pair of the grid as one system of one "
@@ -71,20 +81,9 @@ def build_parser():
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                     help="override a parameter of every system, repeatable (CGS units)")
     sw.add_argument("--seed", type=int, default=0, help="packing seed (default 0)")
-    sw.add_argument("--duration", type=float, required=True, metavar="SECONDS",
-                    help="simulated time recorded after the warm-up, in s")
-    sw.add_argument("--warmup", type=float, default=DEFAULT_WARMUP, metavar="SECONDS",
-                    help=f"simulated shearing time before recording, in s (default {DEFAULT_WARMUP:g})")
-    sw.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 output file")
-    sw.add_argument("--overwrite", action="store_true", help="replace an existing result file")
-    sw.add_argument("--resume", action="store_true",
-                    help="continue an interrupted sweep from its checkpoint")
-    sw.add_argument("--chunk-steps", type=int, default=2000, metavar="STEPS",
-                    help="steps per compiled chunk; one snapshot per recorded chunk (default 2000)")
+    _add_run_args(sw, duration=None, chunk=2000)
     sw.add_argument("--stop-on-failure", action="store_true",
                     help="stop the whole sweep when one system fails a check")
-    sw.add_argument("--no-cache", action="store_true", help="settle afresh, ignore the packing cache")
-    sw.add_argument("--quiet", action="store_true", help="no progress bar")
 
     an = sub.add_parser("analyze", help="spectra, peak test, profiles of a run or sweep file",
                         description="Per system: power spectrum of the cover force, the red-noise "
@@ -131,29 +130,7 @@ def _cmd_run(args):
     import jaxgran as jg
     from . import system as S
     spec = S.make_spec(args.preset, _spec_overrides(args))
-    if args.duration <= 0:
-        from .params import ParameterError
-        raise ParameterError(f"--duration must be > 0 s, got {args.duration}")
-    if args.warmup < 0:
-        from .params import ParameterError
-        raise ParameterError(f"--warmup must be >= 0 s, got {args.warmup}")
-    if args.chunk_steps < 1:
-        from .params import ParameterError
-        raise ParameterError(f"--chunk-steps must be >= 1, got {args.chunk_steps}")
-    # Refuse to clobber before spending time on settling.
-    from . import io as jio
-    from pathlib import Path
-    out = Path(args.out)
-    if out.exists() and not (args.overwrite or args.resume):
-        import h5py
-        try:
-            with h5py.File(out, "r") as f:
-                has = "signals" in f and len(f["signals"]) > 0
-        except OSError:
-            raise jio.OutputExistsError(f"{out} exists and is not an HDF5 file; pass --overwrite") from None
-        if has:
-            raise jio.OutputExistsError(f"{out} already holds results; pass --overwrite to replace "
-                                        "it or --resume to continue it")
+    _check_run_args(args)
     print(f"jaxgran {jg.__version__}: preset {args.preset}, v = {10 * spec['cover_velocity']:g} mm/s, "
           f"N = {spec['N']}, seed {args.seed}", flush=True)
     system = S.build_batch([spec], [args.seed], cache=not args.no_cache, verbose=True, batched=False)
@@ -174,6 +151,19 @@ def _csv(text, name, conv=str):
         raise ParameterError(f"--{name}: cannot read {text!r} as comma-separated numbers") from None
 
 
+def _check_run_args(args):
+    """The shared options of run and sweep; refuses to clobber a result file
+    before any time is spent on settling."""
+    from .params import ParameterError
+    if args.duration <= 0:
+        raise ParameterError(f"--duration must be > 0 s, got {args.duration}")
+    if args.warmup < 0:
+        raise ParameterError(f"--warmup must be >= 0 s, got {args.warmup}")
+    if args.chunk_steps < 1:
+        raise ParameterError(f"--chunk-steps must be >= 1, got {args.chunk_steps}")
+    _check_out(args.out, args)
+
+
 def _check_out(out, args):
     from . import io as jio
     from pathlib import Path
@@ -191,17 +181,10 @@ def _check_out(out, args):
 
 
 def _cmd_sweep(args):
-    from .params import ParameterError
     from .sweep import run_sweep
     presets = _csv(args.presets, "presets")
     velocities = _csv(args.velocities, "velocities", float)
-    if args.duration <= 0:
-        raise ParameterError(f"--duration must be > 0 s, got {args.duration}")
-    if args.warmup < 0:
-        raise ParameterError(f"--warmup must be >= 0 s, got {args.warmup}")
-    if args.chunk_steps < 1:
-        raise ParameterError(f"--chunk-steps must be >= 1, got {args.chunk_steps}")
-    _check_out(args.out, args)
+    _check_run_args(args)
     run_sweep(presets, velocities, duration=args.duration, warmup=args.warmup, out=args.out,
               overrides=args.overrides, seed=args.seed, resume=args.resume,
               overwrite=args.overwrite, chunk_steps=args.chunk_steps,
