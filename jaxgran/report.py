@@ -295,3 +295,57 @@ def frequency_fits(res: dict, *, v_min: float = 8.0, v_max: float = 120.0) -> di
                        n_in_range=len(rows),
                        blade_slope_hz_per_mm_s=s0["n_blades"] / (10.0 * s0["L_cm"]))
     return out
+
+
+READINGS = {"C1": ("paper-720", "paper-1080"), "C2": ("paper-720-weak", "paper-1080-weak")}
+
+
+def claim_numbers(res: dict) -> dict:
+    """The numbers docs/reproduction.md judges the paper's seven claims on,
+    per cohesion reading present in ``res`` (box 1 = the 720-disk preset,
+    box 2 = the 1080-disk one).  Pure bookkeeping over ``analyze_file``."""
+    fits = frequency_fits(res)
+    by = {(s["preset"], s["velocity_mm_s"]): s for s in res["systems"]}
+    out = {}
+    for reading, (b1, b2) in READINGS.items():
+        if not any(s["preset"] == b1 for s in res["systems"]):
+            continue
+        rows1 = sorted((s for s in res["systems"] if s["preset"] == b1),
+                       key=lambda s: s["velocity_mm_s"])
+        lo, hi = rows1[0], rows1[-1]
+
+        def peak(s):
+            return {k: s.get(k) for k in ("preset", "velocity_mm_s", "periodic", "peak_frequency_hz",
+                                          "peak_ratio", "peak_threshold", "peak_significance_p",
+                                          "short", "blade_passages", "stopped")}
+        both = [s for s in res["systems"] if s["preset"] in (b1, b2)]
+        fast = [peak(s) for s in both if 8.0 <= s["velocity_mm_s"] <= 120.0]
+        slow = [peak(s) for s in both if s["velocity_mm_s"] < 8.0]
+        f1, f2 = fits.get(b1, {}).get("periodic", {}), fits.get(b2, {}).get("periodic", {})
+        ratio = ratio_se = float("nan")
+        if f1 and f2 and f1.get("slope") and f2.get("slope"):
+            ratio = f1["slope"] / f2["slope"]
+            ratio_se = abs(ratio) * math.hypot(f1["slope_se"] / f1["slope"],
+                                               f2["slope_se"] / f2["slope"])
+        # Frequency ratio box1/box2 rate by rate, where both are periodic.
+        pair = []
+        for s in rows1:
+            t = by.get((b2, s["velocity_mm_s"]))
+            if t and s.get("periodic") and t.get("periodic"):
+                pair.append((s["velocity_mm_s"], s["peak_frequency_hz"] / t["peak_frequency_hz"]))
+        prof = lambda s: {k: s.get(k) for k in (
+            "velocity_mm_s", "layering_height_d", "n_layers", "shear_band_width_d",
+            "backward_fraction_bottom", "backward_fraction_bulk", "stopped", "n_snapshots",
+            "cover_travel_d")}
+        out[reading] = dict(
+            boxes=[b1, b2],
+            claim1=peak(lo), slow_rates=slow, claim2=fast,
+            claim3=dict(low=prof(lo), high=prof(hi)),
+            claim4=prof(lo), claim5=prof(hi),
+            claim6={b1: fits.get(b1), b2: fits.get(b2)},
+            claim7=dict(slope_ratio_box1_over_box2=ratio, slope_ratio_se=ratio_se,
+                        blade_ratio=(fits[b1]["blade_slope_hz_per_mm_s"]
+                                     / fits[b2]["blade_slope_hz_per_mm_s"])
+                        if b1 in fits and b2 in fits else float("nan"),
+                        per_rate_ratio=pair))
+    return out

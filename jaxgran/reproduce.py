@@ -77,6 +77,8 @@ def reproduce(out_dir, *, quick: bool = False, resume: bool = False, progress: b
     from .report import analyze_file
     res = analyze_file(h5, store=True)
     (out_dir / "analysis.json").write_text(json.dumps(res, indent=1, default=float))
+    from .report import claim_numbers
+    (out_dir / "claims.json").write_text(json.dumps(claim_numbers(res), indent=1, default=float))
     written = []
     for name in FIGURES:
         mod = _load_script(name)

@@ -193,5 +193,9 @@ def test_reproduce_quick(tmp_path):
     with h5py.File(out / "fig6_frequencies.h5", "r") as f:
         assert f["paper-720/velocity"].attrs["unit"] == "mm/s"
         assert "fits_json" in f.attrs
+    claims = json.loads((out / "claims.json").read_text())
+    assert list(claims) == ["C1"]          # the quick sweep has no weak-cohesion presets
+    assert claims["C1"]["claim1"]["velocity_mm_s"] == 0.2
+    assert {r["velocity_mm_s"] for r in claims["C1"]["claim2"]} == {8.0, 120.0}
     # A second call reuses the complete sweep (no rerun).
     assert cli.main(["reproduce", "--quick", "--out", str(out), "--quiet"]) == 0
