@@ -23,6 +23,8 @@ from jaxgran.report import analyze_file  # noqa: E402
 
 READING = {"paper-720": "C1 (K/Y kept)", "paper-1080": "C1 (K/Y kept)",
            "paper-720-weak": "C2 (weak cohesion)", "paper-1080-weak": "C2 (weak cohesion)",
+           "paper-720-stiff": "C1s (Bond 46, 10x stiffer)",
+           "paper-1080-stiff": "C1s (Bond 46, 10x stiffer)",
            "small": "small test cell"}
 
 
@@ -85,7 +87,7 @@ class Sweep:
         return t, pos[b, i, :N], vel[b, i, :N]
 
 
-BOX1 = ["paper-720", "paper-720-weak", "small"]
+BOX1 = ["paper-720", "paper-720-weak", "paper-720-stiff", "small"]
 
 
 def box1_presets(sw):

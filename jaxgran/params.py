@@ -181,6 +181,8 @@ _LITERAL = dict(Y=2020.0, K=41.4, gamma=0.7)
 RESCALE = 3.0e4
 _RESCALED = dict(Y=2020.0 * RESCALE, K=41.4 * RESCALE, gamma=0.7 * math.sqrt(RESCALE))
 
+_STIFF = dict(Y=_RESCALED["Y"] * 10.0, gamma=_RESCALED["gamma"] * math.sqrt(10.0))
+
 _BOX1 = dict(N=720, L=0.8, h=0.1)
 _BOX2 = dict(N=1080, L=1.2, h=0.15)
 # Blades: 4 per plate in both boxes (spacing 2h: box 2 is box 1 scaled by 1.5
@@ -196,6 +198,12 @@ PRESETS: dict[str, dict] = {
     # keeping K/Y, which makes it 46).  See docs/model.md, reading C2.
     "paper-720-weak": {**_PAPER_COMMON, **_RESCALED, **_BOX1, **_CONF, "K": _LITERAL["K"]},
     "paper-1080-weak": {**_PAPER_COMMON, **_RESCALED, **_BOX2, **_CONF, "K": _LITERAL["K"]},
+    # Strong-cohesion reading on harder disks: C1's capillary force (K kept,
+    # 46 disk weights) with Y x 10 and gamma x sqrt(10) (restitution kept);
+    # K/Y drops to 0.2 % of d.  C1 itself stops on overlaps > 25 % of d at the
+    # fast rates (docs/reproduction.md, experiments/stiffness_check.py).
+    "paper-720-stiff": {**_PAPER_COMMON, **_RESCALED, **_BOX1, **_CONF, **_STIFF},
+    "paper-1080-stiff": {**_PAPER_COMMON, **_RESCALED, **_BOX2, **_CONF, **_STIFF},
     "paper-720-literal": {**_PAPER_COMMON, **_LITERAL, **_BOX1, **_CONF},
     "paper-1080-literal": {**_PAPER_COMMON, **_LITERAL, **_BOX2, **_CONF},
     # A small cell for tests and quick looks: same material as paper-720.
@@ -207,6 +215,8 @@ PRESET_DOC = {
     "paper-1080": "box 2 (N=1080, L=12 mm, h=1.5 mm), rescaled stiffness (use this)",
     "paper-720-weak": "paper-720 with the literal K = 41.4 (capillary force / weight 1.5e-3)",
     "paper-1080-weak": "paper-1080 with the literal K = 41.4 (capillary force / weight 1.5e-3)",
+    "paper-720-stiff": "paper-720 with Y x 10, gamma x sqrt(10), same K (capillary force 46 weights)",
+    "paper-1080-stiff": "paper-1080 with Y x 10, gamma x sqrt(10), same K (capillary force 46 weights)",
     "paper-720-literal": "box 1 with the paper's literal Y, K, gamma (degenerate)",
     "paper-1080-literal": "box 2 with the paper's literal Y, K, gamma (degenerate)",
     "small": "200 disks, L=4 mm, h=0.4 mm, 2 blades; paper-720 material, no start-up ramp",
