@@ -303,28 +303,44 @@ def _batch_sharding(batch: int):
     return NamedSharding(mesh, PartitionSpec("batch"))
 
 
+def _lag1(x):
+    """Lag-1 autocorrelation along the last axis (mean removed), in [0, 0.99]."""
+    x = x - x.mean(-1, keepdims=True)
+    den = np.sum(x * x, -1)
+    r = np.sum(x[..., 1:] * x[..., :-1], -1) / np.where(den > 0, den, 1.0)
+    return np.clip(r, 0.0, 0.99)
+
+
 def steady_report(sig: dict, n_windows: int = 4) -> dict:
     """Judge steadiness of a warm-up: compare the last two of n windows.
 
     Steady when the mean cover force x and the mean cover height of the last
-    two windows differ by less than 3 standard errors of the window means
-    (plus 1% of the mean height for the height). Returns the numbers.
+    two windows differ by less than 3 standard errors of the difference of the
+    window means (plus 1% of the mean height for the height).  The records
+    are strongly correlated, so each window's standard error uses the AR(1)
+    effective sample size, w (1 - r) / (1 + r), with r the lag-1
+    autocorrelation of the two windows together (a plain sqrt(var / w) would
+    call almost any fluctuating signal unsteady).  Returns the numbers.
     """
-    fx = np.asarray(sig["cover_force_x"])
-    hy = np.asarray(sig["cover_height"])
+    fx = np.asarray(sig["cover_force_x"], dtype=np.float64)
+    hy = np.asarray(sig["cover_height"], dtype=np.float64)
     T = fx.shape[-1]
     w = T // n_windows
     if w < 2:
         return dict(steady=False, reason="warm-up too short to judge (fewer than 8 records)")
+
     def win(a, k):
         return a[..., k * w:(k + 1) * w]
-    a, b = win(fx, n_windows - 2), win(fx, n_windows - 1)
-    se = np.sqrt(a.var(-1) / w + b.var(-1) / w)
-    dfx = np.abs(a.mean(-1) - b.mean(-1))
-    ha, hb = win(hy, n_windows - 2), win(hy, n_windows - 1)
-    dh = np.abs(ha.mean(-1) - hb.mean(-1))
-    seh = np.sqrt(ha.var(-1) / w + hb.var(-1) / w)
-    steady = (dfx <= 3 * se + 1e-12) & (dh <= 3 * seh + 0.01 * np.abs(hb.mean(-1)))
+
+    def test(x):
+        a, b = win(x, n_windows - 2), win(x, n_windows - 1)
+        r = _lag1(np.concatenate([a, b], -1))
+        n_eff = np.maximum(w * (1.0 - r) / (1.0 + r), 1.0)
+        se = np.sqrt(a.var(-1) / n_eff + b.var(-1) / n_eff)
+        return np.abs(a.mean(-1) - b.mean(-1)), se, b.mean(-1)
+    dfx, se, _ = test(fx)
+    dh, seh, hb = test(hy)
+    steady = (dfx <= 3 * se + 1e-12) & (dh <= 3 * seh + 0.01 * np.abs(hb))
     return dict(steady=bool(np.all(steady)), steady_each=np.atleast_1d(steady).tolist(),
                 force_change=np.atleast_1d(dfx).tolist(), force_stderr=np.atleast_1d(se).tolist(),
                 height_change=np.atleast_1d(dh).tolist())

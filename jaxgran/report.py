@@ -121,7 +121,16 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
     svel = snaps.get("vel")
     if spos is not None and spos.ndim == 3:
         spos, svel = spos[None], svel[None]
-    steady_each = r.steady.get("steady_each", [None] * B)
+    # Steadiness re-judged from /warmup with the current test (files written
+    # before the autocorrelation-aware test carry the old verdict).
+    from .driver import steady_report
+    warm = {k: np.atleast_2d(np.asarray(v, np.float64)) for k, v in (r.warmup or {}).items()}
+    steady_each = [None] * B
+    if warm:
+        for b in range(B):
+            n_w = _valid_prefix(warm["cover_force_x"][b])
+            if n_w == warm["cover_force_x"].shape[1]:
+                steady_each[b] = steady_report({k: v[b] for k, v in warm.items()})["steady"]
     out, prof_all, spec_all = [], [], []
     for b in range(B):
         sp = r.specs[b]

@@ -265,3 +265,35 @@ def test_frequency_fits_select_periodic_systems_in_range():
     assert fit["periodic"]["slope"] == pytest.approx(1.25)
     assert fit["all_peaks"]["n"] == 4
     assert fit["blade_slope_hz_per_mm_s"] == pytest.approx(0.5)   # 4 blades / 8 mm
+
+
+# ---------------------------------------------------------------------------
+# Steadiness of the warm-up (driver.steady_report)
+# ---------------------------------------------------------------------------
+
+def _ar1(rng, n, r, sigma=1.0):
+    e = rng.normal(0, sigma, n)
+    x = np.empty(n)
+    x[0] = e[0] / math.sqrt(1 - r * r)
+    for i in range(1, n):
+        x[i] = r * x[i - 1] + e[i]
+    return x
+
+
+def test_steady_report_accepts_correlated_stationary_noise_and_rejects_a_drift():
+    from jaxgran.driver import steady_report
+    rng = np.random.default_rng(1)
+    n, r = 4000, 0.95
+    accepted = 0
+    for _ in range(40):
+        sig = {"cover_force_x": 100 + _ar1(rng, n, r), "cover_height": 0.4 + 1e-4 * _ar1(rng, n, r)}
+        accepted += steady_report(sig)["steady"]
+    # 3 standard errors: a stationary AR(1) signal passes nearly always (the
+    # uncorrected sqrt(var / w) rejected most of these).
+    assert accepted >= 36
+    drift = {"cover_force_x": 100 + _ar1(rng, n, r) + np.linspace(0, 20, n),
+             "cover_height": 0.4 + 1e-4 * _ar1(rng, n, r)}
+    assert not steady_report(drift)["steady"]
+    sink = {"cover_force_x": 100 + _ar1(rng, n, r),
+            "cover_height": 0.4 - np.linspace(0, 0.08, n)}      # the cover sinking by 20 %
+    assert not steady_report(sink)["steady"]
