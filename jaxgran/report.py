@@ -149,6 +149,11 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
                    t_start_s=float(t[0]) if n else float("nan"),
                    cover_travel_d=v * T / d, blade_passages=v * T / spacing,
                    blade_frequency_hz=v / spacing)
+        if n >= 8:
+            # Stationarity of the record itself: the warm-up test applied to
+            # the recorded signals (its last two quarters).
+            rec = steady_report({k: sig[k][b][:n] for k in ("cover_force_x", "cover_height")})
+            row["record_stationary"] = rec.get("steady")
         row["short"] = bool(n < MIN_RECORDS or row["blade_passages"] < 1.0)
         if n >= 8:
             fy = sig["cover_force_y"][b][:n]

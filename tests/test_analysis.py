@@ -297,3 +297,8 @@ def test_steady_report_accepts_correlated_stationary_noise_and_rejects_a_drift()
     sink = {"cover_force_x": 100 + _ar1(rng, n, r),
             "cover_height": 0.4 - np.linspace(0, 0.08, n)}      # the cover sinking by 20 %
     assert not steady_report(sink)["steady"]
+    # A force that varies slower than the windows: not judged, not steady.
+    slow = {"cover_force_x": 100 + _ar1(rng, 800, 0.9999, 0.01),
+            "cover_height": 0.4 + 1e-4 * _ar1(rng, 800, r)}
+    rep = steady_report(slow)
+    assert rep["judged_each"] == [False] and not rep["steady"]
