@@ -267,6 +267,10 @@ def summary(sig, steady, specs, *, batched=False, file=None, stopped=None):
               + (f" ({steady.get('reason')})" if steady.get("reason") else
                  f" (|d<F_x>| = {np.round(steady['force_change'], 4).tolist()} dyn vs 3 s.e. "
                  f"{np.round(3 * np.array(steady['force_stderr']), 4).tolist()})"), file=file)
+        if not all(steady.get("judged_each", [True])):
+            n_eff = np.round(steady.get("effective_samples", []), 1).tolist()
+            print(f"    not judged where a warm-up window holds < 5 effective samples "
+                  f"(effective samples {n_eff}): lengthen --warmup", file=file)
     file.flush()
 
 
