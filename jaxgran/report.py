@@ -34,7 +34,11 @@ Per system (units in the key names or stated here):
   :func:`~jaxgran.analysis.shear_band_width`), ``backward_fraction_bottom``
   (fraction of disk samples below 5 d with v_x < 0) and
   ``backward_fraction_bulk`` (the same above 5 d and below the cover blades'
-  tips), ``cover_height_d``.
+  tips), ``cover_height_d``;
+* steadiness (:func:`jaxgran.driver.steady_report`): ``steady`` and
+  ``steady_judged`` for the warm-up, ``record_stationary`` and
+  ``record_judged`` for the recorded signals (not judged: fewer than 5
+  effective samples per quarter).
 
 The profiles themselves are stored in the file (``/analysis/density``,
 ``/analysis/vx_mean`` ... with their bin centres) and returned under
@@ -126,11 +130,14 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
     from .driver import steady_report
     warm = {k: np.atleast_2d(np.asarray(v, np.float64)) for k, v in (r.warmup or {}).items()}
     steady_each = [None] * B
+    judged_each = [None] * B
     if warm:
         for b in range(B):
             n_w = _valid_prefix(warm["cover_force_x"][b])
             if n_w == warm["cover_force_x"].shape[1]:
-                steady_each[b] = steady_report({k: v[b] for k, v in warm.items()})["steady"]
+                rep_w = steady_report({k: v[b] for k, v in warm.items()})
+                steady_each[b] = rep_w["steady"]
+                judged_each[b] = (rep_w.get("judged_each") or [None])[0]
     out, prof_all, spec_all = [], [], []
     for b in range(B):
         sp = r.specs[b]
@@ -145,6 +152,7 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
                    L_cm=sp["L"], h_cm=sp["h"], d_cm=d, n_blades=sp["n_blades"],
                    stopped=(r.stopped.get(b) or {}).get("reason"),
                    steady=steady_each[b] if b < len(steady_each) else None,
+                   steady_judged=judged_each[b],
                    n_records=n, record_dt_s=rdt, duration_s=T,
                    t_start_s=float(t[0]) if n else float("nan"),
                    cover_travel_d=v * T / d, blade_passages=v * T / spacing,
@@ -154,6 +162,7 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
             # the recorded signals (its last two quarters).
             rec = steady_report({k: sig[k][b][:n] for k in ("cover_force_x", "cover_height")})
             row["record_stationary"] = rec.get("steady")
+            row["record_judged"] = (rec.get("judged_each") or [None])[0]
         row["short"] = bool(n < MIN_RECORDS or row["blade_passages"] < 1.0)
         if n >= 8:
             fy = sig["cover_force_y"][b][:n]
