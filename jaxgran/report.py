@@ -74,10 +74,17 @@ def spectrum_stats(signal, dt, *, significance=0.99):
     """Peak test and soft peak of one signal [T] (numpy in, floats out)."""
     T = len(signal)
     fmin = 2.0 / (T * dt)
-    x = jnp.asarray(signal, jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
-    pk = A.characteristic_peak(x, dt, significance=significance, fmin=fmin)
-    soft = A.soft_peak_frequency(x, dt, fmin=fmin, whiten=True)
-    freqs, power = A.psd(x, dt)
+    # float64 whatever the global setting: for long, finely sampled records
+    # the AR(1) coefficient is within 1e-5 of 1 and cos(2 pi f dt) within
+    # 1e-7 of 1, so the red-noise denominator 1 - 2 r cos + r^2 cancels to
+    # nothing in float32.
+    with jax.enable_x64(True):
+        x = jnp.asarray(np.asarray(signal, np.float64))
+        pk = A.characteristic_peak(x, dt, significance=significance, fmin=fmin)
+        soft = A.soft_peak_frequency(x, dt, fmin=fmin, whiten=True)
+        freqs, power = A.psd(x, dt)
+        pk = {k: np.asarray(v) for k, v in pk.items()}
+        soft, freqs, power = np.asarray(soft), np.asarray(freqs), np.asarray(power)
     m = float(pk["n_tested"])
     ratio = float(pk["ratio"])
     # Family-wise p-value of the largest of M Exp(1) ordinates.
