@@ -38,15 +38,14 @@ class Sweep:
     def __init__(self, path, analysis=None):
         self.path = Path(path)
         self.result = jg.load(path)
-        self.analysis = analysis or analyze_file(path, store=False)
-        self.systems = self.analysis["systems"]
-        self._prof = None
-
-    @property
-    def profiles(self):
-        if self._prof is None:
-            self._prof = analyze_file(self.path, store=False, profiles=True)
-        return self._prof
+        # The analysis with its profiles and spectra (jaxgran reproduce passes
+        # its own, so the figures do not redo it).
+        if analysis is None or "profiles" not in analysis:
+            analysis = analyze_file(path, store=False, profiles=True)
+        self.analysis = analysis
+        self.systems = analysis["systems"]
+        self.profiles = analysis["profiles"]       # per system, or None
+        self.spectra = analysis["spectra"]         # per system: (freqs, power, background)
 
     def presets(self):
         seen = []

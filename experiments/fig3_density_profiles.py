@@ -21,7 +21,7 @@ import _figlib as F  # noqa: E402
 def make(sweep_h5, out_dir, analysis=None):
     sw = F.Sweep(sweep_h5, analysis)
     rows = F.box1_presets(sw)
-    prof = sw.profiles["profiles"]
+    prof = sw.profiles
     fig, axes = F.plt.subplots(1, len(rows), figsize=(6.5 * len(rows), 4), squeeze=False)
     data, units = {}, {"height": "d", "density": "disks per d of height per snapshot"}
     for i, pr in enumerate(rows):

@@ -25,7 +25,7 @@ from jaxgran import analysis as A  # noqa: E402
 def make(sweep_h5, out_dir, analysis=None):
     sw = F.Sweep(sweep_h5, analysis)
     rows = F.box1_presets(sw)
-    prof = sw.profiles["profiles"]
+    prof = sw.profiles
     vs = sorted({v for p in rows for v in sw.velocities(p)})
     cols = [vs[0], vs[-1]]
     fig, axes = F.plt.subplots(len(rows), 2, figsize=(11, 3.6 * len(rows)), squeeze=False)

@@ -15,12 +15,9 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _figlib as F  # noqa: E402  (first: jaxgran quiets jaxlib's log before jax loads)
-import jax  # noqa: E402
-from jaxgran import analysis as A  # noqa: E402
+import _figlib as F  # noqa: E402
 
 
 def make(sweep_h5, out_dir, analysis=None):
@@ -40,14 +37,7 @@ def make(sweep_h5, out_dir, analysis=None):
             if s["n_records"] < 8:
                 ax.set_title(title + f": no data ({F.stopped_note(s)})", fontsize=8)
                 continue
-            _, fx = sw.signal(s["system"])
-            x = -np.asarray(fx, float)
-            dt = s["record_dt_s"]
-            # float64, as in jaxgran.report (float32 cancels the red-noise
-            # denominator of long records).
-            with jax.enable_x64(True):
-                freqs, power = (np.asarray(a) for a in A.psd(np.asarray(x, np.float64), dt))
-                bg = np.asarray(A.red_noise_background(freqs, power, dt, s["ar1"]))
+            freqs, power, bg = sw.spectra[s["system"]]
             m = freqs > 0
             ax.loglog(freqs[m], power[m], lw=0.6, label="PSD")
             ax.loglog(freqs[m], bg[m], "k-", lw=0.8, label="AR(1) background")

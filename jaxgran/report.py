@@ -42,7 +42,8 @@ Per system (units in the key names or stated here):
 
 The profiles themselves are stored in the file (``/analysis/density``,
 ``/analysis/vx_mean`` ... with their bin centres) and returned under
-``"profiles"`` when ``profiles=True``.
+``"profiles"`` (and the spectra, ``(freqs, power, background)`` per system,
+under ``"spectra"``) when ``profiles=True``.
 """
 
 from __future__ import annotations
@@ -71,7 +72,8 @@ def _valid_prefix(x):
 
 
 def spectrum_stats(signal, dt, *, significance=0.99):
-    """Peak test and soft peak of one signal [T] (numpy in, floats out)."""
+    """Peak test and soft peak of one signal [T] (numpy in, floats out), and
+    the spectrum ``(freqs, power, background)`` they were read from."""
     T = len(signal)
     fmin = 2.0 / (T * dt)
     # float64 whatever the global setting: for long, finely sampled records
@@ -83,8 +85,9 @@ def spectrum_stats(signal, dt, *, significance=0.99):
         pk = A.characteristic_peak(x, dt, significance=significance, fmin=fmin)
         soft = A.soft_peak_frequency(x, dt, fmin=fmin, whiten=True)
         freqs, power = A.psd(x, dt)
+        bg = A.red_noise_background(freqs, power, dt, pk["r"])
         pk = {k: np.asarray(v) for k, v in pk.items()}
-        soft, freqs, power = np.asarray(soft), np.asarray(freqs), np.asarray(power)
+        soft, freqs, power, bg = (np.asarray(a) for a in (soft, freqs, power, bg))
     m = float(pk["n_tested"])
     ratio = float(pk["ratio"])
     # Family-wise p-value of the largest of M Exp(1) ordinates.
@@ -92,7 +95,7 @@ def spectrum_stats(signal, dt, *, significance=0.99):
     return dict(periodic=bool(pk["periodic"]), peak_frequency_hz=float(pk["frequency"]),
                 peak_ratio=ratio, peak_threshold=float(pk["threshold"]),
                 peak_significance_p=p, ar1=float(pk["r"]), n_tested=int(m),
-                soft_peak_hz=float(soft), fmin_hz=fmin), np.asarray(freqs), np.asarray(power)
+                soft_peak_hz=float(soft), fmin_hz=fmin), (freqs, power, bg)
 
 
 def _profiles(pos, vel, mask_real, d, y_max, v_cover, blade_top):
@@ -158,31 +161,29 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
         row = dict(system=b, preset=sp.get("preset", ""), velocity_mm_s=10.0 * v, N=sp["N"],
                    L_cm=sp["L"], h_cm=sp["h"], d_cm=d, n_blades=sp["n_blades"],
                    stopped=(r.stopped.get(b) or {}).get("reason"),
-                   steady=steady_each[b] if b < len(steady_each) else None,
+                   steady=steady_each[b],
                    steady_judged=judged_each[b],
                    n_records=n, record_dt_s=rdt, duration_s=T,
                    t_start_s=float(t[0]) if n else float("nan"),
                    cover_travel_d=v * T / d, blade_passages=v * T / spacing,
                    blade_frequency_hz=v / spacing)
+        row["short"] = bool(n < MIN_RECORDS or row["blade_passages"] < 1.0)
+        spectrum = (np.zeros(0),) * 3
         if n >= 8:
             # Stationarity of the record itself: the warm-up test applied to
             # the recorded signals (its last two quarters).
             rec = steady_report({k: sig[k][b][:n] for k in ("cover_force_x", "cover_height")})
             row["record_stationary"] = rec.get("steady")
             row["record_judged"] = (rec.get("judged_each") or [None])[0]
-        row["short"] = bool(n < MIN_RECORDS or row["blade_passages"] < 1.0)
-        if n >= 8:
             fy = sig["cover_force_y"][b][:n]
             row.update(force_mean_dyn=float(fx[:n].mean()), force_std_dyn=float(fx[:n].std()),
                        mu_eff=float(fx[:n].mean() / max(abs(fy.mean()), 1e-30)),
                        cover_height_d=float(sig["cover_height"][b][:n].mean() / d))
-            st, freqs, power = spectrum_stats(fx[:n], rdt, significance=significance)
+            st, spectrum = spectrum_stats(fx[:n], rdt, significance=significance)
             if row["short"]:
                 st["periodic"] = None
             row.update(st)
-        else:
-            freqs, power = np.zeros(0), np.zeros(0)
-        spec_all.append((freqs, power))
+        spec_all.append(spectrum)
         if spos is not None:
             p_b, v_b = spos[b], svel[b]
             keep = np.isfinite(p_b[:, :, 1]).any(axis=1)
@@ -224,13 +225,16 @@ def _store(path, res, prof_all, spec_all):
         g = f.create_group("analysis")
         g.attrs["json"] = json.dumps({k: v for k, v in res.items()}, default=float)
         g.attrs["significance"] = res["significance"]
-        keys = [k for k, v in res["systems"][0].items() if isinstance(v, (int, float, bool))
-                and not isinstance(v, str)]
+        # Numeric keys of every system, in order of first appearance (a
+        # stopped system has no spectral numbers).
+        keys = list(dict.fromkeys(k for s in res["systems"] for k, v in s.items()
+                                  if isinstance(v, (int, float, bool))))
         for k in keys:
             vals = [s.get(k) for s in res["systems"]]
             g[k] = np.array([np.nan if x is None else float(x) for x in vals])
         g["spectrum_freq_hz"] = _padded([s[0] for s in spec_all])
         g["spectrum_power"] = _padded([s[1] for s in spec_all])
+        g["spectrum_background"] = _padded([s[2] for s in spec_all])
         if prof_all and any(p is not None for p in prof_all):
             for k in ("density_centres_d", "density", "velocity_centres_d", "vx_mean",
                       "vx_std", "vx_inst"):

@@ -75,8 +75,10 @@ def reproduce(out_dir, *, quick: bool = False, resume: bool = False, progress: b
               chunk_steps=mode["chunk_steps"], progress=progress)
     t_sweep = time.time() - t0
     from .report import analyze_file
-    res = analyze_file(h5, store=True)
-    (out_dir / "analysis.json").write_text(json.dumps(res, indent=1, default=float))
+    # One analysis pass (with the profiles and spectra) serves every figure.
+    res = analyze_file(h5, store=True, profiles=True)
+    table = {k: v for k, v in res.items() if k not in ("profiles", "spectra")}
+    (out_dir / "analysis.json").write_text(json.dumps(table, indent=1, default=float))
     from .report import claim_numbers
     (out_dir / "claims.json").write_text(json.dumps(claim_numbers(res), indent=1, default=float))
     written = []

@@ -20,6 +20,7 @@ import jaxgran
 import jaxgran.cli as cli
 import jaxgran.io as jio
 from jaxgran import sweep as SW
+from jaxgran.report import read_analysis
 from jaxgran.driver import Runner
 
 SPEC = jaxgran.system.make_spec("small")
@@ -162,6 +163,12 @@ def test_analyze_cli(sweeps, tmp_path, capsys):
         assert g["velocity_mm_s"].shape == (2,)
         assert g["density"].shape[0] == 2
         assert np.all(np.isnan(g["density"][1]))
+        assert g["spectrum_background"].shape == g["spectrum_power"].shape
+    # The stopped system 1 has no spectral numbers; system 0's are stored.
+    stored = read_analysis(path)
+    assert stored["systems"][1]["stopped"] == s1["stopped"]
+    assert np.isfinite(stored["arrays"]["peak_ratio"][0])
+    assert np.isnan(stored["arrays"]["peak_ratio"][1])
     assert cli.main(["analyze", str(path)]) == 0
     out = capsys.readouterr().out
     assert "STOPPED" in out and "short record" in out
