@@ -88,6 +88,11 @@ def _n_records(seconds, spec, multiple):
     return max(multiple, int(math.ceil(n / multiple)) * multiple) if seconds > 0 else 0
 
 
+def _stopped_json_ready(runner):
+    """The stopped systems keyed by str(index), as JSON stores them."""
+    return {str(b): v for b, v in runner.stopped.items()}
+
+
 def _state_host(system):
     return {k: np.asarray(v) for k, v in system.state.__dict__.items()}
 
@@ -213,7 +218,7 @@ def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool 
             if ckpt is not None:
                 jio.save_checkpoint(ckpt, system.state, dict(
                     done=done, n_warm=n_warm, n_main=n_main, chunk=chunk,
-                    stopped={str(b): v for b, v in runner.stopped.items()}))
+                    stopped=_stopped_json_ready(runner)))
             fx = np.nanmean(sig["cover_force_x"]) if np.any(np.isfinite(sig["cover_force_x"])) \
                 else float("nan")
             bar.update((done["warmup"] + done["signals"]) * rec, f"<Fx> {fx:9.3g} dyn")
@@ -235,7 +240,7 @@ def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool 
     final = _state_host(system)
     if writer is not None:
         writer.finish(final, {"steady_json": json.dumps(steady),
-                              "stopped_json": json.dumps({str(b): v for b, v in runner.stopped.items()})})
+                              "stopped_json": json.dumps(_stopped_json_ready(runner))})
         ckpt.unlink(missing_ok=True)
     if verbose:
         summary(sig, steady, specs, batched=system.batched, stopped=runner.stopped)

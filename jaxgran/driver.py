@@ -152,7 +152,7 @@ class Runner:
         sysm.state = pad_slots(sysm.state, sysm.builder.capacity, cfg.n)
         self._setup()
 
-    def chunk(self, n_records: int, *, step0: int | None = None):
+    def chunk(self, n_records: int):
         """Advance by n_records records; returns host signals (dict of arrays).
 
         Signals have shape [n_records] (or [B, n_records] for a batch).
@@ -161,7 +161,7 @@ class Runner:
             raise ValueError(f"chunk length must be a multiple of {self.records_multiple} records")
         sysm = self.system
         grown = 0
-        for attempt in range(16):
+        for _ in range(16):
             start = sysm.state
             start = start.set(nbr_error=jnp.zeros_like(start.nbr_error),
                               disp_ratio=jnp.zeros_like(start.disp_ratio),
