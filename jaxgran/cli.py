@@ -1,4 +1,4 @@
-"""Command line: ``jaxgran run | sweep | analyze | reproduce | presets | diagnose``.
+"""Command line: ``jaxgran run | sweep | analyze | reproduce | calibrate | presets | diagnose``.
 
 Bad input ends with one line naming the parameter and the allowed range,
 exit code 2, no traceback. A run that goes wrong (NaN, explosion, skin
@@ -104,6 +104,44 @@ def build_parser():
     rp.add_argument("--resume", action="store_true",
                     help="continue an interrupted sweep (a complete one is reused)")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    ca = sub.add_parser("calibrate", help="fit K, gamma (and others) to target statistics by "
+                        "gradient descent through the simulator",
+                        description="Fit model constants (log space) to the statistics of a target: "
+                        "short windows from steady states at every rate of the target, one vmapped "
+                        "batch per iteration (docs/calibration.md). --make-target writes a synthetic "
+                        "target made by jaxgran at the values of --true; --quick makes one on the "
+                        "small cell and recovers it from one start off by 2x (about a minute).")
+    src = ca.add_mutually_exclusive_group()
+    src.add_argument("--target", metavar="FILE.h5", help="calibration target file (--make-target)")
+    src.add_argument("--make-target", metavar="FILE.h5",
+                     help="write a synthetic target at --true, then stop")
+    ca.add_argument("--quick", action="store_true",
+                    help="synthetic target on the small cell, one start (2 K*, gamma*/2)")
+    ca.add_argument("--params", default="K,gamma", metavar="K,gamma",
+                    help="parameters to fit (default K,gamma); allowed: "
+                         "K, gamma, mu, kt_ratio, Y, cover_mass")
+    ca.add_argument("--init", default=None, metavar="K=...,gamma=...",
+                    help="initial values (CGS; default: the target preset's values)")
+    ca.add_argument("--true", default=None, metavar="K=...,gamma=...",
+                    help="true values of a synthetic target (--make-target; default: the preset's)")
+    ca.add_argument("--steps", type=int, default=200, help="iterations at most (default 200)")
+    ca.add_argument("--method", default="gauss-newton", choices=("gauss-newton", "adam"),
+                    help="Levenberg-Marquardt on the residuals (default) or Adam on the loss")
+    ca.add_argument("--preset", default="small", help="preset of --make-target (default small)")
+    ca.add_argument("--velocities", default="4,12,24", metavar="V1,V2",
+                    help="cover velocities of --make-target in mm/s (default 4,12,24)")
+    ca.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a parameter of --make-target, repeatable (CGS units)")
+    ca.add_argument("--windows", type=int, default=2, help="windows per rate (default 2)")
+    ca.add_argument("--records", type=int, default=10,
+                    help="records per window (default 10, i.e. 200 steps)")
+    ca.add_argument("--seed", type=int, default=0, help="packing seed of rate 0 (default 0)")
+    ca.add_argument("--out", default=None, metavar="FILE.h5",
+                    help="history file (default: <target>.calibration.h5; --quick: none unless given)")
+    ca.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    ca.add_argument("--json", action="store_true", help="print one JSON object with the result")
+    ca.add_argument("--quiet", action="store_true", help="no progress bar")
 
     pr = sub.add_parser("presets", help="list presets (and parameters with --params)",
                         description="List the presets; with --params, every parameter with its unit and range.")
@@ -227,6 +265,95 @@ def _json_safe(x):
     return x
 
 
+def _values(text, name):
+    """``K=1e6,gamma=120`` -> {"K": 1e6, "gamma": 120.0}."""
+    from .params import ParameterError
+    out = {}
+    for item in [t.strip() for t in text.split(",") if t.strip()]:
+        if "=" not in item:
+            raise ParameterError(f"--{name}: expected NAME=VALUE pairs, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise ParameterError(f"--{name}: {k.strip()} must be a number, got {v!r}") from None
+    return out
+
+
+# The synthetic target of --quick and of experiments/calibrate_k_gamma.py.
+QUICK_OVERRIDES = [("dtype", "float64"), ("ramp_time", 0.005)]
+
+
+def _cmd_calibrate(args):
+    import json
+    from pathlib import Path
+    from . import calibrate as C
+    from . import params as P
+    names = _csv(args.params, "params")
+    C._check_names(names, C.CALIBRATABLE, "--params:")
+    if args.steps < 1:
+        raise P.ParameterError(f"--steps must be >= 1, got {args.steps}")
+    if args.windows < 1 or args.records < 1:
+        raise P.ParameterError("--windows and --records must be >= 1")
+    velocities = _csv(args.velocities, "velocities", float)
+    if any(not v > 0 for v in velocities):
+        raise P.ParameterError(f"--velocities must be > 0 mm/s, got {args.velocities}")
+    given = _values(args.init, "init") if args.init else {}
+    C._check_names(given, names, "--init:")
+    for k, v in given.items():
+        if not v > 0:
+            raise P.ParameterError(f"--init: {k} must be > 0 (fitted in log space), got {v:g}")
+    if not (args.quick or args.make_target or args.target):
+        raise P.ParameterError("give --target FILE.h5, --make-target FILE.h5 or --quick")
+    if args.quick or args.make_target:
+        preset = "small" if args.quick else args.preset
+        overrides = QUICK_OVERRIDES + list(args.overrides) if args.quick else list(args.overrides)
+        base = P.apply_overrides(P.preset(preset), overrides)
+        true = {k: float(base[k]) for k in names}
+        if args.true:
+            true.update(_values(args.true, "true"))
+        C._check_names(true, names, "--true:")
+        if args.make_target and Path(args.make_target).exists() and not args.overwrite:
+            from .io import OutputExistsError
+            raise OutputExistsError(f"{args.make_target} exists; pass --overwrite")
+        target = C.make_target(preset, velocities, true=true, overrides=overrides,
+                               n_windows=args.windows, n_records=args.records, seed=args.seed,
+                               progress=not args.quiet)
+        if args.make_target:
+            target.save(args.make_target, overwrite=args.overwrite)
+            print(f"wrote {args.make_target}: {len(velocities)} rates x {args.windows} windows, "
+                  f"{args.records} records each, true " +
+                  ", ".join(f"{k} = {v:.6g}" for k, v in true.items()))
+            return 0
+        target.source = "--quick"
+        init = {k: (2.0 if i % 2 == 0 else 0.5) * true[k] for i, k in enumerate(names)}
+        out = args.out
+    elif args.target:
+        target = C.load_target(args.target)
+        preset = target.specs[0].get("preset", "small")
+        init = {k: float(P.preset(preset)[k]) for k in names}
+        out = args.out or str(Path(args.target).with_suffix("")) + ".calibration.h5"
+    init.update(given)
+    res = C.calibrate(target, params=names, init=init, steps=args.steps, method=args.method,
+                      progress=not args.quiet, out=out, overwrite=args.overwrite)
+    info = res.as_json()
+    info["history"] = out
+    if args.json:
+        print(json.dumps(_json_safe(info), allow_nan=False))
+    else:
+        print(f"calibration ({res.method}): {res.iterations} iterations, "
+              f"{'converged' if res.converged else 'NOT converged'}, loss {res.loss:.3e}, "
+              f"{res.seconds:.1f} s")
+        for k in names:
+            line = f"  {k:10s} initial {res.initial[k]:12.6g}  recovered {res.recovered[k]:12.6g}"
+            if res.true and k in res.true:
+                line += f"  true {res.true[k]:12.6g}  error {100 * res.errors()[k]:+.4f} %"
+            print(line)
+        if out:
+            print(f"history in {out}")
+    return 0
+
+
 def _cmd_reproduce(args):
     from .reproduce import reproduce
     reproduce(args.out, quick=args.quick, resume=args.resume, progress=not args.quiet)
@@ -269,12 +396,18 @@ def main(argv=None):
     try:
         return {"run": _cmd_run, "sweep": _cmd_sweep, "analyze": _cmd_analyze,
                 "reproduce": _cmd_reproduce, "presets": _cmd_presets,
-                "diagnose": _cmd_diagnose}[args.cmd](args)
+                "diagnose": _cmd_diagnose, "calibrate": _cmd_calibrate}[args.cmd](args)
     except (ParameterError, OutputExistsError, FileNotFoundError) as e:
         print(f"jaxgran: error: {e}", file=sys.stderr)
         return 2
     except SimulationError as e:
         print(f"\njaxgran: run stopped: {e}", file=sys.stderr)
+        return 3
+    except RuntimeError as e:
+        from .calibrate import CalibrationError
+        if not isinstance(e, CalibrationError):
+            raise
+        print(f"\njaxgran: calibration stopped: {e}", file=sys.stderr)
         return 3
     except KeyboardInterrupt:
         print("\njaxgran: interrupted; rerun with --resume to continue", file=sys.stderr)

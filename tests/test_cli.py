@@ -88,6 +88,19 @@ BAD = {
     "analyze: significance": (["analyze", "x.h5", "--significance", "1.5"],
                               ["--significance must be in (0, 1)"]),
     "analyze: missing file": (["analyze", "does-not-exist.h5"], ["does-not-exist.h5", "no such file"]),
+    "calibrate: unknown parameter": (["calibrate", "--quick", "--params", "K,foo"],
+                                     ["--params: 'foo' is not one of", "gamma"]),
+    "calibrate: negative init": (["calibrate", "--quick", "--init", "gamma=-1"],
+                                 ["--init: gamma must be > 0"]),
+    "calibrate: init of another parameter": (["calibrate", "--quick", "--init", "mu=0.3"],
+                                             ["--init: 'mu' is not one of: K, gamma"]),
+    "calibrate: malformed init": (["calibrate", "--quick", "--init", "K"],
+                                  ["--init: expected NAME=VALUE"]),
+    "calibrate: zero steps": (["calibrate", "--quick", "--steps", "0"], ["--steps must be >= 1"]),
+    "calibrate: negative velocity": (["calibrate", "--quick", "--velocities", "4,-1"],
+                                     ["--velocities must be > 0 mm/s"]),
+    "calibrate: no target": (["calibrate"], ["give --target FILE.h5"]),
+    "calibrate: missing target": (["calibrate", "--target", "nope.h5"], ["nope.h5", "no such file"]),
 }
 
 
