@@ -30,7 +30,8 @@ A :class:`Target` holds the target statistics at each rate and, when it
 was made by jaxgran (:func:`make_target`), the window states themselves:
 the calibrator then differentiates windows started from exactly those
 states (the synthetic recovery study). A target of plain arrays (an
-experiment, :func:`target_from_arrays`) has no states: the calibrator makes
+experiment, :func:`target_from_arrays`) or of a run file
+(:func:`target_from_run`) has no states: the calibrator makes
 its own steady states at the initial guess and, with ``refresh_every``,
 re-relaxes them at the current parameters.
 
@@ -58,7 +59,7 @@ from .step import State, make_advance
 
 __all__ = ["OBSERVABLES", "DEFAULT_OBSERVABLES", "CALIBRATABLE", "CalibrationError", "Target",
            "Windows", "steady_windows", "window_statistics", "make_target", "target_from_arrays",
-           "load_target", "calibrate", "CalibrationResult", "gradient_check", "loss_grid"]
+           "load_target", "target_from_run", "calibrate", "CalibrationResult", "gradient_check", "loss_grid"]
 
 # name: (unit, what it is). Window statistics: mean / std over the T records
 # of one window, then averaged over the W windows of a rate.
@@ -367,6 +368,38 @@ def target_from_arrays(velocities_mm_s, stats: dict, *, sigma: dict | None = Non
                   source="arrays")
 
 
+def target_from_run(path, *, n_records: int = 10, n_windows: int = 2) -> Target:
+    """A target from the recorded signals of a ``jaxgran run`` or ``sweep`` file.
+
+    Per system: the mean and standard deviation of the cover force, the mean
+    normal force and the mean cover height over the whole record (the
+    granular temperature is not in run files). The residual scales are the
+    standard errors of the means (batch means over 10 blocks) and 10 % of
+    the standard deviation. No window states: the calibrator makes its own
+    steady states (the self-consistent mode of :func:`calibrate`).
+    """
+    from . import io as jio
+    data = jio.read(path)
+    if "signals" not in data:
+        raise P.ParameterError(f"{path} holds no /signals: not a finished jaxgran run")
+    sig = {k: np.atleast_2d(v) for k, v in data["signals"].items()}
+    specs = data["specs"]
+    fx, fy, hy = sig["cover_force_x"], sig["cover_force_y"], sig["cover_height"]
+
+    def stderr(x):
+        blocks = np.array_split(x, 10, axis=1)
+        means = np.stack([b.mean(1) for b in blocks], 1)
+        return np.maximum(means.std(1, ddof=1) / math.sqrt(means.shape[1]), 1e-12)
+    stats = dict(force_x_mean=fx.mean(1), force_x_std=fx.std(1), force_y_mean=fy.mean(1),
+                 height_mean=hy.mean(1))
+    sigma = dict(force_x_mean=stderr(fx), force_x_std=np.maximum(0.1 * fx.std(1), 1e-12),
+                 force_y_mean=stderr(fy), height_mean=stderr(hy))
+    return Target(velocities=np.array([sp["cover_velocity"] for sp in specs]), stats=stats,
+                  n_records=n_records, n_windows=n_windows,
+                  specs=[sp for sp in specs for _ in range(n_windows)], sigma=sigma,
+                  source=str(path))
+
+
 def windows_from_target(target: Target) -> Windows:
     """Rebuild the window batch of a target that carries its states, exactly
     (every State field as stored, so the true values reproduce the target)."""
@@ -597,8 +630,9 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
         else:
             R = len(target.velocities)
             preset = target.specs[0].get("preset", "small")
-            ov = [(k, target.specs[0][k]) for k in P.PARAM_DOC
-                  if k not in ("cover_velocity",) and k not in names]
+            ov = [(k, target.specs[0][k]) for k in P.known_names()
+                  if k in target.specs[0] and k not in ("cover_velocity", "capacity")
+                  and k not in names]
             ov += [(k, float(init[k])) for k in names]
             windows = steady_windows(preset, list(10.0 * np.asarray(target.velocities)),
                                      overrides=ov, n_windows=target.n_windows, seed=seed,

@@ -329,7 +329,13 @@ def _cmd_calibrate(args):
         init = {k: (2.0 if i % 2 == 0 else 0.5) * true[k] for i, k in enumerate(names)}
         out = args.out
     elif args.target:
-        target = C.load_target(args.target)
+        import h5py
+        if not Path(args.target).exists():
+            raise FileNotFoundError(f"{args.target}: no such file")
+        with h5py.File(args.target, "r") as f:
+            is_target = "calibration_target" in f
+        # A calibration target file, or the signals of a run / sweep file.
+        target = C.load_target(args.target) if is_target else C.target_from_run(args.target)
         preset = target.specs[0].get("preset", "small")
         init = {k: float(P.preset(preset)[k]) for k in names}
         out = args.out or str(Path(args.target).with_suffix("")) + ".calibration.h5"
