@@ -78,33 +78,44 @@ def main(argv=None):
           flush=True)
     starts = dict(list(STARTS.items())[:2]) if args.quick else STARTS
     runs = {}
-    methods = ["gauss-newton"] + (["adam"] if args.adam else [])
-    for method in methods:
+    # (method, staged): the default, then the unstaged ablation (why the
+    # staged start exists), then Adam on request.
+    variants = [("gauss-newton", True), ("gauss-newton", False)] + (
+        [("adam", True)] if args.adam else [])
+    for method, staged in variants:
         for name, (fk, fg) in starts.items():
             init = {"K": fk * true["K"], "gamma": fg * true["gamma"]}
-            tag = f"{method}_{name.replace('/', '-')}"
-            res = C.calibrate(target, init=init, steps=args.steps, method=method,
+            tag = f"{method}{'' if staged else '-unstaged'}_{name.replace('/', '-')}"
+            res = C.calibrate(target, init=init, steps=args.steps, method=method, staged=staged,
                               progress=True, out=out / f"history_{tag}.h5", overwrite=True)
-            runs[tag] = dict(res.as_json(), start=name, history={
+            runs[tag] = dict(res.as_json(), start=name, staged=staged,
+                             failures=res.failures[:5], history={
                 k: res.history[k].tolist() for k in ("loss", "K", "gamma", "accepted")})
             e = res.errors()
-            print(f"{method:12s} start {name:8s}: {res.iterations:3d} iterations, {res.seconds:6.1f} s, "
+            print(f"{tag.split('_')[0]:22s} start {name:8s}: {res.iterations:3d} iterations, {res.seconds:6.1f} s, "
                   f"K error {100 * e['K']:+.2e} %, gamma error {100 * e['gamma']:+.2e} %, "
                   f"loss {res.loss:.2e}", flush=True)
     windows = C.windows_from_target(target)
     t = time.time()
     sens = sensitivities(target, windows)
+    res_fn = C._residual_fn(C.window_statistics(windows, target.n_records, target.observables),
+                            target, ("K", "gamma"))
+    J = np.asarray(jax.jit(jax.jacfwd(lambda t: res_fn(t)[0]))(
+        jnp.log(jnp.asarray([true["K"], true["gamma"]]))))
+    col = np.linalg.norm(J, axis=0)
     n = 7 if args.quick else 15
     fK = np.geomspace(0.4, 2.5, n)
-    fg = np.geomspace(0.4, 2.5, n)
+    fg = np.geomspace(0.25, 4.5, n)
     grid = C.loss_grid(target, ("K", "gamma"), {"K": true["K"] * fK, "gamma": true["gamma"] * fg},
                        windows=windows)
     t_grid = time.time() - t
-    gn = [r for k, r in runs.items() if k.startswith("gauss-newton")]
+    gn = [r for k, r in runs.items() if k.startswith("gauss-newton_")]
     summary = dict(
         true=true, velocities_mm_s=list(VELOCITIES), n_windows=2, n_records=10,
         observables=list(target.observables), target_seconds=t_target,
         runs=runs, sensitivities=sens,
+        residual_jacobian_column_norms=dict(K=float(col[0]), gamma=float(col[1]),
+                                            ratio=float(col[0] / col[1])),
         grid=dict(K_over_true=fK.tolist(), gamma_over_true=fg.tolist(), loss=grid.tolist(),
                   seconds=t_grid),
         max_abs_error=dict(K=max(abs(r["relative_error"]["K"]) for r in gn),
@@ -133,7 +144,8 @@ def plot(summary, out):
         return
     true = summary["true"]
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    for tag, r in summary["runs"].items():
+    shown = {t: r for t, r in summary["runs"].items() if "unstaged" not in t}
+    for tag, r in shown.items():
         ls = "-" if tag.startswith("gauss") else ":"
         ax[0].semilogy(np.arange(1, len(r["history"]["loss"]) + 1),
                        np.maximum(r["history"]["loss"], 1e-30), ls, marker=".", label=tag)
@@ -153,19 +165,21 @@ def plot(summary, out):
     fig.savefig(out / "recovery.png", dpi=120)
     g = summary["grid"]
     fig, ax = plt.subplots(figsize=(6, 5))
-    L = np.log10(np.maximum(np.array(g["loss"]), 1e-12))
+    L = np.clip(np.log10(np.maximum(np.array(g["loss"]), 1e-12)), None, 2.0)
     cs = ax.contourf(g["gamma_over_true"], g["K_over_true"], L, levels=24, cmap="viridis")
-    fig.colorbar(cs, label="log10 loss")
+    fig.colorbar(cs, label="log10 loss (clipped at 2: above ~4 gamma* windows explode)")
     for tag, r in summary["runs"].items():
-        ax.plot(np.array(r["history"]["gamma"]) / true["gamma"],
-                np.array(r["history"]["K"]) / true["K"], "w-" if tag.startswith("gauss") else "r:",
-                marker=".", ms=3, lw=1)
+        style = ("w-" if "unstaged" not in tag else "m--") if tag.startswith("gauss") else "r:"
+        h = r["history"]
+        ok = np.isfinite(h["loss"])
+        ax.plot(np.array(h["gamma"])[ok] / true["gamma"], np.array(h["K"])[ok] / true["K"],
+                style, marker=".", ms=3, lw=1)
     ax.plot([1], [1], "r*", ms=12)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("gamma / gamma*")
     ax.set_ylabel("K / K*")
-    ax.set_title("loss over (K, gamma), trajectories from 2x off")
+    ax.set_title("loss; LM staged (white), unstaged (magenta), Adam (red)", fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "contours.png", dpi=120)
 

@@ -53,7 +53,7 @@ import optax
 
 from . import params as P
 from . import system as S
-from .driver import Progress, Runner, SimulationError
+from .driver import Progress, Runner, pad_slots
 from .neighbors import GROWABLE, NeighborBuilder, error_code
 from .step import State, make_advance
 
@@ -154,6 +154,8 @@ def steady_windows(preset: str = "small", velocities_mm_s=(4.0, 12.0, 24.0), *, 
         states.append(system.state)
         bar.update(up(warmup_records) + (w + 1) * up(spacing_records))
     bar.close()
+    # The runner may have grown the list after the first states were kept.
+    states = [pad_slots(s, system.builder.capacity, system.config.n) for s in states]
     batch = S.System(
         specs=[sp for sp in specs for _ in range(n_windows)],
         seeds=[seed + r for r in range(R) for _ in range(n_windows)],
@@ -308,7 +310,11 @@ def load_target(path) -> Target:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
-    with h5py.File(path, "r") as f:
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise P.ParameterError(f"{path} is not an HDF5 file") from None
+    with f:
         if "calibration_target" not in f:
             raise P.ParameterError(
                 f"{path} holds no /calibration_target group: make one with "
@@ -336,9 +342,15 @@ def make_target(preset: str = "small", velocities_mm_s=(4.0, 12.0, 24.0), *, tru
     win = steady_windows(preset, velocities_mm_s, overrides=ov, n_windows=n_windows,
                          warmup_records=warmup_records, spacing_records=spacing_records,
                          seed=seed, verbose=verbose, progress=progress)
-    f = jax.jit(window_statistics(win, n_records, observables))
-    stats, health = f({k: float(v) for k, v in true.items()})
-    check_health(health, true)
+    for _ in range(8):
+        f = jax.jit(window_statistics(win, n_records, observables))
+        stats, health = f({k: float(v) for k, v in true.items()})
+        code = check_health(health, true)
+        if not code:
+            break
+        _grow_windows(win, code)
+    else:
+        raise CalibrationError("neighbour list of the target's windows kept overflowing")
     sysm = win.system
     return Target(velocities=win.velocities, stats={k: np.asarray(v) for k, v in stats.items()},
                   n_records=n_records, n_windows=n_windows, specs=sysm.specs,
@@ -358,8 +370,13 @@ def target_from_arrays(velocities_mm_s, stats: dict, *, sigma: dict | None = Non
         if np.shape(v) != (R,):
             raise P.ParameterError(f"target {k!r} must have one value per velocity ({R}), "
                                    f"got shape {np.shape(v)}")
-    if sigma is not None and any(np.any(np.asarray(v) <= 0) for v in sigma.values()):
+    if sigma is not None and set(sigma) != set(stats):
+        raise P.ParameterError(f"sigma must have the same observables as the target: "
+                               f"{sorted(stats)}, got {sorted(sigma)}")
+    if sigma is not None and any(np.any(~(np.asarray(v) > 0)) for v in sigma.values()):
         raise P.ParameterError("sigma must be > 0 for every observable and velocity")
+    if any(np.any(~np.isfinite(np.asarray(v, np.float64))) for v in stats.values()):
+        raise P.ParameterError("target statistics must be finite numbers")
     specs = _rate_specs(preset, velocities_mm_s, overrides)
     return Target(velocities=np.array([sp["cover_velocity"] for sp in specs]),
                   stats={k: np.asarray(v, np.float64) for k, v in stats.items()},
@@ -371,33 +388,66 @@ def target_from_arrays(velocities_mm_s, stats: dict, *, sigma: dict | None = Non
 def target_from_run(path, *, n_records: int = 10, n_windows: int = 2) -> Target:
     """A target from the recorded signals of a ``jaxgran run`` or ``sweep`` file.
 
-    Per system: the mean and standard deviation of the cover force, the mean
-    normal force and the mean cover height over the whole record (the
-    granular temperature is not in run files). The residual scales are the
-    standard errors of the means (batch means over 10 blocks) and 10 % of
-    the standard deviation. No window states: the calibrator makes its own
-    steady states (the self-consistent mode of :func:`calibrate`).
+    The run is cut into consecutive windows of ``n_records`` records, and
+    each window statistic (mean and standard deviation of the cover force
+    within the window, mean normal force, mean cover height; the granular
+    temperature is not in run files) is averaged over them, so that the
+    target is the same statistic the calibrator computes. The residual
+    scale of each is its spread over the run's windows times
+    sqrt(1/n_windows + 1/(number of run windows)): the noise of the
+    calibrator's n_windows windows per rate plus that of the target. No
+    window states: the calibrator makes its own steady states (the
+    self-consistent mode of :func:`calibrate`).
     """
     from . import io as jio
-    data = jio.read(path)
-    if "signals" not in data:
+    data = _read_h5(path, jio.read)
+    if not data.get("signals"):
         raise P.ParameterError(f"{path} holds no /signals: not a finished jaxgran run")
-    sig = {k: np.atleast_2d(v) for k, v in data["signals"].items()}
     specs = data["specs"]
-    fx, fy, hy = sig["cover_force_x"], sig["cover_force_y"], sig["cover_height"]
-
-    def stderr(x):
-        blocks = np.array_split(x, 10, axis=1)
-        means = np.stack([b.mean(1) for b in blocks], 1)
-        return np.maximum(means.std(1, ddof=1) / math.sqrt(means.shape[1]), 1e-12)
-    stats = dict(force_x_mean=fx.mean(1), force_x_std=fx.std(1), force_y_mean=fy.mean(1),
-                 height_mean=hy.mean(1))
-    sigma = dict(force_x_mean=stderr(fx), force_x_std=np.maximum(0.1 * fx.std(1), 1e-12),
-                 force_y_mean=stderr(fy), height_mean=stderr(hy))
+    for sp in specs[1:]:
+        diff = [k for k in P.known_names() if k not in ("cover_velocity",)
+                and sp.get(k) != specs[0].get(k)]
+        if diff:
+            raise P.ParameterError(
+                f"{path}: its systems differ in {diff[0]} ({specs[0].get(diff[0])} vs "
+                f"{sp.get(diff[0])}); a calibration target may differ only in cover_velocity")
+    sig = {k: np.atleast_2d(np.asarray(v, np.float64)) for k, v in data["signals"].items()}
+    T = sig["cover_force_x"].shape[1]
+    n_win = T // n_records
+    if n_win < 2:
+        raise P.ParameterError(f"{path} holds {T} records: at least 2 windows of "
+                               f"n_records = {n_records} are needed")
+    if not all(np.all(np.isfinite(sig[k])) for k in ("cover_force_x", "cover_force_y",
+                                                      "cover_height")):
+        raise P.ParameterError(f"{path}: NaN in the signals (a stopped system?)")
+    cut = lambda k: sig[k][:, :n_win * n_records].reshape(len(specs), n_win, n_records)
+    fx, fy, hy = cut("cover_force_x"), cut("cover_force_y"), cut("cover_height")
+    per = dict(force_x_mean=fx.mean(2), force_x_std=fx.std(2), force_y_mean=fy.mean(2),
+               height_mean=hy.mean(2))                       # [B, n_win]
+    noise = math.sqrt(1.0 / n_windows + 1.0 / n_win)
+    stats = {k: v.mean(1) for k, v in per.items()}
+    sigma = {k: np.maximum(v.std(1, ddof=1) * noise, 1e-12 * np.abs(v.mean(1)) + 1e-300)
+             for k, v in per.items()}
     return Target(velocities=np.array([sp["cover_velocity"] for sp in specs]), stats=stats,
                   n_records=n_records, n_windows=n_windows,
                   specs=[sp for sp in specs for _ in range(n_windows)], sigma=sigma,
                   source=str(path))
+
+
+def _read_h5(path, reader):
+    """Open a jaxgran HDF5 file with a clear error for anything else."""
+    import h5py
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        with h5py.File(path, "r") as f:
+            if "spec_json" not in f.attrs:
+                raise P.ParameterError(
+                    f"{path} is neither a calibration target nor a jaxgran run or sweep file")
+    except OSError:
+        raise P.ParameterError(f"{path} is not an HDF5 file") from None
+    return reader(path)
 
 
 def windows_from_target(target: Target) -> Windows:
@@ -406,8 +456,10 @@ def windows_from_target(target: Target) -> Windows:
     if target.states is None:
         raise P.ParameterError("this target carries no window states")
     specs = target.specs
-    st = State(**{k: jnp.asarray(v) for k, v in target.states.items()})
+    # The dtype first: it turns on x64 for a float64 target in a fresh
+    # process, before any array is made (else they would come out float32).
     dtype = S._dtype(specs[0]["dtype"])
+    st = State(**{k: jnp.asarray(v) for k, v in target.states.items()})
     rc = max(P.list_cutoff(sp) for sp in specs)
     boxes = np.stack([np.full(len(specs), [sp["L"] for sp in specs]),
                       np.asarray(st.ybox, np.float64)], axis=1)
@@ -415,9 +467,8 @@ def windows_from_target(target: Target) -> Windows:
     builder = NeighborBuilder(rc, boxes, np.asarray(st.pos), cell_list=specs[0]["cell_list"],
                               capacity=cap)
     if target.capacity and target.capacity[1] and builder.template.cell_list_capacity:
-        if target.capacity[1] > builder.template.cell_list_capacity:
-            builder.template = _dc.replace(builder.template,
-                                           cell_list_capacity=int(target.capacity[1]))
+        builder.template = _dc.replace(builder.template,
+                                       cell_list_capacity=int(target.capacity[1]))
     s0 = specs[0]
     cfg = P.Config(n=int(st.pos.shape[1]), n_blades=s0["n_blades"], rotation=bool(s0["rotation"]),
                    rebuild_every=s0["rebuild_every"], record_every=s0["record_every"],
@@ -448,6 +499,7 @@ class CalibrationResult:
     seconds: float
     method: str
     failures: list = _dc.field(default_factory=list)
+    stalled: bool = False
 
     def errors(self) -> dict | None:
         """Relative error of each recovered value against the truth (synthetic targets)."""
@@ -459,7 +511,7 @@ class CalibrationResult:
         out = dict(true=self.true, initial=self.initial, recovered=self.recovered,
                    iterations=self.iterations, converged=self.converged, loss=self.loss,
                    seconds=round(self.seconds, 2), method=self.method,
-                   rejected_unstable=len(self.failures))
+                   rejected_unstable=len(self.failures), stalled=self.stalled)
         if self.true:
             out["relative_error"] = self.errors()
         return out
@@ -518,6 +570,15 @@ def _optimizer(method, *, lr, clip, max_step, steps):
     raise P.ParameterError(f"method must be 'gauss-newton' or 'adam', got {method!r}")
 
 
+def _grow_windows(windows: Windows, code: int):
+    """More neighbour (or cell-list) capacity for the window batch, after an
+    overflow with jax-md error ``code``; the states keep every contact."""
+    sysm = windows.system
+    sysm.builder = sysm.builder.grown(code)
+    sysm.config = _dc.replace(sysm.config, capacity=sysm.builder.capacity)
+    sysm.state = pad_slots(sysm.state, sysm.builder.capacity, sysm.config.n)
+
+
 class _Evaluator:
     """Compiled residuals (+ Jacobian or gradient) on a window batch, with
     neighbour-list overflow recovery (grow, recompile, redo)."""
@@ -531,12 +592,15 @@ class _Evaluator:
         res = _residual_fn(stat, self.target, self.names)
         self.residuals = res
         if self.method == "gauss-newton":
-            # Forward mode: one tangent per parameter, no tape to store.
-            jac = jax.jacfwd(lambda t: res(t)[0])
+            # Forward mode: one tangent per parameter, no tape to store; the
+            # residuals themselves come out as the aux of the same pass.
+            def with_aux(t):
+                r, health = res(t)
+                return r, (r, health)
 
             def both(theta):
-                r, health = res(theta)
-                return r, jac(theta), health
+                J, (r, health) = jax.jacfwd(with_aux, has_aux=True)(theta)
+                return r, J, health
         else:
             def both(theta):
                 def loss(t):
@@ -547,30 +611,26 @@ class _Evaluator:
         self._both = jax.jit(both)
         self._res = jax.jit(res)
 
-    def _retry(self, fn, theta):
+    def _retry(self, name, theta):
         for _ in range(8):
-            out = fn(theta)
+            # Looked up on every pass: _compile replaces it after a regrowth.
+            out = getattr(self, name)(theta)
             health = out[-1]
             values = {k: float(np.exp(theta[i])) for i, k in enumerate(self.names)}
             code = check_health(health, values)
             if not code:
                 return out
-            sysm = self.windows.system
-            sysm.builder = sysm.builder.grown(code)
-            from .driver import pad_slots
-            cfg = sysm.config
-            sysm.config = _dc.replace(cfg, capacity=sysm.builder.capacity)
-            sysm.state = pad_slots(sysm.state, sysm.builder.capacity, cfg.n)
+            _grow_windows(self.windows, code)
             self._compile()
         raise CalibrationError("neighbour list of the windows kept overflowing")
 
     def evaluate(self, theta):
         """(residuals, jacobian-or-gradient) at theta."""
-        r, d, _ = self._retry(self._both, theta)
+        r, d, _ = self._retry("_both", theta)
         return r, d
 
     def residuals_only(self, theta):
-        r, _ = self._retry(self._res, theta)
+        r, _ = self._retry("_res", theta)
         return r
 
 
@@ -592,18 +652,26 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
               out=None, overwrite: bool = False, verbose: bool = False) -> CalibrationResult:
     """Fit ``params`` (log space) to ``target`` from ``init``.
 
-    Stops after ``steps`` iterations or when the largest log-parameter step
-    of an accepted iteration falls below ``tol`` (``tol = 1e-4``: values
-    move by less than 0.01 %). Each iteration evaluates every rate and
+    Stops after ``steps`` iterations, or (Gauss-Newton) when the undamped
+    Gauss-Newton step from the best point moves no log-parameter by more
+    than ``tol`` (``tol = 1e-4``: 0.01 %), or when the damping saturates
+    (``stalled``). Each iteration evaluates every rate and
     window as one vmapped batch. ``out``: HDF5 file for the history (loss,
     parameters, gradient of the loss w.r.t. log parameters, per iteration).
 
     Gauss-Newton iterations are Levenberg-Marquardt: a step that raises the
     loss is rejected (the parameters stay, the damping grows ten-fold) and
-    counts as an iteration.
+    counts as an iteration. A trial point outside the stable range (dt
+    check, exploding or overflowing window) is rejected the same way; with
+    Adam it sends the parameters back to the last good point and halves the
+    step size. Adam runs all ``steps`` iterations (its steps do not shrink
+    to ``tol``). ``staged``: fit the most sensitive parameter alone first
+    (until its step is below 1e-2, or 40 iterations; Adam: 40 iterations).
     """
     names = tuple(params)
     _check_names(names, CALIBRATABLE, "parameter")
+    if len(set(names)) != len(names):
+        raise P.ParameterError(f"parameters must be distinct, got {', '.join(names)}")
     missing = [k for k in names if k not in init]
     if missing:
         raise P.ParameterError(f"--init has no value for {missing[0]} (give NAME=VALUE)")
@@ -652,13 +720,17 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
     lam = damping
     free, stage, stage_start, last_step = None, 2, 0, float("inf")
     stage1_max, stage1_tol = 40, 1e-2
+    lr_scale = 1.0
     hist["stage"] = []
     best = None          # (loss, theta, r, d) of the last accepted point
-    converged = False
+    converged = stalled = False
     it = 0
     for it in range(1, steps + 1):
         if refresh_every and target.states is None and it > 1 and (it - 1) % refresh_every == 0:
-            _relax(windows, {k: float(np.exp(best[1][i])) for i, k in enumerate(names)},
+            # Re-shear at the best point so far; the pending trial step is
+            # dropped, and the best point is re-evaluated on the new windows.
+            theta = best[1]
+            _relax(windows, {k: float(np.exp(theta[i])) for i, k in enumerate(names)},
                    relax_records)
             ev._compile()
             best = None
@@ -672,25 +744,26 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
             loss = float(jnp.mean(r ** 2))
             failure = ""
         except (CalibrationError, P.ParameterError) as e:
-            if best is None or method == "adam":
+            if best is None:
                 raise
             r, d, loss, failure = best[2], best[3], float("inf"), str(e)
             if verbose:
                 print(f"\n  rejected trial point: {e}", flush=True)
         n = r.shape[0]
         grad = 2.0 * (d.T @ r) / n if method == "gauss-newton" else d
-        if method == "gauss-newton" and free is None:
+        if free is None:
             free = jnp.ones_like(theta)
             if staged and len(names) > 1:
                 # Stage 1: the parameter the residuals are most sensitive to,
                 # alone (K here: its column is ~50x gamma's); stage 2: all.
                 # Fitting both at once from a point where K is off lets the
                 # weakly identified one run along a valley (docs/calibration.md).
-                col = np.asarray(jnp.linalg.norm(d, axis=0))
+                col = np.asarray(jnp.linalg.norm(d, axis=0) if method == "gauss-newton"
+                                 else jnp.abs(d))
                 free = jnp.zeros_like(theta).at[int(np.argmax(col))].set(1.0)
                 stage, stage_start = 1, it
-        hist["stage"].append(stage if method == "gauss-newton" else 0)
-        accepted = best is None or loss <= best[0] or method == "adam"
+        hist["stage"].append(stage)
+        accepted = best is None or loss <= best[0] or (method == "adam" and not failure)
         if failure:
             hist["failures"].append(f"iteration {it}: {failure}")
         if method == "gauss-newton":
@@ -705,10 +778,16 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
             upd, opt_state = opt.update(jnp.zeros_like(th_b), opt_state, th_b,
                                         jacobian=J_b, residuals=r_b, damping=lam, free=free)
             new_theta = optax.apply_updates(th_b, upd)
+        elif failure:
+            # Adam: back to the last good point, half the step from now on.
+            lr_scale *= 0.5
+            new_theta = best[1]
         else:
             best = (loss, theta, r, d)
-            upd, opt_state = opt.update(grad, opt_state, theta)
-            new_theta = optax.apply_updates(theta, upd)
+            if stage == 1 and it - stage_start >= stage1_max:
+                stage, free = 2, jnp.ones_like(theta)
+            upd, opt_state = opt.update(grad * free, opt_state, theta)
+            new_theta = optax.apply_updates(theta, lr_scale * upd)
         cur = best[1]
         hist["loss"].append(loss)
         hist["accepted"].append(bool(accepted))
@@ -723,9 +802,17 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
         theta = new_theta
         shown = " ".join(f"{k} {float(np.exp(cur[i])):.5g}" for i, k in enumerate(names))
         bar.update(it, f"loss {best[0]:.3e} {shown}")
-        if accepted and step_size < tol and stage == 2:
-            converged = True
-            break
+        if method == "gauss-newton" and stage == 2:
+            # Converged when the undamped Gauss-Newton step from the best
+            # point is below tol (the damped one can be shorter than the
+            # remaining error); stalled when the damping saturates.
+            gn = _lm_direction(best[3], best[2], 0.0)
+            if float(jnp.max(jnp.abs(gn))) < tol:
+                converged = True
+                break
+            if lam >= 1e6:
+                stalled = True
+                break
     bar.close()
     final = best[1]
     recovered = {k: float(np.exp(final[i])) for i, k in enumerate(names)}
@@ -735,7 +822,7 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
                                iterations=it, converged=converged, loss=float(best[0]),
                                history={k: np.asarray(v) for k, v in hist.items()
                                         if k != "failures"},
-                               failures=hist["failures"],
+                               failures=hist["failures"], stalled=stalled,
                                seconds=time.time() - t0, method=method)
     if out is not None:
         save_history(out, result, target)
@@ -766,12 +853,20 @@ def load_history(path) -> dict:
 # Checks and maps
 # ---------------------------------------------------------------------------
 
-def gradient_check(target: Target, values: dict, *, rel_steps=(1e-2, 1e-3, 1e-4),
+def gradient_check(target: Target, values: dict, *, rel_steps=(1e-5, 1e-6),
                    windows: Windows | None = None) -> dict:
     """``jax.grad`` of the loss (reverse mode, log parameters) against central
-    finite differences at ``values``; relative error per parameter and step."""
+    finite differences at ``values``; relative error per parameter and step.
+
+    Steps of 1e-4 and more straddle the loss's small jumps (contact, bond
+    and Coulomb events) on the windows of the recovery study; 1e-5 and 1e-6
+    measure the derivative (docs/calibration.md, section 1)."""
     names = tuple(values)
+    _check_names(names, CALIBRATABLE, "parameter")
     windows = windows or windows_from_target(target)
+    _, health = jax.jit(window_statistics(windows, target.n_records, target.observables))(values)
+    if check_health(health, values):
+        raise CalibrationError("the neighbour list overflows at the check point: no gradient check")
     stat = window_statistics(windows, target.n_records, target.observables)
     res = _residual_fn(stat, target, names)
     loss = jax.jit(lambda t: jnp.mean(res(t)[0] ** 2))

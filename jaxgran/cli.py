@@ -116,8 +116,8 @@ def build_parser():
     src.add_argument("--target", metavar="FILE.h5", help="calibration target file (--make-target)")
     src.add_argument("--make-target", metavar="FILE.h5",
                      help="write a synthetic target at --true, then stop")
-    ca.add_argument("--quick", action="store_true",
-                    help="synthetic target on the small cell, one start (2 K*, gamma*/2)")
+    src.add_argument("--quick", action="store_true",
+                     help="synthetic target on the small cell, one start (2 K*, gamma*/2)")
     ca.add_argument("--params", default="K,gamma", metavar="K,gamma",
                     help="parameters to fit (default K,gamma); allowed: "
                          "K, gamma, mu, kt_ratio, Y, cover_mass")
@@ -128,15 +128,21 @@ def build_parser():
     ca.add_argument("--steps", type=int, default=200, help="iterations at most (default 200)")
     ca.add_argument("--method", default="gauss-newton", choices=("gauss-newton", "adam"),
                     help="Levenberg-Marquardt on the residuals (default) or Adam on the loss")
-    ca.add_argument("--preset", default="small", help="preset of --make-target (default small)")
-    ca.add_argument("--velocities", default="4,12,24", metavar="V1,V2",
-                    help="cover velocities of --make-target in mm/s (default 4,12,24)")
+    ca.add_argument("--preset", default=None, help="preset of --make-target (default small)")
+    ca.add_argument("--velocities", default=None, metavar="V1,V2",
+                    help="cover velocities of --make-target / --quick in mm/s (default 4,12,24)")
     ca.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                     help="override a parameter of --make-target, repeatable (CGS units)")
-    ca.add_argument("--windows", type=int, default=2, help="windows per rate (default 2)")
-    ca.add_argument("--records", type=int, default=10,
+    ca.add_argument("--windows", type=int, default=None,
+                    help="windows per rate of --make-target / --quick, or of a run-file "
+                         "target (default 2)")
+    ca.add_argument("--records", type=int, default=None,
                     help="records per window (default 10, i.e. 200 steps)")
-    ca.add_argument("--seed", type=int, default=0, help="packing seed of rate 0 (default 0)")
+    ca.add_argument("--seed", type=int, default=None,
+                    help="packing seed of rate 0 (default 0)")
+    ca.add_argument("--refresh-every", type=int, default=0, metavar="K",
+                    help="targets without window states (run files): re-shear the calibrator's "
+                         "own steady states at the current values every K iterations (default: never)")
     ca.add_argument("--out", default=None, metavar="FILE.h5",
                     help="history file (default: <target>.calibration.h5; --quick: none unless given)")
     ca.add_argument("--overwrite", action="store_true", help="replace existing output files")
@@ -293,9 +299,23 @@ def _cmd_calibrate(args):
     C._check_names(names, C.CALIBRATABLE, "--params:")
     if args.steps < 1:
         raise P.ParameterError(f"--steps must be >= 1, got {args.steps}")
+    if len(set(names)) != len(names):
+        raise P.ParameterError(f"--params must be distinct, got {args.params}")
+    if args.target:
+        extra = [f"--{n.replace('_', '-')}" for n in ("preset", "velocities", "true")
+                 if getattr(args, n) is not None] + (["--set"] if args.overrides else [])
+        if extra:
+            raise P.ParameterError(f"{extra[0]} applies to --make-target and --quick only: a "
+                                   "target file fixes its own cell, rates and values")
+    if args.refresh_every < 0:
+        raise P.ParameterError(f"--refresh-every must be >= 0, got {args.refresh_every}")
+    args.windows = 2 if args.windows is None else args.windows
+    args.records = 10 if args.records is None else args.records
+    args.seed = 0 if args.seed is None else args.seed
     if args.windows < 1 or args.records < 1:
-        raise P.ParameterError("--windows and --records must be >= 1")
-    velocities = _csv(args.velocities, "velocities", float)
+        raise P.ParameterError(f"--windows and --records must be >= 1, got {args.windows} "
+                               f"and {args.records}")
+    velocities = _csv(args.velocities or "4,12,24", "velocities", float)
     if any(not v > 0 for v in velocities):
         raise P.ParameterError(f"--velocities must be > 0 mm/s, got {args.velocities}")
     given = _values(args.init, "init") if args.init else {}
@@ -306,13 +326,16 @@ def _cmd_calibrate(args):
     if not (args.quick or args.make_target or args.target):
         raise P.ParameterError("give --target FILE.h5, --make-target FILE.h5 or --quick")
     if args.quick or args.make_target:
-        preset = "small" if args.quick else args.preset
+        preset = "small" if args.quick else (args.preset or "small")
         overrides = QUICK_OVERRIDES + list(args.overrides) if args.quick else list(args.overrides)
         base = P.apply_overrides(P.preset(preset), overrides)
         true = {k: float(base[k]) for k in names}
         if args.true:
             true.update(_values(args.true, "true"))
         C._check_names(true, names, "--true:")
+        for k, v in true.items():
+            if not v > 0:
+                raise P.ParameterError(f"--true: {k} must be > 0, got {v:g}")
         if args.make_target and Path(args.make_target).exists() and not args.overwrite:
             from .io import OutputExistsError
             raise OutputExistsError(f"{args.make_target} exists; pass --overwrite")
@@ -332,16 +355,21 @@ def _cmd_calibrate(args):
         import h5py
         if not Path(args.target).exists():
             raise FileNotFoundError(f"{args.target}: no such file")
-        with h5py.File(args.target, "r") as f:
-            is_target = "calibration_target" in f
+        try:
+            with h5py.File(args.target, "r") as f:
+                is_target = "calibration_target" in f
+        except OSError:
+            raise P.ParameterError(f"{args.target} is not an HDF5 file") from None
         # A calibration target file, or the signals of a run / sweep file.
-        target = C.load_target(args.target) if is_target else C.target_from_run(args.target)
+        target = (C.load_target(args.target) if is_target else
+                  C.target_from_run(args.target, n_records=args.records, n_windows=args.windows))
         preset = target.specs[0].get("preset", "small")
         init = {k: float(P.preset(preset)[k]) for k in names}
         out = args.out or str(Path(args.target).with_suffix("")) + ".calibration.h5"
     init.update(given)
     res = C.calibrate(target, params=names, init=init, steps=args.steps, method=args.method,
-                      progress=not args.quiet, out=out, overwrite=args.overwrite)
+                      progress=not args.quiet, out=out, overwrite=args.overwrite,
+                      refresh_every=args.refresh_every, seed=args.seed)
     info = res.as_json()
     info["history"] = out
     if args.json:
@@ -416,7 +444,8 @@ def main(argv=None):
         print(f"\njaxgran: calibration stopped: {e}", file=sys.stderr)
         return 3
     except KeyboardInterrupt:
-        print("\njaxgran: interrupted; rerun with --resume to continue", file=sys.stderr)
+        hint = "" if args.cmd == "calibrate" else "; rerun with --resume to continue"
+        print(f"\njaxgran: interrupted{hint}", file=sys.stderr)
         return 130
 
 

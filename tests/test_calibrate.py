@@ -79,16 +79,20 @@ def test_cli_quick_json_recovers(capsys, tmp_path):
         assert key in info
     for k in ("K", "gamma"):
         assert info["initial"][k] != pytest.approx(info["true"][k], rel=0.4)
-        assert info["recovered"][k] == pytest.approx(info["true"][k], rel=0.05)
+        # The loss is exactly 0 at the truth (the target's own windows): the
+        # issue asks for 5 %; the optimiser gets far closer.
+        assert info["recovered"][k] == pytest.approx(info["true"][k], rel=1e-3)
     assert 1 <= info["iterations"] <= 200 and info["converged"]
     h = C.load_history(out)
     n = info["iterations"]
     for k in ("loss", "K", "gamma", "grad_K", "grad_gamma", "accepted", "stage"):
         assert len(h[k]) == n, k
-    assert h["K"][0] == info["initial"]["K"]
-    accepted = h["loss"][h["accepted"].astype(bool)]
-    assert np.all(np.diff(accepted) <= 0)          # LM: accepted losses never rise
-    assert accepted[-1] < 1e-6 * accepted[0]
+    assert h["K"][0] == info["initial"]["K"] and h["gamma"][0] == info["initial"]["gamma"]
+    # Staged start: K (the larger Jacobian column) alone first, gamma fixed.
+    assert h["stage"][0] == 1 and h["stage"][-1] == 2
+    assert np.all(h["gamma"][h["stage"] == 1] == info["initial"]["gamma"])
+    assert h["loss"][-1] < 1e-8 * h["loss"][0]
+    assert h["result"]["recovered"] == info["recovered"]
 
 
 def test_adam_lowers_the_loss(target):
@@ -110,5 +114,60 @@ def test_bad_input(target):
         C.calibrate(tgt, init={"K": 1e6})
     with pytest.raises(P.ParameterError, match="must have one value per velocity"):
         C.target_from_arrays([4, 8], {"force_x_mean": [1.0, 2.0, 3.0]})
+    with pytest.raises(P.ParameterError, match="sigma must have the same observables"):
+        C.target_from_arrays([4, 8], {"force_x_mean": [1.0, 2.0]}, sigma={"force_y_mean": [1, 1]})
+    with pytest.raises(P.ParameterError, match="must be finite"):
+        C.target_from_arrays([4, 8], {"force_x_mean": [1.0, float("nan")]})
+    with pytest.raises(P.ParameterError, match="parameters must be distinct"):
+        C.calibrate(tgt, params=("K", "K"), init={"K": 1e6})
+    with pytest.raises(P.ParameterError, match="parameter 'L' is not one of"):
+        C.gradient_check(tgt, {"L": 0.4})
     with pytest.raises(P.ParameterError, match="observable 'stress' is not one of"):
         C.target_from_arrays([4, 8], {"stress": [1.0, 2.0]})
+
+
+def test_cli_target_file_in_a_fresh_process(target):
+    """--target in a new process (x64 off until the target's dtype turns it
+    on): started at the truth, the loss is 0 to rounding."""
+    import subprocess
+    import sys
+    t = target["true"]
+    cmd = [sys.executable, "-m", "jaxgran.cli", "calibrate", "--target", str(target["path"]),
+           "--init", f"K={t['K']!r},gamma={t['gamma']!r}", "--steps", "1", "--json", "--quiet",
+           "--out", str(target["path"].with_name("fresh_history.h5"))]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    info = json.loads(p.stdout.strip().splitlines()[-1])
+    assert info["iterations"] == 1 and info["loss"] < 1e-24
+
+
+def test_overflow_regrows_the_window_list(target):
+    """Window states with too few neighbour slots: the evaluator grows the
+    list, recompiles and redoes the evaluation instead of truncating."""
+    import dataclasses
+    tgt = target["loaded"]
+    m = 4
+    states = dict(tgt.states)
+    idx = states["nbr_idx"][..., :m]
+    states.update(nbr_idx=idx, hist=states["hist"][..., :m], bond=states["bond"][..., :m])
+    small = dataclasses.replace(tgt, states=states)
+    win = C.windows_from_target(small)
+    assert win.system.builder.capacity == m
+    ev = C._Evaluator(win, small, ("K", "gamma"), "gauss-newton")
+    r = np.asarray(ev.residuals_only(np.log([tgt.true["K"], tgt.true["gamma"]])))
+    assert np.all(np.isfinite(r))
+    assert win.system.builder.capacity > m
+    assert win.system.state.nbr_idx.shape[-1] == win.system.builder.capacity
+
+
+def test_cli_target_file_errors(tmp_path, capsys):
+    bad = tmp_path / "notes.h5"
+    bad.write_text("not hdf5")
+    assert cli.main(["calibrate", "--target", str(bad)]) == 2
+    assert "is not an HDF5 file" in capsys.readouterr().err
+    import h5py
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f["x"] = 1
+    assert cli.main(["calibrate", "--target", str(other)]) == 2
+    assert "neither a calibration target nor a jaxgran run" in capsys.readouterr().err

@@ -100,6 +100,15 @@ BAD = {
     "calibrate: negative velocity": (["calibrate", "--quick", "--velocities", "4,-1"],
                                      ["--velocities must be > 0 mm/s"]),
     "calibrate: no target": (["calibrate"], ["give --target FILE.h5"]),
+    "calibrate: duplicate params": (["calibrate", "--quick", "--params", "K,K"],
+                                    ["--params must be distinct"]),
+    "calibrate: zero true": (["calibrate", "--quick", "--true", "K=0"], ["--true: K must be > 0"]),
+    "calibrate: --set with a target file": (["calibrate", "--target", "t.h5", "--set", "K=1"],
+                                            ["--set applies to --make-target and --quick only"]),
+    "calibrate: --quick and --target": (["calibrate", "--quick", "--target", "t.h5"],
+                                        ["not allowed with argument"]),
+    "calibrate: zero windows": (["calibrate", "--quick", "--windows", "0"],
+                                ["--windows and --records must be >= 1"]),
     "calibrate: missing target": (["calibrate", "--target", "nope.h5"], ["nope.h5", "no such file"]),
 }
 
