@@ -29,6 +29,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jaxgran.calibrate as C  # noqa: E402
 import jaxgran.cli as cli  # noqa: E402
+import jaxgran.params as P  # noqa: E402
 from jaxgran.step import make_advance  # noqa: E402
 
 
@@ -51,7 +52,7 @@ def main(argv=None):
             p0, s0 = sysm.params, sysm.state
 
             def f(theta, adv=adv):
-                p = C._substitute(p0, {"K": jnp.exp(theta[0]), "gamma": jnp.exp(theta[1])})
+                p = P.substitute(p0, {"K": jnp.exp(theta[0]), "gamma": jnp.exp(theta[1])})
                 _, sig = jax.vmap(lambda p, s: adv(p, s, n_rec))(p, s0)
                 return jnp.mean(sig["cover_force_x"])
             theta = jnp.log(jnp.array([float(p0.K[0]), float(p0.gamma[0])]))

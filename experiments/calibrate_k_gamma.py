@@ -177,6 +177,13 @@ def plot(summary, out):
     ax.plot([1], [1], "r*", ms=12)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    ax.set_xlim(min(g["gamma_over_true"]), max(g["gamma_over_true"]))
+    ax.set_ylim(min(g["K_over_true"]), max(g["K_over_true"]))
+    from matplotlib.ticker import FixedLocator, NullLocator, ScalarFormatter
+    for axis, ticks in ((ax.xaxis, [0.25, 0.5, 1, 2, 4]), (ax.yaxis, [0.5, 1, 2])):
+        axis.set_major_locator(FixedLocator(ticks))
+        axis.set_minor_locator(NullLocator())
+        axis.set_major_formatter(ScalarFormatter())
     ax.set_xlabel("gamma / gamma*")
     ax.set_ylabel("K / K*")
     ax.set_title("loss; LM staged (white), unstaged (magenta), Adam (red)", fontsize=9)

@@ -311,8 +311,7 @@ def window_mean_fn(system, n_records: int, *, signal: str = "cover_force_x",
     batched = system.batched
 
     def f(values):
-        p = p0.set(**{k: jnp.asarray(v, getattr(p0, k).dtype) * jnp.ones_like(getattr(p0, k))
-                      for k, v in values.items()})
+        p = P.substitute(p0, values)
         run = (lambda p, s: advance(p, s, n_records))
         if batched:
             run = jax.vmap(run)

@@ -167,11 +167,6 @@ def steady_windows(preset: str = "small", velocities_mm_s=(4.0, 12.0, 24.0), *, 
                    n_windows=n_windows)
 
 
-def _substitute(p0, values: dict):
-    return p0.set(**{k: jnp.asarray(v, getattr(p0, k).dtype) * jnp.ones_like(getattr(p0, k))
-                     for k, v in values.items()})
-
-
 def window_statistics(windows: Windows, n_records: int, observables=DEFAULT_OBSERVABLES, *,
                       remat: bool = True):
     """``f(values) -> (stats, health)``, pure and differentiable.
@@ -211,7 +206,7 @@ def window_statistics(windows: Windows, n_records: int, observables=DEFAULT_OBSE
         return {k: per[k] for k in observables}, (s.nbr_error, s.disp_ratio, s.ov_max)
 
     def f(values):
-        p = _substitute(p0, values)
+        p = P.substitute(p0, values)
         per, (err, disp, ov) = jax.vmap(member)(p, state0)
         stats = {k: v.reshape(R, W).mean(1) for k, v in per.items()}
         return stats, dict(nbr_error=err, disp_ratio=disp, overlap=ov / d)
@@ -638,7 +633,7 @@ def _relax(windows: Windows, values: dict, n_records: int):
     """Advance the windows' states at the current parameters (no gradient):
     the self-consistent mode for targets without states."""
     sysm = windows.system
-    sysm.params = _substitute(sysm.params, values)
+    sysm.params = P.substitute(sysm.params, values)
     runner = Runner(sysm, verbose=False)
     mult = runner.records_multiple
     runner.chunk(-(-n_records // mult) * mult)

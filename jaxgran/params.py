@@ -523,3 +523,11 @@ def split(spec: dict) -> tuple[Params, Config]:
 
 def params_array(p: Params, dtype) -> Params:
     return Params(**{f.name: jnp.asarray(getattr(p, f.name), dtype) for f in _dc.fields(p)})
+
+
+def substitute(p: Params, values: dict) -> Params:
+    """``p`` with the scalars ``values[name]`` in every member of a batch
+    (each leaf keeps its shape and dtype); traced values stay traced, so
+    ``jax.grad`` goes through them."""
+    return p.set(**{k: jnp.asarray(v, getattr(p, k).dtype) * jnp.ones_like(getattr(p, k))
+                    for k, v in values.items()})
