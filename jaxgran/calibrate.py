@@ -43,6 +43,7 @@ from __future__ import annotations
 import dataclasses as _dc
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -53,7 +54,7 @@ import optax
 
 from . import params as P
 from . import system as S
-from .driver import Progress, Runner, pad_slots
+from .driver import Progress, Runner, SimulationError, pad_slots
 from .neighbors import GROWABLE, NeighborBuilder, error_code
 from .step import State, make_advance
 
@@ -636,7 +637,11 @@ def _relax(windows: Windows, values: dict, n_records: int):
     sysm.params = P.substitute(sysm.params, values)
     runner = Runner(sysm, verbose=False)
     mult = runner.records_multiple
-    runner.chunk(-(-n_records // mult) * mult)
+    try:
+        runner.chunk(-(-n_records // mult) * mult)
+    except SimulationError as e:
+        where = ", ".join(f"{k} = {v:.6g}" for k, v in values.items())
+        raise CalibrationError(f"re-shearing the windows at {where} failed: {e}") from None
 
 
 def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int = 200,
@@ -691,6 +696,9 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
         if target.states is not None:
             windows = windows_from_target(target)
         else:
+            print("WARNING: this target carries no window states: the calibrator shears its "
+                  "own at the initial values (self-consistent mode), which does not recover "
+                  "known values yet: docs/calibration.md, section 3.", file=sys.stderr, flush=True)
             R = len(target.velocities)
             preset = target.specs[0].get("preset", "small")
             ov = [(k, target.specs[0][k]) for k in P.known_names()
