@@ -171,3 +171,33 @@ def test_cli_target_file_errors(tmp_path, capsys):
         f["x"] = 1
     assert cli.main(["calibrate", "--target", str(other)]) == 2
     assert "neither a calibration target nor a jaxgran run" in capsys.readouterr().err
+
+
+def test_target_from_run_window_statistics(tmp_path):
+    """A run file's signals -> the window statistics the calibrator computes
+    (means and within-window spreads over consecutive windows)."""
+    import h5py
+    import jaxgran.system as S
+    specs = [S.make_spec("small", [("cover_velocity", v)]) for v in (0.4, 1.2)]
+    rng = np.random.default_rng(0)
+    fx = rng.normal(-100, 5, (2, 40))
+    fy = rng.normal(300, 7, (2, 40))
+    hy = rng.normal(0.2, 1e-3, (2, 40))
+    path = tmp_path / "run.h5"
+    with h5py.File(path, "w") as f:
+        f.attrs["spec_json"] = json.dumps(specs)
+        for k, v in (("cover_force_x", fx), ("cover_force_y", fy), ("cover_height", hy),
+                     ("time", np.tile(np.arange(40.0), (2, 1)))):
+            f[f"signals/{k}"] = v
+    tgt = C.target_from_run(path, n_records=10, n_windows=2)
+    np.testing.assert_allclose(tgt.velocities, [0.4, 1.2])
+    np.testing.assert_allclose(tgt.stats["force_x_mean"], fx.mean(1))
+    np.testing.assert_allclose(tgt.stats["force_x_std"], fx.reshape(2, 4, 10).std(2).mean(1))
+    spread = fy.reshape(2, 4, 10).mean(2).std(1, ddof=1)
+    np.testing.assert_allclose(tgt.sigma["force_y_mean"], spread * np.sqrt(1 / 2 + 1 / 4))
+    assert tgt.states is None and len(tgt.specs) == 4
+    specs[1]["K"] = 2 * specs[1]["K"]
+    with h5py.File(path, "a") as f:
+        f.attrs["spec_json"] = json.dumps(specs)
+    with pytest.raises(P.ParameterError, match="differ in K"):
+        C.target_from_run(path)
