@@ -623,6 +623,9 @@ class _Evaluator:
     def evaluate(self, theta):
         """(residuals, jacobian-or-gradient) at theta."""
         r, d, _ = self._retry("_both", theta)
+        if not (bool(jnp.all(jnp.isfinite(r))) and bool(jnp.all(jnp.isfinite(d)))):
+            raise CalibrationError("non-finite residuals or derivatives at " + ", ".join(
+                f"{k} = {float(np.exp(theta[i])):.6g}" for i, k in enumerate(self.names)))
         return r, d
 
     def residuals_only(self, theta):
@@ -669,6 +672,8 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
     (until its step is below 1e-2, or 40 iterations; Adam: 40 iterations).
     """
     names = tuple(params)
+    if method not in ("gauss-newton", "adam"):
+        raise P.ParameterError(f"method must be 'gauss-newton' or 'adam', got {method!r}")
     _check_names(names, CALIBRATABLE, "parameter")
     if len(set(names)) != len(names):
         raise P.ParameterError(f"parameters must be distinct, got {', '.join(names)}")
@@ -726,15 +731,22 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
     lr_scale = 1.0
     hist["stage"] = []
     best = None          # (loss, theta, r, d) of the last accepted point
-    converged = stalled = False
+    converged = stalled = refresh_failed = False
+    prev_best = None
     it = 0
     for it in range(1, steps + 1):
         if refresh_every and target.states is None and it > 1 and (it - 1) % refresh_every == 0:
             # Re-shear at the best point so far; the pending trial step is
             # dropped, and the best point is re-evaluated on the new windows.
             theta = best[1]
-            _relax(windows, {k: float(np.exp(theta[i])) for i, k in enumerate(names)},
-                   relax_records)
+            prev_best = best
+            try:
+                _relax(windows, {k: float(np.exp(theta[i])) for i, k in enumerate(names)},
+                       relax_records)
+            except CalibrationError as e:
+                hist["failures"].append(f"iteration {it}: {e}")
+                refresh_failed = True
+                break
             ev._compile()
             best = None
         values = {k: float(np.exp(theta[i])) for i, k in enumerate(names)}
@@ -747,6 +759,12 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
             loss = float(jnp.mean(r ** 2))
             failure = ""
         except (CalibrationError, P.ParameterError) as e:
+            if best is None and prev_best is not None:
+                # Right after a refresh: stop with the best point so far.
+                best = prev_best
+                hist["failures"].append(f"iteration {it}: {e}")
+                refresh_failed = True
+                break
             if best is None:
                 raise
             r, d, loss, failure = best[2], best[3], float("inf"), str(e)
@@ -758,7 +776,7 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
             free = jnp.ones_like(theta)
             if staged and len(names) > 1:
                 # Stage 1: the parameter the residuals are most sensitive to,
-                # alone (K here: its column is ~50x gamma's); stage 2: all.
+                # alone (K here: its column is 35x gamma's); stage 2: all.
                 # Fitting both at once from a point where K is off lets the
                 # weakly identified one run along a valley (docs/calibration.md).
                 col = np.asarray(jnp.linalg.norm(d, axis=0) if method == "gauss-newton"
@@ -771,20 +789,22 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
             hist["failures"].append(f"iteration {it}: {failure}")
         if method == "gauss-newton":
             if accepted:
+                if best is not None:
+                    lam = max(lam / 3.0, 1e-9)
                 best = (loss, theta, r, d)
-                lam = max(lam / 3.0, 1e-9)
             else:
                 lam = min(lam * 10.0, 1e6)
             _, th_b, r_b, J_b = best
             if stage == 1 and (it - stage_start >= stage1_max or (accepted and last_step < stage1_tol)):
-                stage, free = 2, jnp.ones_like(th_b)
+                stage, free, lam = 2, jnp.ones_like(th_b), damping
             upd, opt_state = opt.update(jnp.zeros_like(th_b), opt_state, th_b,
                                         jacobian=J_b, residuals=r_b, damping=lam, free=free)
             new_theta = optax.apply_updates(th_b, upd)
         elif failure:
-            # Adam: back to the last good point, half the step from now on.
+            # Adam: halfway back towards the last good point, and half the
+            # step size from now on (the moments are not fed this point).
             lr_scale *= 0.5
-            new_theta = best[1]
+            new_theta = best[1] + 0.5 * (theta - best[1])
         else:
             best = (loss, theta, r, d)
             if stage == 1 and it - stage_start >= stage1_max:
@@ -817,6 +837,11 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
                 stalled = True
                 break
     bar.close()
+    n_done = len(hist["loss"])
+    for k in hist:
+        if k != "failures":
+            hist[k] = hist[k][:n_done]
+    it = n_done
     final = best[1]
     recovered = {k: float(np.exp(final[i])) for i, k in enumerate(names)}
     result = CalibrationResult(names=names, initial={k: float(init[k]) for k in names},
@@ -825,7 +850,7 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
                                iterations=it, converged=converged, loss=float(best[0]),
                                history={k: np.asarray(v) for k, v in hist.items()
                                         if k != "failures"},
-                               failures=hist["failures"], stalled=stalled,
+                               failures=hist["failures"], stalled=stalled or refresh_failed,
                                seconds=time.time() - t0, method=method)
     if out is not None:
         save_history(out, result, target)
@@ -856,7 +881,7 @@ def load_history(path) -> dict:
 # Checks and maps
 # ---------------------------------------------------------------------------
 
-def gradient_check(target: Target, values: dict, *, rel_steps=(1e-5, 1e-6),
+def gradient_check(target: Target, values: dict, *, rel_steps=None,
                    windows: Windows | None = None) -> dict:
     """``jax.grad`` of the loss (reverse mode, log parameters) against central
     finite differences at ``values``; relative error per parameter and step.
@@ -866,6 +891,12 @@ def gradient_check(target: Target, values: dict, *, rel_steps=(1e-5, 1e-6),
     measure the derivative (docs/calibration.md, section 1)."""
     names = tuple(values)
     _check_names(names, CALIBRATABLE, "parameter")
+    if rel_steps is None:
+        # float32 resolves log K ~ 14 only to ~1e-6: no derivative to check there.
+        if target.specs[0]["dtype"] != "float64":
+            raise P.ParameterError("gradient_check needs a float64 target (dtype=float64): in "
+                                   "float32 a central difference below 1e-4 is rounding noise")
+        rel_steps = (1e-5, 1e-6)
     windows = windows or windows_from_target(target)
     _, health = jax.jit(window_statistics(windows, target.n_records, target.observables))(values)
     if check_health(health, values):

@@ -307,6 +307,11 @@ def _cmd_calibrate(args):
         if extra:
             raise P.ParameterError(f"{extra[0]} applies to --make-target and --quick only: a "
                                    "target file fixes its own cell, rates and values")
+    if args.quick and args.preset is not None:
+        raise P.ParameterError("--preset applies to --make-target only: --quick uses the small cell")
+    window_flags = [f"--{n.replace('_', '-')}" for n in ("windows", "records", "seed")
+                    if getattr(args, n) is not None] + (["--refresh-every"] if args.refresh_every
+                                                        else [])
     if args.refresh_every < 0:
         raise P.ParameterError(f"--refresh-every must be >= 0, got {args.refresh_every}")
     args.windows = 2 if args.windows is None else args.windows
@@ -361,6 +366,9 @@ def _cmd_calibrate(args):
         except OSError:
             raise P.ParameterError(f"{args.target} is not an HDF5 file") from None
         # A calibration target file, or the signals of a run / sweep file.
+        if is_target and window_flags:
+            raise P.ParameterError(f"{window_flags[0]} does not apply to {args.target}: a "
+                                   "calibration target carries its own windows")
         target = (C.load_target(args.target) if is_target else
                   C.target_from_run(args.target, n_records=args.records, n_windows=args.windows))
         preset = target.specs[0].get("preset", "small")
@@ -375,9 +383,13 @@ def _cmd_calibrate(args):
     if args.json:
         print(json.dumps(_json_safe(info), allow_nan=False))
     else:
-        print(f"calibration ({res.method}): {res.iterations} iterations, "
-              f"{'converged' if res.converged else 'NOT converged'}, loss {res.loss:.3e}, "
-              f"{res.seconds:.1f} s")
+        how = ("converged" if res.converged else "stalled (damping saturated or a refresh "
+               "failed)" if res.stalled else "ran all iterations" if res.method == "adam"
+               else "NOT converged")
+        print(f"calibration ({res.method}): {res.iterations} iterations, {how}, "
+              f"loss {res.loss:.3e}, {res.seconds:.1f} s")
+        for msg in res.failures[:3]:
+            print(f"  rejected or failed: {msg}")
         for k in names:
             line = f"  {k:10s} initial {res.initial[k]:12.6g}  recovered {res.recovered[k]:12.6g}"
             if res.true and k in res.true:

@@ -122,6 +122,8 @@ def test_bad_input(target):
         C.calibrate(tgt, params=("K", "K"), init={"K": 1e6})
     with pytest.raises(P.ParameterError, match="parameter 'L' is not one of"):
         C.gradient_check(tgt, {"L": 0.4})
+    with pytest.raises(P.ParameterError, match="method must be 'gauss-newton' or 'adam'"):
+        C.calibrate(tgt, init={"K": 1e6, "gamma": 100.0}, method="newton")
     with pytest.raises(P.ParameterError, match="observable 'stress' is not one of"):
         C.target_from_arrays([4, 8], {"stress": [1.0, 2.0]})
 
@@ -160,7 +162,9 @@ def test_overflow_regrows_the_window_list(target):
     assert win.system.state.nbr_idx.shape[-1] == win.system.builder.capacity
 
 
-def test_cli_target_file_errors(tmp_path, capsys):
+def test_cli_target_file_errors(tmp_path, capsys, target):
+    assert cli.main(["calibrate", "--target", str(target["path"]), "--windows", "3"]) == 2
+    assert "--windows does not apply" in capsys.readouterr().err
     bad = tmp_path / "notes.h5"
     bad.write_text("not hdf5")
     assert cli.main(["calibrate", "--target", str(bad)]) == 2

@@ -109,6 +109,8 @@ BAD = {
                                         ["not allowed with argument"]),
     "calibrate: zero windows": (["calibrate", "--quick", "--windows", "0"],
                                 ["--windows and --records must be >= 1"]),
+    "calibrate: --preset with --quick": (["calibrate", "--quick", "--preset", "paper-720"],
+                                         ["--preset applies to --make-target only"]),
     "calibrate: missing target": (["calibrate", "--target", "nope.h5"], ["nope.h5", "no such file"]),
 }
 
