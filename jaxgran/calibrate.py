@@ -54,7 +54,7 @@ import optax
 
 from . import params as P
 from . import system as S
-from .driver import Progress, Runner, SimulationError, pad_slots
+from .driver import Progress, Runner, SimulationError, grow_capacity, pad_slots
 from .neighbors import GROWABLE, NeighborBuilder, error_code
 from .step import State, make_advance
 
@@ -338,15 +338,14 @@ def make_target(preset: str = "small", velocities_mm_s=(4.0, 12.0, 24.0), *, tru
     win = steady_windows(preset, velocities_mm_s, overrides=ov, n_windows=n_windows,
                          warmup_records=warmup_records, spacing_records=spacing_records,
                          seed=seed, verbose=verbose, progress=progress)
-    for _ in range(8):
-        f = jax.jit(window_statistics(win, n_records, observables))
-        stats, health = f({k: float(v) for k, v in true.items()})
-        code = check_health(health, true)
-        if not code:
-            break
-        _grow_windows(win, code)
-    else:
-        raise CalibrationError("neighbour list of the target's windows kept overflowing")
+    make = lambda: jax.jit(window_statistics(win, n_records, observables))
+    f = make()
+
+    def rebuild():
+        nonlocal f
+        f = make()
+    stats, _ = _grow_until_fits(win, lambda: f({k: float(v) for k, v in true.items()}),
+                                rebuild, true)
     sysm = win.system
     return Target(velocities=win.velocities, stats={k: np.asarray(v) for k, v in stats.items()},
                   n_records=n_records, n_windows=n_windows, specs=sysm.specs,
@@ -465,11 +464,7 @@ def windows_from_target(target: Target) -> Windows:
     if target.capacity and target.capacity[1] and builder.template.cell_list_capacity:
         builder.template = _dc.replace(builder.template,
                                        cell_list_capacity=int(target.capacity[1]))
-    s0 = specs[0]
-    cfg = P.Config(n=int(st.pos.shape[1]), n_blades=s0["n_blades"], rotation=bool(s0["rotation"]),
-                   rebuild_every=s0["rebuild_every"], record_every=s0["record_every"],
-                   skin=float(s0["skin"]), dtype=s0["dtype"], capacity=cap,
-                   cell_list=s0["cell_list"])
+    cfg = _dc.replace(P.split(specs[0])[1], n=int(st.pos.shape[1]), capacity=cap)
     plist = [P.params_array(P.split(sp)[0], dtype) for sp in specs]
     params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *plist)
     system = S.System(specs=list(specs), seeds=[0] * len(specs), params=params, config=cfg,
@@ -566,13 +561,29 @@ def _optimizer(method, *, lr, clip, max_step, steps):
     raise P.ParameterError(f"method must be 'gauss-newton' or 'adam', got {method!r}")
 
 
-def _grow_windows(windows: Windows, code: int):
-    """More neighbour (or cell-list) capacity for the window batch, after an
-    overflow with jax-md error ``code``; the states keep every contact."""
-    sysm = windows.system
-    sysm.builder = sysm.builder.grown(code)
-    sysm.config = _dc.replace(sysm.config, capacity=sysm.builder.capacity)
-    sysm.state = pad_slots(sysm.state, sysm.builder.capacity, sysm.config.n)
+def _grow_until_fits(windows: Windows, call, rebuild, values):
+    """``call()`` (its last output: the windows' health) until the neighbour
+    list fits: on an overflow grow the windows' capacity, ``rebuild()`` the
+    compiled functions and call again."""
+    for _ in range(8):
+        out = call()
+        code = check_health(out[-1], values)
+        if not code:
+            return out
+        grow_capacity(windows.system, code)
+        rebuild()
+    raise CalibrationError("neighbour list of the windows kept overflowing")
+
+
+def _loss_fn(windows: Windows, target: Target, names):
+    """Jitted ``theta -> (loss, health)`` (loss: mean squared residual)."""
+    stat = window_statistics(windows, target.n_records, target.observables)
+    res = _residual_fn(stat, target, tuple(names))
+
+    def loss(theta):
+        r, health = res(theta)
+        return jnp.mean(r ** 2), health
+    return jax.jit(loss)
 
 
 class _Evaluator:
@@ -586,7 +597,6 @@ class _Evaluator:
     def _compile(self):
         stat = window_statistics(self.windows, self.target.n_records, self.target.observables)
         res = _residual_fn(stat, self.target, self.names)
-        self.residuals = res
         if self.method == "gauss-newton":
             # Forward mode: one tangent per parameter, no tape to store; the
             # residuals themselves come out as the aux of the same pass.
@@ -608,17 +618,10 @@ class _Evaluator:
         self._res = jax.jit(res)
 
     def _retry(self, name, theta):
-        for _ in range(8):
-            # Looked up on every pass: _compile replaces it after a regrowth.
-            out = getattr(self, name)(theta)
-            health = out[-1]
-            values = {k: float(np.exp(theta[i])) for i, k in enumerate(self.names)}
-            code = check_health(health, values)
-            if not code:
-                return out
-            _grow_windows(self.windows, code)
-            self._compile()
-        raise CalibrationError("neighbour list of the windows kept overflowing")
+        values = {k: float(np.exp(theta[i])) for i, k in enumerate(self.names)}
+        # Looked up on every call: _compile replaces it after a regrowth.
+        return _grow_until_fits(self.windows, lambda: getattr(self, name)(theta),
+                                self._compile, values)
 
     def evaluate(self, theta):
         """(residuals, jacobian-or-gradient) at theta."""
@@ -898,16 +901,15 @@ def gradient_check(target: Target, values: dict, *, rel_steps=None,
                                    "float32 a central difference below 1e-4 is rounding noise")
         rel_steps = (1e-5, 1e-6)
     windows = windows or windows_from_target(target)
-    _, health = jax.jit(window_statistics(windows, target.n_records, target.observables))(values)
+    loss_health = _loss_fn(windows, target, names)
+    theta = jnp.log(jnp.asarray([float(values[k]) for k in names]))
+    loss0, health = loss_health(theta)
     if check_health(health, values):
         raise CalibrationError("the neighbour list overflows at the check point: no gradient check")
-    stat = window_statistics(windows, target.n_records, target.observables)
-    res = _residual_fn(stat, target, names)
-    loss = jax.jit(lambda t: jnp.mean(res(t)[0] ** 2))
-    theta = jnp.log(jnp.asarray([float(values[k]) for k in names]))
-    g = np.asarray(jax.jit(jax.grad(lambda t: jnp.mean(res(t)[0] ** 2)))(theta))
-    gf = np.asarray(jax.jit(jax.jacfwd(lambda t: jnp.mean(res(t)[0] ** 2)))(theta))
-    out = dict(names=names, grad=g.tolist(), grad_forward=gf.tolist(), loss=float(loss(theta)),
+    loss = lambda t: loss_health(t)[0]
+    g = np.asarray(jax.jit(jax.grad(loss))(theta))
+    gf = np.asarray(jax.jit(jax.jacfwd(loss))(theta))
+    out = dict(names=names, grad=g.tolist(), grad_forward=gf.tolist(), loss=float(loss0),
                fd={}, rel_error={})
     for h in rel_steps:
         fd = []
@@ -920,18 +922,15 @@ def gradient_check(target: Target, values: dict, *, rel_steps=None,
     return out
 
 
-def loss_grid(target: Target, names, grid: dict, *, windows: Windows | None = None,
-              chunk: int = 1) -> np.ndarray:
+def loss_grid(target: Target, names, grid: dict, *, windows: Windows | None = None) -> np.ndarray:
     """The loss over a grid of values ``grid[name]`` (1-D arrays), shape
     ``[len(grid[names[0]]), len(grid[names[1]])]`` for two parameters."""
     windows = windows or windows_from_target(target)
-    stat = window_statistics(windows, target.n_records, target.observables)
-    res = _residual_fn(stat, target, tuple(names))
-    loss = jax.jit(lambda t: jnp.mean(res(t)[0] ** 2))
+    loss = _loss_fn(windows, target, names)
     axes = [np.asarray(grid[k], np.float64) for k in names]
     mesh = np.meshgrid(*axes, indexing="ij")
     out = np.empty(mesh[0].shape)
     for idx in np.ndindex(out.shape):
         theta = jnp.log(jnp.asarray([m[idx] for m in mesh]))
-        out[idx] = float(loss(theta))
+        out[idx] = float(loss(theta)[0])
     return out

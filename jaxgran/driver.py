@@ -17,6 +17,7 @@ the system is a batch) and runs it chunk by chunk. Between chunks it
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -25,7 +26,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import params as P
 from ._jaxmd import partition
 from .neighbors import error_code
 from .step import make_advance
@@ -48,6 +48,16 @@ def pad_slots(state, m_new: int, n: int):
         return jnp.concatenate([x, jnp.full(lead + (k,), fill, x.dtype)], axis=-1)
     return state.set(nbr_idx=pad(state.nbr_idx, n), hist=pad(state.hist, 0),
                      bond=pad(state.bond, False))
+
+
+def grow_capacity(system, code=None):
+    """More neighbour (or cell-list) capacity for a System, in place, after
+    an overflow with jax-md error ``code`` (None: both): the builder grows,
+    the Config follows it, and the state's per-contact arrays are widened,
+    so every contact and its history is kept."""
+    system.builder = system.builder.grown(code)
+    system.config = dataclasses.replace(system.config, capacity=system.builder.capacity)
+    system.state = pad_slots(system.state, system.builder.capacity, system.config.n)
 
 
 class Progress:
@@ -142,14 +152,7 @@ class Runner:
             self.stop_systems({})
 
     def _grow(self, code=None):
-        sysm = self.system
-        sysm.builder = sysm.builder.grown(code)
-        cfg = sysm.config
-        sysm.config = P.Config(n=cfg.n, n_blades=cfg.n_blades, rotation=cfg.rotation,
-                               rebuild_every=cfg.rebuild_every, record_every=cfg.record_every,
-                               skin=cfg.skin, dtype=cfg.dtype, capacity=sysm.builder.capacity,
-                               cell_list=cfg.cell_list)
-        sysm.state = pad_slots(sysm.state, sysm.builder.capacity, cfg.n)
+        grow_capacity(self.system, code)
         self._setup()
 
     def chunk(self, n_records: int):
