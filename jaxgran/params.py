@@ -321,11 +321,82 @@ def contact_scales(spec: dict) -> dict:
     return dict(pair=pair, wall=wall)
 
 
+# Largest eigenvalue, in units of one contact's k/m and c/m, of the
+# stiffness and damping matrices of a network of equal disks with at most
+# MAX_CONTACTS contacts per disk.  Block Gershgorin: the diagonal block of a
+# disk, sum_j n_j n_j^T, has norm <= z and each of its z off-diagonal blocks
+# norm 1, so every eigenvalue is <= 2 z (walls only add to the diagonal and
+# count among the z contacts). 2 z = 12 bounds every packing; the close-packed
+# triangular lattice reaches 6 (tests/test_contact_laws.py computes it).
+# auto_dt stays below the bound (stable for any packing); validate refuses a
+# dt above the lattice's limit (certain to explode in a dense packing).
+MAX_CONTACTS = 6
+COLLECTIVE_FACTOR = 2.0 * MAX_CONTACTS
+LATTICE_FACTOR = 6.0
+
+
+def scheme_spectral_radius(a: float, x: float) -> float:
+    """Spectral radius of one step of the integrator (step.integrate) on the
+    mode x'' = -w^2 x - c u, with ``a = (w dt)^2`` and ``x = c dt``.
+
+    The step is velocity Verlet whose dashpot ``u`` is the predicted velocity
+    2 v_{n+1/2} - v_n (step.py): stable for ``c dt < 1`` at a = 0 (the
+    half-step velocity of LAMMPS would allow 2), ``a < 4`` at x = 0.
+    """
+    import numpy as _np
+    M = _np.zeros((3, 3))
+    for i, (X, V, A) in enumerate(_np.eye(3)):
+        vh = V + 0.5 * A
+        X1 = X + vh
+        A1 = -a * X1 - x * (2.0 * vh - V)
+        M[:, i] = (X1, vh + 0.5 * A1, A1)
+    return float(max(abs(_np.linalg.eigvals(M))))
+
+
+def stability_limit(spec: dict, factor: float = COLLECTIVE_FACTOR) -> float:
+    """Largest stable dt for a disk network whose worst mode has ``factor``
+    times one contact's stiffness and damping per disk mass.
+
+    One contact between equal disks has ``k = Y r_eff`` (r_eff = r/2) and
+    damping coefficient ``c = gamma m_eff / r_eff = gamma m / r``, so per
+    disk mass ``k/m = Y r / (2 m)`` and ``c/m = gamma / r`` (a wall contact,
+    r_eff = r, m_eff = m, has twice the stiffness and the same c/m). The
+    limit is found by bisection on :func:`scheme_spectral_radius`.
+
+    Why collective: the single-contact limit passes gamma = 300 on the small
+    cell at the preset dt, yet a packed disk has up to six overdamped contacts
+    and that packing exploded while settling (issue 11).
+    """
+    r = spec["d"] / 2.0
+    m = spec["disk_mass"]
+    w2 = factor * spec["Y"] * r / m          # wall stiffness (2x the pair's)
+    c = factor * spec["gamma"] / r
+
+    def stable(dt):
+        return scheme_spectral_radius(w2 * dt * dt, c * dt) <= 1.0 + 1e-12
+    hi = 2.0 / math.sqrt(w2) if w2 > 0 else 1.0
+    if c > 0:
+        hi = min(hi, 1.0 / c)
+    lo = 0.0
+    while stable(hi):                        # the bounds above are not strict
+        lo, hi = hi, 2.0 * hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
+
+
+# auto_dt stays this far below the collective limit.
+STABILITY_SAFETY = 0.8
+
+
 def auto_dt(spec: dict) -> float:
+    """STEPS_PER_CONTACT steps per shortest contact, or less where the
+    collective stability limit (:func:`stability_limit`) requires it."""
     sc = contact_scales(spec)
     # Undamped period bounds the step when a contact is overdamped.
     t = min(min(s["t_contact"], math.pi / s["omega0"]) for s in sc.values())
-    return t / STEPS_PER_CONTACT
+    return min(t / STEPS_PER_CONTACT, STABILITY_SAFETY * stability_limit(spec))
 
 
 def finalize(spec: dict, *, allow_sparse: bool = False) -> dict:
@@ -429,14 +500,14 @@ def validate(spec: dict, *, allow_sparse: bool = False) -> None:
             f"N={spec['N']} does not fill the cell: the pile must be taller than "
             f"both blade rows (2 h + 2 d = {hmin:.4g} cm); N must be >= {nmin} "
             f"for L={L} cm, h={h} cm")
-    # Explicit stability of the stiffest contact: dt < 2/omega0 (sqrt(1+z^2)-z).
-    sc = contact_scales(spec)
-    limit = min(2.0 / s["omega0"] * (math.sqrt(1 + s["zeta"] ** 2) - s["zeta"])
-                for s in sc.values())
+    # Explicit stability of the stiffest collective mode (stability_limit).
+    limit = stability_limit(spec, LATTICE_FACTOR)
     if spec["dt"] > limit:
         raise ParameterError(
-            f"dt must be < {limit:.4g} s (explicit stability limit of the "
-            f"contact spring-dashpot), got {spec['dt']}")
+            f"dt must be < {limit:.4g} s for Y = {spec['Y']:.4g}, gamma = {spec['gamma']:.4g}, "
+            f"got {spec['dt']}: a close-packed disk has {MAX_CONTACTS} damped contacts, and the "
+            "explicit step would explode on their collective mode (leave dt unset to get a "
+            "stable one)")
     if spec["rebuild_every"] % spec["record_every"] and spec["record_every"] % spec["rebuild_every"]:
         raise ParameterError(
             "record_every must divide rebuild_every or be a multiple of it; got "

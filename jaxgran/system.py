@@ -316,10 +316,13 @@ def settle(spec: dict, seed: int, *, max_time: float = 0.3, drag: float = 100.0,
     sspec["cover_velocity"] = 0.0
     sspec["drag"] = drag
     # Settling only has to reach a static equilibrium, which does not depend
-    # on dt: use 3x the run's step (still ~18 steps per contact, far inside the
-    # stability limit that validate() checks); the warm-up then relaxes the
-    # packing at the run's dt.
-    sspec["dt"] = spec["dt"] * SETTLE_DT_FACTOR
+    # on dt: use 3x the run's step; the warm-up then relaxes the packing at
+    # the run's dt.
+    # Capped at 0.98 of the lattice stability limit: the margin the presets
+    # always settled with (their 3x step is 0.98 of it); a strongly damped
+    # spec (gamma = 1.5x the preset) exploded at 3x (issue 11).
+    sspec["dt"] = min(spec["dt"] * SETTLE_DT_FACTOR,
+                      0.98 * P.stability_limit(sspec, P.LATTICE_FACTOR))
     P.validate(sspec, allow_sparse=True)
     sys_ = assemble([sspec], [seed], [dict(pos=pos, cover_y=cover_y)], batched=False)
     from .driver import Runner
