@@ -113,11 +113,18 @@ def build_parser():
                         "target made by jaxgran at the values of --true; --quick makes one on the "
                         "small cell and recovers it from one start off by 2x (about a minute).")
     src = ca.add_mutually_exclusive_group()
-    src.add_argument("--target", metavar="FILE.h5", help="calibration target file (--make-target)")
+    src.add_argument("--target", metavar="FILE",
+                     help="what to fit: a run or sweep file (only /signals and /systems are "
+                          "read), or CSV files A.csv,B.csv (one per velocity, docs/calibration.md), "
+                          "or an oracle target of --make-target")
     src.add_argument("--make-target", metavar="FILE.h5",
                      help="write a synthetic target at --true, then stop")
     src.add_argument("--quick", action="store_true",
-                     help="synthetic target on the small cell, one start (2 K*, gamma*/2)")
+                     help="signals-only recovery on the small cell: a short sweep at known "
+                          "values, stripped to its signals, fitted from one start (2 K*, gamma*/2)")
+    src.add_argument("--quick-oracle", action="store_true",
+                     help="the oracle check of the optimiser: windows restarted from the "
+                          "target's own states (not a calibration result)")
     ca.add_argument("--params", default="K,gamma", metavar="K,gamma",
                     help="parameters to fit (default K,gamma); allowed: "
                          "K, gamma, mu, kt_ratio, Y, cover_mass")
@@ -126,8 +133,9 @@ def build_parser():
     ca.add_argument("--true", default=None, metavar="K=...,gamma=...",
                     help="true values of a synthetic target (--make-target; default: the preset's)")
     ca.add_argument("--steps", type=int, default=200, help="iterations at most (default 200)")
-    ca.add_argument("--method", default="gauss-newton", choices=("gauss-newton", "adam"),
-                    help="Levenberg-Marquardt on the residuals (default) or Adam on the loss")
+    ca.add_argument("--method", default=None, choices=("surrogate", "eki", "gauss-newton", "adam"),
+                    help="signals targets: surrogate (local response surface, default) or eki "
+                         "(ensemble Kalman inversion); oracle targets: gauss-newton (default) or adam")
     ca.add_argument("--preset", default=None, help="preset of --make-target (default small)")
     ca.add_argument("--velocities", default=None, metavar="V1,V2",
                     help="cover velocities of --make-target / --quick in mm/s (default 4,12,24)")
@@ -290,7 +298,155 @@ def _values(text, name):
 QUICK_OVERRIDES = [("dtype", "float64"), ("ramp_time", 0.005)]
 
 
+def _is_oracle_target(path) -> bool:
+    from pathlib import Path
+    import h5py
+    from . import params as P
+    if "," in path or path.lower().endswith(".csv"):
+        return False
+    if not Path(path).exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        with h5py.File(path, "r") as f:
+            return "calibration_target" in f
+    except OSError:
+        raise P.ParameterError(f"{path} is not an HDF5 file") from None
+
+
 def _cmd_calibrate(args):
+    from . import params as P
+    if args.quick or (args.target and not _is_oracle_target(args.target)):
+        return _cmd_calibrate_signals(args)
+    if args.method in ("surrogate", "eki"):
+        raise P.ParameterError(f"--method {args.method} applies to signals targets (run, sweep "
+                               "or CSV files) and --quick")
+    args.method = args.method or "gauss-newton"
+    args.quick = args.quick_oracle
+    return _cmd_calibrate_oracle(args)
+
+
+def _common_calibrate_checks(args):
+    from . import calibrate as C
+    from . import params as P
+    names = _csv(args.params, "params")
+    C._check_names(names, C.CALIBRATABLE, "--params:")
+    if args.steps < 1:
+        raise P.ParameterError(f"--steps must be >= 1, got {args.steps}")
+    if len(set(names)) != len(names):
+        raise P.ParameterError(f"--params must be distinct, got {args.params}")
+    given = _values(args.init, "init") if args.init else {}
+    C._check_names(given, names, "--init:")
+    for k, v in given.items():
+        if not v > 0:
+            raise P.ParameterError(f"--init: {k} must be > 0 (fitted in log space), got {v:g}")
+    velocities = _csv(args.velocities or "4,12,24", "velocities", float)
+    if any(not v > 0 for v in velocities):
+        raise P.ParameterError(f"--velocities must be > 0 mm/s, got {args.velocities}")
+    return names, given, velocities
+
+
+# The signals-only --quick: truth, cell and budget (docs/calibration.md).
+QUICK_SIGNALS = dict(true={"K": 310500.0, "gamma": 121.24}, velocities=(4.0, 12.0, 24.0),
+                     duration=0.15, warmup=0.03, seed=7, iterations=8)
+
+
+def _cmd_calibrate_signals(args):
+    import json
+    import tempfile
+    from pathlib import Path
+    from . import fit_signals as F
+    from . import measured
+    from . import params as P
+    names, given, velocities = _common_calibrate_checks(args)
+    oracle_only = [f"--{n.replace('_', '-')}" for n in ("windows", "records", "make_target")
+                   if getattr(args, n, None) is not None] + (
+        ["--refresh-every"] if args.refresh_every else [])
+    if oracle_only:
+        raise P.ParameterError(f"{oracle_only[0]} applies to oracle targets (--make-target, "
+                               "--quick-oracle) only")
+    if args.method in ("gauss-newton", "adam"):
+        raise P.ParameterError(f"--method {args.method} applies to oracle targets only; signals "
+                               "targets use surrogate or eki")
+    method = args.method or "surrogate"
+    true = None
+    its = args.steps if args.steps != 200 else 12
+    if args.quick:
+        if args.preset is not None or args.overrides:
+            raise P.ParameterError("--preset and --set do not apply to --quick: it uses the "
+                                   "small cell")
+        q = QUICK_SIGNALS
+        true = {k: float(q["true"].get(k, P.preset("small")[k])) for k in names}
+        if args.true:
+            true.update(_values(args.true, "true"))
+        for k, v in true.items():
+            if not v > 0:
+                raise P.ParameterError(f"--true: {k} must be > 0, got {v:g}")
+        vel = velocities if args.velocities else q["velocities"]
+        tmp = Path(tempfile.mkdtemp(prefix="jaxgran-quick-"))
+        from . import sweep as SW
+        from .api import run
+        from . import system as Sy
+        specs = [Sy.make_spec("small", [(k, v) for k, v in true.items()] +
+                              [("cover_velocity", v / 10.0)]) for v in vel]
+        sysm = Sy.build_batch(specs, [q["seed"]] * len(specs))
+        full = tmp / "truth.h5"
+        run(sysm, duration=q["duration"], warmup=q["warmup"], out=str(full), progress=False,
+            verbose=False)
+        path = tmp / "signals.h5"
+        measured.strip_to_signals(full, path)
+        target = measured.read_target(str(path))
+        preset, overrides = "small", []
+        init = {k: (2.0 if i % 2 == 0 else 0.5) * true[k] for i, k in enumerate(names)}
+        its = args.steps if args.steps != 200 else q["iterations"]
+    else:
+        if args.true or args.velocities:
+            raise P.ParameterError("--true and --velocities do not apply to a target file: "
+                                   "its velocities are its own")
+        target = measured.read_target(_csv(args.target, "target"))
+        preset = args.preset or target.preset
+        if preset is None:
+            raise P.ParameterError(f"{args.target} does not name its cell: give --preset "
+                                   "(and --set NAME=VALUE for what differs from it)")
+        P.preset(preset)
+        overrides = list(args.overrides)
+        base = P.apply_overrides(P.preset(preset), overrides)
+        for k in names:
+            if any(o.split("=", 1)[0].strip() == k for o in overrides):
+                raise P.ParameterError(f"--set {k}=... : {k} is being calibrated; give its "
+                                       "starting value with --init")
+        init = {k: float(base[k]) for k in names}
+    init.update(given)
+    res = F.fit(target, preset=preset, names=names, init=init, overrides=overrides,
+                method=method, iterations=its, true=true, progress=not args.quiet)
+    out = args.out or (None if args.quick else str(Path(_csv(args.target, "target")[0])
+                                                    .with_suffix("")) + ".calibration.h5")
+    if out:
+        if Path(out).exists() and not args.overwrite:
+            from .io import OutputExistsError
+            raise OutputExistsError(f"{out} exists; pass --overwrite")
+        F.save_history(out, res)
+    info = res.as_json()
+    info["history"] = out
+    if args.json:
+        print(json.dumps(_json_safe(info), allow_nan=False))
+    else:
+        print(f"calibration from signals ({method}): {res.iterations} iterations, "
+              f"{res.wall_s:.1f} s, {res.failures} failed points")
+        for k in names:
+            u = res.uncertainty[k]
+            line = (f"  {k:10s} initial {res.initial[k]:12.6g}  estimate {res.recovered[k]:12.6g}"
+                    f"  +- {100 * u:.1f} % (1 sd)")
+            if not res.identifiable[k]:
+                line += "  NOT IDENTIFIABLE from these statistics"
+            if true and k in true:
+                line += f"  true {true[k]:12.6g}  error {100 * res.errors()[k]:+.2f} %"
+            print(line)
+        if out:
+            print(f"history in {out}")
+    return 0
+
+
+def _cmd_calibrate_oracle(args):
     import json
     from pathlib import Path
     from . import calibrate as C
@@ -305,10 +461,11 @@ def _cmd_calibrate(args):
         extra = [f"--{n.replace('_', '-')}" for n in ("preset", "velocities", "true")
                  if getattr(args, n) is not None] + (["--set"] if args.overrides else [])
         if extra:
-            raise P.ParameterError(f"{extra[0]} applies to --make-target and --quick only: a "
-                                   "target file fixes its own cell, rates and values")
+            raise P.ParameterError(f"{extra[0]} applies to --make-target and --quick-oracle only: "
+                                   "an oracle target file fixes its own cell, rates and values")
     if args.quick and args.preset is not None:
-        raise P.ParameterError("--preset applies to --make-target only: --quick uses the small cell")
+        raise P.ParameterError("--preset applies to --make-target only: --quick-oracle uses the "
+                               "small cell")
     window_flags = [f"--{n.replace('_', '-')}" for n in ("windows", "records", "seed")
                     if getattr(args, n) is not None] + (["--refresh-every"] if args.refresh_every
                                                         else [])
@@ -329,7 +486,8 @@ def _cmd_calibrate(args):
         if not v > 0:
             raise P.ParameterError(f"--init: {k} must be > 0 (fitted in log space), got {v:g}")
     if not (args.quick or args.make_target or args.target):
-        raise P.ParameterError("give --target FILE.h5, --make-target FILE.h5 or --quick")
+        raise P.ParameterError("give --target FILE.h5, --make-target FILE.h5, --quick or "
+                               "--quick-oracle")
     if args.quick or args.make_target:
         preset = "small" if args.quick else (args.preset or "small")
         overrides = QUICK_OVERRIDES + list(args.overrides) if args.quick else list(args.overrides)

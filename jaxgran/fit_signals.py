@@ -56,7 +56,7 @@ from . import system as S
 from .driver import Progress, _batch_sharding, grow_capacity
 from .measured import SignalTarget
 from .neighbors import GROWABLE, error_code
-from .sigstats import block_statistics, check_names
+from .sigstats import block_statistics, blocking_se, check_names
 from .step import make_advance
 
 __all__ = ["DEFAULT_STATISTICS", "Population", "FitResult", "fit", "uncertainty",
@@ -223,24 +223,20 @@ class Population:
     def evaluate(self, points):
         """Statistics at ``points [P, n]`` (log values), after continuation.
 
-        Returns ``(mean {stat: [P, R]}, var {stat: [P, R]} (replica variance
-        of one member's statistic; NaN with M = 1), block_se {stat: [P, R]},
-        ok [P])``; a point with a failed member is not ok and its numbers
-        are NaN.
+        Returns ``(member {stat: [P, R, M]}, block_se {stat: [P, R, M]},
+        ok [P])``: each member's statistic (mean over its blocks) and its
+        blocking error; a point with a failed member is not ok and its
+        numbers are NaN.
         """
         self.set_points(points)
         per, ok, _ = self._evaluate(self.n_burn)
         P_, R, M = self.P, self.R, self.M
-        mean, var, bse = {}, {}, {}
         okp = ok.reshape(P_, R * M).all(1)
+        memb, bse = {}, {}
         for k, v in per.items():
-            memb = v.mean(-1).reshape(P_, R, M)
-            nb = v.shape[-1]
-            bse[k] = (v.std(-1, ddof=1) / np.sqrt(nb)).reshape(P_, R, M).mean(-1) if nb > 1 \
-                else np.full((P_, R), np.nan)
-            mean[k] = np.where(okp[:, None], memb.mean(-1), np.nan)
-            var[k] = np.where(okp[:, None], memb.var(-1, ddof=1) if M > 1 else np.nan, np.nan)
-        return mean, var, bse, okp
+            memb[k] = np.where(okp[:, None, None], v.mean(-1).reshape(P_, R, M), np.nan)
+            bse[k] = blocking_se(v).reshape(P_, R, M)
+        return memb, bse, okp
 
     @property
     def measure_seconds(self):
@@ -251,38 +247,19 @@ class Population:
 # noise, residuals, uncertainty
 # ---------------------------------------------------------------------------
 
-class _Noise:
-    """Pooled replica variance per (statistic, velocity) of one member's
-    statistic over ``measure`` seconds."""
+def _sigma(member_var, bse, target_se, target_seconds, member_seconds, n_avg):
+    """sd of (fitted statistic - target statistic), ``[q]``.
 
-    def __init__(self, stats, R):
-        self.sum = {k: np.zeros(R) for k in stats}
-        self.n = 0
-
-    def add(self, var: dict, okp):
-        if not np.any(okp):
-            return
-        v0 = next(iter(var.values()))
-        if np.all(np.isnan(v0)):
-            return
-        for k, v in var.items():
-            self.sum[k] += np.nansum(v[okp], 0)
-        self.n += int(np.sum(okp))
-
-    def member_var(self) -> dict:
-        return {k: v / max(self.n, 1) for k, v in self.sum.items()}
-
-
-def _sigma(noise: _Noise, bse_center, target_se, target_seconds, member_seconds, M):
-    """sd of (centre statistic - target statistic), per stat [R]."""
-    out = {}
-    mv = noise.member_var()
-    for k in mv:
-        # fmax: a NaN (no replica yet, or one block) gives way to the other.
-        rep = np.fmax(mv[k] if noise.n else np.nan, bse_center[k] ** 2)
-        tvar = np.fmax(rep * member_seconds / target_seconds, target_se[k] ** 2)
-        out[k] = np.sqrt(rep / M + tvar)
-    return out
+    ``member_var``: the pooled residual variance of one member's statistic
+    about the response surface (it holds the persistent packing-to-packing
+    part that no within-record error sees), floored by the members' own
+    blocking error ``bse``; the fitted value averages ``n_avg`` members. The
+    target is one realisation over ``target_seconds``: the larger of its
+    blocking error and the member variance scaled by the record lengths.
+    """
+    rep = np.fmax(member_var, bse ** 2)
+    tvar = np.fmax(rep * min(1.0, member_seconds / target_seconds), target_se ** 2)
+    return np.sqrt(rep / n_avg + tvar)
 
 
 def _vec(d: dict, names):
@@ -290,12 +267,30 @@ def _vec(d: dict, names):
 
 
 def regression_jacobian(points, G):
-    """Least-squares fit ``G ~ a + J (theta - mean theta)`` over the rows of
-    ``points [P, n]`` and ``G [P, q]``; returns ``(a [q], J [q, n])``."""
-    X = points - points.mean(0)
-    A = np.hstack([np.ones((len(points), 1)), X])
+    """Least-squares fit ``G ~ a + J (theta - c)`` over the rows of
+    ``points [P, n]`` and ``G [P, q]``, ``c`` the mean of the points.
+    Returns ``(a [q], J [q, n], c [n], residual variance [q] (NaN without
+    degrees of freedom))``."""
+    c = points.mean(0)
+    A = np.hstack([np.ones((len(points), 1)), points - c])
     coef, *_ = np.linalg.lstsq(A, G, rcond=None)
-    return coef[0], coef[1:].T
+    dof = len(points) - A.shape[1]
+    res = G - A @ coef
+    var = np.sum(res ** 2, 0) / dof if dof > 0 else np.full(G.shape[1], np.nan)
+    return coef[0], coef[1:].T, c, var
+
+
+def surface_minimum(a, J, c, y, sigma, lo, hi, *, damping=0.0, anchor=None):
+    """theta minimising ``|(a + J (theta - c) - y) / sigma|^2`` (damped
+    towards ``anchor``, default c), clipped to ``[lo, hi]``."""
+    Jw, rw = J / sigma[:, None], (a - y) / sigma
+    anchor = c if anchor is None else anchor
+    rw = rw + Jw @ (anchor - c)
+    A = Jw.T @ Jw
+    n = A.shape[0]
+    step = -np.linalg.solve(A + damping * np.diag(np.diag(A)) + 1e-12 * np.trace(A) * np.eye(n),
+                            Jw.T @ rw)
+    return np.clip(anchor + step, lo, hi)
 
 
 def uncertainty(J, sigma, names):
@@ -304,7 +299,8 @@ def uncertainty(J, sigma, names):
     ``J / sigma``); plus which parameters are identifiable."""
     Jw = J / sigma[:, None]
     F = Jw.T @ Jw
-    cov = np.linalg.pinv(F)
+    # A null direction (no statistic responds) gets a huge, not a zero, sd.
+    cov = np.linalg.inv(F + 1e-12 * max(np.trace(F), 1e-300) * np.eye(len(F)))
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     corr = cov / np.outer(np.where(sd > 0, sd, 1), np.where(sd > 0, sd, 1))
     ident = {k: bool(sd[i] < IDENTIFIABLE_SD) for i, k in enumerate(names)}
@@ -368,17 +364,20 @@ def _design(center, delta):
 
 
 def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
-        overrides=(), method: str = "surrogate", iterations: int = 12,
-        statistics=DEFAULT_STATISTICS, replicas: int = 2, ensemble: int = 8,
+        overrides=(), method: str = "surrogate", iterations: int = 10,
+        statistics=DEFAULT_STATISTICS, replicas: int = 3, ensemble: int = 8,
         delta: float = 0.15, max_step: float = 0.5, damping: float = 0.1,
         block_seconds: float = 0.01, burn_seconds: float = 0.01,
-        measure_seconds: float = 0.04, warmup_seconds: float = 0.03, average_last: int = 3,
+        measure_seconds: float = 0.03, warmup_seconds: float = 0.05,
         bounds: float = 8.0, seed: int = 0, true: dict | None = None, progress: bool = True,
         verbose: bool = False) -> FitResult:
     """Fit ``names`` to the signal statistics of ``target``; see the module docstring.
 
     ``init``: starting values; ``bounds``: the search stays within a factor
-    ``bounds`` of them. ``method``: "surrogate" or "eki".
+    ``bounds`` of them. ``method``: "surrogate" (centre and axis points,
+    ``replicas`` members each) or "eki" (``ensemble`` points, one member
+    each). The estimate is the minimum of the response surface fitted to
+    every member of the last half of the iterations.
     """
     if method not in ("surrogate", "eki"):
         raise P.ParameterError(f"method must be surrogate or eki, got {method!r}")
@@ -388,8 +387,8 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
                                f"{', '.join(FITTABLE)}")
     if set(init) != set(names):
         raise P.ParameterError(f"init must give exactly {', '.join(names)}")
-    if iterations < 1:
-        raise P.ParameterError(f"iterations must be >= 1, got {iterations}")
+    if iterations < 2:
+        raise P.ParameterError(f"iterations must be >= 2, got {iterations}")
     try:
         check_names(statistics)
     except ValueError as e:
@@ -401,83 +400,73 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     n = len(names)
     theta0 = np.log(np.array([float(init[k]) for k in names]))
     lo, hi = theta0 - math.log(bounds), theta0 + math.log(bounds)
-    ts = max(target.duration(r) for r in range(target.n_rates))
+    ts = min(target.duration(r) for r in range(target.n_rates))
     tmean, tse, _ = target.statistics(statistics, block_seconds)
-    y = _vec(tmean, statistics)
+    y, yse = _vec(tmean, statistics), _vec(tse, statistics)
     rng = np.random.default_rng(seed)
     if method == "surrogate":
-        points = _design(theta0, delta)
-        M = replicas
+        points, M = _design(theta0, delta), replicas
     else:
-        points = theta0 + 0.3 * rng.standard_normal((ensemble, n))
+        points, M = theta0 + 0.3 * rng.standard_normal((ensemble, n)), 1
         points[0] = theta0
-        M = 1
-    pop = Population(preset, target.velocities_mm_s, names, np.clip(points, lo, hi),
-                     overrides=overrides, replicas=M, statistics=statistics,
-                     block_seconds=block_seconds, burn_seconds=burn_seconds,
-                     measure_seconds=measure_seconds, warmup_seconds=warmup_seconds,
-                     verbose=verbose)
+    points = np.clip(points, lo, hi)
+    pop = Population(preset, target.velocities_mm_s, names, points, overrides=overrides,
+                     replicas=M, statistics=statistics, block_seconds=block_seconds,
+                     burn_seconds=burn_seconds, measure_seconds=measure_seconds,
+                     warmup_seconds=warmup_seconds, verbose=verbose)
     member_s = pop.measure_seconds
-    noise = _Noise(statistics, pop.R)
     hist = {k: [] for k in ("loss", "n_ok", "seconds")}
-    hist.update({f"{k}": [] for k in names})
-    centers, Js, sigmas = [], [], []
+    hist.update({k: [] for k in names})
+    rows_th, rows_g, rows_bse, var_sum, var_n = [], [], [], 0.0, 0
     failures = 0
     bar = Progress(iterations, f"calibrate ({method})", enabled=progress)
-    center = theta0.copy()
-    J_avg = None
     for it in range(iterations):
-        mean, var, bse, okp = pop.evaluate(np.clip(points, lo, hi))
+        memb, bse, okp = pop.evaluate(points)
         failures += int(np.sum(~okp))
-        noise.add(var, okp)
-        ref = 0 if (method == "surrogate" and okp[0]) else int(np.argmax(okp))
-        sig = _vec(_sigma(noise, {k: np.nanmean(v, 0) for k, v in bse.items()}, tse, ts,
-                          member_s, M), statistics)
-        G = np.stack([_vec({k: mean[k][p] for k in statistics}, statistics)
-                      for p in range(pop.P)])
-        good = okp
-        if good.sum() < n + 1:
-            raise FitError(f"only {good.sum()} of {pop.P} points ran at iteration {it}: the "
-                           "search left the model's stable range (see the failures)")
-        a, J = regression_jacobian(pop.points[good], G[good] / sig)
-        J_avg = J if J_avg is None else 0.5 * (J_avg + J)
+        if okp.sum() < n + 1:
+            raise FitError(f"only {okp.sum()} of {pop.P} points ran at iteration {it}: the "
+                           "search left the model's stable range (overlap, NaN or skin)")
+        # One row per member: [P M, q] statistics, [P M, n] points.
+        G = np.stack([_vec({k: memb[k][p, :, m] for k in statistics}, statistics)
+                      for p in range(pop.P) for m in range(M)])
+        E = np.stack([_vec({k: bse[k][p, :, m] for k in statistics}, statistics)
+                      for p in range(pop.P) for m in range(M)])
+        th = np.repeat(pop.points, M, axis=0)
+        good = np.repeat(okp, M)
+        a, J, c, var = regression_jacobian(th[good], G[good])
+        if np.all(np.isfinite(var)):
+            var_sum, var_n = var_sum + var, var_n + 1
+        rows_th.append(th[good])
+        rows_g.append(G[good])
+        rows_bse.append(E[good])
+        mvar = var_sum / var_n if var_n else np.full(len(y), np.nan)
+        sig = _sigma(mvar, np.nanmean(E[good], 0), yse, ts, member_s, max(1, int(good.sum())))
+        loss = float(np.mean(((a - y) / sig) ** 2))
         if method == "surrogate":
-            center = pop.points[0]
-            r = (G[0] - y) / sig if okp[0] else a - y / sig
-            loss = float(np.mean(r ** 2))
-            A = J_avg.T @ J_avg
-            step = -np.linalg.solve(A + damping * np.diag(np.diag(A)) + 1e-12 * np.eye(n),
-                                    J_avg.T @ r)
+            center = pop.points[0] if okp[0] else c
+            new_center = surface_minimum(a, J, c, y, sig, lo, hi, damping=damping, anchor=center)
+            step = new_center - center
             norm = np.linalg.norm(step)
             if norm > max_step:
-                step *= max_step / norm
-            if not okp[0]:
-                step = 0.5 * (theta0 - center) if it == 0 else -0.5 * (center - centers[-1])
-            centers.append(center.copy())
-            new_center = np.clip(center + step, lo, hi)
-            points = _design(new_center, delta)
+                new_center = center + step * (max_step / norm)
+            points = np.clip(_design(new_center, delta), lo, hi)
         else:
-            Gs = G / sig                         # whitened: noise covariance = I
-            ok_idx = np.flatnonzero(good)
-            th, g = pop.points[ok_idx], Gs[ok_idx]
-            dth, dg = th - th.mean(0), g - g.mean(0)
+            # EKI with perturbed observations, whitened so the noise is I.
+            ok_idx = np.flatnonzero(okp)
+            thp, gp = pop.points[ok_idx], G[ok_idx] / sig
+            dth, dg = thp - thp.mean(0), gp - gp.mean(0)
             Cthg = dth.T @ dg / (len(ok_idx) - 1)
             Cgg = dg.T @ dg / (len(ok_idx) - 1)
-            yw = y / sig
-            gain = Cthg @ np.linalg.inv(Cgg + np.eye(len(yw)))
+            gain = Cthg @ np.linalg.inv(Cgg + np.eye(len(y)))
             new = pop.points.copy()
             for j in range(pop.P):
                 if okp[j]:
-                    pert = yw + rng.standard_normal(len(yw))
-                    new[j] = pop.points[j] + gain @ (pert - Gs[j])
+                    new[j] = pop.points[j] + gain @ (y / sig + rng.standard_normal(len(y))
+                                                     - G[j] / sig)
                 else:
-                    new[j] = th.mean(0) + 0.5 * (pop.points[j] - th.mean(0))
-            center = th.mean(0)
-            loss = float(np.mean((g.mean(0) - yw) ** 2))
-            centers.append(center.copy())
+                    new[j] = thp.mean(0) + 0.5 * (pop.points[j] - thp.mean(0))
+            center = thp.mean(0)
             points = np.clip(new, lo, hi)
-        Js.append(J_avg)
-        sigmas.append(sig)
         hist["loss"].append(loss)
         hist["n_ok"].append(int(okp.sum()))
         hist["seconds"].append(time.time() - t_start)
@@ -486,15 +475,20 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         bar.update(it + 1, f"loss {loss:.3g} " + " ".join(
             f"{k}={math.exp(center[i]):.4g}" for i, k in enumerate(names)))
     bar.close()
-    k_last = min(average_last, len(centers))
-    est = np.mean(np.array(centers[-k_last:]), 0)
-    sd, corr, ident = uncertainty(Js[-1], sigmas[-1], names)
-    # The estimate averages k_last noisy centres; the Fisher sd is that of
-    # one centre fitted to the target's noise: both enter.
+    # The estimate: one response surface over every member of the last half
+    # of the iterations (the first ones are the approach).
+    keep = slice(iterations // 2, None)
+    TH, GG, EE = (np.concatenate(r[keep]) for r in (rows_th, rows_g, rows_bse))
+    a, J, c, var = regression_jacobian(TH, GG)
+    sig = _sigma(np.fmax(var, mvar), np.nanmean(EE, 0), yse, ts, member_s, len(TH))
+    est = surface_minimum(a, J, c, y, sig, lo, hi)
+    # Its uncertainty: the target's noise and the surface's, through J.
+    sd, corr, ident = uncertainty(J, sig, names)
     rec = {k: float(np.exp(est[i])) for i, k in enumerate(names)}
     unc = {k: float(sd[i]) for i, k in enumerate(names)}
     interval = {k: [float(np.exp(est[i] - 2 * sd[i])), float(np.exp(est[i] + 2 * sd[i]))]
                 for i, k in enumerate(names)}
+    hist["final_residuals"] = (a + J @ (est - c) - y) / sig
     return FitResult(method=method, names=tuple(names), initial={k: float(init[k]) for k in names},
                      recovered=rec, uncertainty=unc, interval=interval, identifiable=ident,
                      correlation=corr.tolist(), iterations=iterations,

@@ -26,7 +26,7 @@ import numpy as np
 from .params import ParameterError
 from .sigstats import SIGNALS, block_statistics, summarize
 
-__all__ = ["SignalTarget", "read_signal_file", "read_csv", "read_target"]
+__all__ = ["SignalTarget", "read_signal_file", "read_csv", "read_target", "strip_to_signals"]
 
 COLUMNS = ("time",) + SIGNALS
 
@@ -225,3 +225,15 @@ def read_target(paths) -> SignalTarget:
     order = np.argsort(vel)
     return SignalTarget(velocities_mm_s=vel[order], signals=[rows[i][1] for i in order],
                         source=",".join(str(p) for p in paths))
+
+
+def strip_to_signals(src, dst) -> None:
+    """Copy of a run or sweep file that holds nothing but
+    /signals/{time, cover_force_x, cover_force_y, cover_height, cover_x} and
+    the /systems table, with no attributes anywhere: what an experiment has."""
+    import h5py
+    with h5py.File(src, "r") as f, h5py.File(dst, "w") as g:
+        for c in COLUMNS + ("cover_x",):
+            g[f"signals/{c}"] = f[f"signals/{c}"][()]
+        for k in f["systems"]:
+            g[f"systems/{k}"] = f[f"systems/{k}"][()]

@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["STATISTICS", "SIGNALS", "block_statistics", "summarize", "check_names"]
+__all__ = ["STATISTICS", "SIGNALS", "block_statistics", "blocking_se", "summarize", "check_names"]
 
 SIGNALS = ("cover_force_x", "cover_force_y", "cover_height")
 
@@ -148,13 +148,27 @@ def block_statistics(signals: dict, dt_record, n_block: int, names, *,
     return out
 
 
+def blocking_se(values) -> np.ndarray:
+    """Standard error of the mean of correlated block values ``[..., nb]``
+    by the blocking method (Flyvbjerg & Petersen, J. Chem. Phys. 91 (1989)
+    461): average neighbouring blocks pairwise, level after level, and take
+    the largest ``std / sqrt(n)`` over the levels that keep at least 4
+    blocks, so correlations up to a quarter of the record are counted."""
+    v = np.asarray(values, np.float64)
+    best = np.full(v.shape[:-1], np.nan)
+    while v.shape[-1] >= 4:
+        n = v.shape[-1]
+        best = np.fmax(best, v.std(-1, ddof=1) / np.sqrt(n))
+        m = n // 2
+        v = 0.5 * (v[..., 0:2 * m:2] + v[..., 1:2 * m:2])
+    if np.all(np.isnan(best)) and v.shape[-1] > 1:
+        best = v.std(-1, ddof=1) / np.sqrt(v.shape[-1])
+    return best
+
+
 def summarize(per_block: dict) -> tuple[dict, dict]:
     """Block values ``[..., nb]`` -> (mean over blocks, its standard error
-    from the spread of the blocks, ``std / sqrt(nb)``; NaN for one block)."""
+    by :func:`blocking_se`; NaN for one block)."""
     mean = {k: np.asarray(v, np.float64).mean(-1) for k, v in per_block.items()}
-    se = {}
-    for k, v in per_block.items():
-        v = np.asarray(v, np.float64)
-        nb = v.shape[-1]
-        se[k] = v.std(-1, ddof=1) / np.sqrt(nb) if nb > 1 else np.full(v.shape[:-1], np.nan)
+    se = {k: blocking_se(v) for k, v in per_block.items()}
     return mean, se

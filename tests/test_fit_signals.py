@@ -1,0 +1,114 @@
+"""Calibration from signals alone (jaxgran.fit_signals): the response-surface
+algebra against exact linear models, a target that holds nothing but
+signals gives the same result as the full run file, and the signals-only
+``jaxgran calibrate --quick --json``."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from jaxgran import cli, measured
+from jaxgran import fit_signals as F
+
+
+def test_regression_recovers_an_exact_linear_model():
+    rng = np.random.default_rng(0)
+    th = rng.normal(size=(12, 2))
+    J = np.array([[2.0, -1.0], [0.5, 3.0], [1.0, 1.0]])
+    a0 = np.array([1.0, -2.0, 0.5])
+    G = a0 + (th - th.mean(0)) @ J.T
+    a, Jf, c, var = F.regression_jacobian(th, G)
+    np.testing.assert_allclose(Jf, J, atol=1e-12)
+    np.testing.assert_allclose(a, a0, atol=1e-12)
+    np.testing.assert_allclose(var, 0.0, atol=1e-20)
+    # noise of known variance: the residual variance estimates it
+    Gn = G + 0.1 * rng.normal(size=(4000, 3))[:12]
+    _, _, _, v = F.regression_jacobian(np.vstack([th] * 1), Gn)
+    assert np.all(v > 0)
+
+
+def test_surface_minimum_and_fisher_uncertainty_are_exact():
+    J = np.array([[2.0, 0.0], [0.0, 0.5], [1.0, 1.0]])
+    c = np.array([0.3, -0.2])
+    truth = np.array([0.1, 0.4])
+    a = -J @ (truth - c)                      # a + J (truth - c) = 0: the surface meets y at truth
+    y = np.zeros(3)
+    sig = np.array([0.5, 1.0, 2.0])
+    est = F.surface_minimum(a, J, c, y, sig, -10, 10)
+    np.testing.assert_allclose(est, truth, atol=1e-10)
+    sd, corr, ident = F.uncertainty(J, sig, ("K", "gamma"))
+    cov = np.linalg.inv((J / sig[:, None]).T @ (J / sig[:, None]))
+    np.testing.assert_allclose(sd, np.sqrt(np.diag(cov)), rtol=1e-9)   # 1e-12 trace regulariser
+    assert corr[0][1] == pytest.approx(cov[0, 1] / np.sqrt(cov[0, 0] * cov[1, 1]))
+    # a parameter no statistic responds to is not identifiable
+    sd2, _, ident2 = F.uncertainty(np.array([[1.0, 0.0], [2.0, 0.0]]), np.full(2, 0.1), ("K", "gamma"))
+    assert ident2 == {"K": True, "gamma": False} and sd2[1] > 1e3
+
+
+@pytest.fixture(scope="module")
+def run_file(tmp_path_factory):
+    """A short sweep of the small cell at two velocities, and its stripped copy."""
+    from jaxgran import system as Sy
+    from jaxgran.api import run
+    d = tmp_path_factory.mktemp("signals")
+    specs = [Sy.make_spec("small", [("K", 310500.0), ("cover_velocity", v / 10)]) for v in (12, 24)]
+    full = d / "full.h5"
+    run(Sy.build_batch(specs, [7, 7]), duration=0.04, warmup=0.01, out=str(full),
+        progress=False, verbose=False)
+    stripped = d / "stripped.h5"
+    measured.strip_to_signals(full, stripped)
+    return full, stripped
+
+
+def test_stripped_file_holds_only_signals_and_gives_the_same_fit(run_file):
+    full, stripped = run_file
+    with h5py.File(stripped) as f:
+        assert set(f) == {"signals", "systems"}
+        assert set(f["signals"]) == {"time", "cover_force_x", "cover_force_y", "cover_height",
+                                     "cover_x"}
+        names = []
+        f.visititems(lambda n, o: names.extend(o.attrs))
+        assert not f.attrs and not names
+    with h5py.File(full) as f:
+        assert "final_state" in f and "K" in f["parameters"].attrs
+    tf, ts = measured.read_target(str(full)), measured.read_target(str(stripped))
+    assert ts.preset == "small"
+    kw = dict(preset="small", names=("K", "gamma"), init={"K": 6.21e5, "gamma": 60.62},
+              iterations=2, replicas=1, measure_seconds=0.02, warmup_seconds=0.0,
+              burn_seconds=0.0, progress=False)
+    rf, rs = F.fit(tf, **kw), F.fit(ts, **kw)
+    assert rf.recovered == rs.recovered and rf.uncertainty == rs.uncertainty
+    np.testing.assert_array_equal(rf.history["loss"], rs.history["loss"])
+
+
+def test_cli_signals_target_needs_its_cell(run_file, tmp_path, capsys):
+    _, stripped = run_file
+    bare = tmp_path / "bare.h5"
+    with h5py.File(stripped) as f, h5py.File(bare, "w") as g:
+        for k in f["signals"]:
+            g[f"signals/{k}"] = f[f"signals/{k}"][()]
+        g["systems/velocity_mm_s"] = f["systems/velocity_mm_s"][()]
+    rc = cli.main(["calibrate", "--target", str(bare), "--json"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "give --preset" in err[0]
+    rc = cli.main(["calibrate", "--target", str(bare), "--preset", "small", "--set", "K=1"])
+    assert rc == 2 and "K is being calibrated" in capsys.readouterr().err
+
+
+def test_cli_quick_is_signals_only(capsys, tmp_path):
+    out = tmp_path / "hist.h5"
+    rc = cli.main(["calibrate", "--quick", "--json", "--quiet", "--out", str(out)])
+    assert rc == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("recovered", "uncertainty", "iterations", "wall_s", "true", "identifiable"):
+        assert key in info, key
+    assert set(info["uncertainty"]) == {"K", "gamma"}
+    assert info["iterations"] == cli.QUICK_SIGNALS["iterations"]
+    # Started 2x off: K, the identifiable one, moves towards the truth.
+    K0, Kt, Ke = info["initial"]["K"], info["true"]["K"], info["estimate"]["K"]
+    assert abs(np.log(Ke / Kt)) < abs(np.log(K0 / Kt))
+    with h5py.File(out) as f:
+        assert len(f["history/loss"]) == info["iterations"]
+        assert json.loads(f.attrs["result_json"])["estimate"] == info["estimate"]
