@@ -347,7 +347,8 @@ def _common_calibrate_checks(args):
 
 # The signals-only --quick: truth, cell and budget (docs/calibration.md).
 QUICK_SIGNALS = dict(true={"K": 310500.0, "gamma": 121.24}, velocities=(4.0, 12.0, 24.0),
-                     duration=0.15, warmup=0.03, seed=7, iterations=8)
+                     duration=0.15, warmup=0.03, seed=7, iterations=6,
+                     fit=dict(replicas=2, measure_seconds=0.02, warmup_seconds=0.03))
 
 
 def _cmd_calibrate_signals(args):
@@ -369,7 +370,7 @@ def _cmd_calibrate_signals(args):
                                "targets use surrogate or eki")
     method = args.method or "surrogate"
     true = None
-    its = args.steps if args.steps != 200 else 12
+    its = args.steps if args.steps != 200 else 10
     if args.quick:
         if args.preset is not None or args.overrides:
             raise P.ParameterError("--preset and --set do not apply to --quick: it uses the "
@@ -398,6 +399,7 @@ def _cmd_calibrate_signals(args):
         preset, overrides = "small", []
         init = {k: (2.0 if i % 2 == 0 else 0.5) * true[k] for i, k in enumerate(names)}
         its = args.steps if args.steps != 200 else q["iterations"]
+        fit_kw = q["fit"]
     else:
         if args.true or args.velocities:
             raise P.ParameterError("--true and --velocities do not apply to a target file: "
@@ -415,9 +417,10 @@ def _cmd_calibrate_signals(args):
                 raise P.ParameterError(f"--set {k}=... : {k} is being calibrated; give its "
                                        "starting value with --init")
         init = {k: float(base[k]) for k in names}
+        fit_kw = {}
     init.update(given)
     res = F.fit(target, preset=preset, names=names, init=init, overrides=overrides,
-                method=method, iterations=its, true=true, progress=not args.quiet)
+                method=method, iterations=its, true=true, progress=not args.quiet, **fit_kw)
     out = args.out or (None if args.quick else str(Path(_csv(args.target, "target")[0])
                                                     .with_suffix("")) + ".calibration.h5")
     if out:

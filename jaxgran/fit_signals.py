@@ -84,7 +84,8 @@ class Population:
     """``P x R x M`` members run as one batch; see the module docstring."""
 
     def __init__(self, preset: str, velocities_mm_s, names, points, *, overrides=(),
-                 replicas: int = 2, statistics=DEFAULT_STATISTICS, block_seconds: float = 0.01,
+                 replicas: int = 2, point_seeds=None, statistics=DEFAULT_STATISTICS,
+                 block_seconds: float = 0.01,
                  burn_seconds: float = 0.01, measure_seconds: float = 0.04,
                  warmup_seconds: float = 0.03, verbose: bool = False):
         check_names(statistics)
@@ -94,34 +95,55 @@ class Population:
         self.R, self.M = len(self.velocities), int(replicas)
         points = np.atleast_2d(np.asarray(points, np.float64))
         self.P = points.shape[0]
-        base = [S.make_spec(preset, list(overrides) + [("cover_velocity", v / 10.0)])
-                for v in self.velocities]
-        # The batch is built (and its packings settled) once, at the preset
-        # values; the points are substituted into the parameter leaves.
+        # Packing seed of member (p, r, m): m + M * point_seeds[p] (default
+        # 0): the same packings at every point (common random numbers).
+        self.point_seeds = np.zeros(self.P, int) if point_seeds is None else \
+            np.asarray(point_seeds, int)
+        self.preset, self.overrides, self.verbose = preset, list(overrides), verbose
+        self._burn_s, self._meas_s = burn_seconds, measure_seconds
+        self._build({})
+        # The record interval and the block length (static: they size the
+        # compiled statistics) are those of the first build's dt; each member
+        # runs at its own stable dt (a Params leaf).
+        self.dt_ref = self.base[0]["dt"]
+        self.n_block = max(4, int(round(block_seconds / (self.record_every * self.dt_ref))))
+        self._compile()
+        self.set_points(points)
+        self.warmup(warmup_seconds)
+
+    def _build(self, values: dict):
+        """The batch, its packings settled at the preset with ``values``;
+        the points are then substituted into the parameter leaves."""
+        self.base = [S.make_spec(self.preset, self.overrides + list(values.items()) +
+                                 [("cover_velocity", v / 10.0)]) for v in self.velocities]
         specs, seeds = [], []
-        for _ in range(self.P):
+        for p in range(self.P):
             for r in range(self.R):
                 for m in range(self.M):
-                    specs.append(base[r])
-                    seeds.append(m)
-        self.base = base
-        # The record interval is fixed from the stiffest dt the search may
-        # need; each member runs at its own stable dt (a Params leaf).
-        self.record_every = base[0]["record_every"]
-        self.system = S.build_batch(specs, seeds, verbose=verbose)
+                    specs.append(self.base[r])
+                    seeds.append(int(m + self.M * self.point_seeds[p]))
+        self.record_every = self.base[0]["record_every"]
+        self.system = S.build_batch(specs, seeds, verbose=self.verbose)
         self.sharding = _batch_sharding(self.system.size)
-        dt0 = base[0]["dt"]
-        self.n_block = max(4, int(round(block_seconds / (self.record_every * dt0))))
-        self._burn_s, self._meas_s = burn_seconds, measure_seconds
+
+    def reprepare(self, values: dict, warmup_seconds: float):
+        """Settle new packings at ``values`` (the same preparation as a
+        target made at those values) and shear them for ``warmup_seconds``.
+
+        A settled packing remembers its preparation: on the small cell at
+        4 mm/s the cover height of packings settled at 4 K sat 0.15 d above
+        that of packings settled at K after 0.17 s of shear, which is the
+        size of the effect of K itself (docs/calibration.md, section 6)."""
+        points = self.points
+        self._build({k: float(v) for k, v in values.items()})
         self._compile()
-        self.values = None
         self.set_points(points)
         self.warmup(warmup_seconds)
 
     # -- batch plumbing ---------------------------------------------------
     def _records(self, seconds):
         mult = self.advance.records_multiple
-        n = int(math.ceil(seconds / (self.record_every * self.base[0]["dt"])))
+        n = int(math.ceil(seconds / (self.record_every * self.dt_ref)))
         return max(mult, -(-n // mult) * mult)
 
     def _compile(self):
@@ -240,26 +262,37 @@ class Population:
 
     @property
     def measure_seconds(self):
-        return self.n_meas * self.record_every * self.base[0]["dt"]
+        return self.n_meas * self.record_every * self.dt_ref
 
 
 # ---------------------------------------------------------------------------
 # noise, residuals, uncertainty
 # ---------------------------------------------------------------------------
 
-def _sigma(member_var, bse, target_se, target_seconds, member_seconds, n_avg):
-    """sd of (fitted statistic - target statistic), ``[q]``.
+def _sigma(res, seed_id, bse, target_se, target_seconds, member_seconds, span_seconds=None):
+    """sd of (fitted statistic - target statistic), ``[q]``, from the
+    residuals ``res [rows, q]`` of the members about the response surface.
 
-    ``member_var``: the pooled residual variance of one member's statistic
-    about the response surface (it holds the persistent packing-to-packing
-    part that no within-record error sees), floored by the members' own
-    blocking error ``bse``; the fitted value averages ``n_avg`` members. The
-    target is one realisation over ``target_seconds``: the larger of its
-    blocking error and the member variance scaled by the record lengths.
+    Simulator side: the members are not independent (continuation carries a
+    slow fluctuation of a packing from one iteration to the next, and
+    members of the same packing seed share it), so the fitted value's
+    variance is the larger of ``var(res) / rows`` and the variance of the
+    per-seed mean residuals divided by the number of seeds. Target side: one
+    realisation of one packing over ``target_seconds``: the largest of its
+    blocking error, the member variance and the packing-to-packing variance
+    (that of the per-seed means, followed over ``span_seconds``), each
+    scaled by the ratio of the record lengths (ergodic decay).
     """
-    rep = np.fmax(member_var, bse ** 2)
+    rep = np.fmax(np.var(res, 0, ddof=1) if len(res) > 1 else np.nan, np.nanmean(bse, 0) ** 2)
+    ids = np.unique(seed_id)
+    sim = rep / len(res)
     tvar = np.fmax(rep * min(1.0, member_seconds / target_seconds), target_se ** 2)
-    return np.sqrt(rep / n_avg + tvar)
+    if len(ids) > 1:
+        between = np.stack([res[seed_id == i].mean(0) for i in ids]).var(0, ddof=1)
+        sim = np.fmax(sim, between / len(ids))
+        span = member_seconds if span_seconds is None else span_seconds
+        tvar = np.fmax(tvar, between * min(1.0, span / target_seconds))
+    return np.sqrt(sim + tvar)
 
 
 def _vec(d: dict, names):
@@ -327,6 +360,7 @@ class FitResult:
     true: dict | None = None
     statistics: tuple = ()
     failures: int = 0
+    birge_ratio: float = 1.0
 
     def errors(self):
         if not self.true:
@@ -346,7 +380,8 @@ class FitResult:
                    estimate=self.recovered, uncertainty=self.uncertainty,
                    interval_2sd=self.interval, identifiable=self.identifiable,
                    correlation=self.correlation, iterations=self.iterations,
-                   wall_s=self.wall_s, statistics=list(self.statistics), failures=self.failures)
+                   wall_s=self.wall_s, statistics=list(self.statistics), failures=self.failures,
+                   birge_ratio=self.birge_ratio)
         if self.true:
             out.update(true=self.true, relative_error=self.errors(), true_inside_2sd=self.within())
         return out
@@ -369,8 +404,8 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         delta: float = 0.15, max_step: float = 0.5, damping: float = 0.1,
         block_seconds: float = 0.01, burn_seconds: float = 0.01,
         measure_seconds: float = 0.03, warmup_seconds: float = 0.05,
-        bounds: float = 8.0, seed: int = 0, true: dict | None = None, progress: bool = True,
-        verbose: bool = False) -> FitResult:
+        bounds: float = 8.0, seed: int = 0, reprepare_at: int | None = -1,
+        true: dict | None = None, progress: bool = True, verbose: bool = False) -> FitResult:
     """Fit ``names`` to the signal statistics of ``target``; see the module docstring.
 
     ``init``: starting values; ``bounds``: the search stays within a factor
@@ -378,6 +413,11 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     ``replicas`` members each) or "eki" (``ensemble`` points, one member
     each). The estimate is the minimum of the response surface fitted to
     every member of the last half of the iterations.
+
+    ``reprepare_at``: at that iteration (default -1: a third of the way)
+    the packings are settled anew at the current centre (:meth:`Population.
+    reprepare`), so that the measured half of the fit runs on packings
+    prepared like the target's; None: never.
     """
     if method not in ("surrogate", "eki"):
         raise P.ParameterError(f"method must be surrogate or eki, got {method!r}")
@@ -397,6 +437,8 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         if not v > 0:
             raise P.ParameterError(f"init: {k} must be > 0 (fitted in log space), got {v}")
     t_start = time.time()
+    if reprepare_at == -1:
+        reprepare_at = iterations // 3
     n = len(names)
     theta0 = np.log(np.array([float(init[k]) for k in names]))
     lo, hi = theta0 - math.log(bounds), theta0 + math.log(bounds)
@@ -410,17 +452,23 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         points, M = theta0 + 0.3 * rng.standard_normal((ensemble, n)), 1
         points[0] = theta0
     points = np.clip(points, lo, hi)
+    # EKI: one member per point, the points spread over `replicas` packings.
+    pseeds = None if method == "surrogate" else np.arange(len(points)) % replicas
     pop = Population(preset, target.velocities_mm_s, names, points, overrides=overrides,
-                     replicas=M, statistics=statistics, block_seconds=block_seconds,
+                     replicas=M, point_seeds=pseeds, statistics=statistics, block_seconds=block_seconds,
                      burn_seconds=burn_seconds, measure_seconds=measure_seconds,
                      warmup_seconds=warmup_seconds, verbose=verbose)
     member_s = pop.measure_seconds
     hist = {k: [] for k in ("loss", "n_ok", "seconds")}
     hist.update({k: [] for k in names})
-    rows_th, rows_g, rows_bse, var_sum, var_n = [], [], [], 0.0, 0
+    rows_th, rows_g, rows_bse, rows_id = [], [], [], []
     failures = 0
     bar = Progress(iterations, f"calibrate ({method})", enabled=progress)
     for it in range(iterations):
+        if it == reprepare_at and it > 0:
+            centre = (pop.points[0] if method == "surrogate" else pop.points.mean(0))
+            pop.reprepare({k: math.exp(centre[i]) for i, k in enumerate(names)},
+                          warmup_seconds)
         memb, bse, okp = pop.evaluate(points)
         failures += int(np.sum(~okp))
         if okp.sum() < n + 1:
@@ -432,15 +480,15 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         E = np.stack([_vec({k: bse[k][p, :, m] for k in statistics}, statistics)
                       for p in range(pop.P) for m in range(M)])
         th = np.repeat(pop.points, M, axis=0)
+        sid = np.array([m + M * pop.point_seeds[p] for p in range(pop.P) for m in range(M)])
         good = np.repeat(okp, M)
-        a, J, c, var = regression_jacobian(th[good], G[good])
-        if np.all(np.isfinite(var)):
-            var_sum, var_n = var_sum + var, var_n + 1
+        a, J, c, _ = regression_jacobian(th[good], G[good])
+        res = G[good] - (a + (th[good] - c) @ J.T)
         rows_th.append(th[good])
         rows_g.append(G[good])
         rows_bse.append(E[good])
-        mvar = var_sum / var_n if var_n else np.full(len(y), np.nan)
-        sig = _sigma(mvar, np.nanmean(E[good], 0), yse, ts, member_s, max(1, int(good.sum())))
+        rows_id.append(sid[good])
+        sig = _sigma(res, sid[good], E[good], yse, ts, member_s)
         loss = float(np.mean(((a - y) / sig) ** 2))
         if method == "surrogate":
             center = pop.points[0] if okp[0] else c
@@ -478,22 +526,32 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     # The estimate: one response surface over every member of the last half
     # of the iterations (the first ones are the approach).
     keep = slice(iterations // 2, None)
-    TH, GG, EE = (np.concatenate(r[keep]) for r in (rows_th, rows_g, rows_bse))
-    a, J, c, var = regression_jacobian(TH, GG)
-    sig = _sigma(np.fmax(var, mvar), np.nanmean(EE, 0), yse, ts, member_s, len(TH))
+    TH, GG, EE, ID = (np.concatenate(r[keep]) for r in (rows_th, rows_g, rows_bse, rows_id))
+    a, J, c, _ = regression_jacobian(TH, GG)
+    span = (iterations - iterations // 2) * (pop.n_burn + pop.n_meas) * pop.record_every * \
+        pop.dt_ref
+    sig = _sigma(GG - (a + (TH - c) @ J.T), ID, EE, yse, ts, member_s, span)
     est = surface_minimum(a, J, c, y, sig, lo, hi)
-    # Its uncertainty: the target's noise and the surface's, through J.
-    sd, corr, ident = uncertainty(J, sig, names)
+    # Its uncertainty: the target's noise and the surface's, through J,
+    # inflated by the Birge ratio sqrt(chi^2 / (q - n)) when the surface
+    # does not fit the target within that noise (chi^2 above its degrees of
+    # freedom: the noise model is too optimistic or the model misses
+    # something; the standard least-squares scale factor).
+    r_fin = (a + J @ (est - c) - y) / sig
+    dof = max(1, len(y) - n)
+    birge = max(1.0, math.sqrt(float(np.sum(r_fin ** 2)) / dof))
+    sd, corr, ident = uncertainty(J, sig * birge, names)
     rec = {k: float(np.exp(est[i])) for i, k in enumerate(names)}
     unc = {k: float(sd[i]) for i, k in enumerate(names)}
     interval = {k: [float(np.exp(est[i] - 2 * sd[i])), float(np.exp(est[i] + 2 * sd[i]))]
                 for i, k in enumerate(names)}
-    hist["final_residuals"] = (a + J @ (est - c) - y) / sig
+    hist["final_residuals"] = r_fin
     return FitResult(method=method, names=tuple(names), initial={k: float(init[k]) for k in names},
                      recovered=rec, uncertainty=unc, interval=interval, identifiable=ident,
                      correlation=corr.tolist(), iterations=iterations,
                      wall_s=time.time() - t_start, history={k: np.array(v) for k, v in hist.items()},
-                     true=true, statistics=tuple(statistics), failures=failures)
+                     true=true, statistics=tuple(statistics), failures=failures,
+                     birge_ratio=birge)
 
 
 def save_history(path, result: FitResult):

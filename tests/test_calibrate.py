@@ -1,8 +1,8 @@
 """Calibration: gradient of the loss against finite differences (float64),
 exact reproduction of a synthetic target from its stored windows, recovery
-through ``jaxgran calibrate --quick --json``, history file, bad input.
+through ``jaxgran calibrate --quick-oracle --json``, history file, bad input.
 
-One synthetic target (the --quick one: small cell, 3 rates x 2 windows of
+One synthetic target (the --quick-oracle one: small cell, 3 rates x 2 windows of
 10 records, float64) is shared by every test of the module.
 """
 
@@ -72,7 +72,7 @@ def test_gradient_matches_central_differences(target):
 
 def test_cli_quick_json_recovers(capsys, tmp_path):
     out = tmp_path / "history.h5"
-    rc = cli.main(["calibrate", "--quick", "--json", "--quiet", "--out", str(out)])
+    rc = cli.main(["calibrate", "--quick-oracle", "--json", "--quiet", "--out", str(out)])
     assert rc == 0
     info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("true", "initial", "recovered", "iterations"):

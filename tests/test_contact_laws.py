@@ -523,3 +523,55 @@ def test_tangential_history_random_cone():
     assert np.allclose(np.abs(xi[slip]), cap[slip] / kt[slip], rtol=1e-12)
     assert np.all(np.sign(xi[slip]) == np.sign(trial[slip]))
     assert np.all(xi[~inc] == 0.0) and np.all(ft[~inc] == 0.0)
+
+
+# --- collective stability of the explicit step (params.stability_limit) ---
+
+def test_triangular_lattice_mode_is_six_contacts():
+    """The largest eigenvalue of sum_contacts n n^T (normal projection, unit
+    k/m) of a periodic close-packed lattice is 6: LATTICE_FACTOR."""
+    n = 8
+    D = np.zeros((2 * n * n, 2 * n * n))
+    for i in range(n):
+        for j in range(n):
+            a = i * n + j
+            for di, dj in ((1, 0), (0, 1), (-1, 1), (-1, 0), (0, -1), (1, -1)):
+                b = ((i + di) % n) * n + (j + dj) % n
+                v = np.array([di + 0.5 * dj, dj * np.sqrt(3) / 2])
+                Pm = np.outer(v, v) / (v @ v)
+                D[2 * a:2 * a + 2, 2 * a:2 * a + 2] += Pm
+                D[2 * a:2 * a + 2, 2 * b:2 * b + 2] -= Pm
+    lam = np.linalg.eigvalsh(D).max()
+    assert lam == pytest.approx(P.LATTICE_FACTOR, rel=1e-12)
+    assert lam <= P.COLLECTIVE_FACTOR
+
+
+def test_scheme_stability_region():
+    """The predicted-velocity dashpot: stable for c dt < 1 (a = 0), unstable
+    above; undamped Verlet: stable for (w dt)^2 < 4."""
+    assert P.scheme_spectral_radius(0.0, 0.99) <= 1.0 + 1e-12
+    assert P.scheme_spectral_radius(0.0, 1.01) > 1.0
+    assert P.scheme_spectral_radius(3.99, 0.0) <= 1.0 + 1e-9
+    assert P.scheme_spectral_radius(4.01, 0.0) > 1.0
+
+
+def test_auto_dt_and_validate_follow_gamma():
+    base = S.make_spec("small")
+    assert base["dt"] == pytest.approx(4.240314776518928e-06, rel=1e-12)   # presets unchanged
+    for g in (180.0, 300.0, 4 * 121.2435565):
+        sp = S.make_spec("small", [("gamma", g)])
+        assert sp["dt"] <= P.STABILITY_SAFETY * P.stability_limit(sp) * (1 + 1e-12)
+        assert sp["dt"] < base["dt"]
+    with pytest.raises(P.ParameterError, match="close-packed disk has 6 damped contacts"):
+        S.make_spec("small", [("gamma", 4 * 121.2435565), ("dt", 4.24e-6)])
+
+
+def test_strong_damping_settles_and_shears(tmp_path, monkeypatch):
+    """gamma = 1.5x the preset exploded while settling (3x dt above the
+    lattice limit): it now settles and shears on the small cell."""
+    from jaxgran.api import run
+    monkeypatch.setenv("JAXGRAN_CACHE", str(tmp_path))
+    spec = S.make_spec("small", [("gamma", 181.86), ("cover_velocity", 2.4)])
+    res = run(S.build_batch([spec], [3], batched=False), duration=0.004, warmup=0.002,
+              progress=False, verbose=False)
+    assert np.all(np.isfinite(res.signals["cover_force_x"]))
