@@ -133,7 +133,7 @@ class Population:
         A settled packing remembers its preparation: on the small cell at
         4 mm/s the cover height of packings settled at 4 K sat 0.15 d above
         that of packings settled at K after 0.17 s of shear, which is the
-        size of the effect of K itself (docs/calibration.md, section 6)."""
+        size of the effect of K itself (docs/calibration.md, section 7)."""
         points = self.points
         self._build({k: float(v) for k, v in values.items()})
         self._compile()
