@@ -302,15 +302,9 @@ class Target:
 
 def load_target(path) -> Target:
     """A target written by :meth:`Target.save` (``jaxgran calibrate --make-target``)."""
-    import h5py
+    from .io import open_hdf5
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError:
-        raise P.ParameterError(f"{path} is not an HDF5 file") from None
-    with f:
+    with open_hdf5(path) as f:
         if "calibration_target" not in f:
             raise P.ParameterError(
                 f"{path} holds no /calibration_target group: make one with "

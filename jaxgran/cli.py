@@ -299,18 +299,12 @@ QUICK_OVERRIDES = [("dtype", "float64"), ("ramp_time", 0.005)]
 
 
 def _is_oracle_target(path) -> bool:
-    from pathlib import Path
-    import h5py
-    from . import params as P
+    """An oracle target (``--make-target``) rather than signals (run, sweep, CSV)."""
     if "," in path or path.lower().endswith(".csv"):
         return False
-    if not Path(path).exists():
-        raise FileNotFoundError(f"{path}: no such file")
-    try:
-        with h5py.File(path, "r") as f:
-            return "calibration_target" in f
-    except OSError:
-        raise P.ParameterError(f"{path} is not an HDF5 file") from None
+    from .io import open_hdf5
+    with open_hdf5(path) as f:
+        return "calibration_target" in f
 
 
 def _cmd_calibrate(args):
@@ -454,12 +448,7 @@ def _cmd_calibrate_oracle(args):
     from pathlib import Path
     from . import calibrate as C
     from . import params as P
-    names = _csv(args.params, "params")
-    C._check_names(names, C.CALIBRATABLE, "--params:")
-    if args.steps < 1:
-        raise P.ParameterError(f"--steps must be >= 1, got {args.steps}")
-    if len(set(names)) != len(names):
-        raise P.ParameterError(f"--params must be distinct, got {args.params}")
+    names, given, velocities = _common_calibrate_checks(args)
     if args.target:
         extra = [f"--{n.replace('_', '-')}" for n in ("preset", "velocities", "true")
                  if getattr(args, n) is not None] + (["--set"] if args.overrides else [])
@@ -480,14 +469,6 @@ def _cmd_calibrate_oracle(args):
     if args.windows < 1 or args.records < 1:
         raise P.ParameterError(f"--windows and --records must be >= 1, got {args.windows} "
                                f"and {args.records}")
-    velocities = _csv(args.velocities or "4,12,24", "velocities", float)
-    if any(not v > 0 for v in velocities):
-        raise P.ParameterError(f"--velocities must be > 0 mm/s, got {args.velocities}")
-    given = _values(args.init, "init") if args.init else {}
-    C._check_names(given, names, "--init:")
-    for k, v in given.items():
-        if not v > 0:
-            raise P.ParameterError(f"--init: {k} must be > 0 (fitted in log space), got {v:g}")
     if not (args.quick or args.make_target or args.target):
         raise P.ParameterError("give --target FILE.h5, --make-target FILE.h5, --quick or "
                                "--quick-oracle")
@@ -518,20 +499,11 @@ def _cmd_calibrate_oracle(args):
         init = {k: (2.0 if i % 2 == 0 else 0.5) * true[k] for i, k in enumerate(names)}
         out = args.out
     elif args.target:
-        import h5py
-        if not Path(args.target).exists():
-            raise FileNotFoundError(f"{args.target}: no such file")
-        try:
-            with h5py.File(args.target, "r") as f:
-                is_target = "calibration_target" in f
-        except OSError:
-            raise P.ParameterError(f"{args.target} is not an HDF5 file") from None
-        # A calibration target file, or the signals of a run / sweep file.
-        if is_target and window_flags:
+        # Only oracle targets come here (_cmd_calibrate sends signals on).
+        if window_flags:
             raise P.ParameterError(f"{window_flags[0]} does not apply to {args.target}: a "
                                    "calibration target carries its own windows")
-        target = (C.load_target(args.target) if is_target else
-                  C.target_from_run(args.target, n_records=args.records, n_windows=args.windows))
+        target = C.load_target(args.target)
         preset = target.specs[0].get("preset", "small")
         init = {k: float(P.preset(preset)[k]) for k in names}
         out = args.out or str(Path(args.target).with_suffix("")) + ".calibration.h5"

@@ -53,13 +53,15 @@ import numpy as np
 
 from . import params as P
 from . import system as S
+from .calibrate import CalibrationError
 from .driver import Progress, _batch_sharding, grow_capacity
 from .measured import SignalTarget
 from .neighbors import GROWABLE, error_code
 from .sigstats import block_statistics, blocking_se, check_names
 from .step import make_advance
 
-__all__ = ["DEFAULT_STATISTICS", "Population", "FitResult", "fit", "uncertainty",
+__all__ = ["DEFAULT_STATISTICS", "FITTABLE", "Population", "FitResult", "FitError", "fit",
+           "uncertainty", "regression_jacobian", "surface_minimum", "save_history",
            "IDENTIFIABLE_SD"]
 
 DEFAULT_STATISTICS = ("force_x_mean", "height_mean", "force_y_std", "height_std",
@@ -70,8 +72,9 @@ FITTABLE = ("K", "gamma", "mu", "Y", "kt_ratio", "cover_mass")
 IDENTIFIABLE_SD = 0.25
 
 
-class FitError(RuntimeError):
-    """A calibration from signals could not go on."""
+class FitError(CalibrationError):
+    """A calibration from signals could not go on (the CLI reports it in one
+    line, exit 3, as every CalibrationError)."""
 
 
 def _stable_dt(spec: dict) -> float:

@@ -189,3 +189,15 @@ def read(path) -> dict:
         if "parameters" in f:
             out["parameters"] = dict(f["parameters"].attrs)
     return out
+
+
+def open_hdf5(path):
+    """``h5py.File(path, "r")`` with one-line errors: FileNotFoundError for a
+    missing file, ParameterError for one that is not HDF5 (or truncated)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        return h5py.File(path, "r")
+    except OSError:
+        raise ParameterError(f"{path} is not an HDF5 file (or is truncated)") from None

@@ -170,15 +170,8 @@ def read_csv(path) -> tuple[float, dict]:
 
 def read_signal_file(path) -> SignalTarget:
     """A target from a jaxgran run or sweep HDF5 file: /signals and /systems only."""
-    import h5py
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError:
-        raise ParameterError(f"{path} is not an HDF5 file (or is truncated)") from None
-    with f:
+    from .io import open_hdf5
+    with open_hdf5(path) as f:
         if "signals" not in f or "systems" not in f or "velocity_mm_s" not in f["systems"]:
             raise ParameterError(f"{path}: a signals target needs /signals/{{{', '.join(COLUMNS)}}} "
                                  "and /systems/velocity_mm_s (a jaxgran run or sweep file)")
