@@ -329,6 +329,25 @@ def surface_minimum(a, J, c, y, sigma, lo, hi, *, damping=0.0, anchor=None):
     return np.clip(anchor + step, lo, hi)
 
 
+def bootstrap_estimates(TH, GG, EE, ID, groups, y, sig_target, yse, ts, member_s, span, lo, hi,
+                        *, n_boot: int = 200, rng=None):
+    """``[n_boot, n]`` estimates of log theta, each from a surface refitted
+    to the member rows resampled by group (with replacement) and minimised
+    against the target perturbed by ``sig_target``."""
+    rng = np.random.default_rng(0) if rng is None else rng
+    ug = np.unique(groups)
+    out = []
+    for _ in range(n_boot):
+        pick = rng.choice(ug, size=len(ug), replace=True)
+        rows = np.concatenate([np.flatnonzero(groups == g) for g in pick])
+        a, J, c, _ = regression_jacobian(TH[rows], GG[rows])
+        sig = _sigma(GG[rows] - (a + (TH[rows] - c) @ J.T), ID[rows], EE[rows], yse, ts,
+                     member_s, span)
+        yb = y + sig_target * rng.standard_normal(len(y))
+        out.append(surface_minimum(a, J, c, yb, sig, lo, hi))
+    return np.array(out)
+
+
 def uncertainty(J, sigma, names):
     """Standard deviations of log(theta) and their correlation from the
     linearised model ``(J^T S^-1 J)^-1`` (``J`` in units of sigma is
@@ -543,12 +562,30 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     r_fin = (a + J @ (est - c) - y) / sig
     dof = max(1, len(y) - n)
     birge = max(1.0, math.sqrt(float(np.sum(r_fin ** 2)) / dof))
-    sd, corr, ident = uncertainty(J, sig * birge, names)
+    # The surface itself is fitted to noisy members, and a Jacobian column
+    # that is mostly noise makes the Fisher matrix overconfident; so the
+    # reported spread is a bootstrap that redoes the whole estimate: members
+    # resampled by (iteration, packing) group, the target perturbed by its
+    # noise (times the Birge ratio).
+    groups = np.concatenate([it * 1000 + ids for it, ids in
+                             enumerate(rows_id[iterations // 2:])])
+    boot = bootstrap_estimates(TH, GG, EE, ID, groups, y, sig * birge, yse, ts, member_s,
+                               span, lo, hi, rng=np.random.default_rng(seed + 1))
+    sd_f, corr_f, _ = uncertainty(J, sig * birge, names)
+    sd = np.fmax(sd_f, boot.std(0, ddof=1))
+    cov = np.cov(boot.T) if n > 1 else np.atleast_2d(boot.var(ddof=1))
+    corr = cov / np.outer(np.sqrt(np.diag(cov)), np.sqrt(np.diag(cov)))
+    ident = {k: bool(sd[i] < IDENTIFIABLE_SD) for i, k in enumerate(names)}
     rec = {k: float(np.exp(est[i])) for i, k in enumerate(names)}
     unc = {k: float(sd[i]) for i, k in enumerate(names)}
     interval = {k: [float(np.exp(est[i] - 2 * sd[i])), float(np.exp(est[i] + 2 * sd[i]))]
                 for i, k in enumerate(names)}
     hist["final_residuals"] = r_fin
+    hist["bootstrap_log_estimates"] = boot
+    # The rows of the final surface, so that its estimate and uncertainty
+    # can be recomputed from the history file alone.
+    hist.update(rows_theta=TH, rows_stats=GG, rows_block_se=EE, rows_seed=ID,
+                rows_group=groups, target_stats=y, target_se=yse)
     return FitResult(method=method, names=tuple(names), initial={k: float(init[k]) for k in names},
                      recovered=rec, uncertainty=unc, interval=interval, identifiable=ident,
                      correlation=corr.tolist(), iterations=iterations,
