@@ -48,10 +48,15 @@ def main(argv=None):
     ap.add_argument("--starts", default="0,1,2,3",
                     help="which of the four starts (2K,2g), (K/2,g/2), (2K,g/2), (K/2,2g)")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--reanalyze", action="store_true",
+                    help="recompute every run's estimate and uncertainty from its history file "
+                         "with this version's fit_signals.final_estimate (no simulation)")
     a = ap.parse_args(argv)
     from jaxgran import fit_signals as F
     from jaxgran import measured
     out = Path(a.out)
+    if a.reanalyze:
+        return reanalyze(out, F)
     out.mkdir(parents=True, exist_ok=True)
     vel = (4.0, 12.0, 24.0)
     dur, warm = (0.15, 0.03) if a.quick else (1.0, 0.05)
@@ -82,6 +87,32 @@ def main(argv=None):
                                             target_seconds=dur, target_warmup=warm,
                                             runs=runs), indent=1, default=float))
     print(f"wrote {path}")
+
+
+def reanalyze(out: Path, F):
+    """Histories written before the rows' scalars were stored lack them; they
+    are the fit's defaults for these runs: the target's shortest record, the
+    measured 354 records of 8.48e-5 s, the last 5 iterations of 472 records
+    each, the box of a factor 8 around the start."""
+    import math
+    import numpy as np
+    path = out / "signals_recovery.json"
+    d = json.loads(path.read_text())
+    from jaxgran import measured
+    t = measured.read_target(str(out / "signals_target.h5"))
+    ts = min(t.duration(r) for r in range(t.n_rates))
+    dt_rec = 20 * 4.240314776518928e-06
+    for r in d["runs"]:
+        init = np.log([r["initial"][k] for k in r["params"]])
+        fill = dict(target_seconds=ts, member_seconds=354 * dt_rec, span_seconds=5 * 472 * dt_rec,
+                    lo=init - math.log(8.0), hi=init + math.log(8.0))
+        info = F.reanalyze(out / f"history_signals_{r['tag']}.h5", **fill)
+        r.update({k: info[k] for k in ("estimate", "uncertainty", "interval_2sd", "identifiable",
+                                       "correlation", "birge_ratio", "jacobian_t", "recovered",
+                                       "relative_error", "true_inside_2sd")})
+        r["reanalyzed"] = True
+    path.write_text(json.dumps(d, indent=1, default=float))
+    print(f"rewrote {path}")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,10 @@
-"""Calibration of model constants (K and gamma first) by gradient descent.
+"""The oracle check: calibration by gradient descent through short windows
+restarted from a target's own stored states.
+
+This is not a calibration against data (no experiment has states): it
+checks the optimiser and the window gradients, with the loss exactly 0 at
+the truth. Calibration from measured signals is :mod:`jaxgran.fit_signals`
+(docs/calibration.md, Part B).
 
 The contract, in three pieces (docs/calibration.md has the measurements
 behind each choice):

@@ -105,13 +105,18 @@ def build_parser():
                     help="continue an interrupted sweep (a complete one is reused)")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    ca = sub.add_parser("calibrate", help="fit K, gamma (and others) to target statistics by "
-                        "gradient descent through the simulator",
-                        description="Fit model constants (log space) to the statistics of a target: "
-                        "short windows from steady states at every rate of the target, one vmapped "
-                        "batch per iteration (docs/calibration.md). --make-target writes a synthetic "
-                        "target made by jaxgran at the values of --true; --quick makes one on the "
-                        "small cell and recovers it from one start off by 2x (about a minute).")
+    ca = sub.add_parser("calibrate", help="fit K, gamma (and mu, Y, ...) to measured cover "
+                        "signals (run/sweep files, CSV)",
+                        description="Calibrate model constants against what an experiment "
+                        "records: the cover forces and height against time at each velocity "
+                        "(--target: a run or sweep file, of which only /signals and /systems are "
+                        "read, or CSV files, one per velocity), with the cell given by --preset "
+                        "and --set. A population of parameter points runs as one batch with "
+                        "continuation; the result has error bars and says which parameter the "
+                        "statistics cannot pin down (docs/calibration.md, Part B). --quick: a "
+                        "signals-only recovery on the small cell. --make-target / --quick-oracle: "
+                        "the oracle check of the window-gradient optimiser (windows restarted from "
+                        "the truth's own states; never a calibration result).")
     src = ca.add_mutually_exclusive_group()
     src.add_argument("--target", metavar="FILE",
                      help="what to fit: a run or sweep file (only /signals and /systems are "
@@ -132,15 +137,19 @@ def build_parser():
                     help="initial values (CGS; default: the target preset's values)")
     ca.add_argument("--true", default=None, metavar="K=...,gamma=...",
                     help="true values of a synthetic target (--make-target; default: the preset's)")
-    ca.add_argument("--steps", type=int, default=200, help="iterations at most (default 200)")
+    ca.add_argument("--steps", type=int, default=200,
+                    help="iterations (signals: default 10; oracle: at most, default 200)")
     ca.add_argument("--method", default=None, choices=("surrogate", "eki", "gauss-newton", "adam"),
                     help="signals targets: surrogate (local response surface, default) or eki "
                          "(ensemble Kalman inversion); oracle targets: gauss-newton (default) or adam")
-    ca.add_argument("--preset", default=None, help="preset of --make-target (default small)")
+    ca.add_argument("--preset", default=None,
+                    help="the target's cell (signals targets; default: the file's /systems/preset) "
+                         "or the preset of --make-target (default small)")
     ca.add_argument("--velocities", default=None, metavar="V1,V2",
                     help="cover velocities of --make-target / --quick in mm/s (default 4,12,24)")
     ca.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
-                    help="override a parameter of --make-target, repeatable (CGS units)")
+                    help="the target's cell: override a preset parameter that is not calibrated "
+                         "(signals targets, --make-target), repeatable (CGS units)")
     ca.add_argument("--windows", type=int, default=None,
                     help="windows per rate of --make-target / --quick, or of a run-file "
                          "target (default 2)")

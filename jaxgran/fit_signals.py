@@ -62,6 +62,7 @@ from .step import make_advance
 
 __all__ = ["DEFAULT_STATISTICS", "FITTABLE", "Population", "FitResult", "FitError", "fit",
            "uncertainty", "regression_jacobian", "surface_minimum", "save_history",
+           "final_estimate", "reanalyze", "jacobian_significance",
            "IDENTIFIABLE_SD"]
 
 DEFAULT_STATISTICS = ("force_x_mean", "height_mean", "force_y_std", "height_std",
@@ -329,6 +330,24 @@ def surface_minimum(a, J, c, y, sigma, lo, hi, *, damping=0.0, anchor=None):
     return np.clip(anchor + step, lo, hi)
 
 
+def jacobian_significance(TH, GG):
+    """Per parameter: how far its Jacobian column stands out of the
+    regression's noise. With ``t_i = J_i / se(J_i)`` over the ``q``
+    statistics, ``sum t_i^2`` is chi-square with q degrees of freedom for a
+    column that is pure noise; the returned ``z = (sum t_i^2 - q) /
+    sqrt(2 q)`` is about 0 +- 1 for noise and large for a real response."""
+    c = TH.mean(0)
+    A = np.hstack([np.ones((len(TH), 1)), TH - c])
+    coef, *_ = np.linalg.lstsq(A, GG, rcond=None)
+    dof = max(1, len(TH) - A.shape[1])
+    var = np.sum((GG - A @ coef) ** 2, 0) / dof                   # [q]
+    inv = np.linalg.pinv(A.T @ A)
+    se = np.sqrt(np.outer(var, np.diag(inv)[1:]))                # [q, n]
+    t2 = np.sum((coef[1:].T / np.where(se > 0, se, np.inf)) ** 2, 0)
+    q = GG.shape[1]
+    return (t2 - q) / math.sqrt(2.0 * q)
+
+
 def bootstrap_estimates(TH, GG, EE, ID, groups, y, sig_target, yse, ts, member_s, span, lo, hi,
                         *, n_boot: int = 200, rng=None):
     """``[n_boot, n]`` estimates of log theta, each from a surface refitted
@@ -549,9 +568,39 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     # of the iterations (the first ones are the approach).
     keep = slice(iterations // 2, None)
     TH, GG, EE, ID = (np.concatenate(r[keep]) for r in (rows_th, rows_g, rows_bse, rows_id))
-    a, J, c, _ = regression_jacobian(TH, GG)
+    groups = np.concatenate([it * 1000 + ids for it, ids in enumerate(rows_id[keep])])
     span = (iterations - iterations // 2) * (pop.n_burn + pop.n_meas) * pop.record_every * \
         pop.dt_ref
+    rows = dict(rows_theta=TH, rows_stats=GG, rows_block_se=EE, rows_seed=ID, rows_group=groups,
+                target_stats=y, target_se=yse, target_seconds=ts, member_seconds=member_s,
+                span_seconds=span, lo=lo, hi=hi)
+    fin = final_estimate(rows, names, seed=seed)
+    # The rows of the final surface, so that its estimate and uncertainty
+    # can be recomputed from the history file alone (reanalyze).
+    hist.update(rows)
+    hist.update(final_residuals=fin["residuals"], bootstrap_log_estimates=fin["bootstrap"],
+                jacobian_t=fin["jacobian_t"])
+    return FitResult(method=method, names=tuple(names), initial={k: float(init[k]) for k in names},
+                     recovered=fin["recovered"], uncertainty=fin["uncertainty"],
+                     interval=fin["interval"], identifiable=fin["identifiable"],
+                     correlation=fin["correlation"], iterations=iterations,
+                     wall_s=time.time() - t_start, history={k: np.array(v) for k, v in hist.items()},
+                     true=true, statistics=tuple(statistics), failures=failures,
+                     birge_ratio=fin["birge_ratio"])
+
+
+def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
+    """Estimate and uncertainty from the member rows of the final surface
+    (the keys ``fit`` stores in the history: ``rows_*``, ``target_*``,
+    ``*_seconds``, ``lo``, ``hi``)."""
+    TH, GG, EE, ID = (np.asarray(rows[k]) for k in ("rows_theta", "rows_stats", "rows_block_se",
+                                                    "rows_seed"))
+    groups, y, yse = (np.asarray(rows[k]) for k in ("rows_group", "target_stats", "target_se"))
+    ts, member_s, span = (float(rows[k]) for k in ("target_seconds", "member_seconds",
+                                                   "span_seconds"))
+    lo, hi = np.asarray(rows["lo"]), np.asarray(rows["hi"])
+    n = len(names)
+    a, J, c, _ = regression_jacobian(TH, GG)
     sig = _sigma(GG - (a + (TH - c) @ J.T), ID, EE, yse, ts, member_s, span)
     est = surface_minimum(a, J, c, y, sig, lo, hi)
     # Its uncertainty: the target's noise and the surface's, through J,
@@ -564,34 +613,60 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     birge = max(1.0, math.sqrt(float(np.sum(r_fin ** 2)) / dof))
     # The surface itself is fitted to noisy members, and a Jacobian column
     # that is mostly noise makes the Fisher matrix overconfident; so the
-    # reported spread is a bootstrap that redoes the whole estimate: members
-    # resampled by (iteration, packing) group, the target perturbed by its
-    # noise (times the Birge ratio).
-    groups = np.concatenate([it * 1000 + ids for it, ids in
-                             enumerate(rows_id[iterations // 2:])])
+    # reported spread is also a bootstrap that redoes the whole estimate:
+    # members resampled by (iteration, packing) group, the target perturbed
+    # by its noise (times the Birge ratio).
     boot = bootstrap_estimates(TH, GG, EE, ID, groups, y, sig * birge, yse, ts, member_s,
                                span, lo, hi, rng=np.random.default_rng(seed + 1))
-    sd_f, corr_f, _ = uncertainty(J, sig * birge, names)
+    sd_f, _, _ = uncertainty(J, sig * birge, names)
     sd = np.fmax(sd_f, boot.std(0, ddof=1))
-    cov = np.cov(boot.T) if n > 1 else np.atleast_2d(boot.var(ddof=1))
-    corr = cov / np.outer(np.sqrt(np.diag(cov)), np.sqrt(np.diag(cov)))
-    ident = {k: bool(sd[i] < IDENTIFIABLE_SD) for i, k in enumerate(names)}
-    rec = {k: float(np.exp(est[i])) for i, k in enumerate(names)}
-    unc = {k: float(sd[i]) for i, k in enumerate(names)}
-    interval = {k: [float(np.exp(est[i] - 2 * sd[i])), float(np.exp(est[i] + 2 * sd[i]))]
-                for i, k in enumerate(names)}
-    hist["final_residuals"] = r_fin
-    hist["bootstrap_log_estimates"] = boot
-    # The rows of the final surface, so that its estimate and uncertainty
-    # can be recomputed from the history file alone.
-    hist.update(rows_theta=TH, rows_stats=GG, rows_block_se=EE, rows_seed=ID,
-                rows_group=groups, target_stats=y, target_se=yse)
-    return FitResult(method=method, names=tuple(names), initial={k: float(init[k]) for k in names},
-                     recovered=rec, uncertainty=unc, interval=interval, identifiable=ident,
-                     correlation=corr.tolist(), iterations=iterations,
-                     wall_s=time.time() - t_start, history={k: np.array(v) for k, v in hist.items()},
-                     true=true, statistics=tuple(statistics), failures=failures,
-                     birge_ratio=birge)
+    # A bootstrap cannot see a response that the points never spanned (a
+    # collapsed ensemble: every resampled Jacobian is noise over a tiny
+    # spread, and its minimum stays put). So a parameter whose Jacobian
+    # column does not stand 3 standard deviations out of the regression's
+    # noise (a chi-square test) is not identifiable here, whatever the spread.
+    t_stat = jacobian_significance(TH, GG)
+    sd = np.where(t_stat < 3.0, np.fmax(sd, 1.0), sd)
+    cov = np.atleast_2d(np.cov(boot.T)) if n > 1 else np.atleast_2d(boot.var(ddof=1))
+    dg = np.sqrt(np.diag(cov))
+    corr = cov / np.outer(np.where(dg > 0, dg, 1), np.where(dg > 0, dg, 1))
+    return dict(
+        recovered={k: float(np.exp(est[i])) for i, k in enumerate(names)},
+        uncertainty={k: float(sd[i]) for i, k in enumerate(names)},
+        interval={k: [float(np.exp(est[i] - 2 * sd[i])), float(np.exp(est[i] + 2 * sd[i]))]
+                  for i, k in enumerate(names)},
+        identifiable={k: bool(sd[i] < IDENTIFIABLE_SD) for i, k in enumerate(names)},
+        correlation=corr.tolist(), birge_ratio=birge, residuals=r_fin, bootstrap=boot,
+        jacobian_t=t_stat)
+
+
+ROW_KEYS = ("rows_theta", "rows_stats", "rows_block_se", "rows_seed", "rows_group",
+            "target_stats", "target_se", "target_seconds", "member_seconds", "span_seconds",
+            "lo", "hi")
+
+
+def reanalyze(path, **missing) -> dict:
+    """The result of a history file (``save_history``) recomputed from its
+    stored rows with this version's :func:`final_estimate`: ``as_json`` of
+    the stored result with the estimate, uncertainty and identifiability
+    replaced. ``missing``: values of row keys that an older history lacks."""
+    from .io import open_hdf5
+    with open_hdf5(path) as f:
+        info = json.loads(f.attrs["result_json"])
+        rows = {k: (f["history"][k][()] if k in f["history"] else missing[k]) for k in ROW_KEYS}
+    names = info["params"]
+    fin = final_estimate(rows, names)
+    info.update(estimate=fin["recovered"], uncertainty=fin["uncertainty"],
+                interval_2sd=fin["interval"], identifiable=fin["identifiable"],
+                correlation=fin["correlation"], birge_ratio=fin["birge_ratio"],
+                jacobian_t=fin["jacobian_t"].tolist(),
+                recovered={k: (fin["recovered"][k] if fin["identifiable"][k] else None)
+                           for k in names})
+    if info.get("true"):
+        info["relative_error"] = {k: fin["recovered"][k] / info["true"][k] - 1 for k in names}
+        info["true_inside_2sd"] = {k: bool(fin["interval"][k][0] <= info["true"][k] <=
+                                           fin["interval"][k][1]) for k in names}
+    return info
 
 
 def save_history(path, result: FitResult):

@@ -112,3 +112,15 @@ def test_cli_quick_is_signals_only(capsys, tmp_path):
     with h5py.File(out) as f:
         assert len(f["history/loss"]) == info["iterations"]
         assert json.loads(f.attrs["result_json"])["estimate"] == info["estimate"]
+
+
+def test_jacobian_significance_is_a_chi_square_z():
+    """About 0 +- 1 for columns of pure noise; large for a real response."""
+    rng = np.random.default_rng(0)
+    zs = np.array([F.jacobian_significance(rng.normal(size=(40, 2)), rng.normal(size=(40, 18)))
+                   for _ in range(300)])
+    assert np.all(np.abs(zs.mean(0)) < 0.4) and np.all(np.abs(zs.std(0) - 1) < 0.25)
+    th = rng.normal(size=(40, 2)) * 0.15
+    G = np.stack([2 * th[:, 0], 0.5 * th[:, 0], np.zeros(40)], 1) + 0.1 * rng.normal(size=(40, 3))
+    z = F.jacobian_significance(th, G)
+    assert z[0] > 50 and abs(z[1]) < 3
