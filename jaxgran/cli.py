@@ -160,6 +160,9 @@ def build_parser():
     ca.add_argument("--refresh-every", type=int, default=0, metavar="K",
                     help="targets without window states (run files): re-shear the calibrator's "
                          "own steady states at the current values every K iterations (default: never)")
+    ca.add_argument("--window", default=None, metavar="T0,T1",
+                    help="signals targets: use only the records with T0 <= time <= T1 (s, the "
+                         "target's own time axis)")
     ca.add_argument("--out", default=None, metavar="FILE.h5",
                     help="history file (default: <target>.calibration.h5; --quick: none unless given)")
     ca.add_argument("--overwrite", action="store_true", help="replace existing output files")
@@ -386,19 +389,18 @@ def _cmd_calibrate_signals(args):
             if not v > 0:
                 raise P.ParameterError(f"--true: {k} must be > 0, got {v:g}")
         vel = velocities if args.velocities else q["velocities"]
-        tmp = Path(tempfile.mkdtemp(prefix="jaxgran-quick-"))
-        from . import sweep as SW
         from .api import run
         from . import system as Sy
         specs = [Sy.make_spec("small", [(k, v) for k, v in true.items()] +
                               [("cover_velocity", v / 10.0)]) for v in vel]
         sysm = Sy.build_batch(specs, [q["seed"]] * len(specs))
-        full = tmp / "truth.h5"
-        run(sysm, duration=q["duration"], warmup=q["warmup"], out=str(full), progress=False,
-            verbose=False)
-        path = tmp / "signals.h5"
-        measured.strip_to_signals(full, path)
-        target = measured.read_target(str(path))
+        # The truth is an ordinary run, stripped to what an experiment has.
+        with tempfile.TemporaryDirectory(prefix="jaxgran-quick-") as tmp:
+            full, path = Path(tmp) / "truth.h5", Path(tmp) / "signals.h5"
+            run(sysm, duration=q["duration"], warmup=q["warmup"], out=str(full),
+                progress=False, verbose=False)
+            measured.strip_to_signals(full, path)
+            target = measured.read_target(str(path))
         preset, overrides = "small", []
         init = {k: (2.0 if i % 2 == 0 else 0.5) * true[k] for i, k in enumerate(names)}
         its = args.steps if args.steps != 200 else q["iterations"]
@@ -422,14 +424,19 @@ def _cmd_calibrate_signals(args):
         init = {k: float(base[k]) for k in names}
         fit_kw = {}
     init.update(given)
-    res = F.fit(target, preset=preset, names=names, init=init, overrides=overrides,
-                method=method, iterations=its, true=true, progress=not args.quiet, **fit_kw)
+    if args.window:
+        win = _csv(args.window, "window", float)
+        if len(win) != 2:
+            raise P.ParameterError(f"--window must be T0,T1 in s, got {args.window}")
+        target = target.window(*win)
     out = args.out or (None if args.quick else str(Path(_csv(args.target, "target")[0])
                                                     .with_suffix("")) + ".calibration.h5")
+    if out and Path(out).exists() and not args.overwrite:
+        from .io import OutputExistsError
+        raise OutputExistsError(f"{out} exists; pass --overwrite")
+    res = F.fit(target, preset=preset, names=names, init=init, overrides=overrides,
+                method=method, iterations=its, true=true, progress=not args.quiet, **fit_kw)
     if out:
-        if Path(out).exists() and not args.overwrite:
-            from .io import OutputExistsError
-            raise OutputExistsError(f"{out} exists; pass --overwrite")
         F.save_history(out, res)
     info = res.as_json()
     info["history"] = out

@@ -50,6 +50,22 @@ class SignalTarget:
     def duration(self, r: int) -> float:
         return self.dt_record(r) * len(self.signals[r]["time"])
 
+    def window(self, t0: float, t1: float) -> "SignalTarget":
+        """The records with ``t0 <= time <= t1`` (the target's own time axis,
+        s): compare like with like when the calibrator's members are sheared
+        for a shorter time than the target was."""
+        if not t1 > t0:
+            raise ParameterError(f"window must have t1 > t0, got {t0}, {t1}")
+        sigs = []
+        for r, s in enumerate(self.signals):
+            keep = (s["time"] >= t0) & (s["time"] <= t1)
+            if keep.sum() < 8:
+                raise ParameterError(f"window {t0:g}..{t1:g} s holds {int(keep.sum())} samples "
+                                     f"of the record at {self.velocities_mm_s[r]:g} mm/s "
+                                     f"({s['time'][0]:g}..{s['time'][-1]:g} s)")
+            sigs.append({k: v[keep] for k, v in s.items()})
+        return _dc.replace(self, signals=sigs, source=f"{self.source}[{t0:g}:{t1:g}]")
+
     def statistics(self, names, block_seconds: float, *, skip_seconds: float = 0.0):
         """Per velocity, the statistics ``names`` (sigstats) over blocks of
         ``block_seconds``: ``(mean {name: [R]}, stderr {name: [R]}, n_blocks [R])``."""
