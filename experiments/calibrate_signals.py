@@ -47,6 +47,8 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=10)
     ap.add_argument("--starts", default="0,1,2,3",
                     help="which of the four starts (2K,2g), (K/2,g/2), (2K,g/2), (K/2,2g)")
+    ap.add_argument("--window", default=None, metavar="T0,T1",
+                    help="use only the target's records with T0 <= time <= T1 (s)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--reanalyze", action="store_true",
                     help="recompute every run's estimate and uncertainty from its history file "
@@ -61,6 +63,8 @@ def main(argv=None):
     vel = (4.0, 12.0, 24.0)
     dur, warm = (0.15, 0.03) if a.quick else (1.0, 0.05)
     target = measured.read_target(str(make_truth(out, duration=dur, warmup=warm, velocities=vel)))
+    if a.window:
+        target = target.window(*(float(x) for x in a.window.split(",")))
     starts = STARTS[2:3] if a.quick else [STARTS[int(i)] for i in a.starts.split(",")]
     path = out / "signals_recovery.json"
     runs = json.loads(path.read_text())["runs"] if path.exists() and not a.quick else []
@@ -85,7 +89,8 @@ def main(argv=None):
                                             " ".join(argv if argv is not None else sys.argv[1:]),
                                             true=TRUE, velocities_mm_s=vel,
                                             target_seconds=dur, target_warmup=warm,
-                                            runs=runs), indent=1, default=float))
+                                            window=a.window, runs=runs), indent=1,
+                                       default=float))
     print(f"wrote {path}")
 
 

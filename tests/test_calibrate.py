@@ -174,7 +174,7 @@ def test_cli_target_file_errors(tmp_path, capsys, target):
     with h5py.File(other, "w") as f:
         f["x"] = 1
     assert cli.main(["calibrate", "--target", str(other)]) == 2
-    assert "neither a calibration target nor a jaxgran run" in capsys.readouterr().err
+    assert "a signals target needs /signals" in capsys.readouterr().err
 
 
 def test_target_from_run_window_statistics(tmp_path):
