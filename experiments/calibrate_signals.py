@@ -50,6 +50,9 @@ def main(argv=None):
     ap.add_argument("--window", default=None, metavar="T0,T1",
                     help="use only the target's records with T0 <= time <= T1 (s)")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--scan-gamma", action="store_true",
+                    help="no fit: the statistics along gamma (gamma*/2 .. 2 gamma*, 7 points) at "
+                         "K*, on packings settled at the truth, against the (windowed) target")
     ap.add_argument("--reanalyze", action="store_true",
                     help="recompute every run's estimate and uncertainty from its history file "
                          "with this version's fit_signals.final_estimate (no simulation)")
@@ -65,6 +68,8 @@ def main(argv=None):
     target = measured.read_target(str(make_truth(out, duration=dur, warmup=warm, velocities=vel)))
     if a.window:
         target = target.window(*(float(x) for x in a.window.split(",")))
+    if a.scan_gamma:
+        return scan_gamma(out, target, F, argv)
     starts = STARTS[2:3] if a.quick else [STARTS[int(i)] for i in a.starts.split(",")]
     path = out / "signals_recovery.json"
     runs = json.loads(path.read_text())["runs"] if path.exists() and not a.quick else []
@@ -92,6 +97,43 @@ def main(argv=None):
                                             window=a.window, runs=runs), indent=1,
                                        default=float))
     print(f"wrote {path}")
+
+
+def scan_gamma(out: Path, target, F, argv, *, evaluations: int = 6):
+    """Is gamma identifiable from these statistics at all? One batch: 7
+    values of gamma at K*, 3 velocities, 2 packings, all settled at the
+    truth; the statistics averaged over ``evaluations`` continued
+    evaluations, and set against the target's with the target's error."""
+    import numpy as np
+    grid = TRUE["gamma"] * np.exp(np.linspace(np.log(0.5), np.log(2.0), 7))
+    pts = np.log(np.stack([np.full(7, TRUE["K"]), grid], 1))
+    t0 = time.time()
+    pop = F.Population("small", target.velocities_mm_s, ("K", "gamma"), pts, replicas=2,
+                       overrides=[("K", TRUE["K"]), ("gamma", TRUE["gamma"])],
+                       measure_seconds=0.03, warmup_seconds=0.05)
+    rows = []
+    for _ in range(evaluations):
+        memb, _, ok = pop.evaluate(pts)
+        rows.append(memb)
+    stats = F.DEFAULT_STATISTICS
+    tm, tse, _ = target.statistics(stats, 0.01)
+    res = {}
+    for k in stats:
+        v = np.stack([r[k] for r in rows])                    # [E, P, R, M]
+        mean = v.mean((0, 3))
+        # error of the mean: spread of the per-packing means over 2 packings
+        # and of the evaluations (conservative: the larger)
+        se = np.fmax(v.mean(0).std(-1, ddof=1) / np.sqrt(2),
+                     v.mean(3).std(0, ddof=1) / np.sqrt(evaluations))
+        res[k] = dict(mean=mean.tolist(), se=se.tolist(), target=tm[k].tolist(),
+                      target_se=tse[k].tolist(),
+                      z_vs_target=((mean - tm[k]) / np.sqrt(se ** 2 + tse[k] ** 2)).tolist())
+    d = dict(command="python experiments/calibrate_signals.py " + " ".join(argv or sys.argv[1:]),
+             gamma=grid.tolist(), K=TRUE["K"], velocities_mm_s=target.velocities_mm_s.tolist(),
+             evaluations=evaluations, seconds=time.time() - t0, statistics=res)
+    path = out / "signals_scan_gamma.json"
+    path.write_text(json.dumps(d, indent=1, default=float))
+    print(f"wrote {path} ({d['seconds']:.0f} s)")
 
 
 def reanalyze(out: Path, F):
