@@ -201,7 +201,7 @@ def _tested_mask(freqs, n, fmin):
     if fmin is not None:
         valid = valid & (freqs >= fmin)
     if n % 2 == 0:
-        valid = valid.at[-1].set(False)
+        valid = valid.at[..., -1].set(False)
     return valid
 
 
@@ -264,12 +264,21 @@ def soft_peak_frequency(signal, dt, *, temperature=0.5, fmin=None,
     red-noise tilt toward low frequencies).
     """
     freqs, power = psd(signal, dt, window=window, detrend=detrend)
-    valid = _tested_mask(freqs, jnp.shape(signal)[-1], fmin)
-    lp = jnp.log(jnp.where(valid, power, 1.0))
+    bg = None
     if whiten:
         bg = red_noise_background(freqs, power, dt,
                                   ar1_coefficient(signal, detrend=detrend))
-        lp = lp - jnp.log(jnp.where(valid, bg, 1.0))
+    return soft_peak_of(freqs, power, jnp.shape(signal)[-1], temperature=temperature,
+                        fmin=fmin, background=bg)
+
+
+def soft_peak_of(freqs, power, n, *, temperature=0.5, fmin=None, background=None):
+    """:func:`soft_peak_frequency` of a spectrum already computed by
+    :func:`psd` from ``n`` samples (``background``: divide by it first)."""
+    valid = _tested_mask(freqs, n, fmin)
+    lp = jnp.log(jnp.where(valid, power, 1.0))
+    if background is not None:
+        lp = lp - jnp.log(jnp.where(valid, background, 1.0))
     logits = jnp.where(valid, lp / temperature, -jnp.inf)
     wts = jax.nn.softmax(logits, axis=-1)
     return jnp.sum(wts * freqs, axis=-1)

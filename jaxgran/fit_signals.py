@@ -78,12 +78,6 @@ class FitError(CalibrationError):
     line, exit 3, as every CalibrationError)."""
 
 
-def _stable_dt(spec: dict) -> float:
-    sp = dict(spec)
-    sp["dt"] = None
-    return P.auto_dt(sp)
-
-
 class Population:
     """``P x R x M`` members run as one batch; see the module docstring."""
 
@@ -190,16 +184,15 @@ class Population:
             raise ValueError(f"points must be [{self.P}, {len(self.names)}], got {points.shape}")
         vals = self.member_values(points)
         sysm = self.system
-        dts = []
-        for b, sp in enumerate(sysm.specs):
-            spb = dict(sp, **{k: float(v[b]) for k, v in vals.items()})
-            dts.append(_stable_dt(spb))
+        # The stable dt depends on the point only (not on the velocity or
+        # the packing): one per point, repeated over its members.
+        dts = [P.auto_dt(dict(self.base[0], **{k: float(math.exp(x)) for k, x in
+                                               zip(self.names, pt)})) for pt in points]
         dtype = sysm.params.K.dtype
         new = {k: jnp.asarray(v, dtype) for k, v in vals.items()}
-        new["dt"] = jnp.asarray(np.array(dts), dtype)
+        new["dt"] = jnp.asarray(np.repeat(dts, self.R * self.M), dtype)
         sysm.params = sysm.params.set(**new)
         self.points = points
-        self.dts = np.array(dts)
 
     def warmup(self, seconds):
         """Shear every member for ``seconds`` (plus one measurement, discarded)."""
@@ -336,14 +329,12 @@ def jacobian_significance(TH, GG):
     statistics, ``sum t_i^2`` is chi-square with q degrees of freedom for a
     column that is pure noise; the returned ``z = (sum t_i^2 - q) /
     sqrt(2 q)`` is about 0 +- 1 for noise and large for a real response."""
-    c = TH.mean(0)
+    _, J, c, var = regression_jacobian(TH, GG)
     A = np.hstack([np.ones((len(TH), 1)), TH - c])
-    coef, *_ = np.linalg.lstsq(A, GG, rcond=None)
-    dof = max(1, len(TH) - A.shape[1])
-    var = np.sum((GG - A @ coef) ** 2, 0) / dof                   # [q]
+    var = np.nan_to_num(var, nan=0.0)                            # no dof: se = 0 -> t = 0
     inv = np.linalg.pinv(A.T @ A)
     se = np.sqrt(np.outer(var, np.diag(inv)[1:]))                # [q, n]
-    t2 = np.sum((coef[1:].T / np.where(se > 0, se, np.inf)) ** 2, 0)
+    t2 = np.sum((J / np.where(se > 0, se, np.inf)) ** 2, 0)
     q = GG.shape[1]
     return (t2 - q) / math.sqrt(2.0 * q)
 

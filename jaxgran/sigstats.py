@@ -35,9 +35,10 @@ from __future__ import annotations
 
 import re
 
-import jax
 import jax.numpy as jnp
 import numpy as np
+
+from .analysis import psd, soft_peak_of
 
 __all__ = ["STATISTICS", "SIGNALS", "block_statistics", "blocking_se", "summarize", "check_names"]
 
@@ -69,31 +70,12 @@ def check_names(names) -> None:
                              "band_x_LO_HI, band_y_LO_HI (LO < HI in Hz, e.g. band_y_1000_3000)")
 
 
-def _detrended(a):
-    n = a.shape[-1]
-    t = jnp.arange(n, dtype=a.dtype) - (n - 1) / 2.0
-    a = a - a.mean(-1, keepdims=True)
-    slope = jnp.sum(a * t, -1, keepdims=True) / jnp.sum(t * t)
-    return a - slope * t
-
-
 def _periodogram(a, dt):
-    """One-sided Hann periodogram of blocks ``a [..., nb, n]``; ``dt [...]``.
-    Returns ``(freqs [..., 1, F], power [..., nb, F], df [..., 1, 1])``."""
-    n = a.shape[-1]
-    w = jnp.sin(jnp.pi * jnp.arange(n, dtype=a.dtype) / (n - 1)) ** 2
-    y = w * _detrended(a)
-    y = y - y.mean(-1, keepdims=True)
-    X = jnp.fft.rfft(y, axis=-1)
-    nf = n // 2 + 1
-    c = jnp.full(nf, 2.0, a.dtype).at[0].set(1.0)
-    if n % 2 == 0:
-        c = c.at[-1].set(1.0)
+    """:func:`analysis.psd` of blocks ``a [..., nb, n]`` sampled every ``dt
+    [...]``: ``(freqs [..., 1, F], power [..., nb, F], df [..., 1, 1])``."""
     dt = jnp.asarray(dt, a.dtype)[..., None, None]
-    power = c * (dt / n) * (X.real ** 2 + X.imag ** 2)
-    df = 1.0 / (n * dt)
-    freqs = jnp.arange(nf, dtype=a.dtype) * df
-    return freqs, power, df
+    freqs, power = psd(a, dt)
+    return freqs, power, 1.0 / (a.shape[-1] * dt)
 
 
 def block_statistics(signals: dict, dt_record, n_block: int, names, *,
@@ -135,11 +117,10 @@ def block_statistics(signals: dict, dt_record, n_block: int, names, *,
         elif n == "height_std":
             out[n] = jnp.std(h, -1)
         elif n == "peak_hz":
-            f, p, _ = spectrum("x")
-            valid = (f > 1.5 * f[..., 1:2]) & (jnp.arange(f.shape[-1]) < f.shape[-1] - 1)
-            lp = jnp.log(jnp.where(valid, p, 1.0) + 1e-300)
-            wts = jax.nn.softmax(jnp.where(valid, lp / peak_temperature, -jnp.inf), axis=-1)
-            out[n] = jnp.sum(wts * f, -1)
+            f, p, df = spectrum("x")
+            # The lowest non-zero ordinate is left out (fmin = 1.5 df).
+            out[n] = soft_peak_of(f, p, n_block, temperature=peak_temperature,
+                                  fmin=1.5 * df)
         else:
             s, lo, hi = _BAND.match(n).groups()
             f, p, df = spectrum(s)
