@@ -23,16 +23,20 @@ TRUE = {"K": 310500.0, "gamma": 121.24}
 STARTS = [(2.0, 2.0), (0.5, 0.5), (2.0, 0.5), (0.5, 2.0)]
 
 
-def make_truth(out: Path, *, duration, warmup, velocities, seed=7):
+def make_truth(out: Path, *, duration, warmup, velocities, seed=7, repeats=1):
+    """The truth: one ordinary run of every velocity x ``repeats`` packing
+    seeds (seed, seed + 1, ...: none of them a calibrator's), stripped."""
     from jaxgran import measured
     from jaxgran import system as Sy
     from jaxgran.api import run
     full, stripped = out / "signals_truth.h5", out / "signals_target.h5"
     if not stripped.exists():
         specs = [Sy.make_spec("small", [(k, v) for k, v in TRUE.items()] +
-                              [("cover_velocity", v / 10.0)]) for v in velocities]
+                              [("cover_velocity", v / 10.0)]) for v in velocities
+                 for _ in range(repeats)]
+        seeds = [seed + j for _ in velocities for j in range(repeats)]
         t0 = time.time()
-        run(Sy.build_batch(specs, [seed] * len(specs)), duration=duration, warmup=warmup,
+        run(Sy.build_batch(specs, seeds), duration=duration, warmup=warmup,
             out=str(full), overwrite=True, progress=False, verbose=False)
         print(f"truth: {time.time() - t0:.1f} s", flush=True)
         measured.strip_to_signals(full, stripped)
@@ -49,6 +53,11 @@ def main(argv=None):
                     help="which of the four starts (2K,2g), (K/2,g/2), (2K,g/2), (K/2,2g)")
     ap.add_argument("--window", default=None, metavar="T0,T1",
                     help="use only the target's records with T0 <= time <= T1 (s)")
+    ap.add_argument("--duration", type=float, default=1.0,
+                    help="s of records of the truth (after its warm-up)")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="records per velocity in the truth (packing seeds 7, 8, ...)")
+    ap.add_argument("--replicas", type=int, default=3, help="calibrator packings per point")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--scan-gamma", action="store_true",
                     help="no fit: the statistics along gamma (gamma*/2 .. 2 gamma*, 7 points) at "
@@ -64,8 +73,9 @@ def main(argv=None):
         return reanalyze(out, F)
     out.mkdir(parents=True, exist_ok=True)
     vel = (4.0, 12.0, 24.0)
-    dur, warm = (0.15, 0.03) if a.quick else (1.0, 0.05)
-    target = measured.read_target(str(make_truth(out, duration=dur, warmup=warm, velocities=vel)))
+    dur, warm = (0.15, 0.03) if a.quick else (a.duration, 0.05)
+    target = measured.read_target(str(make_truth(out, duration=dur, warmup=warm, velocities=vel,
+                                                 repeats=a.repeats)))
     if a.window:
         target = target.window(*(float(x) for x in a.window.split(",")))
     if a.scan_gamma:
@@ -80,7 +90,7 @@ def main(argv=None):
             tag = f"{method}_K{fK:g}_g{fg:g}"
             if tag in done:
                 continue
-            res = F.fit(target, preset="small", init=init, method=method,
+            res = F.fit(target, preset="small", init=init, method=method, replicas=a.replicas,
                         iterations=4 if a.quick else a.iterations, true=TRUE,
                         progress=sys.stderr.isatty())
             F.save_history(out / f"history_signals_{tag}.h5", res)
@@ -94,6 +104,7 @@ def main(argv=None):
                                             " ".join(argv if argv is not None else sys.argv[1:]),
                                             true=TRUE, velocities_mm_s=vel,
                                             target_seconds=dur, target_warmup=warm,
+                                            target_repeats=a.repeats, replicas=a.replicas,
                                             window=a.window, runs=runs), indent=1,
                                        default=float))
     print(f"wrote {path}")
@@ -108,7 +119,7 @@ def scan_gamma(out: Path, target, F, argv, *, evaluations: int = 6):
     grid = TRUE["gamma"] * np.exp(np.linspace(np.log(0.5), np.log(2.0), 7))
     pts = np.log(np.stack([np.full(7, TRUE["K"]), grid], 1))
     t0 = time.time()
-    pop = F.Population("small", target.velocities_mm_s, ("K", "gamma"), pts, replicas=2,
+    pop = F.Population("small", target.rates, ("K", "gamma"), pts, replicas=2,
                        overrides=[("K", TRUE["K"]), ("gamma", TRUE["gamma"])],
                        measure_seconds=0.03, warmup_seconds=0.05)
     rows = []
@@ -129,7 +140,7 @@ def scan_gamma(out: Path, target, F, argv, *, evaluations: int = 6):
                       target_se=tse[k].tolist(),
                       z_vs_target=((mean - tm[k]) / np.sqrt(se ** 2 + tse[k] ** 2)).tolist())
     d = dict(command="python experiments/calibrate_signals.py " + " ".join(argv or sys.argv[1:]),
-             gamma=grid.tolist(), K=TRUE["K"], velocities_mm_s=target.velocities_mm_s.tolist(),
+             gamma=grid.tolist(), K=TRUE["K"], velocities_mm_s=target.rates.tolist(),
              evaluations=evaluations, seconds=time.time() - t0, statistics=res)
     path = out / "signals_scan_gamma.json"
     path.write_text(json.dumps(d, indent=1, default=float))
@@ -147,7 +158,7 @@ def reanalyze(out: Path, F):
     d = json.loads(path.read_text())
     from jaxgran import measured
     t = measured.read_target(str(out / "signals_target.h5"))
-    ts = min(t.duration(r) for r in range(t.n_rates))
+    ts = t.record_seconds()
     dt_rec = 20 * 4.240314776518928e-06
     for r in d["runs"]:
         init = np.log([r["initial"][k] for k in r["params"]])

@@ -354,7 +354,8 @@ def _common_calibrate_checks(args):
 # The signals-only --quick: truth, cell and budget (docs/calibration.md).
 QUICK_SIGNALS = dict(true={"K": 310500.0, "gamma": 121.24}, velocities=(4.0, 12.0, 24.0),
                      duration=0.15, warmup=0.03, seed=7, iterations=6,
-                     fit=dict(replicas=2, measure_seconds=0.02, warmup_seconds=0.03))
+                     fit=dict(replicas=2, measure_seconds=0.02, warmup_seconds=0.03,
+                              probe_rounds=1, probe_evaluations=2))
 
 
 def _cmd_calibrate_signals(args):
@@ -449,8 +450,12 @@ def _cmd_calibrate_signals(args):
             u = res.uncertainty[k]
             line = (f"  {k:10s} initial {res.initial[k]:12.6g}  estimate {res.recovered[k]:12.6g}"
                     f"  +- {100 * u:.1f} % (1 sd)")
+            lo, hi = res.interval[k]
             if not res.identifiable[k]:
                 line += "  NOT IDENTIFIABLE from these statistics"
+                if (lo is None) != (hi is None):
+                    line += (f" (bounded {'below' if hi is None else 'above'} by "
+                             f"{lo if hi is None else hi:.4g})")
             if true and k in true:
                 line += f"  true {true[k]:12.6g}  error {100 * res.errors()[k]:+.2f} %"
             print(line)

@@ -62,8 +62,8 @@ from .step import make_advance
 
 __all__ = ["DEFAULT_STATISTICS", "FITTABLE", "Population", "FitResult", "FitError", "fit",
            "uncertainty", "regression_jacobian", "surface_minimum", "save_history",
-           "final_estimate", "reanalyze", "jacobian_significance",
-           "IDENTIFIABLE_SD"]
+           "final_estimate", "reanalyze", "load_history", "jacobian_significance", "probe_profile", "profile_check",
+           "profile_direction", "edge_delta", "apply_profile", "EDGE_CHI2", "IDENTIFIABLE_SD"]
 
 DEFAULT_STATISTICS = ("force_x_mean", "height_mean", "force_y_std", "height_std",
                       "band_x_300_1000", "band_y_1000_3000")
@@ -85,7 +85,8 @@ class Population:
                  replicas: int = 2, point_seeds=None, statistics=DEFAULT_STATISTICS,
                  block_seconds: float = 0.01,
                  burn_seconds: float = 0.01, measure_seconds: float = 0.04,
-                 warmup_seconds: float = 0.03, verbose: bool = False):
+                 warmup_seconds: float = 0.03, prepared_at: dict | None = None,
+                 verbose: bool = False):
         check_names(statistics)
         self.names = tuple(names)
         self.statistics = tuple(statistics)
@@ -99,7 +100,7 @@ class Population:
             np.asarray(point_seeds, int)
         self.preset, self.overrides, self.verbose = preset, list(overrides), verbose
         self._burn_s, self._meas_s = burn_seconds, measure_seconds
-        self._build({})
+        self._build(dict(prepared_at or {}))
         # The record interval and the block length (static: they size the
         # compiled statistics) are those of the first build's dt; each member
         # runs at its own stable dt (a Params leaf).
@@ -239,8 +240,9 @@ class Population:
         idx = jnp.asarray(src)
         return jax.tree_util.tree_map(lambda x: x[idx], state)
 
-    def evaluate(self, points):
-        """Statistics at ``points [P, n]`` (log values), after continuation.
+    def evaluate(self, points, *, burn_seconds: float | None = None):
+        """Statistics at ``points [P, n]`` (log values), after continuation
+        (``burn_seconds``, default the population's, of re-shear first).
 
         Returns ``(member {stat: [P, R, M]}, block_se {stat: [P, R, M]},
         ok [P])``: each member's statistic (mean over its blocks) and its
@@ -248,7 +250,8 @@ class Population:
         numbers are NaN.
         """
         self.set_points(points)
-        per, ok, _ = self._evaluate(self.n_burn)
+        per, ok, _ = self._evaluate(self.n_burn if burn_seconds is None else
+                                    self._records(burn_seconds))
         P_, R, M = self.P, self.R, self.M
         okp = ok.reshape(P_, R * M).all(1)
         memb, bse = {}, {}
@@ -266,7 +269,8 @@ class Population:
 # noise, residuals, uncertainty
 # ---------------------------------------------------------------------------
 
-def _sigma(res, seed_id, bse, target_se, target_seconds, member_seconds, span_seconds=None):
+def _sigma(res, seed_id, bse, target_se, target_seconds, member_seconds, span_seconds=None,
+           repeats: int = 1):
     """sd of (fitted statistic - target statistic), ``[q]``, from the
     residuals ``res [rows, q]`` of the members about the response surface.
 
@@ -275,20 +279,22 @@ def _sigma(res, seed_id, bse, target_se, target_seconds, member_seconds, span_se
     members of the same packing seed share it), so the fitted value's
     variance is the larger of ``var(res) / rows`` and the variance of the
     per-seed mean residuals divided by the number of seeds. Target side: one
-    realisation of one packing over ``target_seconds``: the largest of its
-    blocking error, the member variance and the packing-to-packing variance
-    (that of the per-seed means, followed over ``span_seconds``), each
-    scaled by the ratio of the record lengths (ergodic decay).
+    realisation of one packing over ``target_seconds`` per record, with
+    ``repeats`` records (other packings) per velocity: the largest of its
+    blocking error (pooled over the repeats), the member variance and the
+    packing-to-packing variance (that of the per-seed means, followed over
+    ``span_seconds``), each scaled by the ratio of the record lengths
+    (ergodic decay) and divided by the repeats.
     """
     rep = np.fmax(np.var(res, 0, ddof=1) if len(res) > 1 else np.nan, np.nanmean(bse, 0) ** 2)
     ids = np.unique(seed_id)
     sim = rep / len(res)
-    tvar = np.fmax(rep * min(1.0, member_seconds / target_seconds), target_se ** 2)
+    tvar = np.fmax(rep * min(1.0, member_seconds / target_seconds) / repeats, target_se ** 2)
     if len(ids) > 1:
         between = np.stack([res[seed_id == i].mean(0) for i in ids]).var(0, ddof=1)
         sim = np.fmax(sim, between / len(ids))
         span = member_seconds if span_seconds is None else span_seconds
-        tvar = np.fmax(tvar, between * min(1.0, span / target_seconds))
+        tvar = np.fmax(tvar, between * min(1.0, span / target_seconds) / repeats)
     return np.sqrt(sim + tvar)
 
 
@@ -340,7 +346,7 @@ def jacobian_significance(TH, GG):
 
 
 def bootstrap_estimates(TH, GG, EE, ID, groups, y, sig_target, yse, ts, member_s, span, lo, hi,
-                        *, n_boot: int = 200, rng=None):
+                        *, repeats: int = 1, n_boot: int = 200, rng=None):
     """``[n_boot, n]`` estimates of log theta, each from a surface refitted
     to the member rows resampled by group (with replacement) and minimised
     against the target perturbed by ``sig_target``."""
@@ -352,7 +358,7 @@ def bootstrap_estimates(TH, GG, EE, ID, groups, y, sig_target, yse, ts, member_s
         rows = np.concatenate([np.flatnonzero(groups == g) for g in pick])
         a, J, c, _ = regression_jacobian(TH[rows], GG[rows])
         sig = _sigma(GG[rows] - (a + (TH[rows] - c) @ J.T), ID[rows], EE[rows], yse, ts,
-                     member_s, span)
+                     member_s, span, repeats)
         yb = y + sig_target * rng.standard_normal(len(y))
         out.append(surface_minimum(a, J, c, yb, sig, lo, hi))
     return np.array(out)
@@ -370,6 +376,118 @@ def uncertainty(J, sigma, names):
     corr = cov / np.outer(np.where(sd > 0, sd, 1), np.where(sd > 0, sd, 1))
     ident = {k: bool(sd[i] < IDENTIFIABLE_SD) for i, k in enumerate(names)}
     return sd, corr, ident
+
+
+# ---------------------------------------------------------------------------
+# the profile check: is the reported interval as wide as the data say?
+# ---------------------------------------------------------------------------
+
+# Delta chi^2 at the edge of a 2-sd interval (profile likelihood, one
+# parameter): the level that the probes must reach for an edge to hold.
+EDGE_CHI2 = 4.0
+
+
+def profile_direction(J, sigma, i, *, clip: float = 1.0):
+    """The profile path of parameter ``i`` in the local linear model: the
+    direction ``v`` (``v[i] = 1``) along which the other parameters follow
+    their conditional optimum, ``v = C[:, i] / C[i, i]`` with ``C`` the
+    inverse Fisher matrix of ``J / sigma``. The other components are clipped
+    to ``+-clip`` (a flat direction would otherwise send them far)."""
+    Jw = J / sigma[:, None]
+    F = Jw.T @ Jw
+    C = np.linalg.inv(F + 1e-12 * max(np.trace(F), 1e-300) * np.eye(len(F)))
+    v = np.clip(C[:, i] / C[i, i], -clip, clip)
+    v[i] = 1.0
+    return v
+
+
+def edge_delta(G_edge, G_centre, sigma):
+    """Delta chi^2 between an edge point and the estimate, from paired
+    member rows ``[g, q]`` (the same packing and evaluation in row j of
+    both: common random numbers), in units of the fit's noise ``sigma [q]``.
+
+    ``D`` is the mean paired difference and ``se`` its standard error;
+    ``sum (D^2 - se^2) / sigma^2`` is unbiased for ``sum D_true^2 /
+    sigma^2``, with the returned sd ``sqrt(sum (4 D^2 se^2 + 2 se^4) /
+    sigma^4)``. Returns ``(delta, sd)``; NaN when fewer than two pairs."""
+    d = np.asarray(G_edge, np.float64) - np.asarray(G_centre, np.float64)
+    d = d[np.all(np.isfinite(d), 1)]
+    if len(d) < 2:
+        return math.nan, math.nan
+    D, se = d.mean(0), d.std(0, ddof=1) / math.sqrt(len(d))
+    s2 = sigma ** 2
+    delta = float(np.sum((D ** 2 - se ** 2) / s2))
+    sd = float(np.sqrt(np.sum((4 * D ** 2 * se ** 2 + 2 * se ** 4) / s2 ** 2)))
+    return delta, sd
+
+
+def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
+                  t_min: float = 0.05, t_max: float = 2 * IDENTIFIABLE_SD):
+    """Check the interval of each parameter by simulating at its edges.
+
+    The linear surface's interval is only as good as the surface: where the
+    statistics stop responding (gamma above critical damping,
+    docs/calibration.md 11.1) its local slope makes the interval too narrow.
+    So each side of each parameter's 2-sd interval is probed on the profile
+    path (:func:`profile_direction`) at ``est +- t v``: the side holds at
+    ``t`` when the statistics there differ from those at the estimate by at
+    least ``EDGE_CHI2`` in chi^2, one sd of that difference included
+    (:func:`edge_delta`). ``t`` starts at ``2 sd`` (at least ``t_min``) and
+    grows geometrically to ``t_max`` over ``rounds``; a side that does not
+    hold at ``t_max`` is open: the parameter is not bounded there.
+
+    ``evaluate(points [2n+1, n]) -> G [2n+1, g, q]``: paired member rows
+    (NaN for a point that failed) at the estimate (row 0) and the edges
+    (``1 + 2 i``: +, ``2 + 2 i``: -). Returns ``(t [n, 2], held [n, 2],
+    log)``: the half-width in log space of each side (+, -) and whether it
+    held; ``log`` lists each round's points, deltas and sds.
+    """
+    n = len(est)
+    dirs = [profile_direction(J, sigma, i) for i in range(n)]
+    t0 = np.clip(2 * np.asarray(sd, np.float64), t_min, t_max)
+    sched = [t0 * (t_max / t0) ** (k / (rounds - 1)) if rounds > 1 else t0 for k in range(rounds)]
+    t = np.repeat(t0[:, None], 2, 1)
+    held = np.zeros((n, 2), bool)
+    log = dict(points=[], delta=[], delta_sd=[], t=[])
+    for k in range(rounds):
+        if held.all():
+            break
+        t = np.where(held, t, np.repeat(sched[k][:, None], 2, 1))
+        pts = [est]
+        for i in range(n):
+            for j, s in enumerate((+1.0, -1.0)):
+                pts.append(np.clip(est + s * t[i, j] * dirs[i], lo, hi))
+        pts = np.array(pts)
+        G = evaluate(pts)
+        delta, dsd = np.full((n, 2), np.nan), np.full((n, 2), np.nan)
+        for i in range(n):
+            for j in range(2):
+                delta[i, j], dsd[i, j] = edge_delta(G[1 + 2 * i + j], G[0], sigma)
+        held |= np.nan_to_num(delta - dsd, nan=-np.inf) >= EDGE_CHI2
+        for key, val in (("points", pts), ("delta", delta), ("delta_sd", dsd), ("t", t.copy())):
+            log[key].append(val)
+    return t, held, {k: np.array(v) for k, v in log.items()}
+
+
+def apply_profile(fin: dict, names, t, held) -> dict:
+    """``fin`` (:func:`final_estimate`) with the probed intervals: the
+    interval of each parameter widened to its probed sides (never narrowed),
+    an open side set to None, and a parameter with an open side, or a probed
+    sd (half the wider side) at or above ``IDENTIFIABLE_SD``, not
+    identifiable."""
+    out = dict(fin, uncertainty=dict(fin["uncertainty"]), interval=dict(fin["interval"]),
+               identifiable=dict(fin["identifiable"]))
+    for i, k in enumerate(names):
+        x = math.log(fin["recovered"][k])
+        lo0, hi0 = fin["interval"][k]
+        hi = max(hi0, math.exp(x + t[i, 0])) if held[i, 0] else None
+        lo = min(lo0, math.exp(x - t[i, 1])) if held[i, 1] else None
+        out["interval"][k] = [lo, hi]
+        sd = max(fin["uncertainty"][k], float(t[i].max()) / 2)
+        out["uncertainty"][k] = sd if held[i].all() else max(sd, 1.0)
+        out["identifiable"][k] = bool(held[i].all() and out["uncertainty"][k] < IDENTIFIABLE_SD
+                                      and fin["identifiable"][k])
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -400,10 +518,11 @@ class FitResult:
         return {k: self.recovered[k] / self.true[k] - 1.0 for k in self.names if k in self.true}
 
     def within(self):
+        """Whether each true value lies in its interval (an open side, None,
+        is unbounded)."""
         if not self.true:
             return None
-        return {k: bool(self.interval[k][0] <= self.true[k] <= self.interval[k][1])
-                for k in self.names if k in self.true}
+        return {k: inside(self.interval[k], self.true[k]) for k in self.names if k in self.true}
 
     def as_json(self) -> dict:
         out = dict(method=self.method, params=list(self.names), initial=self.initial,
@@ -417,6 +536,11 @@ class FitResult:
         if self.true:
             out.update(true=self.true, relative_error=self.errors(), true_inside_2sd=self.within())
         return out
+
+
+def inside(interval, x) -> bool:
+    lo, hi = interval
+    return bool((lo is None or lo <= x) and (hi is None or x <= hi))
 
 
 def _design(center, delta):
@@ -437,6 +561,7 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         block_seconds: float = 0.01, burn_seconds: float = 0.01,
         measure_seconds: float = 0.03, warmup_seconds: float = 0.05,
         bounds: float = 8.0, seed: int = 0, reprepare_at: int | None = -1,
+        probe_rounds: int = 3, probe_evaluations: int = 3, probe_burn_seconds: float = 0.03,
         true: dict | None = None, progress: bool = True, verbose: bool = False) -> FitResult:
     """Fit ``names`` to the signal statistics of ``target``; see the module docstring.
 
@@ -450,6 +575,11 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     the packings are settled anew at the current centre (:meth:`Population.
     reprepare`), so that the measured half of the fit runs on packings
     prepared like the target's; None: never.
+
+    ``probe_rounds``: rounds of the profile check (:func:`probe_profile`;
+    0: none), each ``probe_evaluations`` continued evaluations at the
+    estimate and the edges of its intervals, the first after
+    ``probe_burn_seconds`` of re-shear.
     """
     if method not in ("surrogate", "eki"):
         raise P.ParameterError(f"method must be surrogate or eki, got {method!r}")
@@ -461,6 +591,9 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         raise P.ParameterError(f"init must give exactly {', '.join(names)}")
     if iterations < 2:
         raise P.ParameterError(f"iterations must be >= 2, got {iterations}")
+    if probe_rounds < 0 or (probe_rounds and probe_evaluations < 1):
+        raise P.ParameterError("probe_rounds must be >= 0 and probe_evaluations >= 1, got "
+                               f"{probe_rounds} and {probe_evaluations}")
     try:
         check_names(statistics)
     except ValueError as e:
@@ -474,7 +607,7 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     n = len(names)
     theta0 = np.log(np.array([float(init[k]) for k in names]))
     lo, hi = theta0 - math.log(bounds), theta0 + math.log(bounds)
-    ts = min(target.duration(r) for r in range(target.n_rates))
+    ts, n_rep = target.record_seconds(), target.repeats()
     tmean, tse, _ = target.statistics(statistics, block_seconds)
     y, yse = _vec(tmean, statistics), _vec(tse, statistics)
     rng = np.random.default_rng(seed)
@@ -486,7 +619,7 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     points = np.clip(points, lo, hi)
     # EKI: one member per point, the points spread over `replicas` packings.
     pseeds = None if method == "surrogate" else np.arange(len(points)) % replicas
-    pop = Population(preset, target.velocities_mm_s, names, points, overrides=overrides,
+    pop = Population(preset, target.rates, names, points, overrides=overrides,
                      replicas=M, point_seeds=pseeds, statistics=statistics, block_seconds=block_seconds,
                      burn_seconds=burn_seconds, measure_seconds=measure_seconds,
                      warmup_seconds=warmup_seconds, verbose=verbose)
@@ -495,7 +628,7 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     hist.update({k: [] for k in names})
     rows_th, rows_g, rows_bse, rows_id = [], [], [], []
     failures = 0
-    bar = Progress(iterations, f"calibrate ({method})", enabled=progress)
+    bar = Progress(iterations + probe_rounds, f"calibrate ({method})", enabled=progress)
     for it in range(iterations):
         if it == reprepare_at and it > 0:
             centre = (pop.points[0] if method == "surrogate" else pop.points.mean(0))
@@ -520,7 +653,7 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         rows_g.append(G[good])
         rows_bse.append(E[good])
         rows_id.append(sid[good])
-        sig = _sigma(res, sid[good], E[good], yse, ts, member_s)
+        sig = _sigma(res, sid[good], E[good], yse, ts, member_s, repeats=n_rep)
         loss = float(np.mean(((a - y) / sig) ** 2))
         if method == "surrogate":
             center = pop.points[0] if okp[0] else c
@@ -554,7 +687,6 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
             hist[k].append(float(np.exp(center[i])))
         bar.update(it + 1, f"loss {loss:.3g} " + " ".join(
             f"{k}={math.exp(center[i]):.4g}" for i, k in enumerate(names)))
-    bar.close()
     # The estimate: one response surface over every member of the last half
     # of the iterations (the first ones are the approach).
     keep = slice(iterations // 2, None)
@@ -563,9 +695,26 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     span = (iterations - iterations // 2) * (pop.n_burn + pop.n_meas) * pop.record_every * \
         pop.dt_ref
     rows = dict(rows_theta=TH, rows_stats=GG, rows_block_se=EE, rows_seed=ID, rows_group=groups,
-                target_stats=y, target_se=yse, target_seconds=ts, member_seconds=member_s,
+                target_stats=y, target_se=yse, target_seconds=ts, target_repeats=n_rep,
+                member_seconds=member_s,
                 span_seconds=span, lo=lo, hi=hi)
     fin = final_estimate(rows, names, seed=seed)
+    if probe_rounds:
+        done = [iterations]
+
+        def on_round(values):
+            done[0] += 1
+            bar.update(done[0], "profile check " + " ".join(f"{k}={v:.4g}"
+                                                              for k, v in values.items()))
+        fin, plog = profile_check(
+            target, fin, preset=preset, names=names, lo=lo, hi=hi,
+            population=pop if method == "surrogate" else None, overrides=overrides,
+            statistics=statistics, replicas=replicas, block_seconds=block_seconds,
+            burn_seconds=burn_seconds, measure_seconds=measure_seconds,
+            warmup_seconds=warmup_seconds, rounds=probe_rounds, evaluations=probe_evaluations,
+            probe_burn_seconds=probe_burn_seconds, on_round=on_round, verbose=verbose)
+        hist.update(plog)
+    bar.close()
     # The rows of the final surface, so that its estimate and uncertainty
     # can be recomputed from the history file alone (reanalyze).
     hist.update(rows)
@@ -580,6 +729,52 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
                      birge_ratio=fin["birge_ratio"])
 
 
+def profile_check(target: SignalTarget, fin: dict, *, preset: str, names, lo, hi,
+                  population: "Population | None" = None, overrides=(),
+                  statistics=DEFAULT_STATISTICS, replicas: int = 3, block_seconds: float = 0.01,
+                  burn_seconds: float = 0.01, measure_seconds: float = 0.03,
+                  warmup_seconds: float = 0.05, rounds: int = 3, evaluations: int = 3,
+                  probe_burn_seconds: float = 0.03, on_round=None, verbose: bool = False):
+    """:func:`probe_profile` at the estimate of ``fin``
+    (:func:`final_estimate`), then :func:`apply_profile`. ``population``:
+    a surrogate population (``2n+1`` points) to continue; None: one is
+    settled at the estimate (as :meth:`Population.reprepare` does) and
+    sheared for ``warmup_seconds`` first. Returns ``(fin, log)``, ``log``
+    the ``probe_*`` arrays that the history stores."""
+    est = np.asarray(fin["log_estimate"], np.float64)
+    values = {k: math.exp(est[i]) for i, k in enumerate(names)}
+    pop = population
+    if pop is None:
+        pop = Population(preset, target.rates, names, _design(est, 0.0),
+                         overrides=overrides, replicas=replicas, statistics=statistics,
+                         block_seconds=block_seconds, burn_seconds=burn_seconds,
+                         measure_seconds=measure_seconds, warmup_seconds=warmup_seconds,
+                         prepared_at=values, verbose=verbose)
+
+    def evaluate(points):
+        G = _probe_rows(pop, points, statistics, evaluations, probe_burn_seconds)
+        if on_round is not None:
+            on_round(values)
+        return G
+    t, held, plog = probe_profile(evaluate, est, fin["jacobian"], fin["sigma"],
+                                  [fin["uncertainty"][k] for k in names], lo, hi, rounds=rounds)
+    log = {f"probe_{k}": v for k, v in plog.items()}
+    log.update(probe_t_final=t, probe_held=held)
+    return apply_profile(fin, names, t, held), log
+
+
+def _probe_rows(pop, points, statistics, evaluations, burn_seconds):
+    """``[P, evaluations M, q]`` member rows at ``points`` (NaN for a failed
+    point), row ``e M + m`` from evaluation e and packing m at every point."""
+    out = []
+    for e in range(evaluations):
+        memb, _, _ = pop.evaluate(points, burn_seconds=burn_seconds if e == 0 else None)
+        out.append(np.stack([np.stack([_vec({k: memb[k][p, :, m] for k in statistics},
+                                            statistics) for m in range(pop.M)])
+                             for p in range(pop.P)]))
+    return np.concatenate(out, 1)
+
+
 def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
     """Estimate and uncertainty from the member rows of the final surface
     (the keys ``fit`` stores in the history: ``rows_*``, ``target_*``,
@@ -592,7 +787,9 @@ def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
     lo, hi = np.asarray(rows["lo"]), np.asarray(rows["hi"])
     n = len(names)
     a, J, c, _ = regression_jacobian(TH, GG)
-    sig = _sigma(GG - (a + (TH - c) @ J.T), ID, EE, yse, ts, member_s, span)
+    # Histories written before repeats existed had one record per velocity.
+    n_rep = int(rows.get("target_repeats", 1))
+    sig = _sigma(GG - (a + (TH - c) @ J.T), ID, EE, yse, ts, member_s, span, n_rep)
     est = surface_minimum(a, J, c, y, sig, lo, hi)
     # Its uncertainty: the target's noise and the surface's, through J,
     # inflated by the Birge ratio sqrt(chi^2 / (q - n)) when the surface
@@ -608,7 +805,7 @@ def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
     # members resampled by (iteration, packing) group, the target perturbed
     # by its noise (times the Birge ratio).
     boot = bootstrap_estimates(TH, GG, EE, ID, groups, y, sig * birge, yse, ts, member_s,
-                               span, lo, hi, rng=np.random.default_rng(seed + 1))
+                               span, lo, hi, repeats=n_rep, rng=np.random.default_rng(seed + 1))
     sd_f, _, _ = uncertainty(J, sig * birge, names)
     sd = np.fmax(sd_f, boot.std(0, ddof=1))
     # A bootstrap cannot see a response that the points never spanned (a
@@ -628,7 +825,7 @@ def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
                   for i, k in enumerate(names)},
         identifiable={k: bool(sd[i] < IDENTIFIABLE_SD) for i, k in enumerate(names)},
         correlation=corr.tolist(), birge_ratio=birge, residuals=r_fin, bootstrap=boot,
-        jacobian_t=t_stat)
+        jacobian_t=t_stat, jacobian=J, sigma=sig * birge, log_estimate=est)
 
 
 ROW_KEYS = ("rows_theta", "rows_stats", "rows_block_se", "rows_seed", "rows_group",
@@ -636,17 +833,31 @@ ROW_KEYS = ("rows_theta", "rows_stats", "rows_block_se", "rows_seed", "rows_grou
             "lo", "hi")
 
 
+def load_history(path, **missing):
+    """``(result_json, rows, probe)`` of a history file: the stored result,
+    the rows of its final surface (``missing`` fills keys an older history
+    lacks; ``target_repeats`` defaults to 1) and the profile check's final
+    ``(t, held)`` or None."""
+    from .io import open_hdf5
+    with open_hdf5(path) as f:
+        h = f["history"]
+        info = json.loads(f.attrs["result_json"])
+        rows = {k: (h[k][()] if k in h else missing[k]) for k in ROW_KEYS}
+        rows["target_repeats"] = int(h["target_repeats"][()]) if "target_repeats" in h else 1
+        probe = (h["probe_t_final"][()], h["probe_held"][()]) if "probe_held" in h else None
+    return info, rows, probe
+
+
 def reanalyze(path, **missing) -> dict:
     """The result of a history file (``save_history``) recomputed from its
     stored rows with this version's :func:`final_estimate`: ``as_json`` of
     the stored result with the estimate, uncertainty and identifiability
     replaced. ``missing``: values of row keys that an older history lacks."""
-    from .io import open_hdf5
-    with open_hdf5(path) as f:
-        info = json.loads(f.attrs["result_json"])
-        rows = {k: (f["history"][k][()] if k in f["history"] else missing[k]) for k in ROW_KEYS}
+    info, rows, probe = load_history(path, **missing)
     names = info["params"]
     fin = final_estimate(rows, names)
+    if probe is not None:
+        fin = apply_profile(fin, names, *probe)
     info.update(estimate=fin["recovered"], uncertainty=fin["uncertainty"],
                 interval_2sd=fin["interval"], identifiable=fin["identifiable"],
                 correlation=fin["correlation"], birge_ratio=fin["birge_ratio"],
@@ -655,8 +866,8 @@ def reanalyze(path, **missing) -> dict:
                            for k in names})
     if info.get("true"):
         info["relative_error"] = {k: fin["recovered"][k] / info["true"][k] - 1 for k in names}
-        info["true_inside_2sd"] = {k: bool(fin["interval"][k][0] <= info["true"][k] <=
-                                           fin["interval"][k][1]) for k in names}
+        info["true_inside_2sd"] = {k: inside(fin["interval"][k], info["true"][k])
+                                   for k in names}
     return info
 
 

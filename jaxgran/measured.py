@@ -1,8 +1,10 @@
 """Targets from measured signals: what an experiment (or another code) records.
 
-A :class:`SignalTarget` holds, per cover velocity, the recorded signals
-``time, cover_force_x, cover_force_y, cover_height`` (CGS) and nothing
-else: no positions, no contacts, no states. Two sources:
+A :class:`SignalTarget` holds, per record, its cover velocity and the
+recorded signals ``time, cover_force_x, cover_force_y, cover_height`` (CGS)
+and nothing else: no positions, no contacts, no states. Several records at
+one velocity are repeats of the experiment (other packings): their
+statistics are pooled. Two sources:
 
 * a ``jaxgran run`` / ``sweep`` HDF5 file, of which only ``/signals`` and
   the ``/systems`` table (its ``velocity_mm_s`` column, and ``preset`` when
@@ -12,7 +14,8 @@ else: no positions, no contacts, no states. Two sources:
   docs/calibration.md): a ``# velocity_mm_s = V`` line, an optional
   ``# units = cgs`` line, a header naming the columns, one row per sample.
 
-Shapes: ``R`` velocities; each signal of velocity ``r`` is ``[T_r]``.
+Shapes: ``N`` records at ``R <= N`` distinct velocities (``rates``); each
+signal of record ``i`` is ``[T_i]``.
 """
 
 from __future__ import annotations
@@ -33,15 +36,37 @@ COLUMNS = ("time",) + SIGNALS
 
 @_dc.dataclass
 class SignalTarget:
-    """Recorded signals per velocity. ``signals[r][name]``: ``[T_r]`` float64."""
+    """Recorded signals per record. ``velocities_mm_s [N]`` (sorted; equal
+    values are repeats), ``signals[i][name]``: ``[T_i]`` float64."""
     velocities_mm_s: np.ndarray
     signals: list
     preset: str | None = None
     source: str = ""
 
     @property
+    def rates(self) -> np.ndarray:
+        """The distinct velocities ``[R]``, mm/s, increasing."""
+        return np.unique(self.velocities_mm_s)
+
+    @property
     def n_rates(self) -> int:
+        return len(self.rates)
+
+    @property
+    def n_records(self) -> int:
         return len(self.velocities_mm_s)
+
+    def records_at(self, r: int) -> list:
+        """Indices of the records at ``rates[r]``."""
+        return [i for i, v in enumerate(self.velocities_mm_s) if v == self.rates[r]]
+
+    def repeats(self) -> int:
+        """The fewest records at any one velocity."""
+        return min(len(self.records_at(r)) for r in range(self.n_rates))
+
+    def record_seconds(self) -> float:
+        """The shortest record's length, s."""
+        return min(self.duration(i) for i in range(self.n_records))
 
     def dt_record(self, r: int) -> float:
         t = self.signals[r]["time"]
@@ -68,25 +93,43 @@ class SignalTarget:
 
     def statistics(self, names, block_seconds: float, *, skip_seconds: float = 0.0):
         """Per velocity, the statistics ``names`` (sigstats) over blocks of
-        ``block_seconds``: ``(mean {name: [R]}, stderr {name: [R]}, n_blocks [R])``."""
+        ``block_seconds``: ``(mean {name: [R]}, stderr {name: [R]}, n_blocks [R])``.
+
+        Repeats are pooled: the mean over the records at a velocity, with
+        the larger of the error from their own block errors,
+        ``sqrt(sum se_i^2) / n``, and the spread between them, ``std / sqrt
+        n`` (which sees the packing-to-packing variance that blocks miss);
+        ``n_blocks`` is summed over them."""
         means, ses, nbs = [], [], []
         for r in range(self.n_rates):
-            dtr = self.dt_record(r)
-            s = self.signals[r]
-            k0 = int(round(skip_seconds / dtr))
-            nblk = int(round(block_seconds / dtr))
-            T = len(s["time"]) - k0
-            if nblk < 4 or T < 2 * nblk:
-                raise ParameterError(
-                    f"target at {self.velocities_mm_s[r]:g} mm/s: {T} samples of {dtr:.4g} s "
-                    f"after the skipped {skip_seconds:g} s; at least two blocks of "
-                    f"{block_seconds:g} s of at least 4 samples are needed")
-            per = block_statistics({k: s[k][k0:] for k in SIGNALS}, dtr, nblk, names)
-            m, se = summarize(per)
-            means.append(m)
+            ms, ss, nb = [], [], 0
+            for i in self.records_at(r):
+                dtr = self.dt_record(i)
+                s = self.signals[i]
+                k0 = int(round(skip_seconds / dtr))
+                nblk = int(round(block_seconds / dtr))
+                T = len(s["time"]) - k0
+                if nblk < 4 or T < 2 * nblk:
+                    raise ParameterError(
+                        f"target at {self.velocities_mm_s[i]:g} mm/s: {T} samples of {dtr:.4g} "
+                        f"s after the skipped {skip_seconds:g} s; at least two blocks of "
+                        f"{block_seconds:g} s of at least 4 samples are needed")
+                per = block_statistics({k: s[k][k0:] for k in SIGNALS}, dtr, nblk, names)
+                m, se = summarize(per)
+                ms.append({k: float(m[k]) for k in names})
+                ss.append({k: float(se[k]) for k in names})
+                nb += T // nblk
+            n = len(ms)
+            mean = {k: float(np.mean([x[k] for x in ms])) for k in names}
+            se = {}
+            for k in names:
+                own = math.sqrt(sum(x[k] ** 2 for x in ss)) / n
+                spread = float(np.std([x[k] for x in ms], ddof=1)) / math.sqrt(n) if n > 1 else 0.0
+                se[k] = max(own, spread)
+            means.append(mean)
             ses.append(se)
-            nbs.append(T // nblk)
-        stack = lambda rows: {k: np.array([float(x[k]) for x in rows]) for k in names}
+            nbs.append(nb)
+        stack = lambda rows: {k: np.array([x[k] for x in rows]) for k in names}
         return stack(means), stack(ses), np.array(nbs)
 
 
@@ -212,9 +255,6 @@ def read_signal_file(path) -> SignalTarget:
     order = np.argsort(vel, kind="stable")
     sigs = [_validate(float(vel[b]), {c: raw[c][b] for c in COLUMNS}, f"{path} system {b}")
             for b in order]
-    if len(set(vel.tolist())) != B:
-        raise ParameterError(f"{path}: two systems at the same velocity; a target has one "
-                             "record per velocity")
     return SignalTarget(velocities_mm_s=vel[order], signals=sigs, preset=preset, source=str(path))
 
 
@@ -229,9 +269,7 @@ def read_target(paths) -> SignalTarget:
         raise ParameterError("several target files must all be CSV files (one per velocity)")
     rows = [read_csv(p) for p in paths]
     vel = np.array([v for v, _ in rows])
-    if len(set(vel.tolist())) != len(vel):
-        raise ParameterError("two CSV files at the same velocity_mm_s")
-    order = np.argsort(vel)
+    order = np.argsort(vel, kind="stable")
     return SignalTarget(velocities_mm_s=vel[order], signals=[rows[i][1] for i in order],
                         source=",".join(str(p) for p in paths))
 

@@ -77,10 +77,13 @@ def test_stripped_file_holds_only_signals_and_gives_the_same_fit(run_file):
     assert ts.preset == "small"
     kw = dict(preset="small", names=("K", "gamma"), init={"K": 6.21e5, "gamma": 60.62},
               iterations=2, replicas=1, measure_seconds=0.02, warmup_seconds=0.0,
-              burn_seconds=0.0, progress=False)
+              burn_seconds=0.0, probe_rounds=1, probe_evaluations=2, probe_burn_seconds=0.0,
+              progress=False)
     rf, rs = F.fit(tf, **kw), F.fit(ts, **kw)
     assert rf.recovered == rs.recovered and rf.uncertainty == rs.uncertainty
+    assert rf.interval == rs.interval and rf.identifiable == rs.identifiable
     np.testing.assert_array_equal(rf.history["loss"], rs.history["loss"])
+    np.testing.assert_array_equal(rf.history["probe_delta"], rs.history["probe_delta"])
 
 
 def test_cli_signals_target_needs_its_cell(run_file, tmp_path, capsys):
@@ -124,3 +127,47 @@ def test_jacobian_significance_is_a_chi_square_z():
     G = np.stack([2 * th[:, 0], 0.5 * th[:, 0], np.zeros(40)], 1) + 0.1 * rng.normal(size=(40, 3))
     z = F.jacobian_significance(th, G)
     assert z[0] > 50 and abs(z[1]) < 3
+
+
+def test_profile_check_confirms_a_true_interval_and_opens_a_flat_side():
+    """A linear statistic confirms the Fisher interval at its edges; a
+    parameter whose statistic is flat above its estimate (gamma above
+    critical damping) gets an open upper side and is not identifiable,
+    though the local slope below the estimate gave it a narrow interval."""
+    rng = np.random.default_rng(3)
+    sigma = np.array([0.1, 0.1])
+    est, lo, hi = np.zeros(2), np.full(2, -3.0), np.full(2, 3.0)
+
+    def model(th):
+        return np.array([th[0], -min(th[1], 0.0)])   # theta_1 acts only below 0
+
+    def evaluate(points):
+        noise = 0.01 * rng.standard_normal((12, 2))   # shared by all points (paired)
+        return np.stack([model(p) + noise + 0.005 * rng.standard_normal((12, 2))
+                         for p in points])
+    J = np.array([[1.0, 0.0], [0.0, -1.0]])           # the slope just below the estimate
+    # theta_0 claims 1.5x its Fisher sd (0.1): its edges at 0.3 reach
+    # Delta chi^2 = 9 and hold at once. An edge at exactly the Fisher 2 sd
+    # (Delta chi^2 = 4) is widened one step: the test counts one sd of noise.
+    sd = np.array([0.15, 0.1])
+    t, held, log = F.probe_profile(evaluate, est, J, sigma, sd, lo, hi, rounds=3)
+    assert held[0].all() and held[1, 1] and not held[1, 0]
+    assert t[0] == pytest.approx([0.3, 0.3]) and len(log["delta"]) == 3
+    assert t[1, 1] == pytest.approx(np.sqrt(0.2 * 0.5))
+    assert log["t"][-1][1, 0] == pytest.approx(2 * F.IDENTIFIABLE_SD)
+    fin = dict(recovered={"a": 1.0, "b": 1.0}, uncertainty={"a": 0.15, "b": 0.1},
+               interval={"a": [np.exp(-0.3), np.exp(0.3)], "b": [np.exp(-0.2), np.exp(0.2)]},
+               identifiable={"a": True, "b": True})
+    out = F.apply_profile(fin, ("a", "b"), t, held)
+    assert out["identifiable"] == {"a": True, "b": False}
+    assert out["interval"]["a"] == pytest.approx([np.exp(-0.3), np.exp(0.3)])
+    assert out["uncertainty"]["a"] == pytest.approx(0.15)
+    assert out["interval"]["b"][1] is None and out["interval"]["b"][0] <= np.exp(-0.2)
+    assert F.inside(out["interval"]["b"], 50.0) and not F.inside(out["interval"]["a"], 2.0)
+
+
+def test_edge_delta_is_unbiased_for_pure_noise():
+    rng = np.random.default_rng(0)
+    ds = [F.edge_delta(rng.normal(size=(9, 6)), np.zeros((9, 6)), np.ones(6))[0]
+          for _ in range(2000)]
+    assert abs(np.mean(ds)) < 0.05          # E[D^2 - se^2] = 0 when nothing responds

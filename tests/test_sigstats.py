@@ -108,6 +108,29 @@ def test_csv_round_trip(tmp_path):
     assert mean["force_x_mean"][0] == pytest.approx(s["cover_force_x"].mean(), rel=1e-9)
 
 
+def test_repeats_at_one_velocity_are_pooled(tmp_path):
+    """Two records at 12 mm/s (repeats of the experiment) give one rate; its
+    statistic is their mean, its error the larger of the pooled block error
+    and the spread between them over sqrt 2."""
+    s1, s2, s3 = (_signals(T=200, seed=i) for i in range(3))
+    s2["cover_force_x"] = s2["cover_force_x"] + 5.0
+    tgt = measured.read_target([_write_csv(tmp_path / "a.csv", s1),
+                                _write_csv(tmp_path / "b.csv", s2),
+                                _write_csv(tmp_path / "c.csv", s3, velocity="24")])
+    assert tgt.rates.tolist() == [12.0, 24.0] and tgt.n_records == 3 and tgt.repeats() == 1
+    assert tgt.records_at(0) == [0, 1]
+    mean, se, nb = tgt.statistics(("force_x_mean",), 0.005)
+    m1, m2 = s1["cover_force_x"].mean(), s2["cover_force_x"].mean()
+    assert mean["force_x_mean"][0] == pytest.approx((m1 + m2) / 2, rel=1e-9)
+    assert nb.tolist() == [8, 4]
+    (_, se1, _), (_, se2, _) = (measured.read_target(str(tmp_path / f)).statistics(
+        ("force_x_mean",), 0.005) for f in ("a.csv", "b.csv"))
+    own = np.hypot(se1["force_x_mean"][0], se2["force_x_mean"][0]) / 2
+    spread = abs(m1 - m2) / np.sqrt(2) / np.sqrt(2)
+    assert se["force_x_mean"][0] == pytest.approx(max(own, spread), rel=1e-9)
+    assert spread > own                             # the 5 dyn offset dominates
+
+
 @pytest.mark.parametrize("case, kw, mutate, message", [
     ("missing column", dict(drop="cover_height"), None, "missing column 'cover_height'"),
     ("no velocity", dict(velocity=None), None, "no '# velocity_mm_s = V' line"),
