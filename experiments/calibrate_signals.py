@@ -96,6 +96,10 @@ def main(argv=None):
             F.save_history(out / f"history_signals_{tag}.h5", res)
             info = res.as_json()
             info["tag"] = tag
+            # Another process may be fitting other starts into the same file
+            # (--starts 0,1 and --starts 2,3 side by side): merge by tag.
+            if path.exists() and not a.quick:
+                runs = [r for r in json.loads(path.read_text())["runs"] if r["tag"] != tag]
             runs.append(info)
             print(tag, json.dumps({k: info[k] for k in ("estimate", "uncertainty",
                                                         "relative_error", "true_inside_2sd",

@@ -32,14 +32,13 @@ behind each choice):
   per rebuild block, so memory grows with blocks, not steps), optax
   ``clip_by_global_norm`` then ``adam`` with a cosine-decayed rate.
 
-A :class:`Target` holds the target statistics at each rate and, when it
-was made by jaxgran (:func:`make_target`), the window states themselves:
-the calibrator then differentiates windows started from exactly those
-states (the synthetic recovery study). A target of plain arrays (an
-experiment, :func:`target_from_arrays`) or of a run file
-(:func:`target_from_run`) has no states: the calibrator makes
-its own steady states at the initial guess and, with ``refresh_every``,
-re-relaxes them at the current parameters.
+A :class:`Target` holds the target statistics at each rate and the window
+states themselves (:func:`make_target`): the calibrator differentiates
+windows started from exactly those states. That is the ORACLE check of the
+optimiser: no experiment has those states. Targets of measured signals go
+to :mod:`jaxgran.fit_signals` (the windows that this module would shear
+itself from a target without states measure the transient, not the
+stationary response, and stalled: docs/calibration.md, section 3).
 
 Shapes: ``R`` rates, ``W`` windows per rate, ``T`` records per window.
 """
@@ -49,7 +48,6 @@ from __future__ import annotations
 import dataclasses as _dc
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -60,13 +58,13 @@ import optax
 
 from . import params as P
 from . import system as S
-from .driver import Progress, Runner, SimulationError, grow_capacity, pad_slots
-from .neighbors import GROWABLE, NeighborBuilder, error_code
+from .driver import Progress, Runner, grow_capacity, pad_slots
+from .neighbors import GROWABLE, MAX_DISP_RATIO, MAX_OVERLAP, NeighborBuilder, error_code
 from .step import State, make_advance
 
 __all__ = ["OBSERVABLES", "DEFAULT_OBSERVABLES", "CALIBRATABLE", "CalibrationError", "Target",
-           "Windows", "steady_windows", "window_statistics", "make_target", "target_from_arrays",
-           "load_target", "target_from_run", "calibrate", "CalibrationResult", "gradient_check", "loss_grid"]
+           "Windows", "steady_windows", "window_statistics", "make_target",
+           "load_target", "calibrate", "CalibrationResult", "gradient_check", "loss_grid"]
 
 # name: (unit, what it is). Window statistics: mean / std over the T records
 # of one window, then averaged over the W windows of a rate.
@@ -234,10 +232,10 @@ def check_health(health, values) -> int:
     if not (math.isfinite(disp) and math.isfinite(ov)):
         raise CalibrationError(f"NaN in a window at {where}: the parameters left the range where "
                                "the contact law is stable")
-    if disp > 1.0 and not code:
+    if disp > MAX_DISP_RATIO and not code:
         raise CalibrationError(f"a disk moved more than skin/2 between rebuilds in a window at "
                                f"{where} (2 max|dr| / skin = {disp:.3g}): raise skin")
-    if ov > 0.25:
+    if ov > MAX_OVERLAP:
         raise CalibrationError(f"overlap of {ov:.3g} d in a window at {where}: contacts too soft "
                                "for these parameters")
     return code
@@ -353,96 +351,6 @@ def make_target(preset: str = "small", velocities_mm_s=(4.0, 12.0, 24.0), *, tru
                   true={k: float(v) for k, v in true.items()},
                   capacity=(sysm.builder.capacity, sysm.builder.template.cell_list_capacity),
                   source="make_target")
-
-
-def target_from_arrays(velocities_mm_s, stats: dict, *, sigma: dict | None = None,
-                       preset: str = "small", overrides=(), n_records: int = 10,
-                       n_windows: int = 2) -> Target:
-    """A target from measured statistics (e.g. an experiment) at each velocity."""
-    _check_names(stats, tuple(OBSERVABLES), "observable")
-    R = len(velocities_mm_s)
-    for k, v in {**stats, **(sigma or {})}.items():
-        if np.shape(v) != (R,):
-            raise P.ParameterError(f"target {k!r} must have one value per velocity ({R}), "
-                                   f"got shape {np.shape(v)}")
-    if sigma is not None and set(sigma) != set(stats):
-        raise P.ParameterError(f"sigma must have the same observables as the target: "
-                               f"{sorted(stats)}, got {sorted(sigma)}")
-    if sigma is not None and any(np.any(~(np.asarray(v) > 0)) for v in sigma.values()):
-        raise P.ParameterError("sigma must be > 0 for every observable and velocity")
-    if any(np.any(~np.isfinite(np.asarray(v, np.float64))) for v in stats.values()):
-        raise P.ParameterError("target statistics must be finite numbers")
-    specs = _rate_specs(preset, velocities_mm_s, overrides)
-    return Target(velocities=np.array([sp["cover_velocity"] for sp in specs]),
-                  stats={k: np.asarray(v, np.float64) for k, v in stats.items()},
-                  n_records=n_records, n_windows=n_windows,
-                  specs=[sp for sp in specs for _ in range(n_windows)], sigma=sigma,
-                  source="arrays")
-
-
-def target_from_run(path, *, n_records: int = 10, n_windows: int = 2) -> Target:
-    """A target from the recorded signals of a ``jaxgran run`` or ``sweep`` file.
-
-    The run is cut into consecutive windows of ``n_records`` records, and
-    each window statistic (mean and standard deviation of the cover force
-    within the window, mean normal force, mean cover height; the granular
-    temperature is not in run files) is averaged over them, so that the
-    target is the same statistic the calibrator computes. The residual
-    scale of each is its spread over the run's windows times
-    sqrt(1/n_windows + 1/(number of run windows)): the noise of the
-    calibrator's n_windows windows per rate plus that of the target. No
-    window states: the calibrator makes its own steady states (the
-    self-consistent mode of :func:`calibrate`).
-    """
-    from . import io as jio
-    data = _read_h5(path, jio.read)
-    if not data.get("signals"):
-        raise P.ParameterError(f"{path} holds no /signals: not a finished jaxgran run")
-    specs = data["specs"]
-    for sp in specs[1:]:
-        diff = [k for k in P.known_names() if k not in ("cover_velocity",)
-                and sp.get(k) != specs[0].get(k)]
-        if diff:
-            raise P.ParameterError(
-                f"{path}: its systems differ in {diff[0]} ({specs[0].get(diff[0])} vs "
-                f"{sp.get(diff[0])}); a calibration target may differ only in cover_velocity")
-    sig = {k: np.atleast_2d(np.asarray(v, np.float64)) for k, v in data["signals"].items()}
-    T = sig["cover_force_x"].shape[1]
-    n_win = T // n_records
-    if n_win < 2:
-        raise P.ParameterError(f"{path} holds {T} records: at least 2 windows of "
-                               f"n_records = {n_records} are needed")
-    if not all(np.all(np.isfinite(sig[k])) for k in ("cover_force_x", "cover_force_y",
-                                                      "cover_height")):
-        raise P.ParameterError(f"{path}: NaN in the signals (a stopped system?)")
-    cut = lambda k: sig[k][:, :n_win * n_records].reshape(len(specs), n_win, n_records)
-    fx, fy, hy = cut("cover_force_x"), cut("cover_force_y"), cut("cover_height")
-    per = dict(force_x_mean=fx.mean(2), force_x_std=fx.std(2), force_y_mean=fy.mean(2),
-               height_mean=hy.mean(2))                       # [B, n_win]
-    noise = math.sqrt(1.0 / n_windows + 1.0 / n_win)
-    stats = {k: v.mean(1) for k, v in per.items()}
-    sigma = {k: np.maximum(v.std(1, ddof=1) * noise, 1e-12 * np.abs(v.mean(1)) + 1e-300)
-             for k, v in per.items()}
-    return Target(velocities=np.array([sp["cover_velocity"] for sp in specs]), stats=stats,
-                  n_records=n_records, n_windows=n_windows,
-                  specs=[sp for sp in specs for _ in range(n_windows)], sigma=sigma,
-                  source=str(path))
-
-
-def _read_h5(path, reader):
-    """Open a jaxgran HDF5 file with a clear error for anything else."""
-    import h5py
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
-    try:
-        with h5py.File(path, "r") as f:
-            if "spec_json" not in f.attrs:
-                raise P.ParameterError(
-                    f"{path} is neither a calibration target nor a jaxgran run or sweep file")
-    except OSError:
-        raise P.ParameterError(f"{path} is not an HDF5 file") from None
-    return reader(path)
 
 
 def windows_from_target(target: Target) -> Windows:
@@ -636,25 +544,10 @@ class _Evaluator:
         return r
 
 
-def _relax(windows: Windows, values: dict, n_records: int):
-    """Advance the windows' states at the current parameters (no gradient):
-    the self-consistent mode for targets without states."""
-    sysm = windows.system
-    sysm.params = P.substitute(sysm.params, values)
-    runner = Runner(sysm, verbose=False)
-    mult = runner.records_multiple
-    try:
-        runner.chunk(-(-n_records // mult) * mult)
-    except SimulationError as e:
-        where = ", ".join(f"{k} = {v:.6g}" for k, v in values.items())
-        raise CalibrationError(f"re-shearing the windows at {where} failed: {e}") from None
-
-
 def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int = 200,
               method: str = "gauss-newton", lr: float = 0.1, clip: float = 1.0,
               max_step: float = 0.5, damping: float = 1.0, tol: float = 1e-4, staged: bool = True,
-              windows: Windows | None = None, refresh_every: int = 0,
-              relax_records: int = 20, seed: int = 0, progress: bool = True,
+              windows: Windows | None = None, progress: bool = True,
               out=None, overwrite: bool = False, verbose: bool = False) -> CalibrationResult:
     """Fit ``params`` (log space) to ``target`` from ``init``.
 
@@ -701,22 +594,15 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
             raise OutputExistsError(f"{out} exists; pass --overwrite to replace it")
     t0 = time.time()
     if windows is None:
-        if target.states is not None:
-            windows = windows_from_target(target)
-        else:
-            print("WARNING: this target carries no window states: the calibrator shears its "
-                  "own at the initial values (self-consistent mode), which does not recover "
-                  "known values yet: docs/calibration.md, section 3.", file=sys.stderr, flush=True)
-            R = len(target.velocities)
-            preset = target.specs[0].get("preset", "small")
-            ov = [(k, target.specs[0][k]) for k in P.known_names()
-                  if k in target.specs[0] and k not in ("cover_velocity", "capacity")
-                  and k not in names]
-            ov += [(k, float(init[k])) for k in names]
-            windows = steady_windows(preset, list(10.0 * np.asarray(target.velocities)),
-                                     overrides=ov, n_windows=target.n_windows, seed=seed,
-                                     verbose=verbose)
-            assert windows.n_rates == R
+        if target.states is None:
+            # Window gradients are the sensitivity at a fixed microstate: from
+            # windows the calibrator shears itself they stalled at 2.12 K*
+            # (docs/calibration.md, section 3). Signals go to fit_signals.
+            raise CalibrationError("this target carries no window states: the window-gradient "
+                                   "calibrator is the oracle check only; calibrate from "
+                                   "signals with jaxgran.fit_signals.fit (jaxgran calibrate "
+                                   "--target FILE)")
+        windows = windows_from_target(target)
     ev = _Evaluator(windows, target, names, method)
     opt = _optimizer(method, lr=lr, clip=clip, max_step=max_step, steps=steps)
     theta = jnp.log(jnp.asarray([float(init[k]) for k in names], jnp.float64
@@ -734,24 +620,9 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
     lr_scale = 1.0
     hist["stage"] = []
     best = None          # (loss, theta, r, d) of the last accepted point
-    converged = stalled = refresh_failed = False
-    prev_best = None
+    converged = stalled = False
     it = 0
     for it in range(1, steps + 1):
-        if refresh_every and target.states is None and it > 1 and (it - 1) % refresh_every == 0:
-            # Re-shear at the best point so far; the pending trial step is
-            # dropped, and the best point is re-evaluated on the new windows.
-            theta = best[1]
-            prev_best = best
-            try:
-                _relax(windows, {k: float(np.exp(theta[i])) for i, k in enumerate(names)},
-                       relax_records)
-            except CalibrationError as e:
-                hist["failures"].append(f"iteration {it}: {e}")
-                refresh_failed = True
-                break
-            ev._compile()
-            best = None
         values = {k: float(np.exp(theta[i])) for i, k in enumerate(names)}
         try:
             if best is not None:
@@ -762,12 +633,6 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
             loss = float(jnp.mean(r ** 2))
             failure = ""
         except (CalibrationError, P.ParameterError) as e:
-            if best is None and prev_best is not None:
-                # Right after a refresh: stop with the best point so far.
-                best = prev_best
-                hist["failures"].append(f"iteration {it}: {e}")
-                refresh_failed = True
-                break
             if best is None:
                 raise
             r, d, loss, failure = best[2], best[3], float("inf"), str(e)
@@ -853,7 +718,7 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
                                iterations=it, converged=converged, loss=float(best[0]),
                                history={k: np.asarray(v) for k, v in hist.items()
                                         if k != "failures"},
-                               failures=hist["failures"], stalled=stalled or refresh_failed,
+                               failures=hist["failures"], stalled=stalled,
                                seconds=time.time() - t0, method=method)
     if out is not None:
         save_history(out, result, target)

@@ -157,9 +157,6 @@ def build_parser():
                     help="records per window (default 10, i.e. 200 steps)")
     ca.add_argument("--seed", type=int, default=None,
                     help="packing seed of rate 0 (default 0)")
-    ca.add_argument("--refresh-every", type=int, default=0, metavar="K",
-                    help="targets without window states (run files): re-shear the calibrator's "
-                         "own steady states at the current values every K iterations (default: never)")
     ca.add_argument("--window", default=None, metavar="T0,T1",
                     help="signals targets: use only the records with T0 <= time <= T1 (s, the "
                          "target's own time axis)")
@@ -367,8 +364,7 @@ def _cmd_calibrate_signals(args):
     from . import params as P
     names, given, velocities = _common_calibrate_checks(args)
     oracle_only = [f"--{n.replace('_', '-')}" for n in ("windows", "records", "make_target")
-                   if getattr(args, n, None) is not None] + (
-        ["--refresh-every"] if args.refresh_every else [])
+                   if getattr(args, n, None) is not None]
     if oracle_only:
         raise P.ParameterError(f"{oracle_only[0]} applies to oracle targets (--make-target, "
                                "--quick-oracle) only")
@@ -480,10 +476,7 @@ def _cmd_calibrate_oracle(args):
         raise P.ParameterError("--preset applies to --make-target only: --quick-oracle uses the "
                                "small cell")
     window_flags = [f"--{n.replace('_', '-')}" for n in ("windows", "records", "seed")
-                    if getattr(args, n) is not None] + (["--refresh-every"] if args.refresh_every
-                                                        else [])
-    if args.refresh_every < 0:
-        raise P.ParameterError(f"--refresh-every must be >= 0, got {args.refresh_every}")
+                    if getattr(args, n) is not None]
     args.windows = 2 if args.windows is None else args.windows
     args.records = 10 if args.records is None else args.records
     args.seed = 0 if args.seed is None else args.seed
@@ -530,15 +523,13 @@ def _cmd_calibrate_oracle(args):
         out = args.out or str(Path(args.target).with_suffix("")) + ".calibration.h5"
     init.update(given)
     res = C.calibrate(target, params=names, init=init, steps=args.steps, method=args.method,
-                      progress=not args.quiet, out=out, overwrite=args.overwrite,
-                      refresh_every=args.refresh_every, seed=args.seed)
+                      progress=not args.quiet, out=out, overwrite=args.overwrite)
     info = res.as_json()
     info["history"] = out
     if args.json:
         print(json.dumps(_json_safe(info), allow_nan=False))
     else:
-        how = ("converged" if res.converged else "stalled (damping saturated or a refresh "
-               "failed)" if res.stalled else "ran all iterations" if res.method == "adam"
+        how = ("converged" if res.converged else "stalled (damping saturated)" if res.stalled else "ran all iterations" if res.method == "adam"
                else "NOT converged")
         print(f"calibration ({res.method}): {res.iterations} iterations, {how}, "
               f"loss {res.loss:.3e}, {res.seconds:.1f} s")

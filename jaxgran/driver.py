@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._jaxmd import partition
-from .neighbors import error_code
+from .neighbors import MAX_DISP_RATIO, MAX_OVERLAP, error_code
 from .step import make_advance
 from .system import cell_top
 
@@ -250,7 +250,7 @@ class Runner:
         for k, v in sig.items():
             bad |= ~np.isfinite(as2(v))
         dmax = max(sp["d"] for sp in sysm.specs)
-        bad_ov = as2(sig["max_overlap"]) > 0.25 * dmax
+        bad_ov = as2(sig["max_overlap"]) > MAX_OVERLAP * dmax
         top = np.asarray([cell_top(s0) for s0 in np.atleast_1d(np.asarray(sysm.cover_y0))])
         bad_top = as2(sig["cover_height"]) > top[:, None]
         ov = np.atleast_1d(np.asarray(state.ov_max))
@@ -265,7 +265,7 @@ class Runner:
                 ("NaN/inf in the signals", bad[b],
                  "time step too large for the contact stiffness (check 'steps per contact'), "
                  "or overlapping disks in the initial state"),
-                ("overlap above 25% of d", bad_ov[b],
+                (f"overlap above {MAX_OVERLAP:.0%} of d", bad_ov[b],
                  "contacts too soft for the load or the impact speed (see 'overlap under the load')"),
                 ("cover rose out of the cell", bad_top[b],
                  "an explosion (dt too large, or strongly overlapping start)"),
@@ -278,13 +278,13 @@ class Runner:
                         out[b] = (step, msg)
             if b in out:
                 continue
-            if ov[b] > 0.25 * dmax:
+            if ov[b] > MAX_OVERLAP * dmax:
                 out[b] = (int(steps0[b]), (
                     f"overlap of {ov[b] / dmax:.2f} d{which} during the chunk starting at step "
                     f"{int(steps0[b])} (seen between records); likely cause: contacts too soft for "
                     "the load or the impact speed (see the diagnostics). Data written before this "
                     "chunk are kept."))
-            elif ratio[b] > 1.0:
+            elif ratio[b] > MAX_DISP_RATIO:
                 out[b] = (int(steps0[b]), (
                     f"skin bound violated{which} between rebuilds in the chunk starting at step "
                     f"{int(steps0[b])}: a disk moved {ratio[b]:.2f} x skin/2 between two rebuilds, "

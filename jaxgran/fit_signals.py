@@ -19,22 +19,29 @@ section 1). So both methods here need no derivative of the simulator:
   points are a centre and the ``2p`` axis points ``centre +- delta e_i`` in
   log space; a least-squares fit over them gives the Jacobian of the
   stationary statistics (not of a window), and a damped Gauss-Newton step
-  moves the centre. The estimate is the mean of the last centres.
+  moves the centre. The estimate is the minimum of one response surface
+  fitted to every member of the last half of the iterations.
 * ``method="eki"``: ensemble Kalman inversion (Iglesias, Law & Stuart,
   Inverse Problems 29 (2013) 045001) with perturbed observations; the
   ensemble is the population.
 
-Noise: a statistic's variance is the spread of the ``M`` replicas (pooled
-over points and iterations), which includes the packing-to-packing
-variance that block standard errors miss; the target, one realisation of
-the same process, gets that variance scaled by the record lengths, or its
+Noise (:func:`_sigma`): a statistic's variance is the spread of the ``M``
+replicas (pooled over points and iterations), which includes the
+packing-to-packing variance that block standard errors miss; the target
+(one or several records per velocity of the same process) gets that
+variance scaled by the record lengths and divided by its repeats, or its
 own block error if larger.
 
-Uncertainty (:func:`uncertainty`): ``Cov(log theta) = (J^T S^-1 J)^-1``
+Uncertainty (:func:`final_estimate`): ``Cov(log theta) = (J^T S^-1 J)^-1``
 with the response-surface Jacobian ``J`` at the estimate and ``S`` the
-target-plus-simulator noise. A parameter whose relative standard deviation
-exceeds ``IDENTIFIABLE_SD`` is reported as not identifiable from these
-statistics rather than as a number.
+target-plus-simulator noise, inflated by the Birge ratio, widened to a
+bootstrap over (iteration, packing) groups, and set to 1 for a Jacobian
+column that fails a chi-square test. Then the profile check
+(:func:`profile_check`) simulates at the edges of each interval and widens
+any side where the statistics do not move by Delta chi^2 = 4. A parameter
+with an open side, or a relative standard deviation of at least
+``IDENTIFIABLE_SD``, is reported as not identifiable from these statistics
+rather than as a number.
 
 Shapes: ``P`` points, ``R`` velocities, ``M`` replicas; members are
 point-major, ``b = (p R + r) M + m``.
@@ -56,7 +63,7 @@ from . import system as S
 from .calibrate import CalibrationError
 from .driver import Progress, _batch_sharding, grow_capacity
 from .measured import SignalTarget
-from .neighbors import GROWABLE, error_code
+from .neighbors import GROWABLE, MAX_DISP_RATIO, MAX_OVERLAP, error_code
 from .sigstats import block_statistics, blocking_se, check_names
 from .step import make_advance
 
@@ -219,7 +226,8 @@ class Population:
         disp = np.asarray(health["disp_ratio"], np.float64)
         per = {k: np.asarray(v, np.float64) for k, v in per.items()}
         finite = np.all(np.stack([np.all(np.isfinite(v), -1) for v in per.values()]), 0)
-        ok = finite & np.isfinite(ov) & (ov <= 0.25) & np.isfinite(disp) & (disp <= 1.0)
+        ok = (finite & np.isfinite(ov) & (ov <= MAX_OVERLAP) & np.isfinite(disp) &
+              (disp <= MAX_DISP_RATIO))
         # A failed member restarts from a healthy member of its velocity
         # (same rate, other point or replica) so the batch keeps its shape.
         if not np.all(ok):

@@ -53,6 +53,13 @@ ERROR_MASK = int(partition.PEC.NEIGHBOR_LIST_OVERFLOW | partition.PEC.CELL_LIST_
                  | partition.PEC.CELL_SIZE_TOO_SMALL)
 # The errors that more capacity cures (NeighborBuilder.grown).
 GROWABLE = int(partition.PEC.NEIGHBOR_LIST_OVERFLOW | partition.PEC.CELL_LIST_OVERFLOW)
+# The two bounds every run is checked against (driver, calibrate,
+# fit_signals): the largest overlap, as a fraction of d, beyond which the
+# linear contact law no longer describes disks (a jam or an explosion), and
+# the largest displacement between rebuilds, 2 max|dr| / skin, for which the
+# list is certain to hold every pair within the cutoff.
+MAX_OVERLAP = 0.25
+MAX_DISP_RATIO = 1.0
 
 
 def make_neighbor_fn(cutoff: float, box_alloc, *, cell_list: bool = True,

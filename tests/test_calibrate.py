@@ -112,20 +112,15 @@ def test_bad_input(target):
         C.calibrate(tgt, init={"K": 1e6, "gamma": 0.0})
     with pytest.raises(P.ParameterError, match="--init has no value for gamma"):
         C.calibrate(tgt, init={"K": 1e6})
-    with pytest.raises(P.ParameterError, match="must have one value per velocity"):
-        C.target_from_arrays([4, 8], {"force_x_mean": [1.0, 2.0, 3.0]})
-    with pytest.raises(P.ParameterError, match="sigma must have the same observables"):
-        C.target_from_arrays([4, 8], {"force_x_mean": [1.0, 2.0]}, sigma={"force_y_mean": [1, 1]})
-    with pytest.raises(P.ParameterError, match="must be finite"):
-        C.target_from_arrays([4, 8], {"force_x_mean": [1.0, float("nan")]})
     with pytest.raises(P.ParameterError, match="parameters must be distinct"):
         C.calibrate(tgt, params=("K", "K"), init={"K": 1e6})
     with pytest.raises(P.ParameterError, match="parameter 'L' is not one of"):
         C.gradient_check(tgt, {"L": 0.4})
     with pytest.raises(P.ParameterError, match="method must be 'gauss-newton' or 'adam'"):
         C.calibrate(tgt, init={"K": 1e6, "gamma": 100.0}, method="newton")
-    with pytest.raises(P.ParameterError, match="observable 'stress' is not one of"):
-        C.target_from_arrays([4, 8], {"stress": [1.0, 2.0]})
+    import dataclasses
+    with pytest.raises(C.CalibrationError, match="no window states: .* oracle check only"):
+        C.calibrate(dataclasses.replace(tgt, states=None), init={"K": 1e6, "gamma": 100.0})
 
 
 def test_cli_target_file_in_a_fresh_process(target):
@@ -177,31 +172,3 @@ def test_cli_target_file_errors(tmp_path, capsys, target):
     assert "a signals target needs /signals" in capsys.readouterr().err
 
 
-def test_target_from_run_window_statistics(tmp_path):
-    """A run file's signals -> the window statistics the calibrator computes
-    (means and within-window spreads over consecutive windows)."""
-    import h5py
-    import jaxgran.system as S
-    specs = [S.make_spec("small", [("cover_velocity", v)]) for v in (0.4, 1.2)]
-    rng = np.random.default_rng(0)
-    fx = rng.normal(-100, 5, (2, 40))
-    fy = rng.normal(300, 7, (2, 40))
-    hy = rng.normal(0.2, 1e-3, (2, 40))
-    path = tmp_path / "run.h5"
-    with h5py.File(path, "w") as f:
-        f.attrs["spec_json"] = json.dumps(specs)
-        for k, v in (("cover_force_x", fx), ("cover_force_y", fy), ("cover_height", hy),
-                     ("time", np.tile(np.arange(40.0), (2, 1)))):
-            f[f"signals/{k}"] = v
-    tgt = C.target_from_run(path, n_records=10, n_windows=2)
-    np.testing.assert_allclose(tgt.velocities, [0.4, 1.2])
-    np.testing.assert_allclose(tgt.stats["force_x_mean"], fx.mean(1))
-    np.testing.assert_allclose(tgt.stats["force_x_std"], fx.reshape(2, 4, 10).std(2).mean(1))
-    spread = fy.reshape(2, 4, 10).mean(2).std(1, ddof=1)
-    np.testing.assert_allclose(tgt.sigma["force_y_mean"], spread * np.sqrt(1 / 2 + 1 / 4))
-    assert tgt.states is None and len(tgt.specs) == 4
-    specs[1]["K"] = 2 * specs[1]["K"]
-    with h5py.File(path, "a") as f:
-        f.attrs["spec_json"] = json.dumps(specs)
-    with pytest.raises(P.ParameterError, match="differ in K"):
-        C.target_from_run(path)
