@@ -86,6 +86,22 @@ def test_stripped_file_holds_only_signals_and_gives_the_same_fit(run_file):
     np.testing.assert_array_equal(rf.history["probe_delta"], rs.history["probe_delta"])
 
 
+def test_eki_runs_and_its_profile_check_gets_its_own_population(run_file):
+    """EKI's ensemble has no centre and axis points, so the profile check
+    settles a surrogate-shaped population (2n+1 points) at the estimate."""
+    _, stripped = run_file
+    res = F.fit(measured.read_target(str(stripped)), preset="small", names=("K", "gamma"),
+                init={"K": 6.21e5, "gamma": 60.62}, method="eki", ensemble=4, iterations=2,
+                replicas=1, measure_seconds=0.02, warmup_seconds=0.0, burn_seconds=0.0,
+                probe_rounds=1, probe_evaluations=2, probe_burn_seconds=0.0, progress=False)
+    assert res.history["probe_points"].shape == (1, 5, 2)
+    assert np.all(np.isfinite(res.history["probe_delta"]))
+    assert all(np.isfinite(v) and v > 0 for v in res.recovered.values())
+    for k in ("K", "gamma"):
+        lo, hi = res.interval[k]
+        assert (lo is None or lo < res.recovered[k]) and (hi is None or hi > res.recovered[k])
+
+
 def test_cli_signals_target_needs_its_cell(run_file, tmp_path, capsys):
     _, stripped = run_file
     bare = tmp_path / "bare.h5"
