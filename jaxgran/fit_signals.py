@@ -442,13 +442,15 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
     least ``EDGE_CHI2`` in chi^2, one sd of that difference included
     (:func:`edge_delta`). ``t`` starts at ``2 sd`` (at least ``t_min``) and
     grows geometrically to ``t_max`` over ``rounds``; a side that does not
-    hold at ``t_max`` is open: the parameter is not bounded there.
+    hold at ``t_max`` is open: the parameter is not bounded there. The
+    pairs of every round that probed a side at the same ``t`` are pooled
+    (one test on all of them, not one chance per round to pass by noise).
 
     ``evaluate(points [2n+1, n]) -> G [2n+1, g, q]``: paired member rows
     (NaN for a point that failed) at the estimate (row 0) and the edges
     (``1 + 2 i``: +, ``2 + 2 i``: -). Returns ``(t [n, 2], held [n, 2],
     log)``: the half-width in log space of each side (+, -) and whether it
-    held; ``log`` lists each round's points, deltas and sds.
+    held; ``log`` lists each round's points, rows, and pooled deltas and sds.
     """
     n = len(est)
     dirs = [profile_direction(J, sigma, i) for i in range(n)]
@@ -456,7 +458,8 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
     sched = [t0 * (t_max / t0) ** (k / (rounds - 1)) if rounds > 1 else t0 for k in range(rounds)]
     t = np.repeat(t0[:, None], 2, 1)
     held = np.zeros((n, 2), bool)
-    log = dict(points=[], delta=[], delta_sd=[], t=[])
+    pool = [[None, None] for _ in range(n)]          # (t, edge rows, centre rows) per side
+    log = dict(points=[], rows=[], delta=[], delta_sd=[], t=[])
     for k in range(rounds):
         if held.all():
             break
@@ -466,13 +469,19 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
             for j, s in enumerate((+1.0, -1.0)):
                 pts.append(np.clip(est + s * t[i, j] * dirs[i], lo, hi))
         pts = np.array(pts)
-        G = evaluate(pts)
+        G = np.asarray(evaluate(pts), np.float64)
         delta, dsd = np.full((n, 2), np.nan), np.full((n, 2), np.nan)
         for i in range(n):
             for j in range(2):
-                delta[i, j], dsd[i, j] = edge_delta(G[1 + 2 * i + j], G[0], sigma)
+                edge, centre = G[1 + 2 * i + j], G[0]
+                if pool[i][j] is not None and pool[i][j][0] == t[i, j]:
+                    edge = np.concatenate([pool[i][j][1], edge])
+                    centre = np.concatenate([pool[i][j][2], centre])
+                pool[i][j] = (t[i, j], edge, centre)
+                delta[i, j], dsd[i, j] = edge_delta(edge, centre, sigma)
         held |= np.nan_to_num(delta - dsd, nan=-np.inf) >= EDGE_CHI2
-        for key, val in (("points", pts), ("delta", delta), ("delta_sd", dsd), ("t", t.copy())):
+        for key, val in (("points", pts), ("rows", G), ("delta", delta), ("delta_sd", dsd),
+                         ("t", t.copy())):
             log[key].append(val)
     return t, held, {k: np.array(v) for k, v in log.items()}
 

@@ -170,6 +170,10 @@ def test_profile_check_confirms_a_true_interval_and_opens_a_flat_side():
     assert held[0].all() and held[1, 1] and not held[1, 0]
     assert t[0] == pytest.approx([0.3, 0.3]) and len(log["delta"]) == 3
     assert t[1, 1] == pytest.approx(np.sqrt(0.2 * 0.5))
+    # rounds at the same t pool their pairs: theta_0's held sides, probed
+    # again at 0.3, are measured on 24 pairs in round 2 instead of 12
+    assert log["rows"].shape == (3, 5, 12, 2)
+    assert log["delta_sd"][1][0, 0] < 0.85 * log["delta_sd"][0][0, 0]
     assert log["t"][-1][1, 0] == pytest.approx(2 * F.IDENTIFIABLE_SD)
     fin = dict(recovered={"a": 1.0, "b": 1.0}, uncertainty={"a": 0.15, "b": 0.1},
                interval={"a": [np.exp(-0.3), np.exp(0.3)], "b": [np.exp(-0.2), np.exp(0.2)]},
