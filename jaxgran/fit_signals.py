@@ -409,7 +409,7 @@ def profile_direction(J, sigma, i, *, clip: float = 1.0):
     return v
 
 
-def edge_delta(G_edge, G_centre, sigma):
+def edge_delta(G_edge, G_centre, sigma, *, se_floor=None):
     """Delta chi^2 between an edge point and the estimate, from paired
     member rows ``[g, q]`` (the same packing and evaluation in row j of
     both: common random numbers), in units of the fit's noise ``sigma [q]``.
@@ -417,12 +417,17 @@ def edge_delta(G_edge, G_centre, sigma):
     ``D`` is the mean paired difference and ``se`` its standard error;
     ``sum (D^2 - se^2) / sigma^2`` is unbiased for ``sum D_true^2 /
     sigma^2``, with the returned sd ``sqrt(sum (4 D^2 se^2 + 2 se^4) /
-    sigma^4)``. Returns ``(delta, sd)``; NaN when fewer than two pairs."""
+    sigma^4)``. ``se_floor [q]`` (a callable of the number of pairs): the
+    smallest ``se`` to use, for pairs that are not independent (continued
+    evaluations of one packing share its slow fluctuations). Returns
+    ``(delta, sd)``; NaN when fewer than two pairs."""
     d = np.asarray(G_edge, np.float64) - np.asarray(G_centre, np.float64)
     d = d[np.all(np.isfinite(d), 1)]
     if len(d) < 2:
         return math.nan, math.nan
     D, se = d.mean(0), d.std(0, ddof=1) / math.sqrt(len(d))
+    if se_floor is not None:
+        se = np.fmax(se, se_floor(len(d)))
     s2 = sigma ** 2
     delta = float(np.sum((D ** 2 - se ** 2) / s2))
     sd = float(np.sqrt(np.sum((4 * D ** 2 * se ** 2 + 2 * se ** 4) / s2 ** 2)))
@@ -430,7 +435,7 @@ def edge_delta(G_edge, G_centre, sigma):
 
 
 def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
-                  t_min: float = 0.05, t_max: float = 2 * IDENTIFIABLE_SD):
+                  t_min: float = 0.05, t_max: float = 2 * IDENTIFIABLE_SD, member_var=None):
     """Check the interval of each parameter by simulating at its edges.
 
     The linear surface's interval is only as good as the surface: where the
@@ -440,7 +445,7 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
     path (:func:`profile_direction`) at ``est +- t v``: the side holds at
     ``t`` when the statistics there differ from those at the estimate by at
     least ``EDGE_CHI2`` in chi^2, one sd of that difference included
-    (:func:`edge_delta`). ``t`` starts at ``2 sd`` (at least ``t_min``) and
+    (:func:`edge_delta`, its error at least what ``member_var`` allows). ``t`` starts at ``2 sd`` (at least ``t_min``) and
     grows geometrically to ``t_max`` over ``rounds``; a side that does not
     hold at ``t_max`` is open: the parameter is not bounded there. The
     pairs of every round that probed a side at the same ``t`` are pooled
@@ -459,6 +464,15 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
     t = np.repeat(t0[:, None], 2, 1)
     held = np.zeros((n, 2), bool)
     pool = [[None, None] for _ in range(n)]          # (t, edge rows, centre rows) per side
+    floor = None
+    if member_var is not None:
+        # The pairs of a side are few packings followed through continued
+        # evaluations, so their own spread underestimates the error of their
+        # mean: it cannot be smaller than the fit's member variance
+        # (``member_var [q]``, over every row of the final surface) allows
+        # for two independent members per pair. The packing's own offset is
+        # shared by the pair (same seed) and cancels.
+        floor = lambda m: np.sqrt(2.0 * member_var / m)
     log = dict(points=[], rows=[], delta=[], delta_sd=[], t=[])
     for k in range(rounds):
         if held.all():
@@ -478,7 +492,7 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
                     edge = np.concatenate([pool[i][j][1], edge])
                     centre = np.concatenate([pool[i][j][2], centre])
                 pool[i][j] = (t[i, j], edge, centre)
-                delta[i, j], dsd[i, j] = edge_delta(edge, centre, sigma)
+                delta[i, j], dsd[i, j] = edge_delta(edge, centre, sigma, se_floor=floor)
         held |= np.nan_to_num(delta - dsd, nan=-np.inf) >= EDGE_CHI2
         for key, val in (("points", pts), ("rows", G), ("delta", delta), ("delta_sd", dsd),
                          ("t", t.copy())):
@@ -774,7 +788,8 @@ def profile_check(target: SignalTarget, fin: dict, *, preset: str, names, lo, hi
             on_round(values)
         return G
     t, held, plog = probe_profile(evaluate, est, fin["jacobian"], fin["sigma"],
-                                  [fin["uncertainty"][k] for k in names], lo, hi, rounds=rounds)
+                                  [fin["uncertainty"][k] for k in names], lo, hi, rounds=rounds,
+                                  member_var=fin["member_var"])
     log = {f"probe_{k}": v for k, v in plog.items()}
     log.update(probe_t_final=t, probe_held=held)
     return apply_profile(fin, names, t, held), log
@@ -806,7 +821,8 @@ def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
     a, J, c, _ = regression_jacobian(TH, GG)
     # Histories written before repeats existed had one record per velocity.
     n_rep = int(rows.get("target_repeats", 1))
-    sig = _sigma(GG - (a + (TH - c) @ J.T), ID, EE, yse, ts, member_s, span, n_rep)
+    res = GG - (a + (TH - c) @ J.T)
+    sig = _sigma(res, ID, EE, yse, ts, member_s, span, n_rep)
     est = surface_minimum(a, J, c, y, sig, lo, hi)
     # Its uncertainty: the target's noise and the surface's, through J,
     # inflated by the Birge ratio sqrt(chi^2 / (q - n)) when the surface
@@ -842,7 +858,8 @@ def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
                   for i, k in enumerate(names)},
         identifiable={k: bool(sd[i] < IDENTIFIABLE_SD) for i, k in enumerate(names)},
         correlation=corr.tolist(), birge_ratio=birge, residuals=r_fin, bootstrap=boot,
-        jacobian_t=t_stat, jacobian=J, sigma=sig * birge, log_estimate=est)
+        jacobian_t=t_stat, jacobian=J, sigma=sig * birge, log_estimate=est,
+        member_var=np.var(res, 0, ddof=1))
 
 
 ROW_KEYS = ("rows_theta", "rows_stats", "rows_block_se", "rows_seed", "rows_group",

@@ -191,3 +191,10 @@ def test_edge_delta_is_unbiased_for_pure_noise():
     ds = [F.edge_delta(rng.normal(size=(9, 6)), np.zeros((9, 6)), np.ones(6))[0]
           for _ in range(2000)]
     assert abs(np.mean(ds)) < 0.05          # E[D^2 - se^2] = 0 when nothing responds
+    # a floor on se (pairs that share a packing's slow drift) can only
+    # lower delta and raise its sd
+    e, c = rng.normal(1.0, 0.1, size=(9, 6)), np.zeros((9, 6))
+    d0, s0 = F.edge_delta(e, c, np.ones(6))
+    d1, s1 = F.edge_delta(e, c, np.ones(6), se_floor=lambda m: np.full(6, 1.0 / np.sqrt(m)))
+    assert d1 < d0 and s1 > s0
+    assert d1 == pytest.approx(np.sum(e.mean(0) ** 2 - 1.0 / 9))
