@@ -1,5 +1,5 @@
 """The profile check (fit_signals.profile_check) of a finished calibration,
-from its history file alone (docs/calibration.md, section 11.2).
+from its history file alone (docs/calibration.md, section 7).
 
 Recomputes the estimate from the history's stored rows with this version's
 ``fit_signals.final_estimate`` (as ``--reanalyze`` does), settles packings at
@@ -42,7 +42,8 @@ def main(argv=None):
     fin = F.final_estimate(rows, names)
     before = {k: fin[k] for k in ("uncertainty", "interval", "identifiable")}
     fin, log = F.profile_check(target, fin, preset=a.preset, names=names, lo=rows["lo"],
-                               hi=rows["hi"], overrides=a.overrides, rounds=a.rounds)
+                               hi=rows["hi"], overrides=a.overrides, rounds=a.rounds,
+                               statistics=tuple(info["statistics"]))
     out = dict(command="python experiments/profile_check.py " + " ".join(
                    argv if argv is not None else __import__("sys").argv[1:]),
                history=a.history, params=names, estimate=fin["recovered"],

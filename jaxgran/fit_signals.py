@@ -395,16 +395,16 @@ def uncertainty(J, sigma, names):
 EDGE_CHI2 = 4.0
 
 
-def profile_direction(J, sigma, i, *, clip: float = 1.0):
+def profile_direction(J, sigma, i):
     """The profile path of parameter ``i`` in the local linear model: the
     direction ``v`` (``v[i] = 1``) along which the other parameters follow
     their conditional optimum, ``v = C[:, i] / C[i, i]`` with ``C`` the
-    inverse Fisher matrix of ``J / sigma``. The other components are clipped
-    to ``+-clip`` (a flat direction would otherwise send them far)."""
+    inverse Fisher matrix of ``J / sigma`` (on it, Delta chi^2 = t^2 /
+    C[i, i])."""
     Jw = J / sigma[:, None]
     F = Jw.T @ Jw
     C = np.linalg.inv(F + 1e-12 * max(np.trace(F), 1e-300) * np.eye(len(F)))
-    v = np.clip(C[:, i] / C[i, i], -clip, clip)
+    v = C[:, i] / C[i, i]
     v[i] = 1.0
     return v
 
@@ -435,7 +435,8 @@ def edge_delta(G_edge, G_centre, sigma, *, se_floor=None):
 
 
 def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
-                  t_min: float = 0.05, t_max: float = 2 * IDENTIFIABLE_SD, member_var=None):
+                  t_min: float = 0.05, t_max: float = 2 * IDENTIFIABLE_SD, member_var=None,
+                  max_move: float = 1.0):
     """Check the interval of each parameter by simulating at its edges.
 
     The linear surface's interval is only as good as the surface: where the
@@ -447,9 +448,18 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
     least ``EDGE_CHI2`` in chi^2, one sd of that difference included
     (:func:`edge_delta`, its error at least what ``member_var`` allows). ``t`` starts at ``2 sd`` (at least ``t_min``) and
     grows geometrically to ``t_max`` over ``rounds``; a side that does not
-    hold at ``t_max`` is open: the parameter is not bounded there. The
-    pairs of every round that probed a side at the same ``t`` are pooled
-    (one test on all of them, not one chance per round to pass by noise).
+    hold at ``t_max`` is open: the parameter is not bounded there (with one
+    round, only ``t0`` is probed). The pairs of every round that probed a
+    side at the same ``t`` are pooled (one test on all of them, not one
+    chance per round to pass by noise). An edge point that had to be moved
+    (another parameter more than ``max_move`` off the estimate, or out of
+    ``[lo, hi]``) is off the profile path, where Delta chi^2 is larger: its
+    side cannot hold in that round.
+
+    The test is one-sided against a false bound: an edge exactly at the
+    2-sd level (Delta chi^2 = 4) holds less than half the time, so a
+    correct interval is usually widened one step, and "open" means "not
+    confirmed at this probe's precision", not "flat".
 
     ``evaluate(points [2n+1, n]) -> G [2n+1, g, q]``: paired member rows
     (NaN for a point that failed) at the estimate (row 0) and the edges
@@ -468,20 +478,25 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
     if member_var is not None:
         # The pairs of a side are few packings followed through continued
         # evaluations, so their own spread underestimates the error of their
-        # mean: it cannot be smaller than the fit's member variance
-        # (``member_var [q]``, over every row of the final surface) allows
-        # for two independent members per pair. The packing's own offset is
-        # shared by the pair (same seed) and cancels.
+        # mean: it cannot be smaller than the fit's within-packing member
+        # variance (``member_var [q]``, over every row of the final surface)
+        # allows for two independent members per pair. The packing's own
+        # offset is shared by the pair (same seed) and cancels.
         floor = lambda m: np.sqrt(2.0 * member_var / m)
-    log = dict(points=[], rows=[], delta=[], delta_sd=[], t=[])
+    log = dict(points=[], rows=[], delta=[], delta_sd=[], t=[], moved=[])
     for k in range(rounds):
         if held.all():
             break
         t = np.where(held, t, np.repeat(sched[k][:, None], 2, 1))
         pts = [est]
+        moved = np.zeros((n, 2), bool)
         for i in range(n):
             for j, s in enumerate((+1.0, -1.0)):
-                pts.append(np.clip(est + s * t[i, j] * dirs[i], lo, hi))
+                want = est + s * t[i, j] * dirs[i]
+                got = np.clip(want, np.fmax(lo, est - max_move), np.fmin(hi, est + max_move))
+                got[i] = np.clip(want[i], lo[i], hi[i])
+                moved[i, j] = not np.allclose(got, want, rtol=0, atol=1e-12)
+                pts.append(got)
         pts = np.array(pts)
         G = np.asarray(evaluate(pts), np.float64)
         delta, dsd = np.full((n, 2), np.nan), np.full((n, 2), np.nan)
@@ -493,9 +508,9 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
                     centre = np.concatenate([pool[i][j][2], centre])
                 pool[i][j] = (t[i, j], edge, centre)
                 delta[i, j], dsd[i, j] = edge_delta(edge, centre, sigma, se_floor=floor)
-        held |= np.nan_to_num(delta - dsd, nan=-np.inf) >= EDGE_CHI2
+        held |= (np.nan_to_num(delta - dsd, nan=-np.inf) >= EDGE_CHI2) & ~moved
         for key, val in (("points", pts), ("rows", G), ("delta", delta), ("delta_sd", dsd),
-                         ("t", t.copy())):
+                         ("t", t.copy()), ("moved", moved)):
             log[key].append(val)
     return t, held, {k: np.array(v) for k, v in log.items()}
 
@@ -745,6 +760,7 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
             warmup_seconds=warmup_seconds, rounds=probe_rounds, evaluations=probe_evaluations,
             probe_burn_seconds=probe_burn_seconds, on_round=on_round, verbose=verbose)
         hist.update(plog)
+        bar.update(iterations + probe_rounds, "done")
     bar.close()
     # The rows of the final surface, so that its estimate and uncertainty
     # can be recomputed from the history file alone (reanalyze).
@@ -823,6 +839,9 @@ def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
     n_rep = int(rows.get("target_repeats", 1))
     res = GG - (a + (TH - c) @ J.T)
     sig = _sigma(res, ID, EE, yse, ts, member_s, span, n_rep)
+    # The members' variance within a packing (its offset removed): the
+    # noise that the paired probes of the profile check do not share.
+    within = res - np.stack([res[ID == i].mean(0) for i in ID])
     est = surface_minimum(a, J, c, y, sig, lo, hi)
     # Its uncertainty: the target's noise and the surface's, through J,
     # inflated by the Birge ratio sqrt(chi^2 / (q - n)) when the surface
@@ -859,7 +878,7 @@ def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
         identifiable={k: bool(sd[i] < IDENTIFIABLE_SD) for i, k in enumerate(names)},
         correlation=corr.tolist(), birge_ratio=birge, residuals=r_fin, bootstrap=boot,
         jacobian_t=t_stat, jacobian=J, sigma=sig * birge, log_estimate=est,
-        member_var=np.var(res, 0, ddof=1))
+        member_var=np.sum(within ** 2, 0) / max(1, len(res) - len(np.unique(ID))))
 
 
 ROW_KEYS = ("rows_theta", "rows_stats", "rows_block_se", "rows_seed", "rows_group",
@@ -871,14 +890,15 @@ def load_history(path, **missing):
     """``(result_json, rows, probe)`` of a history file: the stored result,
     the rows of its final surface (``missing`` fills keys an older history
     lacks; ``target_repeats`` defaults to 1) and the profile check's final
-    ``(t, held)`` or None."""
+    ``(t, held, probed log estimate)`` or None."""
     from .io import open_hdf5
     with open_hdf5(path) as f:
         h = f["history"]
         info = json.loads(f.attrs["result_json"])
         rows = {k: (h[k][()] if k in h else missing[k]) for k in ROW_KEYS}
         rows["target_repeats"] = int(h["target_repeats"][()]) if "target_repeats" in h else 1
-        probe = (h["probe_t_final"][()], h["probe_held"][()]) if "probe_held" in h else None
+        probe = ((h["probe_t_final"][()], h["probe_held"][()], h["probe_points"][0, 0])
+                 if "probe_held" in h else None)
     return info, rows, probe
 
 
@@ -890,12 +910,18 @@ def reanalyze(path, **missing) -> dict:
     info, rows, probe = load_history(path, **missing)
     names = info["params"]
     fin = final_estimate(rows, names)
-    if probe is not None:
-        fin = apply_profile(fin, names, *probe)
+    # The stored probe holds only around the estimate it probed.
+    probe_applied = probe is not None and np.allclose(probe[2], fin["log_estimate"],
+                                                      rtol=0, atol=1e-9)
+    if probe_applied:
+        fin = apply_profile(fin, names, probe[0], probe[1])
     info.update(estimate=fin["recovered"], uncertainty=fin["uncertainty"],
                 interval_2sd=fin["interval"], identifiable=fin["identifiable"],
                 correlation=fin["correlation"], birge_ratio=fin["birge_ratio"],
                 jacobian_t=fin["jacobian_t"].tolist(),
+                profile_check=("applied" if probe_applied else "none stored" if probe is None
+                               else "not applied: the recomputed estimate differs from the "
+                                    "probed one"),
                 recovered={k: (fin["recovered"][k] if fin["identifiable"][k] else None)
                            for k in names})
     if info.get("true"):

@@ -186,6 +186,39 @@ def test_profile_check_confirms_a_true_interval_and_opens_a_flat_side():
     assert F.inside(out["interval"]["b"], 50.0) and not F.inside(out["interval"]["a"], 2.0)
 
 
+def test_profile_direction_is_the_conditional_optimum():
+    """On a correlated linear model the path keeps the others at their best
+    values for each theta_i, and Delta chi^2 along it is t^2 / C_ii."""
+    J = np.array([[1.0, 0.9], [0.9, 1.0], [0.3, 0.1]])
+    sigma = np.array([0.5, 1.0, 2.0])
+    C = np.linalg.inv((J / sigma[:, None]).T @ (J / sigma[:, None]))
+    for i in range(2):
+        v = F.profile_direction(J, sigma, i)
+        t = 0.7
+        o = 1 - i
+        # best theta_o at theta_i = t: least squares of (J theta) / sigma = 0
+        A, b = J[:, o] / sigma, -(J[:, i] * t) / sigma
+        best = np.dot(A, b) / np.dot(A, A)
+        assert v[o] * t == pytest.approx(best, rel=1e-9)
+        chi2 = np.sum(((J @ (t * v)) / sigma) ** 2)
+        assert chi2 == pytest.approx(t * t / C[i, i], rel=1e-9)
+    # an edge point that would move the other parameter by more than
+    # max_move is off the path: its side cannot hold
+    def evaluate(points):
+        return np.stack([np.tile(J_now[0] @ p, (6, 1)) + 1e-3 * np.arange(6)[:, None]
+                         for p in points])
+    J_now = [J]
+    _, held, log = F.probe_profile(evaluate, np.zeros(2), J, sigma, [0.3, 0.3],
+                                   np.full(2, -5.0), np.full(2, 5.0), rounds=1, max_move=0.01)
+    assert log["moved"][0].all() and not held.any()
+    J = 40 * J                                         # sd(log) about 0.12
+    J_now[0] = J
+    _, held, log = F.probe_profile(evaluate, np.zeros(2), J, sigma, [0.3, 0.3],
+                                   np.full(2, -5.0), np.full(2, 5.0), rounds=1)
+    # probed at t_max = 0.5 > 2 sd: Delta = 0.25 / C_ii >= 4 on the path
+    assert not log["moved"][0].any() and held.all()
+
+
 def test_edge_delta_is_unbiased_for_pure_noise():
     rng = np.random.default_rng(0)
     ds = [F.edge_delta(rng.normal(size=(9, 6)), np.zeros((9, 6)), np.ones(6))[0]
