@@ -70,7 +70,7 @@ from .step import make_advance
 __all__ = ["DEFAULT_STATISTICS", "FITTABLE", "Population", "FitResult", "FitError", "fit",
            "uncertainty", "regression_jacobian", "surface_minimum", "save_history",
            "final_estimate", "reanalyze", "load_history", "jacobian_significance", "probe_profile", "profile_check",
-           "profile_direction", "edge_delta", "apply_profile", "EDGE_CHI2", "IDENTIFIABLE_SD"]
+           "profile_direction", "edge_response", "edge_holds", "apply_profile", "EDGE_CHI2", "IDENTIFIABLE_SD"]
 
 DEFAULT_STATISTICS = ("force_x_mean", "height_mean", "force_y_std", "height_std",
                       "band_x_300_1000", "band_y_1000_3000")
@@ -409,29 +409,41 @@ def profile_direction(J, sigma, i):
     return v
 
 
-def edge_delta(G_edge, G_centre, sigma, *, se_floor=None):
-    """Delta chi^2 between an edge point and the estimate, from paired
+def edge_response(G_edge, G_centre, predicted, sigma, *, se_floor=None):
+    """How much of the predicted response an edge point shows, from paired
     member rows ``[g, q]`` (the same packing and evaluation in row j of
-    both: common random numbers), in units of the fit's noise ``sigma [q]``.
+    both: common random numbers) and the linear surface's prediction
+    ``predicted [q]`` of their difference, in units of the fit's noise
+    ``sigma [q]``.
 
-    ``D`` is the mean paired difference and ``se`` its standard error;
-    ``sum (D^2 - se^2) / sigma^2`` is unbiased for ``sum D_true^2 /
-    sigma^2``, with the returned sd ``sqrt(sum (4 D^2 se^2 + 2 se^4) /
-    sigma^4)``. ``se_floor [q]`` (a callable of the number of pairs): the
-    smallest ``se`` to use, for pairs that are not independent (continued
-    evaluations of one packing share its slow fluctuations). Returns
-    ``(delta, sd)``; NaN when fewer than two pairs."""
+    With ``D`` the mean paired difference and ``se`` its standard error
+    (at least ``se_floor(g)``, for pairs that are not independent:
+    continued evaluations of one packing share its slow fluctuations), the
+    weighted projection ``a = sum w D / sum w P`` (``w = P / sigma^2``) is 1
+    where the statistics respond as the surface says and 0 where they do
+    not respond, with ``se_a = sqrt(sum w^2 se^2) / sum w P``. Only the
+    statistics the parameter is predicted to move weigh in, so the noise
+    of the others does not drown the test. Returns ``(a, se_a, Delta chi^2
+    predicted = sum P^2 / sigma^2)``; NaN when fewer than two pairs."""
     d = np.asarray(G_edge, np.float64) - np.asarray(G_centre, np.float64)
     d = d[np.all(np.isfinite(d), 1)]
-    if len(d) < 2:
-        return math.nan, math.nan
+    P_ = np.asarray(predicted, np.float64)
+    w = P_ / sigma ** 2
+    norm = float(np.sum(w * P_))
+    if len(d) < 2 or not norm > 0:
+        return math.nan, math.nan, norm
     D, se = d.mean(0), d.std(0, ddof=1) / math.sqrt(len(d))
     if se_floor is not None:
         se = np.fmax(se, se_floor(len(d)))
-    s2 = sigma ** 2
-    delta = float(np.sum((D ** 2 - se ** 2) / s2))
-    sd = float(np.sqrt(np.sum((4 * D ** 2 * se ** 2 + 2 * se ** 4) / s2 ** 2)))
-    return delta, sd
+    return float(np.sum(w * D)) / norm, float(np.sqrt(np.sum(w ** 2 * se ** 2))) / norm, norm
+
+
+def edge_holds(a, se_a, predicted_chi2):
+    """An edge holds when the response it shows, less one standard error,
+    still gives ``EDGE_CHI2``: ``(a - se_a)^2 Delta_pred >= 4`` with ``a -
+    se_a > 0``."""
+    lo = np.nan_to_num(np.asarray(a) - np.asarray(se_a), nan=-np.inf)
+    return (lo > 0) & (np.where(lo > 0, lo, 0.0) ** 2 * np.asarray(predicted_chi2) >= EDGE_CHI2)
 
 
 def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
@@ -444,9 +456,10 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
     docs/calibration.md 11.1) its local slope makes the interval too narrow.
     So each side of each parameter's 2-sd interval is probed on the profile
     path (:func:`profile_direction`) at ``est +- t v``: the side holds at
-    ``t`` when the statistics there differ from those at the estimate by at
-    least ``EDGE_CHI2`` in chi^2, one sd of that difference included
-    (:func:`edge_delta`, its error at least what ``member_var`` allows). ``t`` starts at ``2 sd`` (at least ``t_min``) and
+    ``t`` when the statistics there move, one standard error included, by
+    enough of the surface's predicted response ``J t v`` to give
+    ``EDGE_CHI2`` (:func:`edge_response`, :func:`edge_holds`; its error at
+    least what ``member_var`` allows). ``t`` starts at ``2 sd`` (at least ``t_min``) and
     grows geometrically to ``t_max`` over ``rounds``; a side that does not
     hold at ``t_max`` is open: the parameter is not bounded there (with one
     round, only ``t0`` is probed). The pairs of every round that probed a
@@ -457,15 +470,16 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
     side cannot hold in that round.
 
     The test is one-sided against a false bound: an edge exactly at the
-    2-sd level (Delta chi^2 = 4) holds less than half the time, so a
-    correct interval is usually widened one step, and "open" means "not
-    confirmed at this probe's precision", not "flat".
+    2-sd level (Delta chi^2 = 4) never holds, so a correct interval is
+    widened at least one step, and "open" means "not confirmed at this
+    probe's precision", not "flat".
 
     ``evaluate(points [2n+1, n]) -> G [2n+1, g, q]``: paired member rows
     (NaN for a point that failed) at the estimate (row 0) and the edges
     (``1 + 2 i``: +, ``2 + 2 i``: -). Returns ``(t [n, 2], held [n, 2],
     log)``: the half-width in log space of each side (+, -) and whether it
-    held; ``log`` lists each round's points, rows, and pooled deltas and sds.
+    held; ``log`` lists each round's points, rows, moved flags, and the
+    pooled responses ``a``, their errors and the predicted Delta chi^2.
     """
     n = len(est)
     dirs = [profile_direction(J, sigma, i) for i in range(n)]
@@ -483,7 +497,8 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
         # allows for two independent members per pair. The packing's own
         # offset is shared by the pair (same seed) and cancels.
         floor = lambda m: np.sqrt(2.0 * member_var / m)
-    log = dict(points=[], rows=[], delta=[], delta_sd=[], t=[], moved=[])
+    log = dict(points=[], rows=[], response=[], response_se=[], predicted_chi2=[], t=[],
+               moved=[])
     for k in range(rounds):
         if held.all():
             break
@@ -499,7 +514,7 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
                 pts.append(got)
         pts = np.array(pts)
         G = np.asarray(evaluate(pts), np.float64)
-        delta, dsd = np.full((n, 2), np.nan), np.full((n, 2), np.nan)
+        a, se_a, pred = (np.full((n, 2), np.nan) for _ in range(3))
         for i in range(n):
             for j in range(2):
                 edge, centre = G[1 + 2 * i + j], G[0]
@@ -507,10 +522,11 @@ def probe_profile(evaluate, est, J, sigma, sd, lo, hi, *, rounds: int = 3,
                     edge = np.concatenate([pool[i][j][1], edge])
                     centre = np.concatenate([pool[i][j][2], centre])
                 pool[i][j] = (t[i, j], edge, centre)
-                delta[i, j], dsd[i, j] = edge_delta(edge, centre, sigma, se_floor=floor)
-        held |= (np.nan_to_num(delta - dsd, nan=-np.inf) >= EDGE_CHI2) & ~moved
-        for key, val in (("points", pts), ("rows", G), ("delta", delta), ("delta_sd", dsd),
-                         ("t", t.copy()), ("moved", moved)):
+                a[i, j], se_a[i, j], pred[i, j] = edge_response(
+                    edge, centre, J @ (pts[1 + 2 * i + j] - est), sigma, se_floor=floor)
+        held |= edge_holds(a, se_a, pred) & ~moved
+        for key, val in (("points", pts), ("rows", G), ("response", a), ("response_se", se_a),
+                         ("predicted_chi2", pred), ("t", t.copy()), ("moved", moved)):
             log[key].append(val)
     return t, held, {k: np.array(v) for k, v in log.items()}
 
