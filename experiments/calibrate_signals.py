@@ -65,12 +65,17 @@ def main(argv=None):
     ap.add_argument("--reanalyze", action="store_true",
                     help="recompute every run's estimate and uncertainty from its history file "
                          "with this version's fit_signals.final_estimate (no simulation)")
+    ap.add_argument("--table", action="store_true",
+                    help="print OUT/signals_recovery.json as the markdown table of "
+                         "docs/calibration.md (with OUT/profile/profile_TAG.json where present)")
     a = ap.parse_args(argv)
     from jaxgran import fit_signals as F
     from jaxgran import measured
     out = Path(a.out)
     if a.reanalyze:
         return reanalyze(out, F)
+    if a.table:
+        return table(out)
     out.mkdir(parents=True, exist_ok=True)
     vel = (4.0, 12.0, 24.0)
     dur, warm = (0.15, 0.03) if a.quick else (a.duration, 0.05)
@@ -149,6 +154,33 @@ def scan_gamma(out: Path, target, F, argv, *, evaluations: int = 6):
     path = out / "signals_scan_gamma.json"
     path.write_text(json.dumps(d, indent=1, default=float))
     print(f"wrote {path} ({d['seconds']:.0f} s)")
+
+
+def table(out: Path):
+    """The study's rows as docs/calibration.md prints them. A run whose
+    profile check was rerun afterwards (experiments/profile_check.py) shows
+    that check's interval and verdict, flagged 'post hoc'."""
+    d = json.loads((out / "signals_recovery.json").read_text())
+    fmt = lambda x: "open" if x is None else f"{x:.4g}"
+    print("| start | K | K error | K 2-sd interval | K truth inside | gamma | gamma error | "
+          "gamma 2-sd interval | gamma truth inside | identifiable | Birge | wall | profile check |")
+    print("| --- | ---: | ---: | --- | --- | ---: | ---: | --- | --- | --- | ---: | ---: | --- |")
+    for r in d["runs"]:
+        how = "in the fit"
+        prof = out / "profile" / f"profile_{r['tag'].split('_', 1)[1]}.json"
+        if prof.exists():
+            r = dict(r, **{k: v for k, v in json.loads(prof.read_text()).items()
+                           if k in ("interval_2sd", "identifiable", "true_inside_2sd",
+                                    "uncertainty")})
+            how = "post hoc"
+        cells = [r["tag"].split("_", 1)[1]]
+        for k in ("K", "gamma"):
+            lo, hi = r["interval_2sd"][k]
+            cells += [f"{r['estimate'][k]:.4g}", f"{100 * r['relative_error'][k]:+.1f} %",
+                      f"{fmt(lo)} - {fmt(hi)}", "yes" if r["true_inside_2sd"][k] else "no"]
+        ids = [k for k in ("K", "gamma") if r["identifiable"][k]]
+        cells += [", ".join(ids) or "-", f"{r['birge_ratio']:.2f}", f"{r['wall_s']:.0f} s", how]
+        print("| " + " | ".join(cells) + " |")
 
 
 def reanalyze(out: Path, F):
