@@ -64,8 +64,8 @@ from .calibrate import CalibrationError
 from .driver import Progress, _batch_sharding, grow_capacity
 from .measured import SignalTarget
 from .neighbors import GROWABLE, MAX_DISP_RATIO, MAX_OVERLAP, error_code
-from .sigstats import block_statistics, blocking_se, check_names
-from .step import make_advance
+from .sigstats import blocking_se, check_names
+from .sweep import make_block_statistics
 
 __all__ = ["DEFAULT_STATISTICS", "FITTABLE", "Population", "FitResult", "FitError", "fit",
            "uncertainty", "regression_jacobian", "surface_minimum", "save_history",
@@ -148,35 +148,16 @@ class Population:
 
     # -- batch plumbing ---------------------------------------------------
     def _records(self, seconds):
-        mult = self.advance.records_multiple
+        mult = self._mult
         n = int(math.ceil(seconds / (self.record_every * self.dt_ref)))
         return max(mult, -(-n // mult) * mult)
 
     def _compile(self):
-        sysm = self.system
-        adv, _ = make_advance(sysm.config, sysm.builder)
-        self.advance = adv
+        self._run, self._mult = make_block_statistics(self.system, self.statistics, self.n_block)
+        mult = self._mult
         nb_meas = max(2, self._records(self._meas_s) // self.n_block)
         n_meas = nb_meas * self.n_block
-        n_meas = -(-n_meas // adv.records_multiple) * adv.records_multiple
-        self.n_burn, self.n_meas = self._records(self._burn_s), n_meas
-        stats, nblk = self.statistics, self.n_block
-        d = jnp.asarray(np.array([sp["d"] for sp in sysm.specs]))
-
-        def member(p, s, n_burn, n_meas):
-            s = s.set(nbr_error=jnp.zeros_like(s.nbr_error), disp_ratio=jnp.zeros_like(
-                s.disp_ratio), ov_max=jnp.zeros_like(s.ov_max))
-            if n_burn:
-                s, _ = adv(p, s, n_burn)
-            s, sig = adv(p, s, n_meas)
-            per = block_statistics(sig, p.dt * self.record_every, nblk, stats)
-            return s, per, (s.nbr_error, s.disp_ratio, s.ov_max)
-
-        def run(params, state, n_burn, n_meas):
-            s, per, (err, disp, ov) = jax.vmap(lambda p, s: member(p, s, n_burn, n_meas))(
-                params, state)
-            return s, per, dict(nbr_error=err, disp_ratio=disp, overlap=ov / d)
-        self._run = jax.jit(run, static_argnums=(2, 3))
+        self.n_burn, self.n_meas = self._records(self._burn_s), -(-n_meas // mult) * mult
 
     def _place(self, tree):
         return tree if self.sharding is None else jax.device_put(tree, self.sharding)

@@ -25,13 +25,27 @@ checks, HDF5 append and ``--resume``.
 
 Output layout: docs/output.md (leading system axis on every dataset,
 ``/systems`` table with preset, velocity, N, L, h, seed).
+
+In-graph statistics: :func:`make_block_statistics` advances a batch and
+reduces its cover signals to block statistics (means, spreads, band powers,
+the soft peak frequency: :mod:`jaxgran.sigstats`) in ONE jitted, vmapped
+function of ``(params, state)``, so that a sweep's spectra come back as
+device arrays, differentiable in the parameter leaves, with no signal
+leaving the device. The signals calibrator (:mod:`jaxgran.fit_signals`)
+runs on it.
 """
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+
 from . import api
 from . import params as P
 from . import system as S
+from .sigstats import block_statistics
+from .step import make_advance
 
 
 def grid(presets, velocities_mm_s):
@@ -66,3 +80,36 @@ def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, 
     return api.run(system, duration=duration, warmup=warmup, out=out, resume=resume,
                    overwrite=overwrite, chunk_steps=chunk_steps, progress=progress,
                    verbose=verbose, keep_going=keep_going)
+
+
+def make_block_statistics(system, statistics, n_block: int):
+    """``(run, records_multiple)``: ``run(params, state, n_burn, n_meas) ->
+    (state, per, health)`` for the batch of ``system``: each member re-shears ``n_burn`` records
+    (discarded), then records ``n_meas`` and reduces them to ``per =
+    {statistic: [B, n_meas // n_block]}`` (one value per block of
+    ``n_block`` records; :func:`jaxgran.sigstats.block_statistics` with the
+    member's own record interval ``dt * record_every``). ``health``:
+    ``nbr_error``, ``disp_ratio`` and ``overlap`` (largest overlap / d) of
+    the measured records, for the driver's checks. ``n_burn`` and ``n_meas``
+    are static (multiples of ``records_multiple``); the rest is traced, so
+    ``jax.grad`` of a function of ``per`` flows into the parameter leaves.
+    """
+    adv, _ = make_advance(system.config, system.builder)
+    record_every = system.config.record_every
+    d = jnp.asarray(np.array([sp["d"] for sp in system.specs]))
+    names = tuple(statistics)
+
+    def member(p, s, n_burn, n_meas):
+        s = s.set(nbr_error=jnp.zeros_like(s.nbr_error), disp_ratio=jnp.zeros_like(
+            s.disp_ratio), ov_max=jnp.zeros_like(s.ov_max))
+        if n_burn:
+            s, _ = adv(p, s, n_burn)
+        s, sig = adv(p, s, n_meas)
+        return s, block_statistics(sig, p.dt * record_every, n_block, names), (
+            s.nbr_error, s.disp_ratio, s.ov_max)
+
+    def run(params, state, n_burn, n_meas):
+        s, per, (err, disp, ov) = jax.vmap(lambda p, s: member(p, s, n_burn, n_meas))(
+            params, state)
+        return s, per, dict(nbr_error=err, disp_ratio=disp, overlap=ov / d)
+    return jax.jit(run, static_argnums=(2, 3)), adv.records_multiple
