@@ -68,12 +68,14 @@ class SignalTarget:
         """The shortest record's length, s."""
         return min(self.duration(i) for i in range(self.n_records))
 
-    def dt_record(self, r: int) -> float:
-        t = self.signals[r]["time"]
+    def dt_record(self, i: int) -> float:
+        """The sample interval of record ``i``, s."""
+        t = self.signals[i]["time"]
         return float((t[-1] - t[0]) / (len(t) - 1))
 
-    def duration(self, r: int) -> float:
-        return self.dt_record(r) * len(self.signals[r]["time"])
+    def duration(self, i: int) -> float:
+        """The length of record ``i``, s."""
+        return self.dt_record(i) * len(self.signals[i]["time"])
 
     def window(self, t0: float, t1: float) -> "SignalTarget":
         """The records with ``t0 <= time <= t1`` (the target's own time axis,
@@ -82,11 +84,11 @@ class SignalTarget:
         if not t1 > t0:
             raise ParameterError(f"window must have t1 > t0, got {t0}, {t1}")
         sigs = []
-        for r, s in enumerate(self.signals):
+        for i, s in enumerate(self.signals):
             keep = (s["time"] >= t0) & (s["time"] <= t1)
             if keep.sum() < 8:
                 raise ParameterError(f"window {t0:g}..{t1:g} s holds {int(keep.sum())} samples "
-                                     f"of the record at {self.velocities_mm_s[r]:g} mm/s "
+                                     f"of the record at {self.velocities_mm_s[i]:g} mm/s "
                                      f"({s['time'][0]:g}..{s['time'][-1]:g} s)")
             sigs.append({k: v[keep] for k, v in s.items()})
         return _dc.replace(self, signals=sigs, source=f"{self.source}[{t0:g}:{t1:g}]")
