@@ -27,7 +27,7 @@ import numpy as np
 from . import io as jio
 from . import params as P
 from . import system as S
-from .driver import Progress, Runner, SimulationError, steady_report
+from .driver import Progress, Runner, steady_report
 from .step import State
 
 

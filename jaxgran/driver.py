@@ -18,7 +18,6 @@ the system is a batch) and runs it chunk by chunk. Between chunks it
 from __future__ import annotations
 
 import dataclasses
-import math
 import sys
 import time
 

@@ -104,7 +104,6 @@ class H5Writer:
                 # [S, N, 2] / [B, S, N, 2]).
                 ax = 1 if self.batched else 0
                 if k not in g:
-                    shape = list(v.shape)
                     maxshape = list(v.shape)
                     maxshape[ax] = None
                     g.create_dataset(k, data=v, maxshape=tuple(maxshape), chunks=True)

@@ -32,7 +32,6 @@ from __future__ import annotations
 import dataclasses as _dc
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from ._jaxmd import partition, space

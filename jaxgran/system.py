@@ -33,7 +33,7 @@ import numpy as np
 from . import cell
 from . import params as P
 from .neighbors import GROWABLE, NeighborBuilder, error_code
-from .step import State, make_advance, make_step
+from .step import State, make_step
 
 PACKING_VERSION = 4
 SETTLE_DT_FACTOR = 3.0
