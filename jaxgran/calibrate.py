@@ -357,7 +357,12 @@ def windows_from_target(target: Target) -> Windows:
     """Rebuild the window batch of a target that carries its states, exactly
     (every State field as stored, so the true values reproduce the target)."""
     if target.states is None:
-        raise P.ParameterError("this target carries no window states")
+        # Window gradients are the sensitivity at a fixed microstate: from
+        # windows the calibrator shears itself they stalled at 2.12 K*
+        # (docs/calibration.md, section 3). Signals go to fit_signals.
+        raise CalibrationError("this target carries no window states: the window-gradient "
+                               "calibrator is the oracle check only; calibrate from signals "
+                               "with jaxgran.fit_signals.fit (jaxgran calibrate --target FILE)")
     specs = target.specs
     # The dtype first: it turns on x64 for a float64 target in a fresh
     # process, before any array is made (else they would come out float32).
@@ -594,14 +599,6 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
             raise OutputExistsError(f"{out} exists; pass --overwrite to replace it")
     t0 = time.time()
     if windows is None:
-        if target.states is None:
-            # Window gradients are the sensitivity at a fixed microstate: from
-            # windows the calibrator shears itself they stalled at 2.12 K*
-            # (docs/calibration.md, section 3). Signals go to fit_signals.
-            raise CalibrationError("this target carries no window states: the window-gradient "
-                                   "calibrator is the oracle check only; calibrate from "
-                                   "signals with jaxgran.fit_signals.fit (jaxgran calibrate "
-                                   "--target FILE)")
         windows = windows_from_target(target)
     ev = _Evaluator(windows, target, names, method)
     opt = _optimizer(method, lr=lr, clip=clip, max_step=max_step, steps=steps)

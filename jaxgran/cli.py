@@ -529,8 +529,8 @@ def _cmd_calibrate_oracle(args):
     if args.json:
         print(json.dumps(_json_safe(info), allow_nan=False))
     else:
-        how = ("converged" if res.converged else "stalled (damping saturated)" if res.stalled else "ran all iterations" if res.method == "adam"
-               else "NOT converged")
+        how = ("converged" if res.converged else "stalled (damping saturated)" if res.stalled
+               else "ran all iterations" if res.method == "adam" else "NOT converged")
         print(f"calibration ({res.method}): {res.iterations} iterations, {how}, "
               f"loss {res.loss:.3e}, {res.seconds:.1f} s")
         for msg in res.failures[:3]:

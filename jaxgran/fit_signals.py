@@ -69,8 +69,9 @@ from .sweep import make_block_statistics
 
 __all__ = ["DEFAULT_STATISTICS", "FITTABLE", "Population", "FitResult", "FitError", "fit",
            "uncertainty", "regression_jacobian", "surface_minimum", "save_history",
-           "final_estimate", "reanalyze", "load_history", "jacobian_significance", "probe_profile", "profile_check",
-           "profile_direction", "edge_response", "edge_holds", "apply_profile", "EDGE_CHI2", "IDENTIFIABLE_SD"]
+           "final_estimate", "reanalyze", "load_history", "jacobian_significance",
+           "probe_profile", "profile_check", "profile_direction", "edge_response", "edge_holds",
+           "apply_profile", "EDGE_CHI2", "IDENTIFIABLE_SD"]
 
 DEFAULT_STATISTICS = ("force_x_mean", "height_mean", "force_y_std", "height_std",
                       "band_x_300_1000", "band_y_1000_3000")
@@ -291,6 +292,12 @@ def _vec(d: dict, names):
     return np.concatenate([np.atleast_1d(d[k]) for k in names])
 
 
+def _member_rows(stats: dict, names):
+    """``[P, M, R q]`` rows from ``{name: [P, R, M]}``: member (p, m)'s
+    statistics in :func:`_vec`'s order (name-major, then velocity)."""
+    return np.concatenate([np.swapaxes(np.asarray(stats[k]), 1, 2) for k in names], axis=-1)
+
+
 def regression_jacobian(points, G):
     """Least-squares fit ``G ~ a + J (theta - c)`` over the rows of
     ``points [P, n]`` and ``G [P, q]``, ``c`` the mean of the points.
@@ -353,14 +360,19 @@ def bootstrap_estimates(TH, GG, EE, ID, groups, y, sig_target, yse, ts, member_s
     return np.array(out)
 
 
+def _fisher_inverse(J, sigma):
+    """``(J^T S^-1 J)^-1`` with ``S = diag(sigma^2)``; a null direction (no
+    statistic responds) gets a huge, not an infinite, variance."""
+    Jw = J / sigma[:, None]
+    F = Jw.T @ Jw
+    return np.linalg.inv(F + 1e-12 * max(np.trace(F), 1e-300) * np.eye(len(F)))
+
+
 def uncertainty(J, sigma, names):
     """Standard deviations of log(theta) and their correlation from the
     linearised model ``(J^T S^-1 J)^-1`` (``J`` in units of sigma is
     ``J / sigma``); plus which parameters are identifiable."""
-    Jw = J / sigma[:, None]
-    F = Jw.T @ Jw
-    # A null direction (no statistic responds) gets a huge, not a zero, sd.
-    cov = np.linalg.inv(F + 1e-12 * max(np.trace(F), 1e-300) * np.eye(len(F)))
+    cov = _fisher_inverse(J, sigma)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     corr = cov / np.outer(np.where(sd > 0, sd, 1), np.where(sd > 0, sd, 1))
     ident = {k: bool(sd[i] < IDENTIFIABLE_SD) for i, k in enumerate(names)}
@@ -382,9 +394,7 @@ def profile_direction(J, sigma, i):
     their conditional optimum, ``v = C[:, i] / C[i, i]`` with ``C`` the
     inverse Fisher matrix of ``J / sigma`` (on it, Delta chi^2 = t^2 /
     C[i, i])."""
-    Jw = J / sigma[:, None]
-    F = Jw.T @ Jw
-    C = np.linalg.inv(F + 1e-12 * max(np.trace(F), 1e-300) * np.eye(len(F)))
+    C = _fisher_inverse(J, sigma)
     v = C[:, i] / C[i, i]
     v[i] = 1.0
     return v
@@ -683,10 +693,8 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
             raise FitError(f"only {okp.sum()} of {pop.P} points ran at iteration {it}: the "
                            "search left the model's stable range (overlap, NaN or skin)")
         # One row per member: [P M, q] statistics, [P M, n] points.
-        G = np.stack([_vec({k: memb[k][p, :, m] for k in statistics}, statistics)
-                      for p in range(pop.P) for m in range(M)])
-        E = np.stack([_vec({k: bse[k][p, :, m] for k in statistics}, statistics)
-                      for p in range(pop.P) for m in range(M)])
+        G = _member_rows(memb, statistics).reshape(pop.P * M, -1)
+        E = _member_rows(bse, statistics).reshape(pop.P * M, -1)
         th = np.repeat(pop.points, M, axis=0)
         sid = np.array([m + M * pop.point_seeds[p] for p in range(pop.P) for m in range(M)])
         good = np.repeat(okp, M)
@@ -811,13 +819,9 @@ def profile_check(target: SignalTarget, fin: dict, *, preset: str, names, lo, hi
 def _probe_rows(pop, points, statistics, evaluations, burn_seconds):
     """``[P, evaluations M, q]`` member rows at ``points`` (NaN for a failed
     point), row ``e M + m`` from evaluation e and packing m at every point."""
-    out = []
-    for e in range(evaluations):
-        memb, _, _ = pop.evaluate(points, burn_seconds=burn_seconds if e == 0 else None)
-        out.append(np.stack([np.stack([_vec({k: memb[k][p, :, m] for k in statistics},
-                                            statistics) for m in range(pop.M)])
-                             for p in range(pop.P)]))
-    return np.concatenate(out, 1)
+    return np.concatenate([_member_rows(pop.evaluate(
+        points, burn_seconds=burn_seconds if e == 0 else None)[0], statistics)
+        for e in range(evaluations)], 1)
 
 
 def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
@@ -838,7 +842,8 @@ def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
     sig = _sigma(res, ID, EE, yse, ts, member_s, span, n_rep)
     # The members' variance within a packing (its offset removed): the
     # noise that the paired probes of the profile check do not share.
-    within = res - np.stack([res[ID == i].mean(0) for i in ID])
+    ids, seed_of = np.unique(ID, return_inverse=True)
+    within = res - np.stack([res[ID == i].mean(0) for i in ids])[seed_of]
     est = surface_minimum(a, J, c, y, sig, lo, hi)
     # Its uncertainty: the target's noise and the surface's, through J,
     # inflated by the Birge ratio sqrt(chi^2 / (q - n)) when the surface
@@ -875,7 +880,7 @@ def final_estimate(rows: dict, names, *, seed: int = 0) -> dict:
         identifiable={k: bool(sd[i] < IDENTIFIABLE_SD) for i, k in enumerate(names)},
         correlation=corr.tolist(), birge_ratio=birge, residuals=r_fin, bootstrap=boot,
         jacobian_t=t_stat, jacobian=J, sigma=sig * birge, log_estimate=est,
-        member_var=np.sum(within ** 2, 0) / max(1, len(res) - len(np.unique(ID))))
+        member_var=np.sum(within ** 2, 0) / max(1, len(res) - len(ids)))
 
 
 ROW_KEYS = ("rows_theta", "rows_stats", "rows_block_se", "rows_seed", "rows_group",

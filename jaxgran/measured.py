@@ -58,7 +58,8 @@ class SignalTarget:
 
     def records_at(self, r: int) -> list:
         """Indices of the records at ``rates[r]``."""
-        return [i for i, v in enumerate(self.velocities_mm_s) if v == self.rates[r]]
+        rate = self.rates[r]
+        return [i for i, v in enumerate(self.velocities_mm_s) if v == rate]
 
     def repeats(self) -> int:
         """The fewest records at any one velocity."""
