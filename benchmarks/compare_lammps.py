@@ -48,7 +48,7 @@ import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from benchmarks.lammps.make_inputs import DECK, write_inputs  # noqa: E402
+from benchmarks.lammps.make_inputs import DECK, DISKS_DECK, write_inputs, write_inputs_disks  # noqa: E402
 from jaxgran.driver import Runner  # noqa: E402
 from jaxgran.system import assemble, make_spec, settled_packing  # noqa: E402
 
@@ -60,14 +60,15 @@ VELOCITY = 0.8          # cm/s (8 mm/s) for the single-system cases
 # Systems
 # ---------------------------------------------------------------------------
 
-def wide_spec_and_start(k: int, velocity: float = VELOCITY, seed: int = 0):
+def wide_spec_and_start(k: int, velocity: float = VELOCITY, seed: int = 0, blade_thickness=0.0):
     """The settled paper-720 packing tiled k times in x (x is periodic, so
     the tiling is itself a settled packing of the wider cell)."""
-    base = make_spec("paper-720", COHESIONLESS + [("cover_velocity", velocity)])
+    extra = [("blade_thickness", blade_thickness)] if blade_thickness else []
+    base = make_spec("paper-720", COHESIONLESS + [("cover_velocity", velocity)] + extra)
     pk = settled_packing(base, seed, verbose=False)
     L0 = base["L"]
     pos = np.concatenate([np.asarray(pk["pos"]) + np.array([i * L0, 0.0]) for i in range(k)])
-    spec = make_spec("paper-720", COHESIONLESS + [
+    spec = make_spec("paper-720", COHESIONLESS + extra + [
         ("cover_velocity", velocity), ("N", 720 * k), ("L", L0 * k), ("n_blades", 4 * k)])
     return spec, dict(pos=pos, cover_y=float(pk["cover_y"]))
 
@@ -132,21 +133,88 @@ def lammps_command(ranks: int) -> list[str]:
 
 _LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms")
 
+# The two LAMMPS decks (docs/performance.md, section 1): "region", jaxgran's
+# exact geometry with one fix wall/gran/region per blade and cover part;
+# "disks", the cell as LAMMPS users build it, walls of frozen disks and the
+# cover a rigid body of disks, all contacts done by the pair style.
+DECKS = ("region", "disks")
 
-def run_lammps(spec, start, workdir, *, ranks, n_warm, n_run, blades=True, dump_every=0,
-               thermo_every=1000, out="lmp", timeout=3600):
-    """Run the deck; return (loop time of the measured run [s], its steps, stdout)."""
-    args = write_inputs(spec, start, workdir, n_warm=n_warm, n_run=n_run, blades=blades,
-                        thermo_every=thermo_every, dump_every=dump_every, out=out)
-    cmd = lammps_command(ranks) + ["-in", str(DECK), "-log", "none", "-nocite", *args]
-    r = subprocess.run(cmd, cwd=workdir, env=lammps_env(), capture_output=True, text=True,
-                       timeout=timeout)
-    loops = _LOOP.findall(r.stdout)
-    if r.returncode != 0 or len(loops) < 2:
-        tail = "\n".join((r.stdout + r.stderr).splitlines()[-15:])
-        raise RuntimeError(f"LAMMPS failed (rc {r.returncode}): {' '.join(cmd[:4])} ...\n{tail}")
+
+def deck_spec(spec: dict, deck: str) -> dict:
+    """The jaxgran spec whose settled packing a deck starts from: the disks
+    deck's blades are d wide, so its packing is settled with capsule blades
+    of thickness d (which contain the columns of wall disks)."""
+    if deck not in DECKS:
+        raise ValueError(f"deck must be one of {DECKS}, got {deck!r}")
+    return spec if deck == "region" else {**spec, "blade_thickness": spec["d"]}
+
+
+def deck_start(case: str, deck: str, seed: int = 0):
+    """(spec, settled packing) of a case's one system (8 mm/s) that a deck
+    starts from; see deck_spec."""
+    if case.startswith("wide-"):
+        return wide_spec_and_start(int(case.split("-")[1]), seed=seed,
+                                   blade_thickness=0.0 if deck == "region"
+                                   else make_spec("paper-720")["d"])
+    sp = deck_spec(make_spec(case, COHESIONLESS + [("cover_velocity", VELOCITY)]), deck)
+    return sp, settled_packing(sp, seed, verbose=False)
+
+
+def launch_lammps(spec, start, workdir, *, ranks, n_warm, n_run, deck="region", suffix=None,
+                  blades=True, dump_every=0, thermo_every=1000, out="lmp"):
+    """Write a deck's inputs and start LAMMPS; returns the Popen (stdout piped).
+
+    ``suffix="omp"``: the OPENMP package's styles (``-sf omp -pk omp 1``,
+    one thread), which LAMMPS's users take on CPUs where they are faster."""
+    if deck == "region":
+        args = write_inputs(spec, start, workdir, n_warm=n_warm, n_run=n_run, blades=blades,
+                            thermo_every=thermo_every, dump_every=dump_every, out=out)
+        path = DECK
+    else:
+        args = write_inputs_disks(spec, start, workdir, n_warm=n_warm, n_run=n_run,
+                                  thermo_every=thermo_every, dump_every=dump_every, out=out)
+        path = DISKS_DECK
+    cmd = lammps_command(ranks) + ["-in", str(path), "-log", "none", "-nocite", *args]
+    if suffix:
+        cmd += ["-sf", suffix, "-pk", suffix, "1"]
+    proc = subprocess.Popen(cmd, cwd=workdir, env=lammps_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    proc.cmd = cmd
+    return proc
+
+
+def finish_lammps(proc, timeout=3600):
+    """Wait for a launched LAMMPS; return (loop time of the measured run [s],
+    its steps, stdout)."""
+    out, err = proc.communicate(timeout=timeout)
+    loops = _LOOP.findall(out)
+    if proc.returncode != 0 or len(loops) < 2:
+        tail = "\n".join((out + err).splitlines()[-15:])
+        raise RuntimeError(f"LAMMPS failed (rc {proc.returncode}): {' '.join(proc.cmd[:4])} ...\n{tail}")
     t, procs, steps, atoms = loops[-1]
-    return float(t), int(steps), r.stdout
+    return float(t), int(steps), out
+
+
+def run_lammps(spec, start, workdir, *, ranks, n_warm, n_run, timeout=3600, **kw):
+    """Run a deck (keywords of launch_lammps); return finish_lammps's tuple."""
+    return finish_lammps(launch_lammps(spec, start, workdir, ranks=ranks, n_warm=n_warm,
+                                       n_run=n_run, **kw), timeout=timeout)
+
+
+def run_lammps_concurrent(spec, start, workdir, *, copies, n_warm, n_run, timeout=3600, **kw):
+    """``copies`` single-rank processes of the same system at once, as a user
+    sweeping on this machine runs them (one per core); returns each one's
+    (loop time, steps)."""
+    procs = [launch_lammps(spec, start, Path(workdir) / f"copy{c}", ranks=1, n_warm=n_warm,
+                           n_run=n_run, **kw) for c in range(copies)]
+    return [finish_lammps(p, timeout=timeout)[:2] for p in procs]
+
+
+def lammps_label(deck, ranks, suffix, copies) -> str:
+    what = f"{deck} deck" + (f", -sf {suffix}" if suffix else "")
+    if copies > 1:
+        return f"{what}, {copies} single-rank processes at once (aggregate)"
+    return f"{what}, {ranks} rank(s)"
 
 
 def _median(xs):
@@ -173,6 +241,11 @@ def main(argv=None):
                     help="largest tiling run in LAMMPS (its region walls cost N x blades)")
     ap.add_argument("--out", default=None, help="write compare.json and compare.png here")
     ap.add_argument("--ranks", default="1,2", help="LAMMPS MPI ranks ('' = do not run LAMMPS)")
+    ap.add_argument("--decks", default="region,disks",
+                    help="LAMMPS decks: region (in.shear), disks (in.shear_disks)")
+    ap.add_argument("--copies", type=int, default=2,
+                    help="also run this many single-rank LAMMPS processes at once (the aggregate "
+                         "of a user's sweep on this machine); 0: do not")
     ap.add_argument("--lammps-ref", type=float, default=None,
                     help="a single-rank LAMMPS paper-720 throughput measured elsewhere (particle-"
                          "steps/s), e.g. on the CPU machine, for ratios where LAMMPS is not run "
@@ -183,6 +256,19 @@ def main(argv=None):
     batches = [int(b) for b in a.batches.split(",") if b]
     wide = [int(k) for k in a.wide.split(",") if k]
     ranks = [int(r) for r in a.ranks.split(",") if r]
+    decks = [d for d in a.decks.split(",") if d]
+    bad = [d for d in decks if d not in DECKS]
+    if bad:
+        ap.error(f"--decks: unknown deck(s) {bad}; allowed: {', '.join(DECKS)}")
+    # LAMMPS set-ups timed per case: (deck, ranks, suffix, concurrent copies).
+    # The disks deck runs with and without the OPENMP styles (one thread);
+    # the concurrent copies use the faster of the two.
+    setups = []
+    for deck in decks:
+        for suffix in ((None,) if deck == "region" else (None, "omp")):
+            setups += [(deck, rk, suffix, 1) for rk in ranks]
+    if ranks and a.copies > 1:
+        setups += [(decks[-1], 1, None if decks[-1] == "region" else "omp", a.copies)]
     log = (lambda *x: print(*x, file=sys.stderr, flush=True)) if a.json else \
         (lambda *x: print(*x, flush=True))
 
@@ -201,33 +287,43 @@ def main(argv=None):
             jc = JaxgranCase(case, B, st)
             jcases[B] = jc
             log(f"[{case}] jaxgran B={B}: compile + first chunk {jc.first_s:.1f} s ({jc.steps} steps)")
-        spec, start = jcases[bs[0]].spec, jcases[bs[0]].start
         do_lammps = bool(ranks) and (not k_wide or k_wide <= a.lammps_wide_max)
+        starts = {deck: deck_start(case, deck) for deck in decks} if do_lammps else {}
         lsteps = steps_for(n_case, a.steps)
         samples = {}
         for rep in range(a.reps):
-            if do_lammps:
-                for rk in ranks:
-                    t, nst, _ = run_lammps(spec, start, tmp / f"{case}-{rk}", ranks=rk, n_warm=200,
-                                           n_run=lsteps)
-                    samples.setdefault(("lammps", rk), []).append(spec["N"] * nst / t)
+            for setup in (setups if do_lammps else ()):
+                deck, rk, suffix, copies = setup
+                sp, st = starts[deck]
+                wd = tmp / f"{case}-{deck}-{rk}-{suffix}-{copies}"
+                if copies == 1:
+                    t, nst, _ = run_lammps(sp, st, wd, ranks=rk, n_warm=200, n_run=lsteps,
+                                           deck=deck, suffix=suffix)
+                    rate = sp["N"] * nst / t
+                else:
+                    rate = sum(sp["N"] * nst / t for t, nst in run_lammps_concurrent(
+                        sp, st, wd, copies=copies, n_warm=200, n_run=lsteps, deck=deck,
+                        suffix=suffix))
+                samples.setdefault(("lammps", setup), []).append(rate)
             for B, jc in jcases.items():
                 samples.setdefault(("jaxgran", B), []).append(jc.time_once())
             log(f"[{case}] repetition {rep + 1}/{a.reps} done")
         for (code, x), vals in samples.items():
             med, spread = _median(vals)
-            r = dict(code=code, case=case, n=spec["N"], particle_steps_per_s=med, spread=spread,
+            r = dict(code=code, case=case, n=n_case, particle_steps_per_s=med, spread=spread,
                      reps=len(vals), samples=vals)
             if code == "lammps":
-                r.update(batch=1, ranks=x, steps=lsteps)
+                deck, rk, suffix, copies = x
+                r.update(batch=1, ranks=rk, deck=deck, suffix=suffix or "", copies=copies,
+                         steps=lsteps, label=lammps_label(deck, rk, suffix, copies))
             else:
                 jc = jcases[x]
                 r.update(batch=x, devices=jc.runner.n_devices, steps=jc.steps,
                          compile_s=max(0.0, jc.first_s - jc.n_particles * jc.steps / med),
-                         first_chunk_s=jc.first_s, dtype=spec["dtype"])
+                         first_chunk_s=jc.first_s, dtype=jc.spec["dtype"])
             results.append(r)
             log(f"  {code:8s} {case:10s} B={r['batch']:3d} n={r['n']:6d} "
-                + (f"ranks={r['ranks']}" if code == "lammps" else f"devices={r['devices']}")
+                + (r["label"] if code == "lammps" else f"devices={r['devices']}")
                 + f": {med:.3e} particle-steps/s (spread {100 * spread:.0f} %)")
     ratios = []
     for r in results:
@@ -235,16 +331,17 @@ def main(argv=None):
             continue
         for l in results:
             if l["code"] == "lammps" and l["case"] == r["case"]:
-                ratios.append(dict(case=r["case"], batch=r["batch"], lammps_ranks=l["ranks"],
+                ratios.append(dict(case=r["case"], batch=r["batch"], lammps=l["label"],
+                                   lammps_ranks=l["ranks"], deck=l["deck"], copies=l["copies"],
                                    ratio=r["particle_steps_per_s"] / l["particle_steps_per_s"]))
     if a.lammps_ref:
         for r in results:
             if r["code"] == "jaxgran":
-                ratios.append(dict(case=r["case"], batch=r["batch"], lammps_ranks="ref",
-                                   ratio=r["particle_steps_per_s"] / a.lammps_ref))
+                ratios.append(dict(case=r["case"], batch=r["batch"], lammps="ref",
+                                   lammps_ranks="ref", ratio=r["particle_steps_per_s"] / a.lammps_ref))
     log("\njaxgran / LAMMPS (particle-steps per second):")
     for q in ratios:
-        log(f"  {q['case']:10s} B={q['batch']:3d} vs LAMMPS {q['lammps_ranks']} rank(s): {q['ratio']:.2f}")
+        log(f"  {q['case']:10s} B={q['batch']:3d} vs LAMMPS {q['lammps']}: {q['ratio']:.2f}")
     info = dict(machine=platform.processor() or platform.machine(), cpus=os.cpu_count(),
                 jax=jax.__version__, devices=[str(d) for d in jax.devices()],
                 date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv))
@@ -273,22 +370,26 @@ def write_report(out: Path, res: dict):
                 if r["code"] == "jaxgran" and r["case"] == "paper-720")
     if jb:
         ax[0].plot(*zip(*jb), "o-", color="C0", label="jaxgran, B systems at once")
-    for r in R:
-        if r["code"] == "lammps" and r["case"] == "paper-720":
-            ax[0].axhline(r["particle_steps_per_s"], color="C3", ls="-" if r["ranks"] == 1 else "--",
-                          label=f"LAMMPS, one system, {r['ranks']} MPI rank(s)")
+    styles = ["-", "--", ":", "-.", (0, (5, 1)), (0, (1, 3))]
+    lam = [r for r in R if r["code"] == "lammps" and r["case"] == "paper-720"]
+    for k, r in enumerate(lam):
+        ax[0].axhline(r["particle_steps_per_s"], color="C3" if r.get("deck") == "region" else "C2",
+                      ls=styles[k % len(styles)], label="LAMMPS, " + r.get("label", ""))
     ax[0].set_xscale("log", base=2)
     ax[0].set_xlabel("batch size B (paper-720 systems)")
     ax[0].set_ylabel("particle-steps / s")
     ax[0].set_ylim(0, None)
     ax[0].legend(fontsize=8)
     single = lambda r: r["batch"] == 1 and r["case"] != "paper-1080"
-    for code, rk, style in (("jaxgran", None, "o-C0"), ("lammps", 1, "s-C3"), ("lammps", 2, "s--C3")):
-        pts = sorted((r["n"], r["particle_steps_per_s"]) for r in R if r["code"] == code and single(r)
-                     and (rk is None or r.get("ranks") == rk))
+    pts = sorted((r["n"], r["particle_steps_per_s"]) for r in R if r["code"] == "jaxgran" and single(r))
+    if pts:
+        ax[1].plot(*zip(*pts), "o-", color="C0", label="jaxgran, one system")
+    for k, label in enumerate(sorted({r["label"] for r in R if r["code"] == "lammps"})):
+        pts = sorted((r["n"], r["particle_steps_per_s"]) for r in R
+                     if r["code"] == "lammps" and single(r) and r["label"] == label)
         if pts:
-            ax[1].plot(*zip(*pts), style[:-2], color=style[-2:],
-                       label=code + ("" if rk is None else f", {rk} rank(s)"))
+            ax[1].plot(*zip(*pts), "s", ls=styles[k % len(styles)],
+                       color="C3" if label.startswith("region") else "C2", label="LAMMPS, " + label)
     ax[1].set_xscale("log")
     ax[1].set_xlabel("disks N (one system: paper-720 tiled in x)")
     ax[1].set_ylabel("particle-steps / s")

@@ -67,6 +67,9 @@ def lattice_packing(spec: dict, seed: int) -> tuple[np.ndarray, float]:
     per_row = int(L // a)
     dxr = L / per_row
     xb = (np.arange(nb) + 0.5) * L / nb
+    # A blade is a capsule of half-width t/2 around its segment: a disk clears
+    # it when its centre is r + t/2 from the segment, above the tip too.
+    hw = 0.5 * spec["blade_thickness"]
     pts = []
     row = 0
     while len(pts) < N:
@@ -74,9 +77,9 @@ def lattice_packing(spec: dict, seed: int) -> tuple[np.ndarray, float]:
         off = 0.5 * dxr * (row % 2)
         for k in range(per_row):
             x = (k + 0.5) * dxr + off
-            if y < h + 0.6 * d:
+            if y < h + hw + 0.6 * d:
                 dxb = np.abs((x - xb + 0.5 * L) % L - 0.5 * L)
-                if np.any(dxb < 0.5 * d + 0.5 * spec["blade_thickness"] + 0.1 * d):
+                if np.any(dxb < 0.5 * d + hw + 0.1 * d):
                     continue
             pts.append((x, y))
             if len(pts) == N:
@@ -87,7 +90,7 @@ def lattice_packing(spec: dict, seed: int) -> tuple[np.ndarray, float]:
     pts += rng.uniform(-jitter, jitter, pts.shape)
     pts[:, 0] %= L
     pts[:, 1] = np.maximum(pts[:, 1], 0.5 * d + 1e-3 * d)
-    cover_y = pts[:, 1].max() + 0.5 * d + h + 0.2 * d
+    cover_y = pts[:, 1].max() + 0.5 * d + hw + h + 0.2 * d
     return pts, cover_y
 
 

@@ -5,6 +5,7 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -64,3 +65,59 @@ def test_data_file_and_regions(spec, tmp_path):
     assert fcy.count("c_cfy[") == n_cover
     var = dict(zip(args[1::3], args[2::3]))
     assert float(var["dt"]) == spec["dt"] and int(var["nrun"]) == steps
+
+
+def _min_gap_to_blades(spec, pos, cover_y):
+    """Smallest clearance (centre distance to a capsule blade's axis, less
+    r + t/2) of any disk, bottom and cover blades (cover at x = 0)."""
+    L, h, nb, t, r = spec["L"], spec["h"], spec["n_blades"], spec["blade_thickness"], spec["d"] / 2
+    s = L / nb
+    gaps = []
+    for x0, y0, y1 in [((k + 0.5) * s, 0.0, h) for k in range(nb)] + \
+                      [(k * s, cover_y - h, cover_y) for k in range(nb)]:
+        dx = (pos[:, 0] - x0 + 0.5 * L) % L - 0.5 * L
+        dy = pos[:, 1] - np.clip(pos[:, 1], y0, y1)
+        gaps.append(np.hypot(dx, dy) - r - 0.5 * t)
+    return float(np.min(gaps))
+
+
+@pytest.mark.parametrize("thickness_d", [0.0, 1.0, 2.0])
+def test_lattice_packing_clears_capsule_blades(thickness_d):
+    # A disk must start clear of every blade, tips included, whatever the
+    # blade thickness (a start inside a thick blade's tip blew up the
+    # settling: the skin bound was violated at step 0).
+    sp = make_spec("paper-720", [("K", 0.0), ("blade_thickness", thickness_d * 0.02)])
+    pos, cover_y = lattice_packing(sp, 0)
+    assert _min_gap_to_blades(sp, np.asarray(pos), cover_y) > 0.0
+
+
+def test_disk_walls_deck_inputs(spec, tmp_path):
+    # in.shear_disks: the free disks first (ids 1..N, type 1), then the wall
+    # disks: bottom row under y = 0 and bottom blade columns (type 2), cover
+    # row over cover_y and cover blade columns (type 3); masses summing to
+    # the cover mass; a packing that overlaps a column is refused.
+    from benchmarks.lammps.make_inputs import wall_disks, write_inputs_disks
+    sp = make_spec("paper-720", [("K", 0.0), ("blade_thickness", spec["d"])])
+    pos, cover_y = lattice_packing(sp, 0)
+    d, L, h, nb = sp["d"], sp["L"], sp["h"], sp["n_blades"]
+    fixed, cover = wall_disks(sp, cover_y)
+    n_row, n_col = round(L / d), math.ceil(h / d)
+    assert len(fixed) == len(cover) == n_row + nb * n_col
+    assert np.allclose(fixed[:n_row, 1], -d / 2) and np.allclose(cover[:n_row, 1], cover_y + d / 2)
+    col = fixed[n_row:n_row + n_col]
+    assert np.allclose(col[:, 0], 0.5 * L / nb) and math.isclose(col[:, 1].min(), d / 2) \
+        and math.isclose(col[:, 1].max(), h - d / 2)
+    ccol = cover[n_row:n_row + n_col]
+    assert np.allclose(ccol[:, 0], 0.0) and math.isclose(ccol[:, 1].min(), cover_y - h + d / 2)
+    args = write_inputs_disks(sp, dict(pos=pos, cover_y=cover_y), tmp_path, n_warm=0, n_run=10)
+    var = dict(zip(args[1::3], args[2::3]))
+    assert math.isclose(float(var["mcov_atom"]) * len(cover), sp["cover_mass"], rel_tol=1e-12)
+    data = (tmp_path / "data.shear").read_text().splitlines()
+    atoms = [l.split() for l in data[data.index("Atoms # sphere") + 2:]]
+    types = [int(a[1]) for a in atoms]
+    N = sp["N"]
+    assert types == [1] * N + [2] * len(fixed) + [3] * len(cover)
+    # A thin-blade packing puts disks within d/2 of a blade line: inside a column.
+    thin_pos, thin_cy = lattice_packing(spec, 0)
+    with pytest.raises(ValueError, match="overlaps the wall disks"):
+        write_inputs_disks(spec, dict(pos=thin_pos, cover_y=thin_cy), tmp_path, n_warm=0, n_run=10)

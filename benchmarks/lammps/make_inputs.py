@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 DECK = Path(__file__).with_name("in.shear")
+DISKS_DECK = Path(__file__).with_name("in.shear_disks")
 EPS = 1e-4  # blade half-width, in d (a blade is a segment in jaxgran)
 
 
@@ -119,7 +120,78 @@ def write_inputs(spec: dict, packing: dict, workdir, *, n_warm: int, n_run: int,
                knw=c["knw"], ktw=c["ktw"], gnw=c["gnw"], mu=c["mu"], dt=c["dt"], g=c["g"],
                vx=c["vx"], skin=skin_d * d, nwarm=n_warm, nrun=n_run,
                thermo_every=thermo_every, out=out, dump_every=dump_every, blades=int(blades))
+    return _as_args(var)
+
+
+def _as_args(var: dict) -> list[str]:
     args = []
     for k, v in var.items():
         args += ["-var", k, repr(v) if isinstance(v, float) else str(v)]
     return args
+
+
+def wall_disks(spec: dict, cover_y: float) -> tuple[np.ndarray, np.ndarray]:
+    """Centres of the wall disks of ``in.shear_disks``: ``(fixed [n, 2],
+    cover [m, 2])``. The bottom plate is a row of disks under y = 0 and the
+    cover plate a row over y = cover_y, spaced L / round(L/d); each blade is
+    a column of ceil(h/d) disks spanning [0, h] (bottom, at (k + 1/2) L/n_b)
+    or [cover_y - h, cover_y] (cover, at k L/n_b), ends flush with the
+    blade's."""
+    L, h, d, nb = spec["L"], spec["h"], spec["d"], spec["n_blades"]
+    n_row = max(1, round(L / d))
+    xr = (np.arange(n_row) + 0.5) * (L / n_row)
+    n_col = max(1, math.ceil(h / d - 1e-9))
+    yc = np.linspace(0.5 * d, h - 0.5 * d, n_col) if n_col > 1 else np.array([0.5 * h])
+    s = L / nb
+    fixed = [np.stack([xr, np.full(n_row, -0.5 * d)], 1)]
+    cover = [np.stack([xr, np.full(n_row, cover_y + 0.5 * d)], 1)]
+    for k in range(nb):
+        fixed.append(np.stack([np.full(n_col, (k + 0.5) * s), yc], 1))
+        cover.append(np.stack([np.full(n_col, k * s), cover_y - h + yc], 1))
+    return np.concatenate(fixed), np.concatenate(cover)
+
+
+def write_inputs_disks(spec: dict, packing: dict, workdir, *, n_warm: int, n_run: int,
+                       thermo_every: int = 1000, dump_every: int = 0, skin_d: float = 0.2,
+                       out: str = "lmp", max_overlap_d: float = 0.02) -> list[str]:
+    """Write ``data.shear`` (free disks, then the wall disks of
+    ``wall_disks``) into ``workdir`` for ``in.shear_disks``; return its
+    ``-var`` arguments.
+
+    ``packing`` must leave room for blades d wide: a packing settled with
+    ``blade_thickness = d`` does (its capsule blades contain the columns).
+    A free disk overlapping a wall disk by more than ``max_overlap_d`` d is
+    refused (ValueError), since LAMMPS would start with a large repulsion
+    (a settled packing presses on its walls by about 0.01 d)."""
+    w = Path(workdir)
+    w.mkdir(parents=True, exist_ok=True)
+    N, L, d = spec["N"], spec["L"], spec["d"]
+    # The deck's blades are d wide whatever the spec says; the overlap test
+    # below is what guards the packing.
+    c = constants({**spec, "blade_thickness": 0.0})
+    pos = np.asarray(packing["pos"], float)[:N]
+    cy0 = float(packing["cover_y"])
+    fixed, cover = wall_disks(spec, cy0)
+    walls = np.concatenate([fixed, cover])
+    dx = pos[:, None, :] - walls[None, :, :]
+    dx[..., 0] -= L * np.round(dx[..., 0] / L)
+    gap = np.sqrt((dx ** 2).sum(-1)).min() - d
+    if gap < -max_overlap_d * d:
+        raise ValueError(f"the packing overlaps the wall disks by {-gap / d:.3g} d (allowed "
+                         f"{max_overlap_d} d): settle it with blade_thickness = d")
+    ylo = -2.0 * d
+    ytop = 1.5 * cy0 + 2 * d
+    atoms = [(1, x, y) for x, y in pos] + [(2, x, y) for x, y in fixed] + [(3, x, y) for x, y in cover]
+    lines = ["jaxgran shear cell, walls of disks (benchmarks/lammps/make_inputs.py)", "",
+             f"{len(atoms)} atoms", "3 atom types", "",
+             f"0.0 {L!r} xlo xhi", f"{ylo!r} {ytop!r} ylo yhi", "-0.5 0.5 zlo zhi", "",
+             "Atoms # sphere", ""]
+    # density is a placeholder: masses are set exactly in the deck.
+    for i, (t, x, y) in enumerate(atoms):
+        lines.append(f"{i + 1} {t} {d!r} 1.0 {float(x) % L!r} {float(y)!r} 0.0")
+    (w / "data.shear").write_text("\n".join(lines) + "\n")
+    var = dict(data="data.shear", kn=c["kn"], kt=c["kt"], gn=c["gn"], mu=c["mu"], dt=c["dt"],
+               g=c["g"], vx=c["vx"], skin=skin_d * d, mdisk=c["mdisk"],
+               mcov_atom=c["mcover"] / len(cover), mcover=c["mcover"], nwarm=n_warm, nrun=n_run,
+               thermo_every=thermo_every, out=out, dump_every=dump_every)
+    return _as_args(var)
