@@ -226,7 +226,9 @@ def check_health(health, values) -> int:
     code = error_code(health["nbr_error"])
     where = ", ".join(f"{k} = {float(v):.6g}" for k, v in values.items())
     if code and not code & GROWABLE:
-        raise CalibrationError(f"neighbour cells smaller than the cutoff (code {code}) at {where}")
+        raise CalibrationError(f"neighbour list error {code} at {where}: cells smaller than the "
+                               "cutoff, or more disks within reach of a wall than its bound "
+                               "(an exploding packing)")
     disp = float(np.max(np.asarray(health["disp_ratio"])))
     ov = float(np.max(np.asarray(health["overlap"])))
     if not (math.isfinite(disp) and math.isfinite(ov)):

@@ -19,6 +19,8 @@ contact partner of infinite mass and radius.
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 
 
@@ -71,6 +73,38 @@ def wall_geometry(pos, L, h, thickness, cover_x, cover_y, n_blades: int):
     dy = jnp.stack([y, dyb, y - cover_y, dyc], axis=1)
     hw = jnp.stack([0.0 * thickness, 0.5 * thickness, 0.0 * thickness, 0.5 * thickness]).astype(pos.dtype)
     return dx, dy, hw
+
+
+def wall_capacity(*, L: float, h: float, d: float, thickness: float, skin: float,
+                  n_blades: int, max_overlap: float) -> int:
+    r"""Most disks that can be within reach of one wall slot: a bound, not an estimate.
+
+    A disk is within reach of a wall when its centre is closer than
+    ``r + t/2 + skin`` (t: the wall's thickness, 0 for plates) to it: only
+    those can touch it before the next rebuild (step.py). While no overlap
+    exceeds ``max_overlap d`` (the run's check), two centres are at least
+    ``a = (1 - max_overlap) d`` apart and a centre is at least ``r + t/2 -
+    max_overlap d`` from a wall, so disks of radius a/2 about the centres are
+    disjoint and lie in the wall's band (plate) or stadium (blades) dilated
+    by a/2. Their number is at most that area over pi a^2 / 4:
+
+    .. math::  N_{plate} \le \frac{L\,(\rho_o - \rho_i)}{\pi a^2/4}, \qquad
+               N_{blades} \le n_b \frac{2h(\rho_o - \rho_i) + \pi(\rho_o^2 - \rho_i^2)}
+               {\pi a^2/4},
+
+    with ``rho_o = reach + a/2`` and ``rho_i = max(nearest - a/2, 0)``
+    (monodisperse disks of diameter d; x periodic). Returns the larger,
+    rounded up, plus one.
+    """
+    a = (1.0 - max_overlap) * d
+    disk = math.pi * a * a / 4.0
+    plate_o = 0.5 * d + skin + 0.5 * a
+    plate_i = max(0.5 * d - max_overlap * d - 0.5 * a, 0.0)
+    plate = L * (plate_o - plate_i) / disk
+    ro = 0.5 * d + 0.5 * thickness + skin + 0.5 * a
+    ri = max(0.5 * d + 0.5 * thickness - max_overlap * d - 0.5 * a, 0.0)
+    blade = n_blades * (2.0 * h * (ro - ri) + math.pi * (ro * ro - ri * ri)) / disk
+    return int(math.ceil(max(plate, blade))) + 1
 
 
 def blade_segments(L, h, cover_x, cover_y, n_blades: int):

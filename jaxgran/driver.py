@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._jaxmd import partition
-from .neighbors import MAX_DISP_RATIO, MAX_OVERLAP, error_code
+from .neighbors import GROWABLE, MAX_DISP_RATIO, MAX_OVERLAP, WALL_LIST_OVERFLOW, error_code
 from .step import make_advance
 from .system import cell_top
 
@@ -181,7 +181,7 @@ class Runner:
             # NaN positions land in arbitrary cells and overflow the cell list:
             # growing cannot help, and the checks below name the first bad step.
             finite = all(bool(np.all(np.isfinite(v))) for v in sig.values())
-            if err and finite and grown < 8:
+            if err & GROWABLE and finite and grown < 8:
                 old = sysm.builder.capacity
                 sysm.state = start
                 self._grow(err)
@@ -193,6 +193,10 @@ class Runner:
                           file=sys.stderr, flush=True)
                 continue
             fails = self._failures(start, state, sig)
+            if err & WALL_LIST_OVERFLOW and not fails:
+                raise SimulationError(
+                    "more disks within reach of a wall than the bound Config.wall_capacity allows "
+                    "(cell.wall_capacity), with no overlap above the limit: a bug; please report it")
             if err and not fails:
                 raise SimulationError("neighbour list kept overflowing after 8 reallocations: "
                                       "the packing is probably exploding")

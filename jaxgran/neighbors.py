@@ -50,6 +50,10 @@ OWN_CELLS_ASPECT = 1.5
 # overflow, cells smaller than the cutoff.
 ERROR_MASK = int(partition.PEC.NEIGHBOR_LIST_OVERFLOW | partition.PEC.CELL_LIST_OVERFLOW
                  | partition.PEC.CELL_SIZE_TOO_SMALL)
+# Set when more disks are within reach of a wall slot than Config.wall_capacity
+# (a bound that holds while no overlap exceeds MAX_OVERLAP: step.wall_list).
+# No capacity cures it; it means the packing is exploding.
+WALL_LIST_OVERFLOW = 1 << 6
 # The errors that more capacity cures (NeighborBuilder.grown).
 GROWABLE = int(partition.PEC.NEIGHBOR_LIST_OVERFLOW | partition.PEC.CELL_LIST_OVERFLOW)
 # The two bounds every run is checked against (driver, calibrate,

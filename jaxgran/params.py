@@ -25,6 +25,9 @@ from typing import Any
 import jax.numpy as jnp
 from ._jaxmd import dataclasses
 
+from .cell import wall_capacity as _wall_bound
+from .neighbors import MAX_OVERLAP
+
 __all__ = [
     "Params", "Config", "PRESETS", "ParameterError", "preset", "apply_overrides",
     "validate", "diagnostics", "format_diagnostics", "PARAM_DOC",
@@ -135,6 +138,9 @@ class Config:
       capacity: neighbour slots per disk (0 = decided at allocation).
       cell_list: use jax-md's cell list to build the neighbour list (else
         brute force O(N^2) on each rebuild).
+      wall_capacity: disks per wall slot that the wall contacts are computed
+        for (the disks within reach of that wall, listed at each rebuild;
+        ``cell.wall_capacity``, a bound); 0 = every disk, every slot.
     """
 
     n: int = dataclasses.static_field()
@@ -146,6 +152,7 @@ class Config:
     dtype: str = dataclasses.static_field()
     capacity: int = dataclasses.static_field()
     cell_list: bool = dataclasses.static_field()
+    wall_capacity: int = dataclasses.static_field(default=0)
 
 
 CONFIG_DOC = {
@@ -588,8 +595,17 @@ def split(spec: dict) -> tuple[Params, Config]:
     c = Config(n=int(spec["N"]), n_blades=int(spec["n_blades"]),
                rotation=bool(spec["rotation"]), rebuild_every=int(spec["rebuild_every"]),
                record_every=int(spec["record_every"]), skin=float(spec["skin"]),
-               dtype=dtype, capacity=int(spec["capacity"]), cell_list=bool(spec["cell_list"]))
+               dtype=dtype, capacity=int(spec["capacity"]), cell_list=bool(spec["cell_list"]),
+               wall_capacity=wall_capacity(spec))
     return p, c
+
+
+def wall_capacity(spec: dict) -> int:
+    """``Config.wall_capacity`` of a spec: the bound of ``cell.wall_capacity``
+    at the run's overlap limit, at most N."""
+    return min(int(spec["N"]), _wall_bound(L=spec["L"], h=spec["h"], d=spec["d"],
+                                     thickness=spec["blade_thickness"], skin=spec["skin"],
+                                     n_blades=int(spec["n_blades"]), max_overlap=MAX_OVERLAP))
 
 
 def params_array(p: Params, dtype) -> Params:

@@ -44,14 +44,14 @@ order (tests/test_contact_laws.py).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from ._jaxmd import dataclasses
 
 from . import cell, contact
-from .neighbors import max_displacement, remap
+from .neighbors import WALL_LIST_OVERFLOW, max_displacement, remap
 from .params import Config, Params
 
 
@@ -148,6 +148,52 @@ def wrap_periodic(x, L):
     return jnp.where(x >= L, x - L, jnp.where(x < 0, x + L, x))
 
 
+class Contact(NamedTuple):
+    """What the contact law gives for each contact: the normal force ``fn``
+    (> 0 repulsive; the force on the disk is ``-fn n``), the tangential force
+    ``ft`` (on the disk, along ``s = (-n_y, n_x)``), the new tangential
+    elongation ``hist``, the overlap ``xi`` and ``in_contact``."""
+    fn: Any
+    ft: Any
+    hist: Any
+    xi: Any
+    in_contact: Any
+
+
+def contact_kernel(p: Params, *, nx, ny, dist, valid, reach, r_eff, m_eff, dvx, dvy,
+                   dvx_damp, dvy_damp, spin, hist) -> Contact:
+    """The contact law of docs/model.md 1.1-1.2, for disk-disk and disk-wall
+    contacts alike (elementwise; any common shape).
+
+    ``n = (nx, ny)``: unit vector from the disk to its partner at distance
+    ``dist``; ``reach``: the distance at which they touch (r_i + r_j, or r_i
+    + t/2 for a wall of thickness t); ``dv``: the disk's velocity relative
+    to its partner (drives the tangential spring, Eq. 3), ``dv_damp``: the
+    one the normal dashpot sees (step.py's docstring); ``spin``: the
+    contact points' extra tangential speed from rotation (0 without);
+    ``hist``: the tangential elongation before the step. Normal force:
+    ``contact.normal_force``; tangential spring with its Coulomb cap:
+    ``contact.tangential_history`` with k_t = kt_ratio Y r_eff.
+    """
+    xi = reach - dist
+    xi_dot = dvx_damp * nx + dvy_damp * ny
+    vt = -dvx * ny + dvy * nx + spin
+    in_contact = valid & (xi > 0)
+    fn = jnp.where(valid, contact.normal_force(xi, xi_dot, r_eff, m_eff, p.Y, p.gamma), 0.0)
+    hist, ft = contact.tangential_history(hist, vt, p.dt, in_contact, fn,
+                                          p.kt_ratio * p.Y * r_eff, p.mu)
+    return Contact(fn=fn, ft=jnp.where(valid, ft, 0.0), hist=hist, xi=xi, in_contact=in_contact)
+
+
+def gather_rows(fields: dict, j):
+    """``{name: [n]}`` -> ``{name: [n, m]}``, the fields of the partners ``j
+    [n, m]``, in one gather of the stacked rows (one gather is faster on
+    CPU than one per field: docs/performance.md)."""
+    names = list(fields)
+    g = jnp.stack([fields[k] for k in names])[:, j]
+    return {k: g[a] for a, k in enumerate(names)}
+
+
 def make_step(cfg: Config, builder=None):
     nb = cfg.n_blades
     n = cfg.n
@@ -155,94 +201,125 @@ def make_step(cfg: Config, builder=None):
     cover_walls = cell.is_cover_wall(nb)
 
     def pair_forces(p: Params, s: State, vel, omega, vel_damp):
-        # Component form ([n, m] arrays, no trailing axis of 2) and a single
-        # gather of every partner quantity: both matter on CPU (docs/performance.md).
+        """Stage 1, pairs: geometry of every slot of the dense list, the
+        contact law, then the reduction to per-disk forces (each pair is in
+        both rows, so each disk sums its own side)."""
         idx = s.nbr_idx
         valid = idx < n
         j = jnp.where(valid, idx, 0)
-        dtype = s.pos.dtype
-        rows = [s.pos[:, 0], s.pos[:, 1], vel[:, 0], vel[:, 1], vel_damp[:, 0], vel_damp[:, 1],
-                s.radius, s.mass, s.mask.astype(dtype)]
+        own = dict(x=s.pos[:, 0], y=s.pos[:, 1], vx=vel[:, 0], vy=vel[:, 1],
+                   vdx=vel_damp[:, 0], vdy=vel_damp[:, 1], r=s.radius, m=s.mass,
+                   real=s.mask.astype(s.pos.dtype))
         if rot:
-            rows.append(omega)
-        own = jnp.stack(rows)                       # [k, n]
-        g = own[:, j]                               # [k, n, m]
-        valid = valid & s.mask[:, None] & (g[8] > 0)
-        dx = cell.wrap_dx(g[0] - own[0][:, None], p.L)
-        dy = g[1] - own[1][:, None]
+            own["w"] = omega
+        o = {k: v[:, None] for k, v in own.items()}
+        g = gather_rows(own, j)                     # partner fields, [n, m] each
+        valid = valid & s.mask[:, None] & (g["real"] > 0)
+        dx = cell.wrap_dx(g["x"] - o["x"], p.L)
+        dy = g["y"] - o["y"]
         dist, valid = _safe_dist(dx * dx + dy * dy, valid)
-        nx, ny = dx / dist, dy / dist
-        sx, sy = -ny, nx
-        ri, rj = own[6][:, None], g[6]
-        d_contact = ri + rj
-        xi = d_contact - dist
-        vx = own[2][:, None] - g[2]
-        vy = own[3][:, None] - g[3]
-        xi_dot = (own[4][:, None] - g[4]) * nx + (own[5][:, None] - g[5]) * ny
-        vt = vx * sx + vy * sy
-        if rot:
-            vt = vt + omega[:, None] * ri + g[9] * rj
-        r_eff = contact.effective(ri, rj)
-        m_eff = contact.effective(own[7][:, None], g[7])
-        in_contact = valid & (xi > 0)
-        fn = jnp.where(valid, contact.normal_force(xi, xi_dot, r_eff, m_eff, p.Y, p.gamma), 0.0)
-        hist, ft = contact.tangential_history(
-            s.hist, vt, p.dt, in_contact, fn, p.kt_ratio * p.Y * r_eff, p.mu)
+        nx, ny = dx / dist, dy / dist                   # i -> j
+        r_eff = contact.effective(o["r"], g["r"])
+        spin = (o["w"] * o["r"] + g["w"] * g["r"]) if rot else 0.0
+        c = contact_kernel(p, nx=nx, ny=ny, dist=dist, valid=valid, reach=o["r"] + g["r"],
+                           r_eff=r_eff, m_eff=contact.effective(o["m"], g["m"]),
+                           dvx=o["vx"] - g["vx"], dvy=o["vy"] - g["vy"],
+                           dvx_damp=o["vdx"] - g["vdx"], dvy_damp=o["vdy"] - g["vdy"],
+                           spin=spin, hist=s.hist)
         bond, fcap = contact.capillary_bond(
-            s.bond & valid, dist, d_contact, 2.0 * jnp.minimum(ri, rj), r_eff, p.K,
+            s.bond & valid, dist, o["r"] + g["r"], 2.0 * jnp.minimum(o["r"], g["r"]), r_eff, p.K,
             p.bond_rupture)
         bond = bond & valid
-        fr = jnp.where(valid, jnp.where(bond, fcap, 0.0) - fn, 0.0)
-        ft = jnp.where(valid, ft, 0.0)
-        force = jnp.stack([jnp.sum(fr * nx + ft * sx, axis=1),
-                           jnp.sum(fr * ny + ft * sy, axis=1)], axis=-1)
-        torque = jnp.sum(ri * ft, axis=1)
-        pe = 0.5 * jnp.sum(jnp.where(valid, contact.normal_energy(xi, r_eff, p.Y), 0.0))
-        n_contacts = 0.5 * jnp.sum(in_contact)
-        n_bonds = 0.5 * jnp.sum(bond)
-        max_ov = jnp.max(jnp.where(in_contact, xi, 0.0))
-        return force, torque, hist, bond, dict(pe=pe, n_contacts=n_contacts,
-                                               n_bonds=n_bonds, max_overlap=max_ov)
+        fr = jnp.where(valid, jnp.where(bond, fcap, 0.0) - c.fn, 0.0)   # along n, on i
+        force = jnp.stack([jnp.sum(fr * nx - c.ft * ny, axis=1),
+                           jnp.sum(fr * ny + c.ft * nx, axis=1)], axis=-1)
+        torque = jnp.sum(o["r"] * c.ft, axis=1)
+        pe = 0.5 * jnp.sum(jnp.where(valid, contact.normal_energy(c.xi, r_eff, p.Y), 0.0))
+        return force, torque, c.hist, bond, dict(
+            pe=pe, n_contacts=0.5 * jnp.sum(c.in_contact), n_bonds=0.5 * jnp.sum(bond),
+            max_overlap=jnp.max(jnp.where(c.in_contact, c.xi, 0.0)))
 
-    def wall_forces(p: Params, s: State, vel, omega, cover_x, cover_y, cover_vy,
+    n_wall = cell.n_walls(nb)
+    slots = jnp.arange(n_wall)
+
+    def wall_candidates(p: Params, s: State, cover_x):
+        """Per wall slot, the disks within reach of that wall (centre closer
+        than r + t/2 + skin): ``idx [n_wall, c]`` (n = empty), the mask
+        ``near [n, n_wall]`` and whether a slot had more than c. Only these
+        disks can touch the wall before the next rebuild: each disk and the
+        cover move less than skin/2 in between (the path bound). ``c`` is
+        ``cfg.wall_capacity`` (0: every disk in every slot)."""
+        dx, dy, hw = cell.wall_geometry(s.pos, p.L, p.h, p.blade_thickness, cover_x, s.cover_y, nb)
+        reach = s.radius[:, None] + hw[None, :] + cfg.skin
+        near = s.mask[:, None] & (dx * dx + dy * dy < reach * reach)
+        if not cfg.wall_capacity:
+            idx = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (n_wall, n))
+            return idx, near, jnp.zeros((), bool)
+        c = cfg.wall_capacity
+        idx = jnp.stack([jnp.nonzero(near[:, k], size=c, fill_value=n)[0]
+                         for k in range(n_wall)]).astype(jnp.int32)
+        return idx, near, jnp.any(jnp.sum(near, axis=0) > c)
+
+    def wall_list(p: Params, s: State):
+        """The wall candidates for the steps up to the next rebuild, and the
+        state with the history of every disk out of reach set to 0 (it is out
+        of contact) and WALL_LIST_OVERFLOW flagged if a slot overflowed."""
+        idx, near, over = wall_candidates(p, s, s.cover_x)
+        flag = jnp.where(over, WALL_LIST_OVERFLOW, 0).astype(s.nbr_error.dtype)
+        return s.set(wall_hist=jnp.where(near, s.wall_hist, 0.0), nbr_error=s.nbr_error | flag), idx
+
+    def wall_forces(p: Params, s: State, widx, vel, omega, cover_x, cover_y, cover_vy,
                     vel_damp, cover_vy_damp):
-        dx, dy, hw = cell.wall_geometry(s.pos, p.L, p.h, p.blade_thickness, cover_x, cover_y, nb)
-        valid = jnp.broadcast_to(s.mask[:, None], dx.shape)
+        """Stage 1, walls: the disks ``widx [n_wall, c]`` listed for each
+        wall slot, their geometry with that wall, the contact law (a wall is
+        a partner of infinite mass and radius, moving with the cover for the
+        cover's slots), then the forces scattered back to the disks."""
+        ok = widx < n
+        i = jnp.where(ok, widx, 0)
+        c = widx.shape[1]
+        dxa, dya, hw = cell.wall_geometry(s.pos[i].reshape(-1, 2), p.L, p.h, p.blade_thickness,
+                                          cover_x, cover_y, nb)
+        # Slot k of the disks listed for slot k.
+        dx = dxa.reshape(n_wall, c, n_wall)[slots, :, slots]
+        dy = dya.reshape(n_wall, c, n_wall)[slots, :, slots]
+        valid = ok & s.mask[i]
         dist, valid = _safe_dist(dx * dx + dy * dy, valid)
-        nx, ny = -dx / dist, -dy / dist                # disk -> wall
-        sx, sy = -ny, nx
-        ri = s.radius[:, None]
-        mi = s.mass[:, None]
-        xi = ri + hw[None, :] - dist
-        cov = cover_walls[None, :]
+        nx, ny = -dx / dist, -dy / dist                 # disk -> wall
+        ri = s.radius[i]
+        cov = cover_walls[:, None]
         wvx = jnp.where(cov, cover_vx_mid(p, s.step), 0.0)
-        vx = vel[:, 0:1] - wvx
-        vy = vel[:, 1:2] - jnp.where(cov, cover_vy, 0.0)
-        xi_dot = (vel_damp[:, 0:1] - wvx) * nx + (vel_damp[:, 1:2] - jnp.where(cov, cover_vy_damp, 0.0)) * ny
-        vt = vx * sx + vy * sy
-        if rot:
-            vt = vt + omega[:, None] * ri
-        in_contact = valid & (xi > 0)
-        fn = jnp.where(valid, contact.normal_force(xi, xi_dot, ri, mi, p.Y, p.gamma), 0.0)
-        wall_hist, ft = contact.tangential_history(
-            s.wall_hist, vt, p.dt, in_contact, fn, p.kt_ratio * p.Y * ri, p.mu)
-        ft = jnp.where(valid, ft, 0.0)
-        fx = -fn * nx + ft * sx                        # on the disk
-        fy = -fn * ny + ft * sy
-        force = jnp.stack([jnp.sum(fx, axis=1), jnp.sum(fy, axis=1)], axis=-1)
-        torque = jnp.sum(ri * ft, axis=1)
+        wvy, wvy_damp = jnp.where(cov, cover_vy, 0.0), jnp.where(cov, cover_vy_damp, 0.0)
+        v, vd = vel[i], vel_damp[i]
+        k = contact_kernel(p, nx=nx, ny=ny, dist=dist, valid=valid, reach=ri + hw[:, None],
+                           r_eff=ri, m_eff=s.mass[i], dvx=v[..., 0] - wvx, dvy=v[..., 1] - wvy,
+                           dvx_damp=vd[..., 0] - wvx, dvy_damp=vd[..., 1] - wvy_damp,
+                           spin=omega[i] * ri if rot else 0.0,
+                           hist=s.wall_hist[i, slots[:, None]])
+        fx = -k.fn * nx - k.ft * ny                     # on the disk
+        fy = -k.fn * ny + k.ft * nx
+        target = widx.reshape(-1)
+        force = jnp.zeros_like(s.pos).at[target].add(
+            jnp.stack([fx, fy], axis=-1).reshape(-1, 2), mode="drop")
+        torque = jnp.zeros_like(s.radius).at[target].add((ri * k.ft).reshape(-1), mode="drop")
+        wall_hist = s.wall_hist.at[target, jnp.repeat(slots, c)].set(k.hist.reshape(-1), mode="drop")
         on_cover = -jnp.stack([jnp.sum(jnp.where(cov, fx, 0.0)), jnp.sum(jnp.where(cov, fy, 0.0))])
-        pe = jnp.sum(jnp.where(valid, contact.normal_energy(xi, ri, p.Y), 0.0))
+        pe = jnp.sum(jnp.where(valid, contact.normal_energy(k.xi, ri, p.Y), 0.0))
         return force, torque, wall_hist, on_cover, dict(
-            pe=pe, n_contacts=jnp.sum(in_contact), max_overlap=jnp.max(jnp.where(in_contact, xi, 0.0)))
+            pe=pe, n_contacts=jnp.sum(k.in_contact),
+            max_overlap=jnp.max(jnp.where(k.in_contact, k.xi, 0.0)))
 
-    def forces(p: Params, s: State, vel, omega, cover_x, vel_damp=None, cover_vy_damp=None):
+    def forces(p: Params, s: State, vel, omega, cover_x, vel_damp=None, cover_vy_damp=None,
+               walls=None):
         """``vel``, ``omega``, ``s.cover_vy`` drive the tangential increments;
-        ``vel_damp``, ``cover_vy_damp`` (default: the same) the normal dashpot."""
+        ``vel_damp``, ``cover_vy_damp`` (default: the same) the normal dashpot.
+        ``walls``: the wall candidates of the last rebuild (``wall_list``);
+        None: found at these positions."""
         vel_damp = vel if vel_damp is None else vel_damp
         cover_vy_damp = s.cover_vy if cover_vy_damp is None else cover_vy_damp
+        if walls is None:
+            walls = wall_candidates(p, s, cover_x)[0]
         fp, tp, hist, bond, auxp = pair_forces(p, s, vel, omega, vel_damp)
-        fw, tw, wall_hist, on_cover, auxw = wall_forces(p, s, vel, omega, cover_x,
+        fw, tw, wall_hist, on_cover, auxw = wall_forces(p, s, walls, vel, omega, cover_x,
                                                         s.cover_y, s.cover_vy,
                                                         vel_damp, cover_vy_damp)
         grav = jnp.stack([s.mass * p.gravity_x, -s.mass * p.gravity], axis=-1)
@@ -260,8 +337,9 @@ def make_step(cfg: Config, builder=None):
     def inertia(s):
         return 0.5 * s.mass * s.radius ** 2
 
-    def integrate(p: Params, s: State):
-        """One velocity-Verlet step; returns the new state and the force aux."""
+    def integrate(p: Params, s: State, walls=None):
+        """One velocity-Verlet step; returns the new state and the force aux.
+        ``walls``: as for ``forces``."""
         dt = p.dt
         half = 0.5 * dt
         m = s.mass[:, None]
@@ -282,9 +360,11 @@ def make_step(cfg: Config, builder=None):
         vel_damp = jnp.where(s.mask[:, None], 2.0 * vel - s.vel, 0.0)
         cvy_damp = 2.0 * cvy - s.cover_vy
         vmax = jnp.sqrt(jnp.max(jnp.where(s.mask, jnp.sum(vel * vel, -1), 0.0)))
+        # The cover too: the wall candidates hold while it moves less than skin/2.
+        vmax = jnp.maximum(vmax, jnp.sqrt(cover_vx_mid(p, stp) ** 2 + cvy * cvy))
         s = s.set(pos=pos, pos_lo=pos_lo, cover_y=cy, cover_vy=cvy, step=stp,
                   cover_x=cx, cover_x_lo=cx_lo, path=s.path + dt * vmax)
-        s, aux = forces(p, s, vel, omega, cx, vel_damp, cvy_damp)
+        s, aux = forces(p, s, vel, omega, cx, vel_damp, cvy_damp, walls)
         vel = vel + half * s.force / m
         vel = jnp.where(s.mask[:, None], vel, 0.0)
         if rot:
@@ -343,7 +423,8 @@ def make_step(cfg: Config, builder=None):
         return s.set(force=s2.force, torque=s2.torque, cover_fx=s2.cover_fx, cover_fy=s2.cover_fy)
 
     return dict(step=step, integrate=integrate, observe=observe, forces=forces,
-                rebuild=rebuild, check_skin=check_skin, initial_forces=initial_forces)
+                rebuild=rebuild, wall_list=wall_list, check_skin=check_skin,
+                initial_forces=initial_forces)
 
 
 def make_advance(cfg: Config, builder, *, remat: bool = False):
@@ -357,15 +438,15 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
     rest (see OBS_MEAN, OBS_INST). ``n_records`` is static.
     """
     fns = make_step(cfg, builder)
-    rebuild, check = fns["rebuild"], fns["check_skin"]
+    rebuild, wall_list, check = fns["rebuild"], fns["wall_list"], fns["check_skin"]
     integrate, observe = fns["integrate"], fns["observe"]
     rb, rec = cfg.rebuild_every, cfg.record_every
 
-    def run_steps(p, s, k):
+    def run_steps(p, s, k, walls):
         # Only the cover forces are needed every step (window means); the
         # instantaneous observables are evaluated once, at the end.
         def body(s, _):
-            s, _ = integrate(p, s)
+            s, _ = integrate(p, s, walls)
             return s, (s.cover_fx, s.cover_fy)
         s, (fx, fy) = jax.lax.scan(body, s, None, length=k)
         out = observe(p, s)
@@ -376,10 +457,10 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
         per_block = rb // rec
 
         def block(p, s):
-            s = rebuild(p, s)
+            s, walls = wall_list(p, rebuild(p, s))
 
             def one(s, _):
-                return run_steps(p, s, rec)
+                return run_steps(p, s, rec, walls)
             s, obs = jax.lax.scan(one, s, None, length=per_block)
             return check(p, s), obs
 
@@ -398,8 +479,8 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
         per_rec = rec // rb
 
         def block(p, s):
-            s = rebuild(p, s)
-            s, obs = run_steps(p, s, rb)
+            s, walls = wall_list(p, rebuild(p, s))
+            s, obs = run_steps(p, s, rb, walls)
             return check(p, s), obs
 
         if remat:

@@ -1,0 +1,156 @@
+"""Wall contacts: exact forces of blades and plates, and the wall list.
+
+The wall contacts are computed only for the disks within reach of each wall
+slot (``step.wall_candidates``: listed at every rebuild, at most
+``Config.wall_capacity`` per slot, a bound from ``cell.wall_capacity``).
+Checked here, in float64:
+
+* a disk pressed on a blade's side, on a thick (capsule) blade's round tip,
+  and on a cover blade across the periodic boundary gets exactly the
+  Hookean force Y r xi of the wall law, along the line from the wall's
+  closest point (docs/model.md 1.1, a wall has r_eff = r, m_eff = m);
+* the listed wall contacts give the same forces, histories and trajectory
+  as computing every wall slot of every disk (``wall_capacity = 0``), to
+  rounding, on a sheared packing with contacts on all four slots;
+* the bound holds for the densest band of disks a plate can hold at the
+  overlap limit, and a slot holding more disks than the capacity is flagged.
+"""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgran.system as S
+from jaxgran import cell
+from jaxgran.driver import Runner
+from jaxgran.neighbors import MAX_OVERLAP, WALL_LIST_OVERFLOW
+from jaxgran.step import make_advance, make_step
+
+
+def _one_disk(extra=()):
+    ov = [("dtype", "float64"), ("K", 0.0), ("gravity", 0.0), ("N", 2), ("cell_list", 0)]
+    return S.make_spec("small", ov + list(extra), allow_sparse=True)
+
+
+def _static_force(spec, pos, cover_y, cover_x=0.0):
+    """Force on a resting disk at ``pos`` (cover at cover_x, cover_y); the
+    system's second disk rests far from it and from every wall."""
+    far = (0.5 * spec["L"] / spec["n_blades"] + 0.25 * spec["L"], 0.5 * cover_y)
+    sysm = S.assemble([spec], [0], [dict(pos=np.array([pos, far]), cover_y=cover_y)],
+                      batched=False)
+    fns = make_step(sysm.config, sysm.builder)
+    s = sysm.state.set(cover_x=jnp.asarray(cover_x, sysm.state.pos.dtype))
+    s = fns["rebuild"](sysm.params, s)
+    s2, aux = fns["forces"](sysm.params, s, s.vel, s.omega, s.cover_x)
+    return np.asarray(s2.force[0]), s2, aux
+
+
+@pytest.mark.parametrize("thickness_d", [0.0, 0.5])
+def test_disk_pressed_on_a_bottom_blade_side(thickness_d):
+    spec = _one_disk([("blade_thickness", thickness_d * 0.02)])
+    r, L, h, nb = 0.5 * spec["d"], spec["L"], spec["h"], spec["n_blades"]
+    xb = 1.5 * L / nb                                   # the second bottom blade
+    delta = 1e-4
+    x = xb - 0.5 * spec["blade_thickness"] - r + delta  # left of it, overlapping by delta
+    f, s2, aux = _static_force(spec, (x, 0.5 * h), cover_y=10 * h)
+    assert f[0] == pytest.approx(-spec["Y"] * r * delta, rel=1e-9)
+    assert abs(f[1]) < 1e-9 * abs(f[0])
+    assert float(aux["max_overlap"]) == pytest.approx(delta, rel=1e-9)
+
+
+def test_disk_on_a_capsule_blade_tip():
+    t = 0.01
+    spec = _one_disk([("blade_thickness", t)])
+    r, L, h, nb = 0.5 * spec["d"], spec["L"], spec["h"], spec["n_blades"]
+    xb = 0.5 * L / nb
+    delta = 2e-4
+    ang = math.radians(30.0)                            # off the axis: the round end
+    dist = r + 0.5 * t - delta
+    pos = (xb + dist * math.sin(ang), h + dist * math.cos(ang))
+    f, _, _ = _static_force(spec, pos, cover_y=10 * h)
+    k = spec["Y"] * r * delta
+    assert f == pytest.approx([k * math.sin(ang), k * math.cos(ang)], rel=1e-9)
+
+
+def test_cover_blade_across_the_periodic_boundary():
+    spec = _one_disk([("cover_velocity", 0.0)])   # (a moving blade adds its dashpot force)
+    r, L, h = 0.5 * spec["d"], spec["L"], spec["h"]
+    cover_x = L - 0.25 * r                              # blade 0 just left of x = L = 0
+    delta = 1e-4
+    x = (cover_x + r - delta) % L                       # right of it, across the boundary
+    cover_y = 0.5
+    f, _, _ = _static_force(spec, (x, cover_y - 0.5 * h), cover_y=cover_y, cover_x=cover_x)
+    assert x < r                                        # the disk is at the start of the cell
+    assert f[0] == pytest.approx(spec["Y"] * r * delta, rel=1e-9)
+    assert abs(f[1]) < 1e-9 * abs(f[0])
+
+
+@pytest.fixture(scope="module")
+def sheared():
+    """A small float64 cell sheared for 0.03 s at 12 mm/s, and its systems."""
+    sysm = S.build_system("small", overrides=[("dtype", "float64"), ("K", 0.0),
+                                              ("cover_velocity", 1.2)])
+    run = Runner(sysm, verbose=False)
+    for _ in range(4):
+        run.chunk(run.records_multiple * 20)
+    return sysm
+
+
+def test_wall_list_equals_every_wall_slot(sheared):
+    sysm = sheared
+    p, s = sysm.params, sysm.state
+    cfg = sysm.config
+    assert 0 < cfg.wall_capacity < cfg.n
+    dense = make_step(dataclasses.replace(cfg, wall_capacity=0), sysm.builder)
+    listed = make_step(cfg, sysm.builder)
+    s, walls = listed["wall_list"](p, s)
+    a, aux_a = dense["forces"](p, s, s.vel, s.omega, s.cover_x)
+    b, aux_b = listed["forces"](p, s, s.vel, s.omega, s.cover_x, walls=walls)
+    # Contacts on every slot: plate, bottom blades, cover plate, cover blades.
+    dx, dy, hw = cell.wall_geometry(s.pos, p.L, p.h, p.blade_thickness, s.cover_x, s.cover_y,
+                                    cfg.n_blades)
+    touching = np.asarray(jnp.sqrt(dx ** 2 + dy ** 2) < s.radius[:, None] + hw)
+    assert touching[:, [0, 1, 3]].sum(0).min() >= 1   # (the cover plate rests on its blades)
+    for k in ("force", "wall_hist", "cover_fx", "cover_fy"):
+        np.testing.assert_allclose(np.asarray(getattr(b, k)), np.asarray(getattr(a, k)),
+                                   rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(a.force))))
+    assert int(aux_a["n_contacts"]) == int(aux_b["n_contacts"])
+    # And a trajectory of 200 steps with its rebuilds.
+    out = []
+    for c in (dataclasses.replace(cfg, wall_capacity=0), cfg):
+        adv, _ = make_advance(c, sysm.builder)
+        st, sig = jax.jit(lambda p, s, adv=adv: adv(p, s, 10))(p, sysm.state)
+        out.append((st, sig))
+    np.testing.assert_allclose(np.asarray(out[1][0].pos), np.asarray(out[0][0].pos),
+                               rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(out[1][1]["cover_force_x"]),
+                               np.asarray(out[0][1]["cover_force_x"]), rtol=1e-9, atol=1e-9)
+    assert int(out[1][0].nbr_error) == 0
+
+
+def test_wall_capacity_bounds_the_densest_band():
+    # A zigzag of disks along the plate, every centre within reach (y <
+    # r + skin) and every overlap (with the plate and between disks) at the
+    # limit: the densest band, which the bound must hold.
+    spec = S.make_spec("paper-720", [("K", 0.0)])
+    d, L, skin = spec["d"], spec["L"], spec["skin"]
+    a = (1 - MAX_OVERLAP) * d
+    y_lo, y_hi = 0.5 * d - MAX_OVERLAP * d, 0.5 * d + skin - 1e-9
+    step_x = math.sqrt(a * a - (y_hi - y_lo) ** 2)
+    n_zig = int(L / step_x)
+    cap = cell.wall_capacity(L=L, h=spec["h"], d=d, thickness=0.0, skin=skin,
+                             n_blades=spec["n_blades"], max_overlap=MAX_OVERLAP)
+    assert n_zig < cap
+    assert S.P.wall_capacity(spec) == min(spec["N"], cap)
+
+
+def test_wall_list_overflow_is_flagged(sheared):
+    sysm = sheared
+    cfg = dataclasses.replace(sysm.config, wall_capacity=2)
+    s, walls = make_step(cfg, sysm.builder)["wall_list"](sysm.params, sysm.state)
+    assert walls.shape == (4, 2)
+    assert int(s.nbr_error) & WALL_LIST_OVERFLOW
