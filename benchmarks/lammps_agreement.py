@@ -1,11 +1,15 @@
 """Physics agreement of jaxgran and LAMMPS on the cohesionless paper-720 cell.
 
     python benchmarks/lammps_agreement.py [--quick] [--seeds 6] [--velocity 8]
-        [--warmup 0.05] [--duration 0.3] [--out DIR] [--json]
+        [--warmup 0.05] [--duration 0.3] [--deck region|disks] [--out DIR] [--json]
 
 Both codes start from the same settled packings (one per seed; K = 0), at
 rest and without tangential springs (LAMMPS cannot be given jaxgran's), and
-run the same cell (benchmarks/lammps/in.shear). Compared, after the warm-up:
+run the same cell: ``--deck region`` (benchmarks/lammps/in.shear, jaxgran's
+exact walls) or ``--deck disks`` (in.shear_disks, walls of disks as LAMMPS
+users build them; jaxgran then runs capsule blades d thick, the blades'
+width in that deck, on packings settled with them, and LAMMPS runs with the
+OPENMP styles, as it is timed). Compared, after the warm-up:
 
 * the effective friction of the cover, mu_eff = -<F_x> / <F_y> (force of the
   disks on the cover, means over the recorded time of each run);
@@ -32,7 +36,7 @@ import jaxgran as jg
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from benchmarks.compare_lammps import COHESIONLESS, run_lammps  # noqa: E402
+from benchmarks.compare_lammps import COHESIONLESS, DECKS, deck_spec, run_lammps  # noqa: E402
 from jaxgran.analysis import density_profile  # noqa: E402
 from jaxgran.system import make_spec, settled_packing  # noqa: E402
 
@@ -45,8 +49,9 @@ def _stats(per_seed):
 
 
 def run_jaxgran(specs, seeds, warmup, duration, workdir, fresh_history=True):
+    extra = [("blade_thickness", specs[0]["blade_thickness"])] if specs[0]["blade_thickness"] else []
     batch = jg.build_batch(["paper-720"] * len(seeds), [10 * sp["cover_velocity"] for sp in specs],
-                           seeds=seeds, overrides=COHESIONLESS)
+                           seeds=seeds, overrides=COHESIONLESS + extra)
     if fresh_history:
         # LAMMPS starts its contacts without tangential springs: so does jaxgran
         # here (the settled packing's springs otherwise hold the pile for a while).
@@ -68,12 +73,13 @@ def run_jaxgran(specs, seeds, warmup, duration, workdir, fresh_history=True):
     return dict(fx=fx, fy=fy, cy=cy, y=pos[:, keep, :, 1], wall_s=wall)
 
 
-def run_lammps_seed(spec, start, warmup, duration, workdir):
+def run_lammps_seed(spec, start, warmup, duration, workdir, deck="region"):
     n_warm = int(round(warmup / spec["dt"]))
     n_run = int(round(duration / spec["dt"]))
     t0 = time.perf_counter()
     run_lammps(spec, start, workdir, ranks=1, n_warm=n_warm, n_run=n_run,
-               dump_every=SNAP_EVERY, thermo_every=10000, out="lmp", timeout=7200)
+               dump_every=SNAP_EVERY, thermo_every=10000, out="lmp", timeout=7200,
+               deck=deck, suffix=None if deck == "region" else "omp")
     wall = time.perf_counter() - t0
     f = np.loadtxt(Path(workdir) / "lmp.forces.txt", comments="#")
     # Snapshots: LAMMPS dumps at every multiple of SNAP_EVERY of the run.
@@ -101,6 +107,7 @@ def main(argv=None):
     ap.add_argument("--velocity", type=float, default=8.0, help="cover velocity, mm/s")
     ap.add_argument("--warmup", type=float, default=0.05)
     ap.add_argument("--duration", type=float, default=0.3)
+    ap.add_argument("--deck", default="region", choices=DECKS)
     ap.add_argument("--out", default="lammps-agreement")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
@@ -109,12 +116,12 @@ def main(argv=None):
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = list(range(a.seeds))
-    specs = [make_spec("paper-720", COHESIONLESS + [("cover_velocity", a.velocity / 10.0)])
-             for _ in seeds]
+    specs = [deck_spec(make_spec("paper-720", COHESIONLESS + [("cover_velocity", a.velocity / 10.0)]),
+                       a.deck) for _ in seeds]
     spec = specs[0]
     starts = [settled_packing(spec, s, verbose=False) for s in seeds]
     J = run_jaxgran(specs, seeds, a.warmup, a.duration, out)
-    Ls = [run_lammps_seed(spec, st, a.warmup, a.duration, out / f"lammps-seed{s}")
+    Ls = [run_lammps_seed(spec, st, a.warmup, a.duration, out / f"lammps-seed{s}", a.deck)
           for s, st in zip(seeds, starts)]
     d = spec["d"]
     y_max = float(max(np.nanmax(J["cy"]), max(np.max(l["cy"]) + starts[0]["cover_y"] for l in Ls)))
@@ -150,7 +157,7 @@ def main(argv=None):
         centres_d=centres.tolist(), jaxgran=ma.tolist(), jaxgran_se=sa.tolist(),
         lammps=mb.tolist(), lammps_se=sb.tolist(), z=np.where(filled, z, np.nan).tolist(),
         bins_compared=int(filled.sum()), chi2=chi2, max_abs_z=float(np.nanmax(np.abs(z[filled]))))
-    res = dict(velocity_mm_s=a.velocity, seeds=seeds, warmup_s=a.warmup, duration_s=a.duration,
+    res = dict(deck=a.deck, blade_thickness=spec["blade_thickness"], velocity_mm_s=a.velocity, seeds=seeds, warmup_s=a.warmup, duration_s=a.duration,
                steps_recorded=int(round(a.duration / spec["dt"])), N=spec["N"],
                wall_s=dict(jaxgran_batch=J["wall_s"], lammps_total=sum(l["wall_s"] for l in Ls)),
                results=rows, command=" ".join(sys.argv))

@@ -8,10 +8,11 @@ by a tiny amount every iteration (or XLA would hoist the work out of the
 loop):
 
 * step: one full velocity-Verlet step (integrate: forces + kicks + drift),
-  without rebuild;
+  without rebuild, with the wall list of the settled packing;
 * forces: the contact forces alone (pair + walls + gravity);
 * rebuild: the neighbour-list rebuild with the remap of the tangential
-  history and bond flags (done every rebuild_every = 10 steps);
+  history and bond flags, and the wall list (done every rebuild_every = 10
+  steps);
 * chunk: a whole driver chunk per step (steps, rebuilds every 10, skin
   checks, a record every 20 steps), as a run pays it.
 """
@@ -79,15 +80,19 @@ def main(argv=None):
             return jax.lax.scan(body, s, None, length=ITERS)[0]
         return run
 
-    def forces_stage(p):
-        return lambda s: fns["forces"](p, s, s.vel, s.omega, s.cover_x)[0]
+    # The steps between two rebuilds use the wall list made at the rebuild.
+    walls = jax.jit(vm(lambda p, s: fns["wall_list"](p, s)[1]))(p, s0)
+
+    def forces_stage(p, w):
+        return lambda s: fns["forces"](p, s, s.vel, s.omega, s.cover_x, walls=w)[0]
 
     res = {}
-    step = jax.jit(vm(lambda p, s: looped(lambda s: fns["integrate"](p, s)[0])(p, s)))
-    res["step"] = _time(step, p, s0)
-    forces = jax.jit(vm(lambda p, s: looped(forces_stage(p))(p, s)))
-    res["forces"] = _time(forces, p, s0)
-    rebuild = jax.jit(vm(lambda p, s: looped(lambda s: fns["rebuild"](p, s))(p, s)))
+    step = jax.jit(vm(lambda p, s, w: looped(lambda s: fns["integrate"](p, s, w)[0])(p, s)))
+    res["step"] = _time(step, p, s0, walls)
+    forces = jax.jit(vm(lambda p, s, w: looped(forces_stage(p, w))(p, s)))
+    res["forces"] = _time(forces, p, s0, walls)
+    rebuild = jax.jit(vm(lambda p, s: looped(
+        lambda s: fns["wall_list"](p, fns["rebuild"](p, s))[0])(p, s)))
     res["rebuild"] = _time(rebuild, p, s0)
     runner = Runner(system, verbose=False)
     n_rec = 100

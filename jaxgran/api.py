@@ -190,6 +190,8 @@ def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool 
                 runner._grow()
             system.state = State(**{k: jnp.asarray(v) for k, v in st.items()})
             runner._setup()
+            # The cadence the run had come down to (driver.Runner.chunk).
+            runner.set_cadence(meta.get("rebuild_every", system.config.rebuild_every))
             runner.restore_stopped(stopped_meta)
             # One snapshot per recorded chunk: cut /snapshots back too (a kill
             # between the append and the checkpoint leaves one too many).
@@ -218,7 +220,8 @@ def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool 
             if ckpt is not None:
                 jio.save_checkpoint(ckpt, system.state, dict(
                     done=done, n_warm=n_warm, n_main=n_main, chunk=chunk,
-                    stopped=_stopped_json_ready(runner)))
+                    stopped=_stopped_json_ready(runner),
+                    rebuild_every=system.config.rebuild_every))
             fx = np.nanmean(sig["cover_force_x"]) if np.any(np.isfinite(sig["cover_force_x"])) \
                 else float("nan")
             bar.update((done["warmup"] + done["signals"]) * rec, f"<Fx> {fx:9.3g} dyn")

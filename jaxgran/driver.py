@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._jaxmd import partition
+from . import params as P
 from .neighbors import GROWABLE, MAX_DISP_RATIO, MAX_OVERLAP, WALL_LIST_OVERFLOW, error_code
 from .step import make_advance
 from .system import cell_top
@@ -123,6 +124,14 @@ class Runner:
             f = lambda p, s: adv(p, s, n_records)
             if self.system.batched:
                 f = jax.vmap(f)
+            if self.sharding is not None:
+                # Each device advances its own members: no member needs
+                # another's data, and shard_map says so (under plain jit the
+                # partitioner replicated the wall list's batched scatters,
+                # which made a sharded B = 16 slower than one device).
+                spec = self.sharding.spec
+                f = jax.shard_map(f, mesh=self.sharding.mesh, in_specs=(spec, spec),
+                                  out_specs=(spec, spec))
             self._compiled[n_records] = jax.jit(f)
         return self._compiled[n_records]
 
@@ -149,6 +158,23 @@ class Runner:
         self.stopped = {int(b): dict(v) for b, v in stopped.items()}
         if self.stopped:
             self.stop_systems({})
+
+    def _slower_cadence_failed(self, state) -> bool:
+        """A skin violation at an automatic cadence that has a faster one left."""
+        sysm = self.system
+        rb = sysm.config.rebuild_every
+        auto = all(int(sp["rebuild_every"]) == 0 for sp in sysm.specs)
+        return (auto and rb in P.AUTO_CADENCES[:-1]
+                and float(np.max(np.asarray(state.disp_ratio))) > MAX_DISP_RATIO)
+
+    def set_cadence(self, rebuild_every: int):
+        """Rebuild the neighbour list every ``rebuild_every`` steps from now on
+        (recompiles; an automatic cadence lowered by chunk, or restored from
+        a checkpoint)."""
+        sysm = self.system
+        if rebuild_every != sysm.config.rebuild_every:
+            sysm.config = dataclasses.replace(sysm.config, rebuild_every=int(rebuild_every))
+            self._setup()
 
     def _grow(self, code=None):
         grow_capacity(self.system, code)
@@ -193,6 +219,15 @@ class Runner:
                           file=sys.stderr, flush=True)
                 continue
             fails = self._failures(start, state, sig)
+            if fails and self._slower_cadence_failed(state):
+                sysm.state = start
+                old = sysm.config.rebuild_every
+                self.set_cadence(P.AUTO_CADENCES[P.AUTO_CADENCES.index(old) + 1])
+                if self.verbose:
+                    print(f"\n  skin bound violated at the automatic rebuild cadence of {old} "
+                          f"steps: cadence -> {sysm.config.rebuild_every} steps; redoing the chunk",
+                          file=sys.stderr, flush=True)
+                continue
             if err & WALL_LIST_OVERFLOW and not fails:
                 raise SimulationError(
                     "more disks within reach of a wall than the bound Config.wall_capacity allows "

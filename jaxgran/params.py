@@ -158,7 +158,8 @@ class Config:
 CONFIG_DOC = {
     "n_blades": ("-", "blades per plate", (1, None)),
     "rotation": ("bool", "rotational degrees of freedom (0/1)", None),
-    "rebuild_every": ("steps", "neighbour-list rebuild cadence", (1, None)),
+    "rebuild_every": ("steps", "neighbour-list rebuild cadence (0 = automatic: rebuild_cadence)",
+                      (0, None)),
     "record_every": ("steps", "steps per recorded sample", (1, None)),
     "skin": ("cm", "neighbour-list skin", (0.0, None)),
     "dtype": ("", "float32 or float64", None),
@@ -195,7 +196,7 @@ _BOX1 = dict(N=720, L=0.8, h=0.1)
 _BOX2 = dict(N=1080, L=1.2, h=0.15)
 # Blades: 4 per plate in both boxes (spacing 2h: box 2 is box 1 scaled by 1.5
 # in L and h, at the same number of disks per unit length).
-_CONF = dict(n_blades=4, rotation=False, rebuild_every=10, record_every=20,
+_CONF = dict(n_blades=4, rotation=False, rebuild_every=0, record_every=20,
              skin=0.2 * 0.02, dtype="float32", capacity=0, cell_list=True)
 
 PRESETS: dict[str, dict] = {
@@ -482,9 +483,12 @@ def validate(spec: dict, *, allow_sparse: bool = False) -> None:
     n = spec.get("N")
     if not isinstance(n, int) or n < 2:
         raise ParameterError(f"N must be an integer >= 2, got {n!r}")
-    for name in ("n_blades", "rebuild_every", "record_every"):
+    for name in ("n_blades", "record_every"):
         if not isinstance(spec[name], int) or spec[name] < 1:
             raise ParameterError(f"{name} must be an integer >= 1, got {spec[name]!r}")
+    if not isinstance(spec["rebuild_every"], int) or spec["rebuild_every"] < 0:
+        raise ParameterError("rebuild_every must be an integer >= 1, or 0 (automatic), got "
+                             f"{spec['rebuild_every']!r}")
     if spec["skin"] <= 0:
         raise ParameterError(f"skin must be > 0 cm, got {spec['skin']}")
     if spec["dtype"] not in ("float32", "float64"):
@@ -515,10 +519,12 @@ def validate(spec: dict, *, allow_sparse: bool = False) -> None:
             f"got {spec['dt']}: a close-packed disk has {MAX_CONTACTS} damped contacts, and the "
             "explicit step would explode on their collective mode (leave dt unset to get a "
             "stable one)")
-    if spec["rebuild_every"] % spec["record_every"] and spec["record_every"] % spec["rebuild_every"]:
+    rb = rebuild_cadence([spec])
+    if rb % spec["record_every"] and spec["record_every"] % rb:
         raise ParameterError(
             "record_every must divide rebuild_every or be a multiple of it; got "
-            f"record_every={spec['record_every']}, rebuild_every={spec['rebuild_every']}")
+            f"record_every={spec['record_every']}, rebuild_every={rb}"
+            + (" (automatic)" if not spec["rebuild_every"] else ""))
 
 
 def diagnostics(spec: dict) -> dict:
@@ -593,11 +599,53 @@ def split(spec: dict) -> tuple[Params, Config]:
     dtype = spec["dtype"]
     p = Params(**{k: float(spec[k]) for k in PARAM_DOC})
     c = Config(n=int(spec["N"]), n_blades=int(spec["n_blades"]),
-               rotation=bool(spec["rotation"]), rebuild_every=int(spec["rebuild_every"]),
+               rotation=bool(spec["rotation"]), rebuild_every=rebuild_cadence([spec]),
                record_every=int(spec["record_every"]), skin=float(spec["skin"]),
                dtype=dtype, capacity=int(spec["capacity"]), cell_list=bool(spec["cell_list"]),
                wall_capacity=wall_capacity(spec))
     return p, c
+
+
+# The automatic cadences, slowest first, and the margin on the speed scale.
+# At most record_every (20) of the presets: a slower cadence would make the
+# run lengths multiples of two records (step.make_advance).
+AUTO_CADENCES = (20, 10)
+AUTO_SAFETY = 2.0
+
+
+def rebuild_cadence(specs: list) -> int:
+    r"""Steps between neighbour-list rebuilds for a batch of specs.
+
+    A spec's ``rebuild_every`` if set (> 0; the batch shares it). With 0
+    (automatic, the presets' default), the slowest cadence of
+    AUTO_CADENCES, common to the batch, at which every disk of every
+    system could move at twice a speed scale and still stay within half the
+    skin between rebuilds,
+
+    .. math::  2\,v\,n_{rb}\,\Delta t \le \mathrm{skin}/2, \qquad
+               v = \max(v_{cover}, \sqrt{g d}),
+
+    or the fastest (10 steps) if none does (sqrt(g d): the speed of a disk
+    falling its own diameter, the scale of rattlers and avalanches; measured
+    on paper-720, 8 mm/s, 40 steps: largest path 0.52 skin/2; 120 mm/s, 20
+    steps: 1.15, hence the factor 2). Cadences slower than record_every are
+    not chosen (they would constrain the run lengths). It is a choice, not a guarantee: the
+    driver checks the path bound at every rebuild as before, and an
+    automatic cadence that fails it is halved and the chunk redone
+    (driver.Runner.chunk).
+    """
+    fixed = {int(sp["rebuild_every"]) for sp in specs if int(sp["rebuild_every"]) > 0}
+    if fixed:
+        return min(fixed)
+    best = AUTO_CADENCES[-1]
+    for rb in AUTO_CADENCES:
+        if any(rb > sp["record_every"] for sp in specs):
+            continue
+        if all(AUTO_SAFETY * max(sp["cover_velocity"], math.sqrt(sp["gravity"] * sp["d"]))
+               * rb * sp["dt"] <= 0.5 * sp["skin"] for sp in specs):
+            best = rb
+            break
+    return best
 
 
 def wall_capacity(spec: dict) -> int:

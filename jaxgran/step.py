@@ -98,6 +98,15 @@ def _safe_dist(r2, valid):
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, r2, 1.0)), 1.0), ok
 
 
+def _max_all(x):
+    """Largest entry of a 2-d array, row maxima first. XLA's CPU backend
+    rewrites a whole-array reduction into a reduce-window that took 14.7 us
+    a step for the [720, 8] overlaps (profiler trace); the barrier keeps
+    the row maxima (a vectorised minor-axis reduction) from being merged
+    back into it, so only 720 values go through the reduce-window."""
+    return jnp.max(jax.lax.optimization_barrier(jnp.max(x, axis=-1)), axis=-1)
+
+
 def _ramp_path(p: Params, t):
     """Unwrapped cover displacement divided by cover_velocity at time t:
     t^2 / (2 t_r) during the start-up ramp, t - t_r / 2 after it (t_r = 0:
@@ -237,7 +246,7 @@ def make_step(cfg: Config, builder=None):
         pe = 0.5 * jnp.sum(jnp.where(valid, contact.normal_energy(c.xi, r_eff, p.Y), 0.0))
         return force, torque, c.hist, bond, dict(
             pe=pe, n_contacts=0.5 * jnp.sum(c.in_contact), n_bonds=0.5 * jnp.sum(bond),
-            max_overlap=jnp.max(jnp.where(c.in_contact, c.xi, 0.0)))
+            max_overlap=_max_all(jnp.where(c.in_contact, c.xi, 0.0)))
 
     n_wall = cell.n_walls(nb)
     slots = jnp.arange(n_wall)
@@ -306,7 +315,7 @@ def make_step(cfg: Config, builder=None):
         pe = jnp.sum(jnp.where(valid, contact.normal_energy(k.xi, ri, p.Y), 0.0))
         return force, torque, wall_hist, on_cover, dict(
             pe=pe, n_contacts=jnp.sum(k.in_contact),
-            max_overlap=jnp.max(jnp.where(k.in_contact, k.xi, 0.0)))
+            max_overlap=_max_all(jnp.where(k.in_contact, k.xi, 0.0)))
 
     def forces(p: Params, s: State, vel, omega, cover_x, vel_damp=None, cover_vy_damp=None,
                walls=None):

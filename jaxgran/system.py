@@ -238,7 +238,7 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
 
     def config(builder):
         return P.Config(n=n_slots, n_blades=s0["n_blades"], rotation=bool(s0["rotation"]),
-                        rebuild_every=s0["rebuild_every"], record_every=s0["record_every"],
+                        rebuild_every=P.rebuild_cadence(specs), record_every=s0["record_every"],
                         skin=float(s0["skin"]), dtype=s0["dtype"], capacity=builder.capacity,
                         cell_list=s0["cell_list"],
                         wall_capacity=min(n_slots, max(P.wall_capacity(sp) for sp in specs)))

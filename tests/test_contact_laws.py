@@ -37,7 +37,7 @@ N_BLOCKS = 80            # runner length: N_BLOCKS * rebuild_every steps
 
 def _base(extra=()):
     ov = [("dtype", "float64"), ("K", 0.0), ("mu", 0.0), ("gravity", 0.0), ("N", 2),
-          ("cell_list", 0)] + list(extra)
+          ("cell_list", 0), ("rebuild_every", 10)] + list(extra)
     return S.make_spec("small", ov, allow_sparse=True)
 
 

@@ -425,3 +425,30 @@ def test_cover_vertical_equilibrium():
     # At rest: |v_y| << sqrt(g d), the cover height fixed to 1 % of d.
     assert np.max(np.abs(sig["cover_vy"])) < 1e-2 * np.sqrt(sp["gravity"] * sp["d"])
     assert np.ptp(sig["cover_height"]) < 1e-2 * sp["d"]
+
+
+def test_automatic_cadence_falls_back_on_a_skin_violation(monkeypatch, capsys):
+    """An automatic rebuild cadence that the path bound rejects is halved and
+    the chunk redone (the check, not the estimate, decides); a fixed cadence
+    is never changed, and fails loudly instead."""
+    assert P.rebuild_cadence([SPEC]) == 20               # small, 8 mm/s: the slowest
+    fast = S.make_spec("small", [("dtype", "float64"), ("cover_velocity", 12.0)])
+    assert P.rebuild_cadence([fast]) == 10 and P.rebuild_cadence([SPEC, fast]) == 10
+    # Pretend the estimate allows 20 steps at 120 mm/s, where disks move at
+    # up to ~27 cm/s: 20 steps break the skin bound (1.15 x skin/2 measured).
+    monkeypatch.setattr(P, "AUTO_SAFETY", 1e-6)
+    sysm = jaxgran.build_system("small", velocity_mm_s=120.0, overrides={"dtype": "float64"},
+                                verbose=False)
+    assert sysm.config.rebuild_every == 20
+    run = Runner(sysm, verbose=True)
+    for _ in range(6):
+        run.chunk(20)
+    assert sysm.config.rebuild_every == 10
+    assert "cadence -> " in capsys.readouterr().err
+    assert float(sysm.state.disp_ratio) <= NB.MAX_DISP_RATIO
+    fixed = jaxgran.build_system("small", velocity_mm_s=120.0,
+                                 overrides={"dtype": "float64", "rebuild_every": 20})
+    with pytest.raises(SimulationError, match="skin bound violated"):
+        r = Runner(fixed, verbose=False)
+        for _ in range(6):
+            r.chunk(20)
