@@ -73,18 +73,19 @@ def wide_spec_and_start(k: int, velocity: float = VELOCITY, seed: int = 0, blade
     return spec, dict(pos=pos, cover_y=float(pk["cover_y"]))
 
 
-def jaxgran_system(case: str, batch: int):
+def jaxgran_system(case: str, batch: int, dtype: str = "float32"):
     """jaxgran's system(s) for a case, and the spec and start of the one
     system LAMMPS runs for it (8 mm/s, the same settled packing)."""
+    ov = COHESIONLESS + [("dtype", dtype)]
     if case.startswith("wide-"):
         spec, start = wide_spec_and_start(int(case.split("-")[1]))
+        spec = {**spec, "dtype": dtype}
         return assemble([spec], [0], [start], batched=False), spec, start
     if batch == 1:
-        s = jg.build_system(case, velocity_mm_s=10 * VELOCITY, overrides=COHESIONLESS)
+        s = jg.build_system(case, velocity_mm_s=10 * VELOCITY, overrides=ov)
     else:
-        s = jg.build_batch([case] * batch, list(np.geomspace(0.2, 30.0, batch)),
-                           overrides=COHESIONLESS)
-    spec = make_spec(case, COHESIONLESS + [("cover_velocity", VELOCITY)])
+        s = jg.build_batch([case] * batch, list(np.geomspace(0.2, 30.0, batch)), overrides=ov)
+    spec = make_spec(case, ov + [("cover_velocity", VELOCITY)])
     return s, spec, settled_packing(spec, 0, verbose=False)
 
 
@@ -93,8 +94,8 @@ def jaxgran_system(case: str, batch: int):
 # ---------------------------------------------------------------------------
 
 class JaxgranCase:
-    def __init__(self, case, batch, steps):
-        self.system, self.spec, self.start = jaxgran_system(case, batch)
+    def __init__(self, case, batch, steps, dtype="float32"):
+        self.system, self.spec, self.start = jaxgran_system(case, batch, dtype)
         self.runner = Runner(self.system, verbose=False)
         rec = self.system.config.record_every
         per = self.runner.records_multiple
@@ -241,6 +242,8 @@ def main(argv=None):
                     help="largest tiling run in LAMMPS (its region walls cost N x blades)")
     ap.add_argument("--out", default=None, help="write compare.json and compare.png here")
     ap.add_argument("--ranks", default="1,2", help="LAMMPS MPI ranks ('' = do not run LAMMPS)")
+    ap.add_argument("--dtype", default="float32", choices=("float32", "float64"),
+                    help="jaxgran's precision (LAMMPS computes in float64)")
     ap.add_argument("--decks", default="region,disks",
                     help="LAMMPS decks: region (in.shear), disks (in.shear_disks)")
     ap.add_argument("--copies", type=int, default=2,
@@ -284,7 +287,7 @@ def main(argv=None):
         jcases = {}
         for B in bs:
             st = steps_for(n_case * B, a.steps)
-            jc = JaxgranCase(case, B, st)
+            jc = JaxgranCase(case, B, st, a.dtype)
             jcases[B] = jc
             log(f"[{case}] jaxgran B={B}: compile + first chunk {jc.first_s:.1f} s ({jc.steps} steps)")
         do_lammps = bool(ranks) and (not k_wide or k_wide <= a.lammps_wide_max)
