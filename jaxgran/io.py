@@ -27,6 +27,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
+import zipfile
 from pathlib import Path
 
 import h5py
@@ -170,16 +171,34 @@ def save_checkpoint(path, state, meta: dict):
 
 
 def load_checkpoint(path):
-    with np.load(path, allow_pickle=False) as z:
-        state = {k[6:]: z[k] for k in z.files if k.startswith("state.")}
-        meta = json.loads(str(z["meta_json"]))
+    """``(state arrays, meta)`` of a checkpoint; ParameterError (one line)
+    for a truncated or foreign file."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            state = {k[6:]: z[k] for k in z.files if k.startswith("state.")}
+            meta = json.loads(str(z["meta_json"]))
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        raise ParameterError(
+            f"{path}: the checkpoint cannot be read ({type(e).__name__}: it is truncated or not "
+            "a jaxgran checkpoint); the records already in the result file are kept, but this "
+            "run cannot be resumed: delete the checkpoint and rerun with --overwrite") from None
+    if not state:
+        raise ParameterError(f"{path}: not a jaxgran checkpoint (no state arrays)")
     return state, meta
 
 
 def read(path) -> dict:
-    """Read a jaxgran HDF5 file into nested dicts of numpy arrays."""
+    """Read a jaxgran HDF5 file into nested dicts of numpy arrays.
+
+    One-line errors (open_hdf5): FileNotFoundError for a missing file,
+    ParameterError for one that is not HDF5, truncated, or not jaxgran's."""
     out = {}
-    with h5py.File(path, "r") as f:
+    with open_hdf5(path) as f:
+        if "spec_json" not in f.attrs:
+            raise ParameterError(f"{path} is an HDF5 file but not a jaxgran result (no spec_json "
+                                 "attribute; jaxgran run/sweep files have one)")
         out["attrs"] = dict(f.attrs)
         out["specs"] = json.loads(f.attrs["spec_json"])
         for grp in ("signals", "warmup", "snapshots", "final_state", "systems"):

@@ -58,6 +58,7 @@ import numpy as np
 
 from . import analysis as A
 from . import api
+from .params import ParameterError
 
 MIN_RECORDS = 64
 DENSITY_BIN = 0.1      # d
@@ -127,7 +128,8 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
     """Analyse every system of a jaxgran file; see the module docstring."""
     r = api.load(path)
     if not r.signals:
-        raise ValueError(f"{path} has no recorded signals")
+        raise ParameterError(f"{path} has no recorded signals (a run stopped before its first "
+                             "record, or a file of another kind)")
     sig = {k: np.atleast_2d(np.asarray(v, np.float64)) for k, v in r.signals.items()}
     B = sig["time"].shape[0]
     snaps = r.snapshots or {}

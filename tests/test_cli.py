@@ -234,3 +234,42 @@ def test_diagnose_overrides_and_velocity(capsys):
     assert "v = 2 mm/s" in out
     # Soft contacts: the overlap under the load is flagged.
     assert "WARNING" in out and "overlap under the load" in out
+
+
+def _bad_files(tmp_path):
+    """A text file, an HDF5 file that is not jaxgran's, a truncated HDF5
+    file, and a truncated checkpoint."""
+    import h5py
+    import numpy as np
+    txt = tmp_path / "notes.txt"
+    txt.write_text("not a result\n")
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f["x"] = np.arange(3)
+    truncated = tmp_path / "truncated.h5"
+    truncated.write_bytes(foreign.read_bytes()[:100])
+    ckpt = tmp_path / "run.h5.ckpt.npz"
+    buf = tmp_path / "full.npz"
+    np.savez(buf, **{"state.pos": np.zeros((4, 2)), "meta_json": np.array("{}")})
+    ckpt.write_bytes(buf.read_bytes()[:200])
+    return txt, foreign, truncated, ckpt
+
+
+@pytest.mark.parametrize("which,needle", [(0, "is not an HDF5 file"),
+                                          (1, "not a jaxgran result"),
+                                          (2, "is not an HDF5 file")])
+def test_analyze_bad_files_one_line_exit_2(which, needle, tmp_path, capsys):
+    path = _bad_files(tmp_path)[which]
+    rc = _main(["analyze", str(path)])
+    out, err = capsys.readouterr()
+    assert rc == 2, (rc, out, err)
+    line = _one_line(err)
+    assert needle in line and str(path) in line and "Traceback" not in err
+
+
+def test_truncated_checkpoint_is_one_parameter_error(tmp_path):
+    import jaxgran.io as jio
+    ckpt = _bad_files(tmp_path)[3]
+    with pytest.raises(P.ParameterError, match="checkpoint cannot be read") as e:
+        jio.load_checkpoint(ckpt)
+    assert "\n" not in str(e.value) and "--overwrite" in str(e.value)
