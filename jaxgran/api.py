@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses as _dc
 import json
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -27,7 +28,7 @@ import numpy as np
 from . import io as jio
 from . import params as P
 from . import system as S
-from .driver import Progress, Runner, steady_report
+from .driver import Progress, RunInterrupted, Runner, StopSignals, steady_report
 from .step import State
 
 
@@ -111,6 +112,16 @@ def _snapshot(system, stopped=()):
     if not system.batched:
         t = t[0]
     return t, pos, vel
+
+
+class _no_signals:
+    received = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
 
 
 def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool = False,
@@ -207,24 +218,36 @@ def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool 
     total = (n_warm + n_main) * rec
     bar = Progress(total, "run", enabled=progress)
     bar.update((done["warmup"] + done["signals"]) * rec)
-    for phase, n_total in (("warmup", n_warm), ("signals", n_main)):
-        while done[phase] < n_total:
-            k = min(chunk, n_total - done[phase])
-            sig = runner.chunk(k)
-            if writer is not None:
-                writer.append_signals(phase, sig)
-                if phase == "signals":
-                    writer.append_snapshot(*_snapshot(system, runner.stopped))
-            collected[phase].append(sig)
-            done[phase] += k
-            if ckpt is not None:
-                jio.save_checkpoint(ckpt, system.state, dict(
-                    done=done, n_warm=n_warm, n_main=n_main, chunk=chunk,
-                    stopped=_stopped_json_ready(runner),
-                    rebuild_every=system.config.rebuild_every))
-            fx = np.nanmean(sig["cover_force_x"]) if np.any(np.isfinite(sig["cover_force_x"])) \
-                else float("nan")
-            bar.update((done["warmup"] + done["signals"]) * rec, f"<Fx> {fx:9.3g} dyn")
+    # With a checkpoint, SIGTERM (a scheduler's end of job) and a first
+    # Ctrl-C stop the run after the chunk in flight is written and
+    # checkpointed, so file and checkpoint agree and --resume continues.
+    with StopSignals() if ckpt is not None else _no_signals() as stop:
+        for phase, n_total in (("warmup", n_warm), ("signals", n_main)):
+            while done[phase] < n_total:
+                k = min(chunk, n_total - done[phase])
+                sig = runner.chunk(k)
+                if writer is not None:
+                    writer.append_signals(phase, sig)
+                    if phase == "signals":
+                        writer.append_snapshot(*_snapshot(system, runner.stopped))
+                collected[phase].append(sig)
+                done[phase] += k
+                if ckpt is not None:
+                    jio.save_checkpoint(ckpt, system.state, dict(
+                        done=done, n_warm=n_warm, n_main=n_main, chunk=chunk,
+                        stopped=_stopped_json_ready(runner),
+                        rebuild_every=system.config.rebuild_every))
+                fx = np.nanmean(sig["cover_force_x"]) if np.any(np.isfinite(sig["cover_force_x"])) \
+                    else float("nan")
+                bar.update((done["warmup"] + done["signals"]) * rec, f"<Fx> {fx:9.3g} dyn")
+                if stop.received is not None:
+                    bar.close()
+                    name = signal.Signals(stop.received).name
+                    raise RunInterrupted(
+                        f"{name} received: stopped after step {int(np.max(np.asarray(system.state.step)))}; "
+                        f"{out} holds {done['warmup']}/{n_warm} warm-up and {done['signals']}/{n_main} "
+                        f"recorded records and its checkpoint {ckpt} agrees with it; continue with "
+                        "the same command and --resume", stop.received)
     bar.close()
 
     def cat(parts):

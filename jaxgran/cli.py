@@ -581,7 +581,7 @@ def main(argv=None):
     if args.cmd is None:
         ap.print_help()
         return 2
-    from .driver import SimulationError
+    from .driver import RunInterrupted, SimulationError
     from .io import OutputExistsError
     from .params import ParameterError
     try:
@@ -594,6 +594,9 @@ def main(argv=None):
     except SimulationError as e:
         print(f"\njaxgran: run stopped: {e}", file=sys.stderr)
         return 3
+    except RunInterrupted as e:
+        print(f"\njaxgran: {e}", file=sys.stderr)
+        return 128 + int(e.signum)
     except RuntimeError as e:
         from .calibrate import CalibrationError
         if not isinstance(e, CalibrationError):

@@ -18,7 +18,9 @@ the system is a batch) and runs it chunk by chunk. Between chunks it
 from __future__ import annotations
 
 import dataclasses
+import signal
 import sys
+import threading
 import time
 
 import jax
@@ -34,6 +36,43 @@ from .system import cell_top
 
 class SimulationError(RuntimeError):
     """A run went wrong (NaN, explosion, skin violation)."""
+
+
+class RunInterrupted(Exception):
+    """A run with an output file stopped cleanly on SIGTERM or SIGINT, after
+    the chunk in flight was written and checkpointed. ``signum``: the
+    signal; the command-line exit status is 128 + signum (143, 130)."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.signum = signum
+
+
+class StopSignals:
+    """While active, SIGTERM and a first SIGINT only set ``received`` (the
+    run stops after its chunk); a second SIGINT interrupts at once. Only in
+    the main thread (Python delivers signals there); elsewhere a no-op."""
+
+    def __init__(self):
+        self.received = None
+        self._old = {}
+
+    def _handler(self, signum, frame):
+        if self.received == signal.SIGINT and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.received = signum
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
+        return False
 
 
 def pad_slots(state, m_new: int, n: int):

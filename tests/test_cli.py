@@ -273,3 +273,35 @@ def test_truncated_checkpoint_is_one_parameter_error(tmp_path):
     with pytest.raises(P.ParameterError, match="checkpoint cannot be read") as e:
         jio.load_checkpoint(ckpt)
     assert "\n" not in str(e.value) and "--overwrite" in str(e.value)
+
+
+def test_sigterm_stops_cleanly_and_resume_completes(tmp_path):
+    """SIGTERM (a scheduler's end of job) while a run writes: the chunk in
+    flight is finished, file and checkpoint agree, the message says how to go
+    on, exit status 128 + 15; --resume then completes the run."""
+    import signal
+    import time
+    out = tmp_path / "run.h5"
+    ckpt = tmp_path / "run.h5.ckpt.npz"
+    argv = [sys.executable, "-m", "jaxgran.cli", "run", "--preset", "small", "--set", "K=0", "--duration", "0.3",
+            "--warmup", "0", "--chunk-steps", "400", "--quiet", "--out", str(out)]
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         cwd=tmp_path)
+    t0 = time.time()
+    while not ckpt.exists() and p.poll() is None and time.time() - t0 < 240:
+        time.sleep(0.05)
+    assert ckpt.exists(), p.communicate()
+    p.send_signal(signal.SIGTERM)
+    so, se = p.communicate(timeout=240)
+    assert p.returncode == 128 + signal.SIGTERM, (so, se)
+    assert "SIGTERM received" in se and "--resume" in se and "Traceback" not in se
+    import jaxgran.io as jio
+    st, meta = jio.load_checkpoint(ckpt)
+    n_done = meta["done"]["signals"]
+    assert 0 < n_done < meta["n_main"]
+    assert jio.read(out)["signals"]["time"].shape[-1] == n_done   # file and checkpoint agree
+    r = subprocess.run(argv + ["--resume"], capture_output=True, text=True, timeout=300,
+                       cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert jio.is_complete(out) and not ckpt.exists()
+    assert jio.read(out)["signals"]["time"].shape[-1] == meta["n_main"]
