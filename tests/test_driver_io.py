@@ -452,3 +452,36 @@ def test_automatic_cadence_falls_back_on_a_skin_violation(monkeypatch, capsys):
         r = Runner(fixed, verbose=False)
         for _ in range(6):
             r.chunk(20)
+
+
+@pytest.mark.parametrize("fault,needle", [
+    ("cover_up", "cover rose out of the cell"),
+    ("jam", "overlap"),
+])
+def test_safety_checks_name_the_step_and_cause_and_keep_the_data(fault, needle, reference,
+                                                                  tmp_path, monkeypatch):
+    """A fault injected before the second recorded chunk: the run stops with
+    a message naming what happened, its step and a likely cause, and the
+    records of the chunks before it are in the file, equal to the
+    uninterrupted run's."""
+    ref_path, _ = reference
+    path = tmp_path / f"{fault}.h5"
+
+    def inject(runner, n_records):
+        st = runner.system.state
+        if fault == "cover_up":                    # the cover shot upwards
+            runner.system.state = st.set(cover_vy=st.cover_vy + 1.0e3)
+        else:                                      # disk 7 driven into disk 8
+            runner.system.state = st.set(pos=st.pos.at[7].set(st.pos[8] + 0.2 * SPEC["d"]))
+    _count_calls(monkeypatch, Runner, "chunk", 4, inject)
+    with pytest.raises(SimulationError) as ei:
+        jaxgran.run(fresh(), out=path, **RUN)
+    msg = str(ei.value)
+    step0 = (N_WARM + CHUNK) * REC
+    assert needle in msg and "likely cause" in msg and "Data written before this chunk are kept" in msg
+    steps = [int(x) for x in __import__("re").findall(r"step (\d+)", msg)]
+    assert steps and step0 <= steps[0] <= step0 + CHUNK * REC
+    data, ref = jio.read(path), jio.read(ref_path)
+    assert not data["attrs"]["complete"]
+    for k in SIGNALS:
+        assert np.array_equal(data["signals"][k], ref["signals"][k][:CHUNK]), k
