@@ -114,16 +114,6 @@ def _snapshot(system, stopped=()):
     return t, pos, vel
 
 
-class _no_signals:
-    received = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-
 def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool = False,
         overwrite: bool = False, chunk_steps: int = 10000, progress: bool = True,
         verbose: bool = True, remat: bool = False, keep_going: bool = False) -> Result:
@@ -221,7 +211,7 @@ def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool 
     # With a checkpoint, SIGTERM (a scheduler's end of job) and a first
     # Ctrl-C stop the run after the chunk in flight is written and
     # checkpointed, so file and checkpoint agree and --resume continues.
-    with StopSignals() if ckpt is not None else _no_signals() as stop:
+    with StopSignals(enabled=ckpt is not None) as stop:
         for phase, n_total in (("warmup", n_warm), ("signals", n_main)):
             while done[phase] < n_total:
                 k = min(chunk, n_total - done[phase])

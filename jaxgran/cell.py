@@ -58,21 +58,32 @@ def wall_geometry(pos, L, h, thickness, cover_x, cover_y, n_blades: int):
       ``dx, dy`` ``[n, 4]`` (wall point -> centre) and ``half_width`` ``[4]``
       (0 for plates, thickness/2 for blades).
     """
-    x = pos[:, 0]
-    y = pos[:, 1]
+    x, y = pos[:, 0], pos[:, 1]
+    vec = [slot_vector(k, x, y, L, h, cover_x, cover_y, n_blades) for k in range(4)]
+    dx = jnp.stack([v[0] for v in vec], axis=1)
+    dy = jnp.stack([v[1] for v in vec], axis=1)
+    return dx, dy, slot_half_widths(thickness, pos.dtype)
+
+
+def slot_vector(k: int, x, y, L, h, cover_x, cover_y, n_blades: int):
+    """``(dx, dy)``, the vector from wall slot ``k``'s closest point to the
+    centres ``(x, y)`` (any common shape): one column of
+    :func:`wall_geometry`, for disks listed for that slot only."""
     spacing = L / n_blades
-    # Bottom blades at (k + 1/2) spacing: the nearest is in x's own interval.
-    dxb = jnp.mod(x, spacing) - 0.5 * spacing
-    dyb = y - jnp.clip(y, 0.0, h)
-    # Cover blades at cover_x + k spacing.
-    u = jnp.mod(x - cover_x, spacing)
-    dxc = jnp.where(u > 0.5 * spacing, u - spacing, u)
-    dyc = y - jnp.clip(y, cover_y - h, cover_y)
-    zero = jnp.zeros_like(x)
-    dx = jnp.stack([zero, dxb, zero, dxc], axis=1)
-    dy = jnp.stack([y, dyb, y - cover_y, dyc], axis=1)
-    hw = jnp.stack([0.0 * thickness, 0.5 * thickness, 0.0 * thickness, 0.5 * thickness]).astype(pos.dtype)
-    return dx, dy, hw
+    if k == 0:                                  # bottom plate
+        return jnp.zeros_like(x), y
+    if k == 1:                                  # bottom blades at (j + 1/2) spacing:
+        return jnp.mod(x, spacing) - 0.5 * spacing, y - jnp.clip(y, 0.0, h)  # x's own interval
+    if k == 2:                                  # cover plate
+        return jnp.zeros_like(x), y - cover_y
+    u = jnp.mod(x - cover_x, spacing)           # cover blades at cover_x + j spacing
+    return jnp.where(u > 0.5 * spacing, u - spacing, u), y - jnp.clip(y, cover_y - h, cover_y)
+
+
+def slot_half_widths(thickness, dtype):
+    """``[4]``: 0 for the plates, thickness/2 for the blades."""
+    return jnp.stack([0.0 * thickness, 0.5 * thickness, 0.0 * thickness,
+                      0.5 * thickness]).astype(dtype)
 
 
 def wall_capacity(*, L: float, h: float, d: float, thickness: float, skin: float,

@@ -51,9 +51,11 @@ class RunInterrupted(Exception):
 class StopSignals:
     """While active, SIGTERM and a first SIGINT only set ``received`` (the
     run stops after its chunk); a second SIGINT interrupts at once. Only in
-    the main thread (Python delivers signals there); elsewhere a no-op."""
+    the main thread (Python delivers signals there) and when ``enabled``;
+    otherwise a no-op."""
 
-    def __init__(self):
+    def __init__(self, enabled: bool = True):
+        self.enabled = enabled
         self.received = None
         self._old = {}
 
@@ -63,7 +65,7 @@ class StopSignals:
         self.received = signum
 
     def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
+        if self.enabled and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
                 self._old[sig] = signal.signal(sig, self._handler)
         return self

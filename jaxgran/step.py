@@ -286,11 +286,12 @@ def make_step(cfg: Config, builder=None):
         ok = widx < n
         i = jnp.where(ok, widx, 0)
         c = widx.shape[1]
-        dxa, dya, hw = cell.wall_geometry(s.pos[i].reshape(-1, 2), p.L, p.h, p.blade_thickness,
-                                          cover_x, cover_y, nb)
-        # Slot k of the disks listed for slot k.
-        dx = dxa.reshape(n_wall, c, n_wall)[slots, :, slots]
-        dy = dya.reshape(n_wall, c, n_wall)[slots, :, slots]
+        pos = s.pos[i]                                  # [n_wall, c, 2]
+        vec = [cell.slot_vector(k, pos[k, :, 0], pos[k, :, 1], p.L, p.h, cover_x, cover_y, nb)
+               for k in range(n_wall)]                  # slot k of the disks listed for it
+        dx = jnp.stack([v[0] for v in vec])
+        dy = jnp.stack([v[1] for v in vec])
+        hw = cell.slot_half_widths(p.blade_thickness, s.pos.dtype)
         valid = ok & s.mask[i]
         dist, valid = _safe_dist(dx * dx + dy * dy, valid)
         nx, ny = -dx / dist, -dy / dist                 # disk -> wall
@@ -405,11 +406,12 @@ def make_step(cfg: Config, builder=None):
         s, aux = integrate(p, s)
         return s, observables(p, s, aux)
 
-    def observe(p: Params, s: State):
+    def observe(p: Params, s: State, walls=None):
         """Observables of a state without advancing it: the force by-products
         are recomputed at the same positions (the history updates discarded;
-        the bond update is idempotent at fixed positions)."""
-        _, aux = forces(p, s, s.vel, s.omega, s.cover_x)
+        the bond update is idempotent at fixed positions). ``walls``: as
+        for ``forces``."""
+        _, aux = forces(p, s, s.vel, s.omega, s.cover_x, walls=walls)
         return observables(p, s, aux)
 
     def rebuild(p: Params, s: State):
@@ -458,7 +460,7 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
             s, _ = integrate(p, s, walls)
             return s, (s.cover_fx, s.cover_fy)
         s, (fx, fy) = jax.lax.scan(body, s, None, length=k)
-        out = observe(p, s)
+        out = observe(p, s, walls)
         out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
         return s, out
 

@@ -241,7 +241,7 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
                         rebuild_every=P.rebuild_cadence(specs), record_every=s0["record_every"],
                         skin=float(s0["skin"]), dtype=s0["dtype"], capacity=builder.capacity,
                         cell_list=s0["cell_list"],
-                        wall_capacity=min(n_slots, max(P.wall_capacity(sp) for sp in specs)))
+                        wall_capacity=max(P.wall_capacity(sp) for sp in specs))
     cfg = config(builder)
     # Common column count of the starting per-contact arrays: a saved
     # packing may have more columns than this builder's capacity (its list
