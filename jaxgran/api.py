@@ -29,6 +29,7 @@ import numpy as np
 from . import io as jio
 from . import params as P
 from . import system as S
+from .batching import over_batch
 from .driver import Progress, RunInterrupted, Runner, StopSignals, steady_report, to_host
 from .step import State
 
@@ -498,7 +499,7 @@ def window_mean_fn(system, n_records: int, *, signal: str = "cover_force_x",
         p = P.substitute(p0, values)
         run = (lambda p, s: advance(p, s, n_records))
         if batched:
-            run = jax.vmap(run)
+            run = over_batch(run)
         _, sig = run(p, state0)
         return jnp.mean(sig[signal])
     return f

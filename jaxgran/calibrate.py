@@ -58,6 +58,7 @@ import optax
 
 from . import params as P
 from . import system as S
+from .batching import over_batch
 from .driver import Progress, Runner, grow_capacity, pad_slots
 from .neighbors import (GROWABLE, MAX_DISP_RATIO, MAX_OVERLAP, NeighborBuilder, error_code,
                         until_it_fits)
@@ -213,7 +214,7 @@ def window_statistics(windows: Windows, n_records: int, observables=DEFAULT_OBSE
 
     def f(values):
         p = P.substitute(p0, values)
-        per, (err, disp, ov) = jax.vmap(member)(p, state0)
+        per, (err, disp, ov) = over_batch(member)(p, state0)
         stats = {k: v.reshape(R, W).mean(1) for k, v in per.items()}
         return stats, dict(nbr_error=err, disp_ratio=disp, overlap=ov / d)
     f.n_records = n_records

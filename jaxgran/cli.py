@@ -613,7 +613,9 @@ def main(argv=None):
     from .driver import RunInterrupted, SimulationError
     from .io import OutputExistsError, OutputWriteError
     from .params import ParameterError
+    from .batching import batch_mode
     try:
+        batch_mode()        # a bad JAXGRAN_BATCH is refused before any work
         return {"run": _cmd_run, "sweep": _cmd_sweep, "analyze": _cmd_analyze,
                 "reproduce": _cmd_reproduce, "presets": _cmd_presets,
                 "diagnose": _cmd_diagnose, "calibrate": _cmd_calibrate}[args.cmd](args)

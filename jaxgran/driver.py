@@ -1,7 +1,8 @@
 """Chunked long-run driver: compiled chunks, checks between chunks, recovery.
 
-``Runner(system)`` compiles ``advance`` once per chunk length (vmapped when
-the system is a batch) and runs it chunk by chunk. Between chunks it
+``Runner(system)`` compiles ``advance`` once per chunk length (over the
+batch with ``batching.over_batch`` when the system is a batch) and runs it
+chunk by chunk. Between chunks it
 
 * checks the neighbour list: on overflow (jax-md's neighbour or cell-list
   buffer) it grows the buffers, recompiles and *redoes the chunk* from its
@@ -28,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._jaxmd import partition
+from .batching import batch_sharding, over_batch, place
 from . import params as P
 from .neighbors import (MAX_DISP_RATIO, MAX_OVERLAP, MAX_REALLOCATIONS,
                         WALL_LIST_OVERFLOW, error_code, until_it_fits)
@@ -142,7 +144,7 @@ class Runner:
         self.keep_going = keep_going and system.batched
         self.stopped: dict[int, dict] = {}
         self._compiled = {}
-        self.sharding = _batch_sharding(system.size) if (shard and system.batched) else None
+        self.sharding = batch_sharding(system.size) if (shard and system.batched) else None
         self._setup()
 
     @property
@@ -156,24 +158,14 @@ class Runner:
         self._compiled = {}
 
     def _place(self, tree):
-        if self.sharding is None:
-            return tree
-        return jax.device_put(tree, self.sharding)
+        return place(tree, self.sharding)
 
     def _fn(self, n_records: int):
         if n_records not in self._compiled:
             adv = self.advance_fn
             f = lambda p, s: adv(p, s, n_records)
             if self.system.batched:
-                f = jax.vmap(f)
-            if self.sharding is not None:
-                # Each device advances its own members: no member needs
-                # another's data, and shard_map says so (under plain jit the
-                # partitioner replicated the wall list's batched scatters,
-                # which made a sharded B = 16 slower than one device).
-                spec = self.sharding.spec
-                f = jax.shard_map(f, mesh=self.sharding.mesh, in_specs=(spec, spec),
-                                  out_specs=(spec, spec))
+                f = over_batch(f, self.sharding)
             self._compiled[n_records] = jax.jit(f)
         return self._compiled[n_records]
 
@@ -391,18 +383,6 @@ def to_host(x) -> np.ndarray:
         from jax.experimental import multihost_utils
         return np.asarray(multihost_utils.process_allgather(x, tiled=True))
     return np.asarray(x)
-
-
-def _batch_sharding(batch: int):
-    """NamedSharding of the batch axis over the visible devices (None for
-    one device).  Uses the largest device count that divides the batch."""
-    devs = jax.devices()
-    k = max(c for c in range(1, len(devs) + 1) if batch % c == 0)
-    if k == 1:
-        return None
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-    mesh = Mesh(np.array(devs[:k]), ("batch",))
-    return NamedSharding(mesh, PartitionSpec("batch"))
 
 
 MIN_EFFECTIVE = 5.0

@@ -61,7 +61,8 @@ import numpy as np
 from . import params as P
 from . import system as S
 from .calibrate import CalibrationError
-from .driver import Progress, _batch_sharding, grow_capacity
+from .batching import batch_sharding, place
+from .driver import Progress, grow_capacity
 from .measured import SignalTarget
 from .neighbors import (MAX_DISP_RATIO, MAX_OVERLAP, MAX_REALLOCATIONS, error_code,
                         until_it_fits)
@@ -132,7 +133,7 @@ class Population:
                     seeds.append(int(m + self.M * self.point_seeds[p]))
         self.record_every = self.base[0]["record_every"]
         self.system = S.build_batch(specs, seeds, verbose=self.verbose)
-        self.sharding = _batch_sharding(self.system.size)
+        self.sharding = batch_sharding(self.system.size)
 
     def reprepare(self, values: dict, warmup_seconds: float):
         """Settle new packings at ``values`` (the same preparation as a
@@ -162,7 +163,7 @@ class Population:
         self.n_burn, self.n_meas = self._records(self._burn_s), -(-n_meas // mult) * mult
 
     def _place(self, tree):
-        return tree if self.sharding is None else jax.device_put(tree, self.sharding)
+        return place(tree, self.sharding)
 
     def member_values(self, points) -> dict:
         """``{name: [B]}`` values of every member from ``points [P, n]`` (log space)."""

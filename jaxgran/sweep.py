@@ -1,9 +1,10 @@
-"""Parameter sweeps: a grid of presets x cover velocities as vmapped batches.
+"""Parameter sweeps: a grid of presets x cover velocities as batches.
 
 ``run_sweep(presets, velocities, duration=..., out=...)`` builds every
 (preset, velocity) pair as one member of a batch and runs it with the
 chunked driver of :func:`jaxgran.api.run`: one compilation per batch, one
-vmapped ``lax.scan`` per chunk, progress bar, overflow recovery, NaN /
+``lax.scan`` per chunk over the batch (:func:`jaxgran.batching.over_batch`:
+members mapped one after another on CPU, vmapped on accelerators), progress bar, overflow recovery, NaN /
 explosion checks, HDF5 append and ``--resume``.
 
 * Batches by disk count: systems with different N (paper-720 and
@@ -14,11 +15,11 @@ explosion checks, HDF5 append and ``--resume``.
   largest member's step: measured, the mixed paper sweep ran at half the
   speed of each box alone (docs/performance.md, section 9.1). ``group=False``
   (``--pad``) keeps the single padded batch.
-* Sharding: when several devices are visible (GPUs, or CPU devices forced with
-  ``XLA_FLAGS=--xla_force_host_platform_device_count=2``) the batch axis is
-  sharded over them (``jax.sharding.NamedSharding`` over a 1-D ``batch``
-  mesh, the largest device count that divides the batch); each device
-  advances its own systems, results equal the unsharded run.
+* Sharding: when several devices are visible (GPUs, or one CPU device per
+  core, jaxgran's default) the batch axis is sharded over them
+  (:func:`jaxgran.batching.batch_sharding`: a 1-D ``batch`` mesh, the
+  largest device count that divides the batch); each device advances its
+  own systems, results equal the unsharded run.
 * Failures: a member that fails a check is stopped and the others go on
   (``keep_going``); its records are NaN from the failing chunk on and the
   reason is stored in the file (attribute ``stopped_json``).
@@ -56,6 +57,7 @@ from . import api
 from . import io as jio
 from . import params as P
 from . import system as S
+from .batching import batch_sharding, over_batch
 from .sigstats import block_statistics
 from .driver import steady_report
 from .step import make_advance
@@ -317,8 +319,10 @@ def make_block_statistics(system, statistics, n_block: int):
         return s, block_statistics(sig, p.dt * record_every, n_block, names), (
             s.nbr_error, s.disp_ratio, s.ov_max)
 
+    sharding = batch_sharding(system.size)
+
     def run(params, state, n_burn, n_meas):
-        s, per, (err, disp, ov) = jax.vmap(lambda p, s: member(p, s, n_burn, n_meas))(
-            params, state)
+        s, per, (err, disp, ov) = over_batch(lambda p, s: member(p, s, n_burn, n_meas),
+                                             sharding)(params, state)
         return s, per, dict(nbr_error=err, disp_ratio=disp, overlap=ov / d)
     return jax.jit(run, static_argnums=(2, 3)), adv.records_multiple

@@ -146,6 +146,30 @@ def test_sharded_sweep_equals_unsharded(sweeps, tmp_path):
     assert q.stdout.split()[-2:] == ["2", "2"]
 
 
+@pytest.mark.parametrize("mode", ["vmap"])
+def test_vmapped_batch_equals_mapped(mode, monkeypatch):
+    """The batch as one vmapped program (JAXGRAN_BATCH=vmap, the
+    accelerators' default) gives, in float64, the signals and state of the
+    members run one after another (lax.map, the CPU default:
+    jaxgran.batching); float32 differs by round-off (1e-6 seen)."""
+    out = {}
+    for m in ("map", mode):
+        monkeypatch.setenv("JAXGRAN_BATCH", m)
+        s = SW.build_sweep(["small"], [8, 120], overrides=[("dtype", "float64")], verbose=False)
+        r = Runner(s, verbose=False)
+        out[m] = (r.chunk(2 * r.records_multiple), s.state)
+    (sa, a), (sb, b) = out["map"], out[mode]
+    for k in sa:
+        np.testing.assert_allclose(sb[k], sa[k], rtol=1e-12, atol=1e-12, err_msg=k)
+    np.testing.assert_allclose(b.pos, a.pos, rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(b.bond, a.bond)
+    monkeypatch.setenv("JAXGRAN_BATCH", "scan")
+    p = subprocess.run([sys.executable, "-m", "jaxgran.cli", "sweep", *ARGS, "--velocities", "8",
+                        "--out", "unused.h5"], env=dict(os.environ), capture_output=True, text=True)
+    assert p.returncode == 2 and p.stderr.strip().splitlines() == [
+        "jaxgran: error: JAXGRAN_BATCH must be one of map, vmap, got 'scan'"], p.stderr
+
+
 def test_analyze_cli(sweeps, tmp_path, capsys):
     _, bad = sweeps
     path = tmp_path / "a.h5"
