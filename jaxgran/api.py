@@ -152,7 +152,7 @@ def effective_friction(cover_force_x, cover_force_y, axis=-1):
     return -fx.mean(axis) / np.maximum(np.abs(fy.mean(axis)), 1e-30)
 
 
-def build_system(preset: str = "paper-720", *, velocity_mm_s: float | None = None,
+def build_system(preset: str = P.DEFAULT_PRESET, *, velocity_mm_s: float | None = None,
                  seed: int = 0, overrides=None, cache: bool = True, verbose: bool = False):
     """A settled system from a preset; ``overrides``: a dict ``{name: value}``,
     NAME=VALUE strings or (name, value) pairs (params.override_items)."""

@@ -14,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-DEFAULT_PRESET = "paper-720"
+from .params import DEFAULT_PRESET, DEFAULT_PRESETS
 DEFAULT_VELOCITY = 8.0      # mm/s
 DEFAULT_DURATION = 0.01     # s (after the warm-up)
 DEFAULT_WARMUP = 0.01       # s (covers the presets' 10 ms start-up ramp)
@@ -80,8 +80,8 @@ def build_parser():
                         "shear rates cover less cover travel; `jaxgran analyze` flags them. A system "
                         "that fails a check is stopped (NaN records, reason in the file) and the "
                         "others go on, unless --stop-on-failure.")
-    sw.add_argument("--presets", default="paper-720,paper-1080", metavar="A,B",
-                    help="comma-separated presets (default paper-720,paper-1080)")
+    sw.add_argument("--presets", default=",".join(DEFAULT_PRESETS), metavar="A,B",
+                    help=f"comma-separated presets (default {','.join(DEFAULT_PRESETS)})")
     sw.add_argument("--velocities", default="0.2,1,2,4,8,16,30,60,120", metavar="V1,V2",
                     help="comma-separated cover velocities in mm/s (default 0.2,1,2,4,8,16,30,60,120)")
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",

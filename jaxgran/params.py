@@ -191,6 +191,13 @@ RESCALE = 3.0e4
 _RESCALED = dict(Y=2020.0 * RESCALE, K=41.4 * RESCALE, gamma=0.7 * math.sqrt(RESCALE))
 
 _STIFF = dict(Y=_RESCALED["Y"] * 10.0, gamma=_RESCALED["gamma"] * math.sqrt(10.0))
+# Reading C3: K is what the paper calls it and what its printed unit g/s^2
+# is, a spring constant in dyn/cm, and the force is "the spring constant
+# multiplied by the distance": f_cap = K |r_ij| (about K d = 0.83 dyn in
+# contact, 0.31 disk weights). The code's form K_code r_eff max(|r_ij|, d)
+# gives it for the paper's monodisperse disks with K_code = K / r_eff, r_eff
+# = d / 4. docs/model.md, reading C3.
+_SPRING = dict(K=_LITERAL["K"] / (0.02 / 4.0))
 
 _BOX1 = dict(N=720, L=0.8, h=0.1)
 _BOX2 = dict(N=1080, L=1.2, h=0.15)
@@ -213,15 +220,29 @@ PRESETS: dict[str, dict] = {
     # fast rates (docs/reproduction.md, experiments/stiffness_check.py).
     "paper-720-stiff": {**_PAPER_COMMON, **_RESCALED, **_BOX1, **_CONF, **_STIFF},
     "paper-1080-stiff": {**_PAPER_COMMON, **_RESCALED, **_BOX2, **_CONF, **_STIFF},
+    # The default (reading C3): rescaled contacts, K a spring constant.
+    "paper-720-spring": {**_PAPER_COMMON, **_RESCALED, **_BOX1, **_CONF, **_SPRING},
+    "paper-1080-spring": {**_PAPER_COMMON, **_RESCALED, **_BOX2, **_CONF, **_SPRING},
     "paper-720-literal": {**_PAPER_COMMON, **_LITERAL, **_BOX1, **_CONF},
     "paper-1080-literal": {**_PAPER_COMMON, **_LITERAL, **_BOX2, **_CONF},
     # A small cell for tests and quick looks: same material as paper-720.
     "small": {**_PAPER_COMMON, **_RESCALED, **_CONF, "N": 200, "L": 0.4,
               "h": 0.04, "n_blades": 2, "ramp_time": 0.0},
 }
+# The default preset, and both boxes, under the default reading (C3,
+# docs/model.md): they run every rate of the paper, 0.2 to 120 mm/s, in both
+# boxes (experiments/default_range.py); C1 (paper-720, paper-1080) does not.
+DEFAULT_PRESET = "paper-720-spring"
+DEFAULT_PRESETS = ("paper-720-spring", "paper-1080-spring")
 PRESET_DOC = {
-    "paper-720": "box 1 (N=720, L=8 mm, h=1 mm), rescaled stiffness (use this)",
-    "paper-1080": "box 2 (N=1080, L=12 mm, h=1.5 mm), rescaled stiffness (use this)",
+    "paper-720-spring": "box 1 (N=720, L=8 mm, h=1 mm), rescaled stiffness, K a spring "
+                        "constant in dyn/cm (capillary force / weight 0.31; reading C3, the default)",
+    "paper-1080-spring": "box 2 (N=1080, L=12 mm, h=1.5 mm), as paper-720-spring (reading C3, "
+                         "the default)",
+    "paper-720": "box 1, rescaled stiffness, K/Y kept (capillary force / weight 46; reading C1: "
+                 "stops on overlaps at 120 mm/s)",
+    "paper-1080": "box 2, rescaled stiffness, K/Y kept (capillary force / weight 46; reading C1: "
+                  "stops on overlaps at 16 and 120 mm/s)",
     "paper-720-weak": "paper-720 with the literal K = 41.4 (capillary force / weight 1.5e-3)",
     "paper-1080-weak": "paper-1080 with the literal K = 41.4 (capillary force / weight 1.5e-3)",
     "paper-720-stiff": "paper-720 with Y x 10, gamma x sqrt(10), same K (capillary force 46 weights)",

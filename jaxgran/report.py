@@ -334,7 +334,8 @@ def frequency_fits(res: dict, *, v_min: float = 8.0, v_max: float = 120.0) -> di
 
 
 READINGS = {"C1": ("paper-720", "paper-1080"), "C2": ("paper-720-weak", "paper-1080-weak"),
-            "C1s": ("paper-720-stiff", "paper-1080-stiff")}
+            "C1s": ("paper-720-stiff", "paper-1080-stiff"),
+            "C3": ("paper-720-spring", "paper-1080-spring")}
 
 
 def claim_numbers(res: dict) -> dict:

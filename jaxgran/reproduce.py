@@ -1,7 +1,8 @@
 """``jaxgran reproduce``: the paper's sweep, its analysis and Figures 2-6.
 
-One sweep (:func:`jaxgran.sweep.run_sweep`) of both boxes under both
-cohesion readings (docs/model.md: C1 keeps K/Y, presets ``paper-720`` /
+One sweep (:func:`jaxgran.sweep.run_sweep`) of both boxes under three
+cohesion readings (docs/model.md: C3, the default, K a spring constant,
+presets ``paper-*-spring``; C1 keeps K/Y, presets ``paper-720`` /
 ``paper-1080``; C2 keeps the paper's capillary force / weight, presets
 ``paper-*-weak``) over the paper's cover velocities, then
 :func:`jaxgran.report.analyze_file`, then the figure scripts of
@@ -9,7 +10,7 @@ cohesion readings (docs/model.md: C1 keeps K/Y, presets ``paper-720`` /
 
 Modes (simulated seconds; wall times in docs/reproduction.md):
 
-* ``FULL``: 4 presets x 9 velocities = 36 systems, 0.04 s warm-up + 0.36 s
+* ``FULL``: 6 presets x 9 velocities = 54 systems, 0.04 s warm-up + 0.36 s
   recorded.
 * ``QUICK``: 2 presets x 3 velocities, 2 ms + 4 ms: a smoke test of the whole
   chain (the figures are drawn, their content is not meaningful).
@@ -26,7 +27,8 @@ import sys
 import time
 from pathlib import Path
 
-FULL = dict(group=True, presets=["paper-720", "paper-1080", "paper-720-weak", "paper-1080-weak"],
+FULL = dict(group=True, presets=["paper-720-spring", "paper-1080-spring", "paper-720", "paper-1080",
+                                 "paper-720-weak", "paper-1080-weak"],
             velocities=[0.2, 1, 2, 4, 8, 16, 30, 60, 120],
             warmup=0.04, duration=0.36, chunk_steps=2000)
 # QUICK pads both boxes into one batch: one compilation instead of two for a

@@ -48,7 +48,7 @@ def _dtype(name):
     return jnp.float64 if name == "float64" else jnp.float32
 
 
-def make_spec(preset: str = "paper-720", overrides=None, *, allow_sparse: bool = False) -> dict:
+def make_spec(preset: str = P.DEFAULT_PRESET, overrides=None, *, allow_sparse: bool = False) -> dict:
     """Flat, validated parameter dict of a preset with NAME=VALUE overrides."""
     spec = P.preset(preset)
     spec["preset"] = preset
@@ -390,7 +390,7 @@ def settled_packing(spec: dict, seed: int, *, cache: bool = True, verbose: bool 
     return out
 
 
-def build_system(preset: str = "paper-720", *, seed: int = 0, overrides=None,
+def build_system(preset: str = P.DEFAULT_PRESET, *, seed: int = 0, overrides=None,
                  settle_packing: bool = True, cache: bool = True, verbose: bool = False) -> System:
     """One system from a preset with overrides, on a settled packing."""
     spec = make_spec(preset, overrides)

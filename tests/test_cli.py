@@ -199,6 +199,24 @@ def test_presets_params_lists_every_parameter(capsys):
     assert "[0.0, 1.0)" in bond_line
 
 
+def test_default_is_reading_c3_a_spring_of_41_4_dyn_per_cm(capsys):
+    """The default preset (run, sweep, build_system) is reading C3: the
+    paper's K = 41.4 g/s^2 as a spring constant in dyn/cm, bond force K x
+    centre distance, K d in contact (docs/model.md 1.3), in both boxes."""
+    assert cli.DEFAULT_PRESET == "paper-720-spring"
+    assert cli.build_parser().parse_args(["sweep", "--duration", "1", "--out", "x.h5"]).presets == \
+        "paper-720-spring,paper-1080-spring"
+    for name in P.DEFAULT_PRESETS:
+        spec = S.make_spec(name)
+        d = spec["d"]
+        # The code's bond K_code r_eff max(|r|, d) for equal disks (r_eff = d/4):
+        assert spec["K"] * (d / 4) == pytest.approx(41.4, rel=1e-12)
+        assert P.diagnostics(spec)["bond_force"] == pytest.approx(41.4 * d, rel=1e-12)
+        c1 = S.make_spec(name.replace("-spring", ""))
+        assert {k: v for k, v in spec.items() if k not in ("K", "preset")} == \
+            {k: v for k, v in c1.items() if k not in ("K", "preset")}
+
+
 def test_diagnose_paper_720(capsys):
     assert cli_status(["diagnose", "--preset", "paper-720"]) == 0
     out, err = capsys.readouterr()
