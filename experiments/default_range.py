@@ -75,10 +75,11 @@ def main(argv=None):
                    all_ran=not any(r["stopped"] for r in rows), systems=rows,
                    command="python experiments/default_range.py " + " ".join(sys.argv[1:] if argv is None else argv))
     (out / "default_range.json").write_text(json.dumps(summary, indent=1))
+    fmt = lambda x: "-" if x is None else f"{x:.4g}"
     for r in rows:
         print(f"{r['preset']:18s} {r['velocity_mm_s']:6g} mm/s  "
-              f"{'STOPPED: ' + r['reason'] if r['stopped'] else 'ran'}; max overlap "
-              f"{r['max_overlap_over_d']:.4g} d, mu_eff {r['mu_eff']:.4g}")
+              f"{'STOPPED: ' + r['reason'] if r['stopped'] else 'ran'}; {r['records']} records, "
+              f"max overlap {fmt(r['max_overlap_over_d'])} d, mu_eff {fmt(r['mu_eff'])}")
     print("all ran" if summary["all_ran"] else "some stopped")
     return summary
 
