@@ -25,8 +25,12 @@ Per system (units in the key names or stated here):
   ``peak_frequency_hz``, ``peak_ratio`` (P / background at the peak),
   ``peak_threshold``, ``peak_significance_p`` (the family-wise p-value of
   the largest ordinate: 1 - (1 - exp(-ratio))^M), ``ar1``, ``soft_peak_hz``
-  (:func:`jaxgran.analysis.soft_peak_frequency`, whitened), and
-  ``blade_frequency_hz`` = v / spacing for comparison;
+  (:func:`jaxgran.analysis.soft_peak_frequency`, whitened), and the cell's
+  kinematic frequencies for comparison: ``lap_frequency_hz`` = v / L (one
+  lap of the cover), ``blade_frequency_hz`` = v / spacing (blade passage),
+  ``grain_frequency_hz`` = v / d (one grain per period); the cover's own
+  vertical motion: ``height_peak_frequency_hz``, ``height_peak_ratio`` and
+  ``height_periodic``, the same peak test on the cover height;
 * profiles (pooled over the snapshots of the recorded phase, one per chunk):
   ``layering_height_d`` and ``n_layers`` (:func:`~jaxgran.analysis.layering_height`
   of the density of centres in bins of d/10, smoothed by 0.05 d),
@@ -168,7 +172,8 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
                    n_records=n, record_dt_s=rdt, duration_s=T,
                    t_start_s=float(t[0]) if n else float("nan"),
                    cover_travel_d=v * T / d, blade_passages=v * T / spacing,
-                   blade_frequency_hz=v / spacing)
+                   lap_frequency_hz=v / sp["L"], blade_frequency_hz=v / spacing,
+                   grain_frequency_hz=v / d)
         row["short"] = bool(n < MIN_RECORDS or row["blade_passages"] < 1.0)
         spectrum = (np.zeros(0),) * 3
         if n >= 8:
@@ -182,9 +187,13 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
                        mu_eff=float(api.effective_friction(-fx[:n], fy)),
                        cover_height_d=float(sig["cover_height"][b][:n].mean() / d))
             st, spectrum = spectrum_stats(fx[:n], rdt, significance=significance)
+            hst, _ = spectrum_stats(sig["cover_height"][b][:n], rdt, significance=significance)
             if row["short"]:
-                st["periodic"] = None
+                st["periodic"] = hst["periodic"] = None
             row.update(st)
+            row.update(height_periodic=hst["periodic"],
+                       height_peak_frequency_hz=hst["peak_frequency_hz"],
+                       height_peak_ratio=hst["peak_ratio"])
         spec_all.append(spectrum)
         if spos is not None:
             p_b, v_b = spos[b], svel[b]
@@ -355,7 +364,10 @@ def claim_numbers(res: dict) -> dict:
         def peak(s):
             return {k: s.get(k) for k in ("preset", "velocity_mm_s", "periodic", "peak_frequency_hz",
                                           "peak_ratio", "peak_threshold", "peak_significance_p",
-                                          "short", "blade_passages", "stopped")}
+                                          "short", "blade_passages", "stopped",
+                                          "lap_frequency_hz", "blade_frequency_hz",
+                                          "grain_frequency_hz", "height_peak_frequency_hz",
+                                          "height_periodic")}
         both = [s for s in res["systems"] if s["preset"] in (b1, b2)]
         fast = [peak(s) for s in both if 8.0 <= s["velocity_mm_s"] <= 120.0]
         slow = [peak(s) for s in both if s["velocity_mm_s"] < 8.0]

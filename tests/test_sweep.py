@@ -180,6 +180,11 @@ def test_analyze_cli(sweeps, tmp_path, capsys):
     assert s0["velocity_mm_s"] == 8.0 and s0["stopped"] is None
     assert s0["n_records"] == 30 and s0["short"] is True and s0["periodic"] is None
     np.testing.assert_allclose(s0["cover_travel_d"], 0.8 * s0["duration_s"] / 0.02)
+    # The kinematic frequencies of the small cell at 8 mm/s: L = 4 mm, 2
+    # blades, d = 0.2 mm.
+    np.testing.assert_allclose([s0["lap_frequency_hz"], s0["blade_frequency_hz"],
+                                s0["grain_frequency_hz"]], [2.0, 4.0, 40.0], rtol=1e-12)
+    assert s0["height_peak_frequency_hz"] > 0 and s0["height_peak_ratio"] > 0
     assert s1["stopped"].startswith("overlap above 25% of d") and s1["n_records"] == 0
     assert "small" in res["frequency_fits"]
     with h5py.File(path, "r") as f:
