@@ -198,6 +198,19 @@ _STIFF = dict(Y=_RESCALED["Y"] * 10.0, gamma=_RESCALED["gamma"] * math.sqrt(10.0
 # gives it for the paper's monodisperse disks with K_code = K / r_eff, r_eff
 # = d / 4. docs/model.md, reading C3.
 _SPRING = dict(K=_LITERAL["K"] / (0.02 / 4.0))
+# Readings of issue 13, each on C3 (docs/model.md 2.1):
+# * elastic pair contacts: the printed gamma and Y with the lengths of r_eff
+#   in mm instead of cm make gamma / r_eff 10x smaller and omega_0 sqrt(10)x
+#   larger, so the damping ratio 10^1.5 x smaller: 0.818 -> 0.0259, pair
+#   restitution 0.011 -> 0.92 (gamma / 10^1.5 on the rescaled contacts);
+_ELASTIC = dict(gamma=_RESCALED["gamma"] / 10.0 ** 1.5)
+# * rolling: rotational degrees of freedom on (Eq. (3) without rotation is
+#   the presets' reading T2);
+_ROLLING = dict(rotation=True)
+# * geometry G2: d = 0.4 mm (the stated mass is that of a disk of RADIUS 0.2
+#   mm at the stated areal density, NOTES.md item 1), K as in C3 for that d,
+#   the skin 0.2 d.
+_G2 = dict(d=0.04, K=_LITERAL["K"] / (0.04 / 4.0), skin=0.2 * 0.04)
 
 _BOX1 = dict(N=720, L=0.8, h=0.1)
 _BOX2 = dict(N=1080, L=1.2, h=0.15)
@@ -223,6 +236,12 @@ PRESETS: dict[str, dict] = {
     # The default (reading C3): rescaled contacts, K a spring constant.
     "paper-720-spring": {**_PAPER_COMMON, **_RESCALED, **_BOX1, **_CONF, **_SPRING},
     "paper-1080-spring": {**_PAPER_COMMON, **_RESCALED, **_BOX2, **_CONF, **_SPRING},
+    "paper-720-elastic": {**_PAPER_COMMON, **_RESCALED, **_BOX1, **_CONF, **_SPRING, **_ELASTIC},
+    "paper-1080-elastic": {**_PAPER_COMMON, **_RESCALED, **_BOX2, **_CONF, **_SPRING, **_ELASTIC},
+    "paper-720-rolling": {**_PAPER_COMMON, **_RESCALED, **_BOX1, **_CONF, **_SPRING, **_ROLLING},
+    "paper-1080-rolling": {**_PAPER_COMMON, **_RESCALED, **_BOX2, **_CONF, **_SPRING, **_ROLLING},
+    "paper-720-g2": {**_PAPER_COMMON, **_RESCALED, **_BOX1, **_CONF, **_G2},
+    "paper-1080-g2": {**_PAPER_COMMON, **_RESCALED, **_BOX2, **_CONF, **_G2},
     "paper-720-literal": {**_PAPER_COMMON, **_LITERAL, **_BOX1, **_CONF},
     "paper-1080-literal": {**_PAPER_COMMON, **_LITERAL, **_BOX2, **_CONF},
     # A small cell for tests and quick looks: same material as paper-720.
@@ -247,6 +266,14 @@ PRESET_DOC = {
     "paper-1080-weak": "paper-1080 with the literal K = 41.4 (capillary force / weight 1.5e-3)",
     "paper-720-stiff": "paper-720 with Y x 10, gamma x sqrt(10), same K (capillary force 46 weights)",
     "paper-1080-stiff": "paper-1080 with Y x 10, gamma x sqrt(10), same K (capillary force 46 weights)",
+    "paper-720-elastic": "paper-720-spring with gamma / 10^1.5 (pair restitution 0.92: lengths of "
+                         "r_eff in mm)",
+    "paper-1080-elastic": "paper-1080-spring with gamma / 10^1.5 (pair restitution 0.92)",
+    "paper-720-rolling": "paper-720-spring with rotation on",
+    "paper-1080-rolling": "paper-1080-spring with rotation on",
+    "paper-720-g2": "paper-720-spring with d = 0.4 mm (geometry G2: the stated mass is a disk of "
+                    "radius 0.2 mm), K for that d",
+    "paper-1080-g2": "paper-1080-spring with d = 0.4 mm (geometry G2)",
     "paper-720-literal": "box 1 with the paper's literal Y, K, gamma (degenerate)",
     "paper-1080-literal": "box 2 with the paper's literal Y, K, gamma (degenerate)",
     "small": "200 disks, L=4 mm, h=0.4 mm, 2 blades; paper-720 material, no start-up ramp",

@@ -217,6 +217,22 @@ def test_default_is_reading_c3_a_spring_of_41_4_dyn_per_cm(capsys):
             {k: v for k, v in c1.items() if k not in ("K", "preset")}
 
 
+@pytest.mark.parametrize("family, changed", [
+    ("elastic", {"gamma"}), ("rolling", {"rotation"}), ("g2", {"d", "K", "skin", "dt"})])
+def test_reading_families_change_only_their_reading(family, changed):
+    """Issue 13's reading families are C3 with one reading changed (docs/model.md
+    2.1): the elastic one has a pair restitution of 0.92, G2 keeps C3's
+    spring of 41.4 dyn/cm for d = 0.4 mm."""
+    for box in ("720", "1080"):
+        base, fam = S.make_spec(f"paper-{box}-spring"), S.make_spec(f"paper-{box}-{family}")
+        diff = {k for k in base if k != "preset" and base[k] != fam[k]}
+        assert diff == changed
+        q = P.diagnostics(fam)
+        assert q["bond_force"] == pytest.approx(41.4 * fam["d"], rel=1e-12)
+        if family == "elastic":
+            assert q["restitution_pair"] == pytest.approx(0.922, abs=5e-4)
+
+
 def test_diagnose_paper_720(capsys):
     assert cli_status(["diagnose", "--preset", "paper-720"]) == 0
     out, err = capsys.readouterr()
