@@ -344,7 +344,10 @@ def frequency_fits(res: dict, *, v_min: float = 8.0, v_max: float = 120.0) -> di
 
 READINGS = {"C1": ("paper-720", "paper-1080"), "C2": ("paper-720-weak", "paper-1080-weak"),
             "C1s": ("paper-720-stiff", "paper-1080-stiff"),
-            "C3": ("paper-720-spring", "paper-1080-spring")}
+            "C3": ("paper-720-spring", "paper-1080-spring"),
+            "C3-elastic": ("paper-720-elastic", "paper-1080-elastic"),
+            "C3-rolling": ("paper-720-rolling", "paper-1080-rolling"),
+            "C3-G2": ("paper-720-g2", "paper-1080-g2")}
 
 
 def claim_numbers(res: dict) -> dict:
