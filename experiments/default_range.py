@@ -8,8 +8,9 @@ rates, 0.2, 1, 2, 4, 8, 16, 30, 60 and 120 mm/s, the sweep's own settings
 (one batch per box, 10 ms warm-up covering the start-up ramp), for
 ``--duration`` seconds of records (default 0.3 s: at 120 mm/s the cover
 travels 36 mm, 4.5 laps of box 1). The fast rates are where a reading
-fails: under C1 (``--presets paper-720,paper-1080``) box 1 stops at 120
-mm/s and box 2 at 16 mm/s on overlaps above 25 % of d.
+fails: under C1 (``--presets paper-720,paper-1080``) box 1 stops from 8
+mm/s and box 2 from 4 mm/s on overlaps above 25 % of d
+(docs/reproduction/default_range/default_range_c1.json).
 
 Writes OUT_DIR/default_range.h5 (the sweep) and OUT_DIR/default_range.json:
 per system the preset, the rate, whether it stopped (and why), the
@@ -28,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 
-import jaxgran as jg
 from jaxgran import params as P
 from jaxgran import sweep as SW
 from jaxgran.api import effective_friction

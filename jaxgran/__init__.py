@@ -39,7 +39,7 @@ def _cpu_device_count() -> int:
 
 
 # One XLA CPU device per core: a batch is sharded over them
-# batching.batch_sharding), and each device runs on its own thread. XLA's CPU
+# (batching.batch_sharding), and each device runs on its own thread. XLA's CPU
 # backend runs one device's fusions mostly on one core, so a batch of 16
 # paper-720 systems ran 1.33x faster over 2 devices than on one
 # (docs/performance.md). Only possible before jax's backends start; a run

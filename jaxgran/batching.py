@@ -4,16 +4,16 @@ Contract: ``over_batch(f, sharding)`` takes ``f(*args) -> out`` written for
 ONE system (every leaf unbatched) and returns ``g(*args) -> out`` for a
 batch: every leaf of every argument and output gains a leading axis of
 size ``B``, member ``b`` of the output is ``f`` of member ``b`` of the
-arguments. Two ways to run it, the same numbers either way (tests/
-test_batching.py):
+arguments. Two ways to run it, the same numbers either way (float64, to
+1e-12: tests/test_sweep.py::test_vmapped_batch_equals_mapped):
 
 * ``"vmap"``: ``jax.vmap(f)``, one program over all members in the vector
   lanes: what an accelerator wants.
 * ``"map"``: ``jax.lax.map(f)``, the members one after another, each an
   unbatched program. On XLA's CPU backend this is faster: the batched
   gathers and scatters of the pair and wall kernels cost more per member
-  than the unbatched ones (paper-720, B = 16 on 2 cores: 8.0e6-8.5e6
-  particle-steps/s mapped against 6.5e6-6.6e6 vmapped, docs/performance.md
+  than the unbatched ones (paper-720, K = 0, B = 16 on 2 cores: 7.976e6
+  particle-steps/s mapped against 6.205e6 vmapped, docs/performance.md
   section 3.2).
 
 The default is ``"map"`` on CPU and ``"vmap"`` elsewhere; the environment

@@ -197,7 +197,11 @@ _STIFF = dict(Y=_RESCALED["Y"] * 10.0, gamma=_RESCALED["gamma"] * math.sqrt(10.0
 # contact, 0.31 disk weights). The code's form K_code r_eff max(|r_ij|, d)
 # gives it for the paper's monodisperse disks with K_code = K / r_eff, r_eff
 # = d / 4. docs/model.md, reading C3.
-_SPRING = dict(K=_LITERAL["K"] / (0.02 / 4.0))
+def _spring_K(d: float) -> float:
+    return _LITERAL["K"] / (d / 4.0)
+
+
+_SPRING = dict(K=_spring_K(0.02))
 # Readings of issue 13, each on C3 (docs/model.md 2.1):
 # * elastic pair contacts: the printed gamma and Y with the lengths of r_eff
 #   in mm instead of cm make gamma / r_eff 10x smaller and omega_0 sqrt(10)x
@@ -210,7 +214,7 @@ _ROLLING = dict(rotation=True)
 # * geometry G2: d = 0.4 mm (the stated mass is that of a disk of RADIUS 0.2
 #   mm at the stated areal density, NOTES.md item 1), K as in C3 for that d,
 #   the skin 0.2 d.
-_G2 = dict(d=0.04, K=_LITERAL["K"] / (0.04 / 4.0), skin=0.2 * 0.04)
+_G2 = dict(d=0.04, K=_spring_K(0.04), skin=0.2 * 0.04)
 
 _BOX1 = dict(N=720, L=0.8, h=0.1)
 _BOX2 = dict(N=1080, L=1.2, h=0.15)
@@ -259,9 +263,9 @@ PRESET_DOC = {
     "paper-1080-spring": "box 2 (N=1080, L=12 mm, h=1.5 mm), as paper-720-spring (reading C3, "
                          "the default)",
     "paper-720": "box 1, rescaled stiffness, K/Y kept (capillary force / weight 46; reading C1: "
-                 "stops on overlaps at 120 mm/s)",
+                 "stops on overlaps from 8 mm/s)",
     "paper-1080": "box 2, rescaled stiffness, K/Y kept (capillary force / weight 46; reading C1: "
-                  "stops on overlaps at 16 and 120 mm/s)",
+                  "stops on overlaps from 4 mm/s)",
     "paper-720-weak": "paper-720 with the literal K = 41.4 (capillary force / weight 1.5e-3)",
     "paper-1080-weak": "paper-1080 with the literal K = 41.4 (capillary force / weight 1.5e-3)",
     "paper-720-stiff": "paper-720 with Y x 10, gamma x sqrt(10), same K (capillary force 46 weights)",

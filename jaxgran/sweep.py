@@ -4,8 +4,8 @@
 (preset, velocity) pair as one member of a batch and runs it with the
 chunked driver of :func:`jaxgran.api.run`: one compilation per batch, one
 ``lax.scan`` per chunk over the batch (:func:`jaxgran.batching.over_batch`:
-members mapped one after another on CPU, vmapped on accelerators), progress bar, overflow recovery, NaN /
-explosion checks, HDF5 append and ``--resume``.
+members mapped one after another on CPU, vmapped on accelerators), progress
+bar, overflow recovery, NaN / explosion checks, HDF5 append and ``--resume``.
 
 * Batches by disk count: systems with different N (paper-720 and
   paper-1080) run as one batch per N, one after the other
