@@ -35,13 +35,17 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxgran.system import make_spec
+
 REPO = Path(__file__).resolve().parents[1]
 
 # The arguments of tests/test_cli.py's SIGTERM test (chunks of 20 records,
 # K=0), with a warm-up: 2 warm-up chunks and 3 recorded chunks (one
 # compilation, served by the persistent cache after the first run).
+# A frame every chunk (400 steps), as the plan below reads.
+_EVERY = 400 * make_spec("small", [("K", 0.0)])["dt"]
 RUN_ARGS = ["run", "--preset", "small", "--set", "K=0", "--duration", "0.0045", "--warmup", "0.0025",
-            "--chunk-steps", "400", "--quiet"]
+            "--chunk-steps", "400", "--save-every", repr(_EVERY), "--quiet"]
 
 # The fixed chain of --quick: each entry is one process, killed by the
 # given fault point (None: runs to the end). A process resumed counts its

@@ -2,7 +2,7 @@
 bladed shear cell (Olivi-Tran, Pozo, Fraysse), in JAX.
 
 Public API (README.md, "Python API"):
-    build_system, build_batch, run, load, Result, PRESETS,
+    build_system, build_batch, run, Save (the save policy), load, Result, PRESETS,
     build_sweep, run_sweep (sweeps), analyze_file (spectra, profiles)
 """
 
@@ -119,11 +119,12 @@ if _os.environ.get("JAXGRAN_XLA_CACHE", "1") != "0":
         pass
 
 from .params import PRESETS, ParameterError  # noqa: E402
+from .save import Save  # noqa: E402
 from .api import Result, build_batch, build_system, load, run, window_mean_fn  # noqa: E402
 from .driver import SimulationError  # noqa: E402
 from .sweep import build_sweep, run_sweep  # noqa: E402
 from .report import analyze_file  # noqa: E402
 
-__all__ = ["PRESETS", "ParameterError", "Result", "build_batch", "build_system", "load", "run",
+__all__ = ["PRESETS", "ParameterError", "Result", "Save", "build_batch", "build_system", "load", "run",
            "SimulationError", "window_mean_fn", "build_sweep", "run_sweep", "analyze_file",
            "__version__"]

@@ -29,6 +29,7 @@ import numpy as np
 from . import io as jio
 from . import params as P
 from . import system as S
+from .save import Save, frame as _frame
 from .batching import over_batch
 from .driver import Progress, RunInterrupted, Runner, StopSignals, steady_report, to_host
 from .step import State
@@ -44,6 +45,11 @@ class Result:
     ``len(result)`` counts the systems, and ``result.select(preset=...,
     velocity=...)`` (mm/s) keeps the matching ones, still with the leading
     system axis. ``path`` stays the file that holds them all.
+
+    ``trajectory``: the frames of the run's save policy (``jaxgran.Save``),
+    ``{"time": [T], "pos": [T, N, 2], ...}`` ([B, T, ...] for a batch).
+    ``system`` (from ``run`` only): the system as the run left it, to run
+    on from; the system that was passed to ``run`` is not changed.
     """
     signals: dict
     warmup: dict
@@ -51,12 +57,19 @@ class Result:
     path: str | None
     specs: list
     final_state: dict | None = None
-    snapshots: dict | None = None
+    trajectory: dict | None = None
     stopped: dict = _dc.field(default_factory=dict)
+    system: object = _dc.field(default=None, repr=False)
 
     @property
     def spec(self):
         return self.specs[0]
+
+    @property
+    def snapshots(self):
+        """The saved frames (``trajectory``) under the name of the file's
+        group, ``/snapshots``."""
+        return self.trajectory
 
     @property
     def batched(self) -> bool:
@@ -121,7 +134,7 @@ class Result:
                       steady=_steady_take(self.steady, idx, len(self)),
                       path=self.path, specs=[self.specs[b] for b in idx],
                       final_state=None if self.final_state is None else cut(self.final_state),
-                      snapshots=None if self.snapshots is None else cut(self.snapshots),
+                      trajectory=None if self.trajectory is None else cut(self.trajectory),
                       stopped=stopped)
 
 
@@ -233,27 +246,22 @@ def _state_host(system):
     return {k: to_host(v) for k, v in system.state.__dict__.items()}
 
 
-def _snapshot(system, stopped=()):
-    st = system.state
-    pos = to_host(st.pos).astype(np.float64)
-    vel = to_host(st.vel).astype(np.float64)
-    mask = to_host(st.mask)
-    pos[~mask] = np.nan
-    vel[~mask] = np.nan
-    for b in stopped:
-        pos[b] = np.nan
-        vel[b] = np.nan
-    t = to_host(st.step) * np.array([sp["dt"] for sp in system.specs])
-    if not system.batched:
-        t = t[0]
-    return t, pos, vel
-
-
-def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool = False,
-        overwrite: bool = False, chunk_steps: int = 10000, progress: bool = True,
-        verbose: bool = True, remat: bool = False, keep_going: bool = False,
-        warmup_is_default: bool = False) -> Result:
+def run(system, *, duration: float, warmup: float = 0.0, save: Save | None = None, out=None,
+        resume: bool = False, overwrite: bool = False, chunk_steps: int = 10000,
+        progress: bool = True, verbose: bool = True, remat: bool = False,
+        keep_going: bool = False, warmup_is_default: bool = False) -> Result:
     """Warm up, then record ``duration`` seconds of simulated time.
+
+    ``save`` (``jaxgran.Save``, default ``Save()``): which disk fields to
+    save and how often; the frames are ``Result.trajectory`` and the file's
+    /snapshots. ``chunk_steps`` is a performance setting: the chunks are cut
+    at the frames, so it changes neither when frames are taken nor what
+    they hold, and a record is the same whatever the chunk. It still sets
+    how the warm-up and the duration are rounded up (to whole chunks,
+    ``run_plan``).
+
+    ``system`` is not changed: the run advances a copy, returned as
+    ``Result.system``.
 
     ``keep_going`` (batches): a system that fails a check (NaN, overlap above
     25% of d, skin bound, cover out of the cell) is stopped and the others go
@@ -268,14 +276,20 @@ def run(system, *, duration: float, warmup: float = 0.0, out=None, resume: bool 
     # The writer holds the output's lock (io.OutputLock): released however
     # the run ends, so a failed run in a notebook does not block the next.
     with contextlib.ExitStack() as stack:
-        return _run(system, stack, duration=duration, warmup=warmup, out=out, resume=resume,
-                    overwrite=overwrite, chunk_steps=chunk_steps, progress=progress,
-                    verbose=verbose, remat=remat, keep_going=keep_going,
+        return _run(system, stack, duration=duration, warmup=warmup, save=save, out=out,
+                    resume=resume, overwrite=overwrite, chunk_steps=chunk_steps,
+                    progress=progress, verbose=verbose, remat=remat, keep_going=keep_going,
                     warmup_is_default=warmup_is_default)
 
 
-def _run(system, stack, *, duration, warmup, out, resume, overwrite, chunk_steps, progress,
-         verbose, remat, keep_going, warmup_is_default):
+def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk_steps,
+         progress, verbose, remat, keep_going, warmup_is_default):
+    save = Save() if save is None else save
+    if not isinstance(save, Save):
+        raise P.ParameterError(f"save must be a jaxgran.Save, got {type(save).__name__}")
+    # The run advances a copy: the caller's system stays as it was (its
+    # arrays are immutable; the copy's attributes are rebound as it runs).
+    system = _dc.replace(system)
     specs = system.specs
     if duration <= 0:
         raise P.ParameterError(f"duration must be > 0 s, got {duration}")
@@ -299,6 +313,7 @@ def _run(system, stack, *, duration, warmup, out, resume, overwrite, chunk_steps
     spec = specs[0]
     chunk, n_warm, n_main = run_plan(spec, runner.records_multiple, duration=duration,
                                      warmup=warmup, chunk_steps=chunk_steps)
+    every = save.interval_records(spec, runner.records_multiple)
     writer = None
     ckpt = None
     done = {"warmup": 0, "signals": 0}
@@ -327,6 +342,13 @@ def _run(system, stack, *, duration, warmup, out, resume, overwrite, chunk_steps
             if meta["n_warm"] != n_warm or meta["n_main"] != n_main or meta["chunk"] != chunk:
                 raise P.ParameterError("--resume: duration, warmup and chunking must match the "
                                        f"interrupted run ({meta})")
+            saved = (meta.get("save_every_records"), meta.get("save_fields"),
+                     meta.get("save_final"))
+            if saved != (every, list(save.fields), save.final):
+                raise P.ParameterError(
+                    f"--resume: the save policy must match the interrupted run's (frames every "
+                    f"{saved[0]} records of {saved[1]}; asked: every {every} of "
+                    f"{list(save.fields)})")
             done = meta["done"]
             stopped_meta = meta.get("stopped", {})
             # Rebuild the state (capacity may have grown before the kill).
@@ -338,9 +360,9 @@ def _run(system, stack, *, duration, warmup, out, resume, overwrite, chunk_steps
             # The cadence the run had come down to (driver.Runner.chunk).
             runner.set_cadence(meta.get("rebuild_every", system.config.rebuild_every))
             runner.restore_stopped(stopped_meta)
-            # One snapshot per recorded chunk: cut /snapshots back too (a kill
+            # One frame per `every` records: cut /snapshots back too (a kill
             # between the append and the checkpoint leaves one too many).
-            want = dict(done, snapshots=done["signals"] // chunk)
+            want = dict(done, snapshots=save.n_frames(done["signals"], n_main, every))
             writer.truncate(want)
             # A file shorter than its checkpoint (an older copy put back, a
             # file from another run) would be continued with a gap.
@@ -356,7 +378,7 @@ def _run(system, stack, *, duration, warmup, out, resume, overwrite, chunk_steps
     else:
         if resume:
             raise P.ParameterError("--resume needs --out")
-    collected = {"warmup": [], "signals": []}
+    collected = {"warmup": [], "signals": [], "frames": []}
     rec = spec["record_every"]
     total = (n_warm + n_main) * rec
     bar = Progress(total, "run", enabled=progress)
@@ -368,16 +390,26 @@ def _run(system, stack, *, duration, warmup, out, resume, overwrite, chunk_steps
         for phase, n_total in (("warmup", n_warm), ("signals", n_main)):
             while done[phase] < n_total:
                 k = min(chunk, n_total - done[phase])
+                if phase == "signals" and save.enabled:
+                    # Cut the chunk at the next frame: frames do not depend
+                    # on the chunk length.
+                    k = min(k, every - done[phase] % every)
                 sig = runner.chunk(k)
+                done[phase] += k
+                fr = None
+                if phase == "signals" and save.is_frame(done[phase], n_total, every):
+                    fr = _frame(system, save.fields, runner.stopped)
+                    collected["frames"].append(fr)
                 if writer is not None:
                     writer.append_signals(phase, sig)
-                    if phase == "signals":
-                        writer.append_snapshot(*_snapshot(system, runner.stopped))
+                    if fr is not None:
+                        writer.append_frame(fr)
                 collected[phase].append(sig)
-                done[phase] += k
                 if ckpt is not None:
                     jio.save_checkpoint(ckpt, system.state, dict(
                         done=done, n_warm=n_warm, n_main=n_main, chunk=chunk,
+                        save_every_records=every, save_fields=list(save.fields),
+                        save_final=save.final,
                         stopped=_stopped_json_ready(runner),
                         rebuild_every=system.config.rebuild_every))
                 fx = np.nanmean(sig["cover_force_x"]) if np.any(np.isfinite(sig["cover_force_x"])) \
@@ -400,11 +432,13 @@ def _run(system, stack, *, duration, warmup, out, resume, overwrite, chunk_steps
         return {k: np.concatenate([p[k] for p in parts], axis=ax) for k in parts[0]}
     sig = cat(collected["signals"])
     warm = cat(collected["warmup"])
+    traj = jio.stack_frames(collected["frames"], batched=system.batched)
     if resume:
         # Only this process's chunks are in memory: the rest is in the file.
         data = jio.read(out)
         sig = data.get("signals", sig)
         warm = data.get("warmup", warm)
+        traj = data.get("snapshots", traj)
     steady = steady_report(warm)
     final = _state_host(system)
     if writer is not None:
@@ -415,7 +449,8 @@ def _run(system, stack, *, duration, warmup, out, resume, overwrite, chunk_steps
         summary(sig, steady, specs, batched=system.batched, stopped=runner.stopped,
                 warmup=warmup, warmup_is_default=warmup_is_default)
     return Result(signals=sig, warmup=warm, steady=steady, path=str(out) if out else None,
-                  specs=specs, final_state=final, stopped=dict(runner.stopped))
+                  specs=specs, final_state=final, trajectory=traj, stopped=dict(runner.stopped),
+                  system=system)
 
 
 def summary(sig, steady, specs, *, batched=False, file=None, stopped=None, warmup=None,
@@ -472,7 +507,7 @@ def load(path) -> Result:
     stopped = {int(b): v for b, v in json.loads(data["attrs"].get("stopped_json", "{}")).items()}
     return Result(signals=data.get("signals", {}), warmup=data.get("warmup", {}), steady=steady,
                   path=str(path), specs=data["specs"], final_state=data.get("final_state"),
-                  snapshots=data.get("snapshots"), stopped=stopped)
+                  trajectory=data.get("snapshots"), stopped=stopped)
 
 
 def window_mean_fn(system, n_records: int, *, signal: str = "cover_force_x",

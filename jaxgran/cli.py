@@ -55,8 +55,14 @@ def _add_run_args(p, *, duration, chunk):
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from its checkpoint (FILE.h5.ckpt.npz)")
     p.add_argument("--chunk-steps", type=int, default=chunk, metavar="STEPS",
-                   help="steps per compiled chunk between checks/appends; one snapshot per "
-                        f"recorded chunk (default {chunk})")
+                   help="steps per compiled chunk between checks/appends, a performance "
+                        f"setting (default {chunk})")
+    every = "one frame per 10000 steps" if chunk == 10000 else f"one frame per {chunk} steps"
+    p.add_argument("--save-every", default=None, metavar="SECONDS",
+                   help=f"simulated time between two saved frames of the disks (default: {every})")
+    p.add_argument("--save", default=None, metavar="FIELDS",
+                   help="comma-separated fields of each frame: pos, vel, omega, force, contacts "
+                        "(with bonds); 'none' saves no frames (default pos,vel)")
     p.add_argument("--no-cache", action="store_true", help="settle afresh, ignore the packing cache")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -207,7 +213,7 @@ def _cmd_run(args):
     system = S.build_batch([spec], [args.seed], cache=not args.no_cache, verbose=True, batched=False)
     jg.run(system, duration=args.duration, warmup=args.warmup, out=args.out, resume=args.resume,
            overwrite=args.overwrite, chunk_steps=args.chunk_steps, progress=not args.quiet,
-           warmup_is_default=args.warmup_is_default)
+           warmup_is_default=args.warmup_is_default, save=args.save_policy)
     print(f"wrote {args.out}")
     return 0
 
@@ -236,6 +242,10 @@ def _check_run_args(args):
         raise ParameterError(f"--warmup must be >= 0 s, got {args.warmup}")
     if args.chunk_steps < 1:
         raise ParameterError(f"--chunk-steps must be >= 1, got {args.chunk_steps}")
+    from .save import Save
+    # None: the front end's default (run: Save(); sweep: its own cadence).
+    args.save_policy = None if args.save_every is None and args.save is None else \
+        Save.parse(args.save_every, args.save)
     from . import io as jio
     jio.check_output(args.out, overwrite=args.overwrite, resume=args.resume)
 
@@ -249,7 +259,7 @@ def _cmd_sweep(args):
               overrides=args.overrides, seed=args.seed, resume=args.resume,
               overwrite=args.overwrite, chunk_steps=args.chunk_steps,
               keep_going=not args.stop_on_failure, cache=not args.no_cache,
-              progress=not args.quiet, group=not args.pad)
+              progress=not args.quiet, group=not args.pad, save=args.save_policy)
     print(f"wrote {args.out}")
     return 0
 

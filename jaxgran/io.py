@@ -12,8 +12,11 @@ every dataset under /signals, /warmup, /snapshots and /final_state):
                             cover_height, cover_x, cover_vy, kinetic_energy,
                             potential_energy, n_contacts, n_bonds, max_overlap
     /warmup/<name>          the same during the warm-up
-    /snapshots/time         [S] (or [B, S])
-    /snapshots/pos, vel     [S, N, 2] (or [B, S, N, 2]; padded slots hold NaN)
+    /snapshots/time         [S] (or [B, S]): the frames of the save policy
+    /snapshots/<field>      pos, vel, force [S, N, 2], omega [S, N],
+                            contacts, bonds [S, N, W] (partner indices, -1
+                            empty); a batch: [B, S, ...]; padded slots hold
+                            NaN (jaxgran.save)
     /final_state/<field>    every State field of the last step
 
 Signals are appended chunk by chunk and flushed; the checkpoint
@@ -376,6 +379,9 @@ class H5Writer:
         return _Writing(self)
 
     def _append(self, group: str, sig: dict):
+        """Append along the record axis. An integer dataset (contact rows)
+        may be narrower or wider than the file's in its last axis: it is
+        padded with -1, or the dataset is widened (its old rows get -1)."""
         arrays = {k: np.asarray(v) for k, v in sig.items()}
         with self._writing(sum(v.nbytes for v in arrays.values()), len(arrays)) as f:
             g = f.require_group(group)
@@ -387,15 +393,22 @@ class H5Writer:
                 # system axis of a batch (signals [T] / [B, T], snapshots
                 # [S, N, 2] / [B, S, N, 2]).
                 ax = 1 if self.batched else 0
+                ragged = np.issubdtype(v.dtype, np.integer) and v.ndim > ax + 1
                 if k not in g:
                     maxshape = list(v.shape)
                     maxshape[ax] = None
-                    g.create_dataset(k, data=v, maxshape=tuple(maxshape), chunks=True)
+                    if ragged:
+                        maxshape[-1] = None
+                    g.create_dataset(k, data=v, maxshape=tuple(maxshape), chunks=True,
+                                     **({"fillvalue": -1} if ragged else {}))
                 else:
                     ds = g[k]
                     n0 = ds.shape[ax]
                     new = list(ds.shape)
                     new[ax] = n0 + v.shape[ax]
+                    if ragged:
+                        new[-1] = max(ds.shape[-1], v.shape[-1])
+                        v = _pad_last(v, new[-1])
                     ds.resize(tuple(new))
                     sl = [slice(None)] * ds.ndim
                     sl[ax] = slice(n0, n0 + v.shape[ax])
@@ -405,10 +418,10 @@ class H5Writer:
     def append_signals(self, phase: str, sig: dict):
         self._append(phase, sig)
 
-    def append_snapshot(self, time, pos, vel):
-        self._append("snapshots", dict(time=np.asarray(time)[..., None],
-                                       pos=np.asarray(pos)[..., None, :, :],
-                                       vel=np.asarray(vel)[..., None, :, :]))
+    def append_frame(self, frame: dict):
+        """One frame of the save policy (jaxgran.save.frame) to /snapshots."""
+        ax = 1 if self.batched else 0
+        self._append("snapshots", {k: np.expand_dims(np.asarray(v), ax) for k, v in frame.items()})
 
     def truncate(self, counts: dict):
         """Cut every group back to the record counts of a checkpoint."""
@@ -508,6 +521,31 @@ def load_checkpoint(path):
     if not state:
         raise ParameterError(f"{path}: not a jaxgran checkpoint (no state arrays)")
     return state, meta
+
+
+def _pad_last(a, width):
+    """Integer rows padded with -1 to ``width`` in the last axis."""
+    if a.shape[-1] >= width:
+        return a
+    pad = [(0, 0)] * (a.ndim - 1) + [(0, width - a.shape[-1])]
+    return np.pad(a, pad, constant_values=-1)
+
+
+def stack_frames(frames: list, *, batched: bool) -> dict:
+    """Frames (jaxgran.save.frame) as one trajectory: each field stacked on
+    the record axis (0, or 1 after a batch's system axis); integer rows
+    padded with -1 to the widest. ``{}`` for no frames."""
+    if not frames:
+        return {}
+    ax = 1 if batched else 0
+    out = {}
+    for k in frames[0]:
+        arrs = [np.asarray(f[k]) for f in frames]
+        if np.issubdtype(arrs[0].dtype, np.integer) and arrs[0].ndim > ax:
+            w = max(a.shape[-1] for a in arrs)
+            arrs = [_pad_last(a, w) for a in arrs]
+        out[k] = np.stack(arrs, axis=ax)
+    return out
 
 
 def read(path) -> dict:

@@ -103,17 +103,32 @@ def spectrum_stats(signal, dt, *, significance=0.99):
                 soft_peak_hz=float(soft), fmin_hz=fmin), (freqs, power, bg)
 
 
-def _profiles(pos, vel, mask_real, d, y_max, v_cover, blade_top):
+def profile_arrays(pos, vel, mask_real, d, y_max) -> dict:
+    """The profiles of frames ``pos``, ``vel`` [S, n, 2] (real slots
+    ``mask_real`` [n]): density (bins of DENSITY_BIN d) and mean, spread and
+    last-frame v_x (bins of VELOCITY_BIN d), numpy arrays."""
     y = pos[..., 1]
     vx = vel[..., 0]
     ok = np.isfinite(y) & mask_real[None, :]
     c_rho, rho = A.density_profile(y, d, y_max, bin_width=DENSITY_BIN, mask=ok)
-    lay = A.layering_height(c_rho, rho, d, smooth=0.05, bin_width=DENSITY_BIN)
     c_v, vmean, vstd = A.velocity_profile(y, vx, d, y_max, bin_width=VELOCITY_BIN, mask=ok)
-    width = A.shear_band_width(c_v, vmean, v_cover) if v_cover > 0 else jnp.nan
     # The last snapshot alone: the instantaneous profile of Figs. 4-5.
     _, vinst, _ = A.velocity_profile(y[-1:], vx[-1:], d, y_max, bin_width=VELOCITY_BIN,
                                      mask=ok[-1:])
+    return dict(density_centres_d=np.asarray(c_rho), density=np.asarray(rho),
+                velocity_centres_d=np.asarray(c_v), vx_mean=np.asarray(vmean),
+                vx_std=np.asarray(vstd), vx_inst=np.asarray(vinst))
+
+
+def _profiles(pos, vel, mask_real, d, y_max, v_cover, blade_top):
+    prof = profile_arrays(pos, vel, mask_real, d, y_max)
+    y = pos[..., 1]
+    vx = vel[..., 0]
+    ok = np.isfinite(y) & mask_real[None, :]
+    lay = A.layering_height(prof["density_centres_d"], prof["density"], d, smooth=0.05,
+                            bin_width=DENSITY_BIN)
+    width = A.shear_band_width(prof["velocity_centres_d"], prof["vx_mean"], v_cover) \
+        if v_cover > 0 else jnp.nan
     yd = y / d
     bottom = ok & (yd < BOTTOM_ZONE)
     bulk = ok & (yd >= BOTTOM_ZONE) & (y < blade_top)
@@ -122,9 +137,7 @@ def _profiles(pos, vel, mask_real, d, y_max, v_cover, blade_top):
         layering_height_d=float(lay["height"]), n_layers=int(lay["n_layers"]),
         shear_band_width_d=float(width),
         backward_fraction_bottom=frac(bottom), backward_fraction_bulk=frac(bulk),
-    ), dict(density_centres_d=np.asarray(c_rho), density=np.asarray(rho),
-            velocity_centres_d=np.asarray(c_v), vx_mean=np.asarray(vmean),
-            vx_std=np.asarray(vstd), vx_inst=np.asarray(vinst))
+    ), prof
 
 
 def analyze_file(path, *, significance: float = 0.99, store: bool = True,

@@ -58,6 +58,7 @@ from . import io as jio
 from . import params as P
 from . import system as S
 from .batching import batch_sharding, over_batch
+from .save import Save
 from .sigstats import block_statistics
 from .driver import steady_report
 from .step import make_advance
@@ -98,8 +99,12 @@ def size_groups(specs) -> list[list[int]]:
 def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, overrides=(),
               seed: int = 0, resume: bool = False, overwrite: bool = False,
               chunk_steps: int = 2000, keep_going: bool = True, cache: bool = True,
-              progress: bool = True, verbose: bool = True, group: bool = True) -> api.Result:
+              progress: bool = True, verbose: bool = True, group: bool = True,
+              save=None) -> api.Result:
     """Build and run a sweep; returns the :class:`jaxgran.api.Result`.
+
+    ``save`` (``jaxgran.Save``): the frames to keep; default: positions and
+    velocities every SWEEP_SAVE_STEPS steps.
 
     ``group`` (default): systems with different disk counts run as separate
     batches, one after the other (:func:`size_groups`), each padded only to
@@ -115,17 +120,25 @@ def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, 
     return run_specs(specs, [seed] * len(specs), duration=duration, warmup=warmup, out=out,
                      resume=resume, overwrite=overwrite, chunk_steps=chunk_steps,
                      keep_going=keep_going, cache=cache, progress=progress, verbose=verbose,
-                     group=group)
+                     group=group, save=save)
+
+
+# A sweep's default frame cadence: the one its default chunk (2000 steps)
+# gave before frames had their own policy, so the profiles of `jaxgran
+# analyze` keep their sampling.
+SWEEP_SAVE_STEPS = 2000
 
 
 def run_specs(specs, seeds, *, duration: float, warmup: float, out, resume: bool = False,
               overwrite: bool = False, chunk_steps: int = 2000, keep_going: bool = True,
               cache: bool = True, progress: bool = True, verbose: bool = True,
-              group: bool = True) -> api.Result:
+              group: bool = True, save=None) -> api.Result:
     """:func:`run_sweep` for any list of specs (one packing seed each)."""
     groups = size_groups(specs) if group else [list(range(len(specs)))]
+    if save is None:
+        save = Save(every=SWEEP_SAVE_STEPS * specs[0]["dt"])
     run_kw = dict(duration=duration, warmup=warmup, chunk_steps=chunk_steps, progress=progress,
-                  verbose=verbose, keep_going=keep_going)
+                  verbose=verbose, keep_going=keep_going, save=save)
     if len(groups) == 1:
         system = S.build_batch(specs, list(seeds), cache=cache, verbose=verbose, batched=True)
         if verbose:
@@ -171,7 +184,7 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw) 
         steady = steady_report(merged["warmup"])
         return api.Result(signals=merged["signals"], warmup=merged["warmup"], steady=steady,
                           path=None, specs=specs, final_state=merged["final_state"],
-                          stopped=merged["stopped"])
+                          trajectory=merged["snapshots"], stopped=merged["stopped"])
     out = Path(out)
     parts = _part_paths(out, len(groups))
     if resume and jio.is_complete(out) and not parts[0].parent.exists():
@@ -266,7 +279,8 @@ def merge_results(results, groups, specs) -> dict:
                 if key == "nbr_idx":
                     # Each group's "no neighbour" sentinel is its own slot count.
                     a = np.where(a >= a.shape[1], shape[1], a)
-                fill = fill_for(key, a) if fill_for else np.nan
+                fill = fill_for(key, a) if fill_for else (
+                    -1 if np.issubdtype(a.dtype, np.integer) else np.nan)
                 padded.append(_pad_to(a, (len(g),) + shape[1:], fill))
             out[key] = np.concatenate(padded, axis=0)[order]
         return out

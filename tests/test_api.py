@@ -20,7 +20,8 @@ from jaxgran.params import ParameterError
 
 SPEC = S.make_spec("small")
 REC_T = SPEC["record_every"] * SPEC["dt"]
-RUN = dict(duration=29.5 * REC_T, warmup=9.5 * REC_T, chunk_steps=10 * SPEC["record_every"])
+RUN = dict(duration=29.5 * REC_T, warmup=9.5 * REC_T, chunk_steps=10 * SPEC["record_every"],
+           save=jaxgran.Save(every=10 * REC_T))
 
 
 @pytest.fixture
@@ -202,7 +203,7 @@ def test_result_index_is_one_system(sweep_run, which):
 def test_result_index_keeps_a_stopped_system_reason(sweep_run):
     res = sweep_run[1]
     r = api.Result(signals=res.signals, warmup=res.warmup, steady=res.steady, path=res.path,
-                   specs=res.specs, final_state=res.final_state, snapshots=res.snapshots,
+                   specs=res.specs, final_state=res.final_state, trajectory=res.trajectory,
                    stopped={1: dict(reason="overlap", step=3, time=0.1)})
     assert r[1].stopped == {0: dict(reason="overlap", step=3, time=0.1)}
     assert r[0].stopped == {}

@@ -31,8 +31,9 @@ DT = SPEC["dt"]
 REC_T = REC * DT
 CHUNK = 10                                   # records per chunk
 N_WARM, N_MAIN = 20, 30                      # 2 + 3 chunks
+SAVE = jaxgran.Save(every=CHUNK * REC_T)     # a frame every chunk
 RUN = dict(duration=(N_MAIN - 0.5) * REC_T, warmup=(N_WARM - 0.5) * REC_T,
-           chunk_steps=CHUNK * REC, progress=False, verbose=False)
+           chunk_steps=CHUNK * REC, progress=False, verbose=False, save=SAVE)
 SIGNALS = set(OBS_MEAN) | set(OBS_INST)
 
 
@@ -186,7 +187,7 @@ def test_checkpoint_ahead_of_the_file_is_refused(tmp_path, monkeypatch, capsys):
     rc = cli.main(["run", "--preset", "small", "--set", "dtype=float64", "--velocity",
                    str(V_MM_S), "--out", str(path), "--resume", "--quiet", "--duration",
                    repr(RUN["duration"]), "--warmup", repr(RUN["warmup"]), "--chunk-steps",
-                   str(RUN["chunk_steps"])])
+                   str(RUN["chunk_steps"]), "--save-every", repr(SAVE.every)])
     line = one_line(capsys.readouterr().err)
     assert rc == 2 and "is ahead of" in line and "--overwrite" in line
     assert path.read_bytes() == before
@@ -218,7 +219,7 @@ def test_existing_results_not_overwritten(reference, tmp_path, monkeypatch, caps
 
     created = jio.read(path)["attrs"]["created"]
     jaxgran.run(fresh(), out=path, overwrite=True, duration=(CHUNK - 0.5) * REC_T, warmup=0.0,
-                chunk_steps=CHUNK * REC, progress=False, verbose=False)
+                chunk_steps=CHUNK * REC, progress=False, verbose=False, save=SAVE)
     data = jio.read(path)
     assert data["attrs"]["complete"]
     assert data["attrs"]["created"] != created
@@ -288,7 +289,7 @@ def test_batched_run_layout(tmp_path):
     system = S.build_batch(specs, [0, 0])
     path = tmp_path / "batch.h5"
     jaxgran.run(system, out=path, duration=(CHUNK - 0.5) * REC_T, chunk_steps=CHUNK * REC,
-                progress=False, verbose=False)
+                progress=False, verbose=False, save=SAVE)
     data = jio.read(path)
     assert data["specs"] == specs
     assert data["attrs"]["n_systems"] == 2

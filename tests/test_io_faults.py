@@ -228,8 +228,8 @@ _APPENDER = textwrap.dedent("""
     try:
         for i in range(n):
             w.append_signals("signals", {k: np.full(20, i, np.float32) for k in names})
-            w.append_snapshot(np.float64(i), np.full((200, 2), i, np.float64),
-                              np.full((200, 2), -i, np.float64))
+            w.append_frame(dict(time=np.float64(i), pos=np.full((200, 2), i, np.float64),
+                                vel=np.full((200, 2), -i, np.float64)))
             state.hist = np.zeros((200, 40 * (i + 1)))
             jio.save_checkpoint(jio.checkpoint_path(path), state, dict(
                 done=dict(warmup=0, signals=20 * (i + 1)), n_warm=0, n_main=20 * n, chunk=20))
@@ -308,8 +308,9 @@ def test_full_disk_stops_the_run_and_resume_completes(tmp_path):
     """A run under a file-size limit stops with exit 4 and one line (what its
     checkpoint holds, free space, --resume); rerun without the limit with
     --resume, it ends with the signals and snapshots of an uninterrupted run."""
+    every = 400 * S.make_spec("small", [("K", 0.0)])["dt"]        # a frame every chunk
     args = ["run", "--preset", "small", "--set", "K=0", "--duration", "0.1", "--warmup", "0",
-            "--chunk-steps", "400", "--quiet"]
+            "--chunk-steps", "400", "--save-every", repr(every), "--quiet"]
     argv = [sys.executable, "-m", "jaxgran.cli"] + args
     ref, out = tmp_path / "ref.h5", tmp_path / "run.h5"
     r = subprocess.run(argv + ["--out", str(ref)], capture_output=True, text=True, timeout=300,

@@ -26,7 +26,7 @@ from jaxgran.driver import Runner
 SPEC = jaxgran.system.make_spec("small")
 REC_T = SPEC["record_every"] * SPEC["dt"]
 ARGS = ["--presets", "small", "--duration", f"{29.5 * REC_T!r}", "--warmup", f"{9.5 * REC_T!r}",
-        "--chunk-steps", str(10 * SPEC["record_every"]), "--quiet"]
+        "--chunk-steps", str(10 * SPEC["record_every"]), "--save-every", f"{10 * REC_T!r}", "--quiet"]
 
 
 def _sweep(out, velocities, extra=(), env=None):

@@ -11,6 +11,7 @@ import json
 import numpy as np
 import pytest
 
+import jaxgran
 import jaxgran.io as jio
 from jaxgran import api
 from jaxgran import sweep as SW
@@ -20,6 +21,7 @@ from jaxgran.driver import Runner
 SPEC = S.make_spec("small")
 REC_T = SPEC["record_every"] * SPEC["dt"]
 KW = dict(duration=29.5 * REC_T, warmup=9.5 * REC_T, chunk_steps=10 * SPEC["record_every"],
+          save=jaxgran.Save(every=10 * REC_T),
           progress=False, verbose=False)
 SPECS = [S.make_spec("small", ["dtype=float64", "N=150", "cover_velocity=0.8"]),
          S.make_spec("small", ["dtype=float64", "cover_velocity=0.8"]),
