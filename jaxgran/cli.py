@@ -186,6 +186,33 @@ def build_parser():
                         description="List the presets; with --params, every parameter with its unit and range.")
     pr.add_argument("--params", action="store_true", help="list parameter names, units and ranges")
 
+    sh = sub.add_parser("show", help="a summary and the standard figures of a run or sweep file",
+                        description="Prints the analysis table and writes, per system, the cover "
+                        "force, its spectrum, the profiles and a frame of the cell (PNG) into DIR "
+                        "(jaxgran.plot.show).")
+    sh.add_argument("file", metavar="FILE.h5")
+    sh.add_argument("--out", required=True, metavar="DIR", help="folder of the figures")
+    sh.add_argument("--system", type=int, default=None, metavar="B",
+                    help="only system B of a sweep (default: every system)")
+
+    am = sub.add_parser("animate", help="an animation of the saved frames (.gif or .mp4)",
+                        description="Disks coloured by v_x / v, blades and bonds drawn, the time in "
+                        "the title; one animation frame per saved frame (--save-every of the run).")
+    am.add_argument("file", metavar="FILE.h5")
+    am.add_argument("--out", required=True, metavar="CELL.gif|CELL.mp4")
+    am.add_argument("--system", type=int, default=0, metavar="B", help="system of a sweep (default 0)")
+    am.add_argument("--fps", type=int, default=10, help="frames per second (default 10)")
+    am.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    ex = sub.add_parser("export", help="the saved frames as a VTK series for ParaView / OVITO",
+                        description="One .vtu file per saved frame (points with radius, velocity, "
+                        "contact force, ...) and a .pvd collection that ParaView opens as a time "
+                        "series (jaxgran.export).")
+    ex.add_argument("file", metavar="FILE.h5")
+    ex.add_argument("--vtk", required=True, metavar="DIR", help="output folder")
+    ex.add_argument("--system", type=int, default=0, metavar="B", help="system of a sweep (default 0)")
+    ex.add_argument("--quiet", action="store_true", help="no progress bar")
+
     dg = sub.add_parser("diagnose", help="print the pre-run diagnostics of a preset, run nothing",
                         description="Time steps per contact, expected overlap, restitution, "
                         "capillary force / weight for a preset with overrides.")
@@ -261,6 +288,38 @@ def _cmd_sweep(args):
               keep_going=not args.stop_on_failure, cache=not args.no_cache,
               progress=not args.quiet, group=not args.pad, save=args.save_policy)
     print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_show(args):
+    from . import plot
+    from .report import analyze_file, format_table
+    import matplotlib
+    matplotlib.use("Agg")
+    print(format_table(analyze_file(args.file, store=False)))
+    for p in plot.show(args.file, args.out,
+                       systems=None if args.system is None else [args.system]):
+        print(f"wrote {p}")
+    return 0
+
+
+def _cmd_animate(args):
+    from . import plot
+    import matplotlib
+    matplotlib.use("Agg")
+    if args.fps < 1:
+        from .params import ParameterError
+        raise ParameterError(f"--fps must be >= 1, got {args.fps}")
+    n = plot.animate(args.file, args.out, system=args.system, fps=args.fps,
+                     progress=not args.quiet)
+    print(f"wrote {args.out} ({n} frames)")
+    return 0
+
+
+def _cmd_export(args):
+    from .export import to_vtk
+    pvd = to_vtk(args.file, args.vtk, system=args.system, progress=not args.quiet)
+    print(f"wrote {pvd}")
     return 0
 
 
@@ -628,7 +687,8 @@ def main(argv=None):
         batch_mode()        # a bad JAXGRAN_BATCH is refused before any work
         return {"run": _cmd_run, "sweep": _cmd_sweep, "analyze": _cmd_analyze,
                 "reproduce": _cmd_reproduce, "presets": _cmd_presets,
-                "diagnose": _cmd_diagnose, "calibrate": _cmd_calibrate}[args.cmd](args)
+                "diagnose": _cmd_diagnose, "calibrate": _cmd_calibrate, "show": _cmd_show,
+                "animate": _cmd_animate, "export": _cmd_export}[args.cmd](args)
     except (ParameterError, OutputExistsError, FileNotFoundError) as e:
         print(f"jaxgran: error: {e}", file=sys.stderr)
         return 2

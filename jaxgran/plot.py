@@ -308,3 +308,55 @@ def animate(source, out, *, system: int = 0, fps: int = 10, color: str | None = 
     bar.close()
     plt.close(fig)
     return n
+
+
+def show(source, folder, *, systems=None, dpi: int = 100) -> list:
+    """The standard figures of a run or sweep into ``folder``: per system
+    ``sB_signal.png``, ``sB_spectrum.png`` and, with saved frames,
+    ``sB_profiles.png`` and ``sB_cell.png``; for several systems also
+    ``frequencies.png``. ``systems``: the indices to draw (default all).
+    Returns the paths written."""
+    import matplotlib.pyplot as plt
+    r = _result(source)
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ParameterError(f"{folder}: cannot create the figure folder ({e.strerror})") from None
+    n = len(r) if r.batched else 1
+    systems = list(range(n)) if systems is None else list(systems)
+    bad = [b for b in systems if not 0 <= b < n]
+    if bad:
+        raise ParameterError(f"system {bad[0]} out of range: the file holds {n} (0..{n - 1})")
+    written = []
+
+    def save(fig, name):
+        fig.tight_layout()
+        path = folder / name
+        fig.savefig(path, dpi=dpi)
+        plt.close(fig)
+        written.append(path)
+    has_frames = bool(r.trajectory) and "pos" in r.trajectory
+    for b in systems:
+        one = _one(r, b)
+        n_rec = int(np.sum(np.isfinite(np.asarray(one.signals["cover_force_x"]))))
+        fig, ax = plt.subplots(figsize=(8, 3))
+        signal(one, ax=ax)
+        save(fig, f"s{b}_signal.png")
+        if n_rec >= 8:
+            fig, ax = plt.subplots(figsize=(6, 4))
+            spectrum(one, ax=ax)
+            save(fig, f"s{b}_spectrum.png")
+        if has_frames and np.isfinite(np.asarray(one.trajectory["pos"])).any():
+            if "vel" in one.trajectory:
+                fig, axes = plt.subplots(1, 2, figsize=(8, 4), sharey=True)
+                profiles(one, axes=axes)
+                save(fig, f"s{b}_profiles.png")
+            fig, ax = plt.subplots(figsize=(10, 5))
+            cell(one, ax=ax)
+            save(fig, f"s{b}_cell.png")
+    if n > 1 and r.path is not None:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        frequencies(r.path, ax=ax)
+        save(fig, "frequencies.png")
+    return written

@@ -1,0 +1,190 @@
+"""The save policy (jaxgran.Save), trajectories, run without mutation, and
+the exports of saved frames: VTK read back with meshio, an animation read
+back with Pillow, the standard figures (issue 14).
+
+One single-system "small" run (float32, 8 mm/s) with frames every 10
+records, chunks of 10 records (the shape of tests/test_api.py) and, once,
+of 5 records.
+"""
+
+import xml.etree.ElementTree as ET
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import jaxgran  # noqa: E402
+import jaxgran.cli as cli  # noqa: E402
+from jaxgran import plot, save as SV, system as S  # noqa: E402
+from jaxgran.export import to_vtk  # noqa: E402
+from jaxgran.params import ParameterError  # noqa: E402
+from cli_helpers import one_line  # noqa: E402
+
+SPEC = S.make_spec("small", [("cover_velocity", 0.8)])
+REC = SPEC["record_every"]
+REC_T = REC * SPEC["dt"]
+SAVE = jaxgran.Save(every=10 * REC_T, fields=SV.FIELDS)
+RUN = dict(duration=29.5 * REC_T, warmup=9.5 * REC_T, save=SAVE, progress=False, verbose=False)
+
+
+def fresh():
+    return jaxgran.build_system("small", velocity_mm_s=8)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """The same run in chunks of 10 and of 5 records (the first to a file),
+    and the system it started from with a copy of its state."""
+    path = tmp_path_factory.mktemp("save") / "run.h5"
+    system = fresh()
+    before = {k: np.array(v) for k, v in system.state.__dict__.items()}
+    a = jaxgran.run(system, out=path, chunk_steps=10 * REC, **RUN)
+    b = jaxgran.run(fresh(), chunk_steps=5 * REC, **RUN)
+    return dict(path=path, a=a, b=b, system=system, before=before)
+
+
+def test_chunk_length_changes_no_frame(runs):
+    a, b = runs["a"], runs["b"]
+    assert set(a.trajectory) == set(b.trajectory) == {"time", *SV.FIELDS, "bonds"}
+    for k in a.trajectory:
+        assert np.array_equal(a.trajectory[k], b.trajectory[k], equal_nan=True), k
+    for k in a.signals:
+        assert np.array_equal(a.signals[k], b.signals[k]), k
+    # Frames at records 10, 20, 30 of the recorded phase, at those records' times.
+    np.testing.assert_array_equal(a.trajectory["time"], a.signals["time"][9::10])
+    assert a.trajectory["pos"].shape == (3, SPEC["N"], 2)
+    assert a.trajectory["omega"].shape == (3, SPEC["N"])
+    np.testing.assert_array_equal(a.trajectory["pos"][-1], a.final_state["pos"])
+
+
+def test_the_file_holds_the_same_frames(runs):
+    data = jaxgran.load(runs["path"])
+    for k, v in runs["a"].trajectory.items():
+        assert np.array_equal(data.trajectory[k], v, equal_nan=True), k
+
+
+def test_run_leaves_its_argument_unchanged_and_returns_the_new_system(runs):
+    system, before, a = runs["system"], runs["before"], runs["a"]
+    for k, v in before.items():
+        assert np.array_equal(np.asarray(getattr(system.state, k)), v, equal_nan=True), k
+    assert int(a.system.state.step) == int(a.final_state["step"]) == 40 * REC
+    # The returned system runs on from where the run ended.
+    c = jaxgran.run(a.system, duration=9.5 * REC_T, chunk_steps=10 * REC, progress=False,
+                    verbose=False, save=jaxgran.Save(fields=()))
+    assert c.signals["time"][0] == pytest.approx(a.signals["time"][-1] + REC_T, rel=1e-12)
+    assert c.trajectory == {}
+
+
+def test_contacts_are_the_overlapping_pairs(runs):
+    """Each frame's contact rows against all pairs by brute force, periodic
+    in x; each pair in both rows, the bonds too."""
+    tr = runs["a"].trajectory
+    rad = np.asarray(runs["a"].final_state["radius"], np.float64)
+    L = SPEC["L"]
+    n = SPEC["N"]
+    for k in range(len(tr["time"])):
+        pos = tr["pos"][k]
+        dx = pos[None, :, 0] - pos[:, None, 0]
+        dx -= L * np.round(dx / L)
+        dy = pos[None, :, 1] - pos[:, None, 1]
+        touch = (dx * dx + dy * dy < (rad[:, None] + rad[None, :]) ** 2) & ~np.eye(n, dtype=bool)
+        rows = tr["contacts"][k]
+        got = np.zeros((n, n), bool)
+        i, c = np.nonzero(rows >= 0)
+        got[i, rows[i, c]] = True
+        assert np.array_equal(got, touch), k
+        assert touch.sum() > n                          # a packed bed: it tests something
+        brow = tr["bonds"][k]
+        bonded = np.zeros((n, n), bool)
+        i, c = np.nonzero(brow >= 0)
+        bonded[i, brow[i, c]] = True
+        assert np.array_equal(bonded, bonded.T) and bonded.any()
+
+
+def test_force_is_the_contact_force(runs):
+    """Summed over the disks, the saved force balances what holds the bed:
+    every wall and the cover; at rest-like shear the bed's weight is
+    carried, so sum F_y is about the bed weight plus the cover load,
+    positive."""
+    tr = runs["a"].trajectory
+    weight = SPEC["N"] * SPEC["disk_mass"] * SPEC["gravity"]
+    fy = np.nansum(tr["force"][..., 1], axis=-1)
+    # Contacts push the bed up by its weight (the bed barely accelerates).
+    np.testing.assert_allclose(fy, weight, rtol=0.05)
+
+
+def test_export_reads_back_with_meshio(runs, tmp_path):
+    import meshio
+    pvd = to_vtk(runs["path"], tmp_path / "vtk")
+    files = ET.parse(pvd).getroot().find("Collection").findall("DataSet")
+    tr = runs["a"].trajectory
+    assert [float(f.get("timestep")) for f in files] == list(tr["time"])
+    for k, f in enumerate(files):
+        m = meshio.read(pvd.parent / f.get("file"))
+        assert m.points.shape == (SPEC["N"], 3)
+        np.testing.assert_allclose(m.points[:, :2], tr["pos"][k], rtol=1e-6)
+        assert {"radius", "velocity", "force", "omega", "n_contacts", "n_bonds"} <= set(m.point_data)
+        np.testing.assert_allclose(m.point_data["velocity"][:, :2], tr["vel"][k], rtol=1e-6)
+        np.testing.assert_array_equal(m.point_data["n_contacts"], (tr["contacts"][k] >= 0).sum(1))
+
+
+def test_animation_has_one_frame_per_saved_frame(runs, tmp_path):
+    from PIL import Image
+    out = tmp_path / "cell.gif"
+    rc = cli.main(["animate", str(runs["path"]), "--out", str(out), "--quiet"])
+    assert rc == 0
+    assert Image.open(out).n_frames == len(runs["a"].trajectory["time"]) == 3
+
+
+def test_show_writes_the_standard_figures(runs, tmp_path):
+    rc = cli.main(["show", str(runs["path"]), "--out", str(tmp_path)])
+    assert rc == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "s0_cell.png", "s0_profiles.png", "s0_signal.png", "s0_spectrum.png"]
+    plot.disk_path(runs["a"], 3)
+
+
+@pytest.mark.parametrize("kw, needle", [
+    (dict(fields=("pos", "bogus")), "save fields 'bogus' unknown; allowed: pos, vel"),
+    (dict(every=0.0), "must be a number of seconds > 0"),
+    (dict(every=float("nan")), "must be a number of seconds > 0"),
+    (dict(every="1e-3"), "must be a number of seconds > 0"),
+])
+def test_bad_save_policy(kw, needle):
+    with pytest.raises(ParameterError, match=needle):
+        jaxgran.Save(**kw)
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--save-every", "-1"], "must be a number of seconds > 0"),
+    (["--save-every", "soon"], "--save-every 'soon'"),
+    (["--save", "pos,speed"], "save fields 'speed' unknown"),
+])
+def test_bad_save_options_one_line(tmp_path, capsys, extra, needle):
+    rc = cli.main(["run", "--preset", "small", "--out", str(tmp_path / "x.h5"), *extra])
+    assert rc == 2
+    assert needle in one_line(capsys.readouterr().err)
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_frames_need_a_saved_field(runs, tmp_path, capsys):
+    r = jaxgran.run(runs["a"].system, duration=9.5 * REC_T, chunk_steps=10 * REC, progress=False,
+                    verbose=False, save=jaxgran.Save(fields=()), out=tmp_path / "none.h5")
+    with pytest.raises(ParameterError, match="no saved frames"):
+        plot.cell(r)
+    rc = cli.main(["export", str(tmp_path / "none.h5"), "--vtk", str(tmp_path / "v")])
+    assert rc == 2 and "no saved frames" in one_line(capsys.readouterr().err)
+
+
+def test_interval_in_records():
+    sp = dict(record_every=20, dt=1e-6)
+    assert jaxgran.Save(every=2e-4).interval_records(sp) == 10
+    assert jaxgran.Save(every=1e-9).interval_records(sp) == 1
+    assert jaxgran.Save(every=2e-4).interval_records(sp, multiple=4) == 12
+    assert jaxgran.Save().interval_records(sp) == SV.DEFAULT_EVERY_STEPS // 20
+    s = jaxgran.Save(every=3e-4)
+    assert [s.is_frame(k, 40, 15) for k in (15, 30, 39, 40)] == [True, True, False, True]
+    assert s.n_frames(40, 40, 15) == 3 and s.n_frames(30, 40, 15) == 2
