@@ -17,8 +17,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _figlib as F  # noqa: E402
-from matplotlib.collections import PatchCollection  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
+from jaxgran import plot  # noqa: E402
 
 
 def make(sweep_h5, out_dir, analysis=None):
@@ -41,33 +40,13 @@ def make(sweep_h5, out_dir, analysis=None):
                 continue
             t, pos, vel = snap
             sp = sw.result.specs[b]
-            d, L, h = sp["d"], sp["L"], sp["h"]
-            vc = sp["cover_velocity"]
-            u = vel[:, 0] / vc
-            disks = [Circle((x / d, y / d), 0.5) for x, y in pos]
-            pc = PatchCollection(disks, cmap="coolwarm", edgecolor="none")
-            pc.set_array(np.clip(u, -1.0, 2.0))
-            pc.set_clim(-1.0, 2.0)
-            ax.add_collection(pc)
-            # Cover position at the snapshot's time: from the signals.
-            ts, cy = sw.signal(b, "cover_height")
-            _, cx = sw.signal(b, "cover_x")
-            k = int(np.argmin(np.abs(ts - t)))
-            nb = sp["n_blades"]
-            for q in range(nb):
-                xb = (q + 0.5) * L / nb
-                ax.plot([xb / d, xb / d], [0, h / d], "k-", lw=2)
-                xc = (cx[k] + q * L / nb) % L
-                ax.plot([xc / d, xc / d], [(cy[k] - h) / d, cy[k] / d], "k-", lw=2)
-            ax.axhline(0, color="k", lw=2)
-            ax.axhline(cy[k] / d, color="k", lw=2)
-            ax.set_xlim(0, L / d)
-            ax.set_ylim(-0.5, cy[k] / d + 0.5)
-            ax.set_aspect("equal")
-            ax.set_xlabel("x (d)")
-            ax.set_ylabel("y (d)")
+            d = sp["d"]
+            u = vel[:, 0] / sp["cover_velocity"]
+            # The frame the snapshot is: jaxgran.plot.cell draws it (disks by
+            # v_x / v, plates, blades from the cover's recorded position).
+            frames = np.atleast_2d(sw.result.trajectory["time"])[b]
+            plot.cell(sw.result, system=b, frame=int(np.argmin(np.abs(frames - t))), ax=ax)
             ax.set_title(title + f", t = {t:.3g} s", fontsize=9)
-            fig.colorbar(pc, ax=ax, label="v_x / v (clipped to [-1, 2])", shrink=0.8)
             key = f"{pr}/v{s['velocity_mm_s']:g}"
             data[f"{key}/x"] = pos[:, 0] / d
             data[f"{key}/y"] = pos[:, 1] / d

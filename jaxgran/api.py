@@ -18,7 +18,6 @@ import contextlib
 import dataclasses as _dc
 import json
 import math
-import signal
 import sys
 from pathlib import Path
 
@@ -29,10 +28,9 @@ import numpy as np
 from . import io as jio
 from . import params as P
 from . import system as S
-from .save import Save, frame as _frame
+from .save import Save
 from .batching import over_batch
-from .driver import Progress, RunInterrupted, Runner, StopSignals, steady_report, to_host
-from .step import State
+from .driver import Runner, plan_run, restore_state, steady_report, to_host
 
 
 @_dc.dataclass
@@ -114,6 +112,25 @@ class Result:
                 f"{', '.join(presets)} and velocities "
                 f"{', '.join(f'{v:g}' for v in sorted(set(vels)))} mm/s")
         return self._take(keep, keep_axis=True)
+
+    def one(self, system: int = 0) -> "Result":
+        """System ``system`` alone (arrays without the system axis); a
+        single-system result is its own system 0."""
+        if self.batched:
+            return self[system]
+        if system not in (0, -1):
+            raise P.ParameterError(f"system {system}: this result holds one system (use 0)")
+        return self
+
+    def frames(self) -> dict:
+        """The trajectory, refused in one line when the run saved no
+        positions."""
+        tr = self.trajectory or {}
+        if "pos" not in tr or not len(tr["pos"]):
+            raise P.ParameterError("this result has no saved frames with positions: run with "
+                                   "save=jaxgran.Save(every=..., fields=('pos', 'vel', ...)) "
+                                   "(jaxgran run --save-every SECONDS)")
+        return tr
 
     def _take(self, idx, *, keep_axis):
         """The systems ``idx``: every per-system array (signals, warm-up,
@@ -221,27 +238,6 @@ def _n_records(seconds, spec, multiple):
     return max(multiple, int(math.ceil(n / multiple)) * multiple) if seconds > 0 else 0
 
 
-def run_plan(spec, mult: int, *, duration: float, warmup: float, chunk_steps: int):
-    """``(chunk, n_warm, n_main)`` in records: one chunk length for the whole
-    run (one compilation); the warm-up and the recorded duration are rounded
-    up to whole chunks, or the chunk is shortened to the whole run when that
-    is shorter. ``mult``: the advance's records_multiple."""
-    chunk = max(mult, (chunk_steps // spec["record_every"]) // mult * mult)
-    n_warm = _n_records(warmup, spec, mult)
-    n_main = _n_records(duration, spec, mult)
-    chunk = min(chunk, max(n_main, mult))
-    if n_warm:
-        chunk = min(chunk, n_warm)
-        n_warm = -(-n_warm // chunk) * chunk
-    n_main = -(-n_main // chunk) * chunk
-    return chunk, n_warm, n_main
-
-
-def _stopped_json_ready(runner):
-    """The stopped systems keyed by str(index), as JSON stores them."""
-    return {str(b): v for b, v in runner.stopped.items()}
-
-
 def _state_host(system):
     return {k: to_host(v) for k, v in system.state.__dict__.items()}
 
@@ -258,7 +254,7 @@ def run(system, *, duration: float, warmup: float = 0.0, save: Save | None = Non
     at the frames, so it changes neither when frames are taken nor what
     they hold, and a record is the same whatever the chunk. It still sets
     how the warm-up and the duration are rounded up (to whole chunks,
-    ``run_plan``).
+    ``driver.plan_run``).
 
     ``system`` is not changed: the run advances a copy, returned as
     ``Result.system``.
@@ -310,120 +306,39 @@ def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk
     if verbose and runner.n_devices > 1:
         print(f"batch of {system.size} sharded over {runner.n_devices} devices "
               f"({jax.devices()[0].platform})", flush=True)
-    spec = specs[0]
-    chunk, n_warm, n_main = run_plan(spec, runner.records_multiple, duration=duration,
-                                     warmup=warmup, chunk_steps=chunk_steps)
-    every = save.interval_records(spec, runner.records_multiple)
-    writer = None
-    ckpt = None
+    plan = plan_run(specs[0], runner.records_multiple, duration=duration, warmup=warmup,
+                    chunk_steps=chunk_steps, save=save)
+    writer = ckpt = None
     done = {"warmup": 0, "signals": 0}
     if out is not None:
         out = Path(out)
         ckpt = jio.checkpoint_path(out)
         writer = stack.enter_context(jio.H5Writer(out, specs, system.seeds, batched=system.batched,
                                                   overwrite=overwrite, resume=resume))
+        if resume and not ckpt.exists():
+            if jio.is_complete(out):
+                done_res = load(out)
+                n_have = np.asarray(done_res.signals["time"]).shape[-1]
+                if n_have != plan.n_main:
+                    raise P.ParameterError(
+                        f"--resume: {out} is complete with {n_have} records, but "
+                        f"--duration asks for {plan.n_main}")
+                if verbose:
+                    print(f"nothing to resume: {out} is complete", flush=True)
+                return done_res
+            raise FileNotFoundError(
+                f"--resume: no checkpoint {ckpt}: the run stopped before its first chunk was "
+                "checkpointed, so there is nothing to continue; rerun the same command with "
+                "--overwrite")
         if resume:
-            if not ckpt.exists():
-                if jio.is_complete(out):
-                    done_res = load(out)
-                    n_have = np.asarray(done_res.signals["time"]).shape[-1]
-                    if n_have != n_main:
-                        raise P.ParameterError(
-                            f"--resume: {out} is complete with {n_have} records, but "
-                            f"--duration asks for {n_main}")
-                    if verbose:
-                        print(f"nothing to resume: {out} is complete", flush=True)
-                    return done_res
-                raise FileNotFoundError(
-                    f"--resume: no checkpoint {ckpt}: the run stopped before its first chunk was "
-                    "checkpointed, so there is nothing to continue; rerun the same command with "
-                    "--overwrite")
-            st, meta = jio.load_checkpoint(ckpt)
-            if meta["n_warm"] != n_warm or meta["n_main"] != n_main or meta["chunk"] != chunk:
-                raise P.ParameterError("--resume: duration, warmup and chunking must match the "
-                                       f"interrupted run ({meta})")
-            saved = (meta.get("save_every_records"), meta.get("save_fields"),
-                     meta.get("save_final"))
-            if saved != (every, list(save.fields), save.final):
-                raise P.ParameterError(
-                    f"--resume: the save policy must match the interrupted run's (frames every "
-                    f"{saved[0]} records of {saved[1]}; asked: every {every} of "
-                    f"{list(save.fields)})")
-            done = meta["done"]
-            stopped_meta = meta.get("stopped", {})
-            # Rebuild the state (capacity may have grown before the kill).
-            cap = st["nbr_idx"].shape[-1]
-            while system.builder.capacity < cap:
-                runner._grow()
-            system.state = State(**{k: jnp.asarray(v) for k, v in st.items()})
-            runner._setup()
-            # The cadence the run had come down to (driver.Runner.chunk).
-            runner.set_cadence(meta.get("rebuild_every", system.config.rebuild_every))
-            runner.restore_stopped(stopped_meta)
-            # One frame per `every` records: cut /snapshots back too (a kill
-            # between the append and the checkpoint leaves one too many).
-            want = dict(done, snapshots=save.n_frames(done["signals"], n_main, every))
-            writer.truncate(want)
-            # A file shorter than its checkpoint (an older copy put back, a
-            # file from another run) would be continued with a gap.
-            have = jio.record_counts(out, system.batched)
-            if have != want:
-                raise P.ParameterError(
-                    f"--resume: {ckpt} is ahead of {out} (the checkpoint has {want}, the file "
-                    f"{have} records per group): they are not from the same run; rerun with "
-                    "--overwrite")
+            done = runner.resume(plan, save, writer, ckpt)
             if verbose:
-                print(f"resuming {out}: warm-up {done['warmup']}/{n_warm}, "
-                      f"signals {done['signals']}/{n_main} records", flush=True)
-    else:
-        if resume:
-            raise P.ParameterError("--resume needs --out")
-    collected = {"warmup": [], "signals": [], "frames": []}
-    rec = spec["record_every"]
-    total = (n_warm + n_main) * rec
-    bar = Progress(total, "run", enabled=progress)
-    bar.update((done["warmup"] + done["signals"]) * rec)
-    # With a checkpoint, SIGTERM (a scheduler's end of job) and a first
-    # Ctrl-C stop the run after the chunk in flight is written and
-    # checkpointed, so file and checkpoint agree and --resume continues.
-    with StopSignals(enabled=ckpt is not None) as stop:
-        for phase, n_total in (("warmup", n_warm), ("signals", n_main)):
-            while done[phase] < n_total:
-                k = min(chunk, n_total - done[phase])
-                if phase == "signals" and save.enabled:
-                    # Cut the chunk at the next frame: frames do not depend
-                    # on the chunk length.
-                    k = min(k, every - done[phase] % every)
-                sig = runner.chunk(k)
-                done[phase] += k
-                fr = None
-                if phase == "signals" and save.is_frame(done[phase], n_total, every):
-                    fr = _frame(system, save.fields, runner.stopped)
-                    collected["frames"].append(fr)
-                if writer is not None:
-                    writer.append_signals(phase, sig)
-                    if fr is not None:
-                        writer.append_frame(fr)
-                collected[phase].append(sig)
-                if ckpt is not None:
-                    jio.save_checkpoint(ckpt, system.state, dict(
-                        done=done, n_warm=n_warm, n_main=n_main, chunk=chunk,
-                        save_every_records=every, save_fields=list(save.fields),
-                        save_final=save.final,
-                        stopped=_stopped_json_ready(runner),
-                        rebuild_every=system.config.rebuild_every))
-                fx = np.nanmean(sig["cover_force_x"]) if np.any(np.isfinite(sig["cover_force_x"])) \
-                    else float("nan")
-                bar.update((done["warmup"] + done["signals"]) * rec, f"<Fx> {fx:9.3g} dyn")
-                if stop.received is not None:
-                    bar.close()
-                    name = signal.Signals(stop.received).name
-                    raise RunInterrupted(
-                        f"{name} received: stopped after step {int(np.max(to_host(system.state.step)))}; "
-                        f"{out} holds {done['warmup']}/{n_warm} warm-up and {done['signals']}/{n_main} "
-                        f"recorded records and its checkpoint {ckpt} agrees with it; continue with "
-                        "the same command and --resume", stop.received)
-    bar.close()
+                print(f"resuming {out}: warm-up {done['warmup']}/{plan.n_warm}, "
+                      f"signals {done['signals']}/{plan.n_main} records", flush=True)
+    elif resume:
+        raise P.ParameterError("--resume needs --out")
+    collected = runner.record(plan, save, done=done, writer=writer, checkpoint=ckpt,
+                              progress=progress)
 
     def cat(parts):
         if not parts:
@@ -443,7 +358,7 @@ def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk
     final = _state_host(system)
     if writer is not None:
         writer.finish(final, {"steady_json": json.dumps(steady),
-                              "stopped_json": json.dumps(_stopped_json_ready(runner))})
+                              "stopped_json": json.dumps(runner.stopped_json())})
         ckpt.unlink(missing_ok=True)
     if verbose:
         summary(sig, steady, specs, batched=system.batched, stopped=runner.stopped,
@@ -497,6 +412,31 @@ def _warmup_advice(warmup, is_default):
     if is_default:
         return f"the default warm-up{w} is short for judging steadiness; set a longer one with {how}"
     return f"the warm-up{w} is too short to judge steadiness; lengthen it with {how}"
+
+
+def open_result(source) -> Result:
+    """A Result as it is, or the Result of a run/sweep file's path."""
+    if isinstance(source, Result):
+        return source
+    if isinstance(source, (str, Path)):
+        return load(source)
+    raise P.ParameterError(f"expected a jaxgran.Result or the path of a run/sweep file, got "
+                           f"{type(source).__name__}")
+
+
+def load_system(path):
+    """The system as a complete run or sweep file left it, to run on: built
+    from the file's parameters and packing seeds (the packings come from the
+    cache, or are settled again), with the file's /final_state put in."""
+    data = jio.read(path)
+    if "final_state" not in data:
+        raise P.ParameterError(f"{path} has no final state (the run did not complete): "
+                               "continue it with --resume instead")
+    seeds = [int(s) for s in np.atleast_1d(data["systems"]["seed"])]
+    batched = bool(data["attrs"].get("batched", len(data["specs"]) > 1))
+    system = S.build_batch(data["specs"], seeds, batched=batched)
+    restore_state(system, data["final_state"])
+    return system
 
 
 def load(path) -> Result:

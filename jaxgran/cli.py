@@ -14,7 +14,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from .params import DEFAULT_PRESET, DEFAULT_PRESETS
+from .runtime import before_jax
+
+before_jax()        # a program: its XLA log level before JAX loads (jaxgran.runtime)
+
+from .params import DEFAULT_PRESET, DEFAULT_PRESETS  # noqa: E402
 DEFAULT_VELOCITY = 8.0      # mm/s
 DEFAULT_DURATION = 0.01     # s (after the warm-up)
 DEFAULT_WARMUP = 0.01       # s (covers the presets' 10 ms start-up ramp)
@@ -64,6 +68,13 @@ def _add_run_args(p, *, duration, chunk):
                    help="comma-separated fields of each frame: pos, vel, omega, force, contacts "
                         "(with bonds); 'none' saves no frames (default pos,vel)")
     p.add_argument("--no-cache", action="store_true", help="settle afresh, ignore the packing cache")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _add_frames_args(p):
+    """The saved frames of one system of a file: animate and export."""
+    p.add_argument("file", metavar="FILE.h5")
+    p.add_argument("--system", type=int, default=0, metavar="B", help="system of a sweep (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -198,20 +209,16 @@ def build_parser():
     am = sub.add_parser("animate", help="an animation of the saved frames (.gif or .mp4)",
                         description="Disks coloured by v_x / v, blades and bonds drawn, the time in "
                         "the title; one animation frame per saved frame (--save-every of the run).")
-    am.add_argument("file", metavar="FILE.h5")
+    _add_frames_args(am)
     am.add_argument("--out", required=True, metavar="CELL.gif|CELL.mp4")
-    am.add_argument("--system", type=int, default=0, metavar="B", help="system of a sweep (default 0)")
     am.add_argument("--fps", type=int, default=10, help="frames per second (default 10)")
-    am.add_argument("--quiet", action="store_true", help="no progress bar")
 
     ex = sub.add_parser("export", help="the saved frames as a VTK series for ParaView / OVITO",
                         description="One .vtu file per saved frame (points with radius, velocity, "
                         "contact force, ...) and a .pvd collection that ParaView opens as a time "
                         "series (jaxgran.export).")
-    ex.add_argument("file", metavar="FILE.h5")
+    _add_frames_args(ex)
     ex.add_argument("--vtk", required=True, metavar="DIR", help="output folder")
-    ex.add_argument("--system", type=int, default=0, metavar="B", help="system of a sweep (default 0)")
-    ex.add_argument("--quiet", action="store_true", help="no progress bar")
 
     dg = sub.add_parser("diagnose", help="print the pre-run diagnostics of a preset, run nothing",
                         description="Time steps per contact, expected overlap, restitution, "
@@ -683,7 +690,9 @@ def main(argv=None):
     from .io import OutputExistsError, OutputWriteError
     from .params import ParameterError
     from .batching import batch_mode
+    from .runtime import ensure_configured
     try:
+        ensure_configured()  # devices and compilation cache (jaxgran.runtime)
         batch_mode()        # a bad JAXGRAN_BATCH is refused before any work
         return {"run": _cmd_run, "sweep": _cmd_sweep, "analyze": _cmd_analyze,
                 "reproduce": _cmd_reproduce, "presets": _cmd_presets,

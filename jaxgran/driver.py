@@ -104,6 +104,16 @@ def grow_capacity(system, code=None):
     system.state = pad_slots(system.state, system.builder.capacity, system.config.n)
 
 
+def restore_state(system, state: dict):
+    """Put a stored state (host arrays of every State field: a checkpoint,
+    a file's /final_state) into ``system``, in place, after growing its
+    neighbour capacity to the stored one."""
+    from .step import State
+    while system.builder.capacity < np.shape(state["nbr_idx"])[-1]:
+        grow_capacity(system)
+    system.state = State(**{k: jnp.asarray(v) for k, v in state.items()})
+
+
 class Progress:
     """A one-line progress bar on stderr (no dependency)."""
 
@@ -130,8 +140,47 @@ class Progress:
             sys.stderr.flush()
 
 
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A run in records: the compiled chunk length ``chunk``, the warm-up
+    ``n_warm`` and recorded ``n_main`` records, a frame every ``every``
+    records of the recorded phase (``save.Save``)."""
+    chunk: int
+    n_warm: int
+    n_main: int
+    every: int
+
+
+def _n_records(seconds, spec, multiple):
+    steps = seconds / spec["dt"]
+    n = int(np.ceil(steps / spec["record_every"]))
+    return max(multiple, int(np.ceil(n / multiple)) * multiple) if seconds > 0 else 0
+
+
+def plan_run(spec, mult: int, *, duration: float, warmup: float, chunk_steps: int,
+             save=None) -> Plan:
+    """One chunk length for the whole run (one compilation, plus the
+    lengths that the frames cut); the warm-up and the recorded duration are
+    rounded up to whole chunks, or the chunk is shortened to the whole run
+    when that is shorter. ``mult``: the advance's records_multiple."""
+    from .save import Save
+    save = Save() if save is None else save
+    chunk = max(mult, (chunk_steps // spec["record_every"]) // mult * mult)
+    n_warm = _n_records(warmup, spec, mult)
+    n_main = _n_records(duration, spec, mult)
+    chunk = min(chunk, max(n_main, mult))
+    if n_warm:
+        chunk = min(chunk, n_warm)
+        n_warm = -(-n_warm // chunk) * chunk
+    n_main = -(-n_main // chunk) * chunk
+    return Plan(chunk=chunk, n_warm=n_warm, n_main=n_main,
+                every=save.interval_records(spec, mult))
+
+
 class Runner:
-    """Advances a System chunk by chunk with overflow recovery and checks."""
+    """Advances a System chunk by chunk with overflow recovery and checks;
+    ``record`` runs a whole plan (chunks, frames, appends, checkpoints,
+    clean stops), ``resume`` restores one from its checkpoint."""
 
     def __init__(self, system, *, remat: bool = False, verbose: bool = True,
                  keep_going: bool = False, shard: bool = True):
@@ -306,6 +355,115 @@ class Runner:
                     sig[k][b] = np.nan
         sysm.state = state
         return sig
+
+    def stopped_json(self) -> dict:
+        """The stopped systems keyed by str(index), as JSON stores them."""
+        return {str(b): v for b, v in self.stopped.items()}
+
+    def _checkpoint_meta(self, plan: Plan, save, done: dict) -> dict:
+        return dict(done=done, n_warm=plan.n_warm, n_main=plan.n_main, chunk=plan.chunk,
+                    save_every_records=plan.every, save_fields=list(save.fields),
+                    save_final=save.final, stopped=self.stopped_json(),
+                    rebuild_every=self.system.config.rebuild_every)
+
+    def resume(self, plan: Plan, save, writer, ckpt) -> dict:
+        """Continue the run of ``writer``'s file from checkpoint ``ckpt``:
+        the plan and save policy must be the interrupted run's; the state
+        (with the neighbour capacity and rebuild cadence it had come to) and
+        the stopped systems are restored, the file is cut back to the
+        checkpoint. Returns the records done per phase."""
+        from . import io as jio
+        st, meta = jio.load_checkpoint(ckpt)
+        old = self._checkpoint_meta(plan, save, meta["done"])
+        for key in ("n_warm", "n_main", "chunk"):
+            if meta[key] != old[key]:
+                raise P.ParameterError("--resume: duration, warmup and chunking must match the "
+                                       f"interrupted run ({meta})")
+        saved = tuple(meta.get(k) for k in ("save_every_records", "save_fields", "save_final"))
+        if saved != (plan.every, list(save.fields), save.final):
+            raise P.ParameterError(
+                f"--resume: the save policy must match the interrupted run's (frames every "
+                f"{saved[0]} records of {saved[1]}; asked: every {plan.every} of "
+                f"{list(save.fields)})")
+        done = meta["done"]
+        sysm = self.system
+        # With the capacity it may have grown to before the kill.
+        restore_state(sysm, st)
+        self._setup()
+        self.set_cadence(meta.get("rebuild_every", sysm.config.rebuild_every))
+        self.restore_stopped(meta.get("stopped", {}))
+        # A kill between an append and its checkpoint leaves one chunk (and
+        # frame) too many: cut the file back.
+        want = dict(done, snapshots=save.n_frames(done["signals"], plan.n_main, plan.every))
+        writer.truncate(want)
+        # A file shorter than its checkpoint (an older copy put back, a file
+        # from another run) would be continued with a gap.
+        have = jio.record_counts(writer.path, sysm.batched)
+        if have != want:
+            raise P.ParameterError(
+                f"--resume: {ckpt} is ahead of {writer.path} (the checkpoint has {want}, the file "
+                f"{have} records per group): they are not from the same run; rerun with "
+                "--overwrite")
+        return done
+
+    def record(self, plan: Plan, save, *, done=None, writer=None, checkpoint=None,
+               progress: bool = True) -> dict:
+        """Run the plan from ``done`` (records per phase; default none): the
+        warm-up, then the recorded phase with its frames, each chunk
+        appended to ``writer`` and checkpointed to ``checkpoint`` when
+        given. Returns this process's ``{"warmup": [signals per chunk],
+        "signals": [...], "frames": [frame, ...]}``.
+
+        With a checkpoint, SIGTERM (a scheduler's end of job) and a first
+        Ctrl-C stop the run after the chunk in flight is written and
+        checkpointed (RunInterrupted), so that file and checkpoint agree and
+        ``resume`` continues."""
+        from . import io as jio
+        from .save import frame
+        sysm = self.system
+        done = dict(done or {"warmup": 0, "signals": 0})
+        out = {"warmup": [], "signals": [], "frames": []}
+        rec = sysm.config.record_every
+        bar = Progress((plan.n_warm + plan.n_main) * rec, "run", enabled=progress)
+        bar.update((done["warmup"] + done["signals"]) * rec)
+        with StopSignals(enabled=checkpoint is not None) as stop:
+            for phase, n_total in (("warmup", plan.n_warm), ("signals", plan.n_main)):
+                while done[phase] < n_total:
+                    k = min(plan.chunk, n_total - done[phase])
+                    if phase == "signals" and save.enabled:
+                        # Cut the chunk at the next frame: frames do not
+                        # depend on the chunk length.
+                        k = min(k, plan.every - done[phase] % plan.every)
+                    sig = self.chunk(k)
+                    done[phase] += k
+                    fr = None
+                    if phase == "signals" and save.is_frame(done[phase], n_total, plan.every):
+                        fr = frame(sysm, save.fields, self.stopped)
+                        out["frames"].append(fr)
+                    if writer is not None:
+                        writer.append_signals(phase, sig)
+                        if fr is not None:
+                            writer.append_frame(fr)
+                    out[phase].append(sig)
+                    if checkpoint is not None:
+                        jio.save_checkpoint(checkpoint, sysm.state,
+                                            self._checkpoint_meta(plan, save, done))
+                    fx = sig["cover_force_x"]
+                    fx = np.nanmean(fx) if np.any(np.isfinite(fx)) else float("nan")
+                    bar.update((done["warmup"] + done["signals"]) * rec, f"<Fx> {fx:9.3g} dyn")
+                    if stop.received is not None:
+                        bar.close()
+                        name = signal.Signals(stop.received).name
+                        where = writer.path if writer is not None else "the output"
+                        raise RunInterrupted(
+                            f"{name} received: stopped after step "
+                            f"{int(np.max(to_host(sysm.state.step)))}; {where} holds "
+                            f"{done['warmup']}/{plan.n_warm} warm-up and "
+                            f"{done['signals']}/{plan.n_main} recorded records and its checkpoint "
+                            f"{checkpoint} agrees with it; continue with the same command and "
+                            "--resume", stop.received)
+        bar.close()
+        return out
 
     def _time(self, start, n_records):
         # Time from the integer step count, in float64 on the host: a float32

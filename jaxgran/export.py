@@ -24,12 +24,10 @@ diameter is 1), colour by ``velocity``.
 
 from __future__ import annotations
 
-from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .params import ParameterError
 
 
 def _xyz(a):
@@ -41,14 +39,11 @@ def to_vtk(source, folder, *, system: int = 0, name: str = "cell", progress: boo
     returns the path of the .pvd collection."""
     import meshio
     from .driver import Progress
-    from .plot import _one, _result, _trajectory
-    r = _one(_result(source), system)
-    tr = _trajectory(r)
-    folder = Path(folder)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ParameterError(f"{folder}: cannot create the export folder ({e.strerror})") from None
+    from .api import open_result
+    from .io import make_folder
+    r = open_result(source).one(system)
+    tr = r.frames()
+    folder = make_folder(folder, "export")
     N = r.spec["N"]
     radius = np.asarray(r.final_state["radius"], np.float64)[:N] if r.final_state is not None \
         else np.full(N, 0.5 * r.spec["d"])

@@ -523,6 +523,17 @@ def load_checkpoint(path):
     return state, meta
 
 
+def make_folder(path, what: str) -> Path:
+    """``path`` as a folder (made with its parents), or one line naming
+    ``what`` it was for."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ParameterError(f"{path}: cannot create the {what} folder ({e.strerror})") from None
+    return path
+
+
 def _pad_last(a, width):
     """Integer rows padded with -1 to ``width`` in the last axis."""
     if a.shape[-1] >= width:

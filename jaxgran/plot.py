@@ -5,7 +5,8 @@ of a run/sweep file -- and ``system`` (the index of a batch's system; 0 for
 a single run), draws into ``ax`` (a new figure when None) and returns the
 axes, so that figures can be composed:
 
-    import jaxgran as jg, jaxgran.plot as jp
+    import jaxgran as jg
+    from jaxgran import plot as jp
     r = jg.run(jg.build_system("small"), duration=0.02, save=jg.Save(every=1e-3))
     jp.signal(r); jp.spectrum(r); jp.cell(r, frame=-1); jp.profiles(r)
     jp.animate(r, "cell.gif")
@@ -39,26 +40,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .api import open_result
+from .io import make_folder
 from .params import ParameterError
-
-
-def _result(source):
-    from .api import Result, load
-    if isinstance(source, Result):
-        return source
-    if isinstance(source, (str, Path)):
-        return load(source)
-    raise ParameterError(f"a plot source is a jaxgran.Result or the path of a run/sweep file, "
-                         f"got {type(source).__name__}")
-
-
-def _one(r, system: int):
-    """System ``system`` of a result, alone (arrays without the system axis)."""
-    if r.batched:
-        return r[system]
-    if system not in (0, -1):
-        raise ParameterError(f"system {system}: this result holds one system (use 0)")
-    return r
 
 
 def _axes(ax, **fig_kw):
@@ -73,18 +57,9 @@ def _title(r):
     return f"{sp.get('preset', '?')}, v = {10 * sp['cover_velocity']:g} mm/s"
 
 
-def _trajectory(r):
-    tr = r.trajectory or {}
-    if "pos" not in tr or not len(tr["pos"]):
-        raise ParameterError("this result has no saved frames with positions: run with "
-                             "save=jaxgran.Save(every=..., fields=('pos', 'vel', ...)) "
-                             "(jaxgran run --save-every SECONDS)")
-    return tr
-
-
 def signal(source, name: str = "cover_force_x", *, system: int = 0, ax=None):
     """A recorded signal against time (``-F_x`` for ``cover_force_x``)."""
-    r = _one(_result(source), system)
+    r = open_result(source).one(system)
     if name not in r.signals:
         raise ParameterError(f"no signal {name!r}; the run recorded {', '.join(sorted(r.signals))}")
     ax = _axes(ax, figsize=(8, 3))
@@ -107,7 +82,7 @@ def signal(source, name: str = "cover_force_x", *, system: int = 0, ax=None):
 def spectrum(source, *, system: int = 0, significance: float = 0.99, ax=None):
     """The spectrum of ``-F_x`` with its background, threshold and peak."""
     from .report import spectrum_stats
-    r = _one(_result(source), system)
+    r = open_result(source).one(system)
     fx = -np.asarray(r.signals["cover_force_x"], np.float64)
     fx = fx[np.isfinite(fx)]
     if len(fx) < 8:
@@ -134,8 +109,8 @@ def profiles(source, *, system: int = 0, axes=None):
     """Density and mean v_x against height, pooled over the saved frames;
     ``axes``: two axes (a new figure when None)."""
     from .report import profile_arrays
-    r = _one(_result(source), system)
-    tr = _trajectory(r)
+    r = open_result(source).one(system)
+    tr = r.frames()
     if "vel" not in tr:
         raise ParameterError("profiles need saved velocities: save fields ('pos', 'vel')")
     sp = r.spec
@@ -172,8 +147,8 @@ def cell(source, *, system: int = 0, frame: int = -1, color: str | None = "vx",
     """One saved frame of the cell, in units of d."""
     from matplotlib.collections import LineCollection, PatchCollection
     from matplotlib.patches import Circle
-    r = _one(_result(source), system)
-    tr = _trajectory(r)
+    r = open_result(source).one(system)
+    tr = r.frames()
     n_frames = len(tr["pos"])
     if not -n_frames <= frame < n_frames:
         raise ParameterError(f"frame {frame} out of range: {n_frames} frames saved")
@@ -223,8 +198,8 @@ def cell(source, *, system: int = 0, frame: int = -1, color: str | None = "vx",
 
 def disk_path(source, disk: int, *, system: int = 0, ax=None):
     """The path of disk ``disk`` over the saved frames, x unwrapped."""
-    r = _one(_result(source), system)
-    tr = _trajectory(r)
+    r = open_result(source).one(system)
+    tr = r.frames()
     sp = r.spec
     if not 0 <= disk < sp["N"]:
         raise ParameterError(f"disk {disk} out of range: the system has {sp['N']} disks")
@@ -279,8 +254,8 @@ def animate(source, out, *, system: int = 0, fps: int = 10, color: str | None = 
     from matplotlib import animation
     from .driver import Progress
     out = Path(out)
-    r = _one(_result(source), system)
-    n = len(_trajectory(r)["pos"])
+    r = open_result(source).one(system)
+    n = len(r.frames()["pos"])
     suffix = out.suffix.lower()
     if suffix == ".gif":
         writer = animation.PillowWriter(fps=fps)
@@ -317,12 +292,8 @@ def show(source, folder, *, systems=None, dpi: int = 100) -> list:
     ``frequencies.png``. ``systems``: the indices to draw (default all).
     Returns the paths written."""
     import matplotlib.pyplot as plt
-    r = _result(source)
-    folder = Path(folder)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ParameterError(f"{folder}: cannot create the figure folder ({e.strerror})") from None
+    r = open_result(source)
+    folder = make_folder(folder, "figure")
     n = len(r) if r.batched else 1
     systems = list(range(n)) if systems is None else list(systems)
     bad = [b for b in systems if not 0 <= b < n]
@@ -338,7 +309,7 @@ def show(source, folder, *, systems=None, dpi: int = 100) -> list:
         written.append(path)
     has_frames = bool(r.trajectory) and "pos" in r.trajectory
     for b in systems:
-        one = _one(r, b)
+        one = r.one(b)
         n_rec = int(np.sum(np.isfinite(np.asarray(one.signals["cover_force_x"]))))
         fig, ax = plt.subplots(figsize=(8, 3))
         signal(one, ax=ax)

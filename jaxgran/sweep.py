@@ -60,7 +60,7 @@ from . import system as S
 from .batching import batch_sharding, over_batch
 from .save import Save
 from .sigstats import block_statistics
-from .driver import steady_report
+from .driver import plan_run, steady_report
 from .step import make_advance
 
 
@@ -189,8 +189,8 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw) 
     parts = _part_paths(out, len(groups))
     if resume and jio.is_complete(out) and not parts[0].parent.exists():
         mult = make_advance(systems[0].config, systems[0].builder)[0].records_multiple
-        _, _, n_main = api.run_plan(specs[0], mult, duration=run_kw["duration"],
-                                    warmup=run_kw["warmup"], chunk_steps=run_kw["chunk_steps"])
+        n_main = plan_run(specs[0], mult, duration=run_kw["duration"], warmup=run_kw["warmup"],
+                          chunk_steps=run_kw["chunk_steps"]).n_main
         # The header check (same parameters) of the writer, then the length.
         with jio.H5Writer(out, specs, seeds, batched=True, resume=True):
             done = api.load(out)

@@ -33,6 +33,7 @@ import numpy as np
 from . import cell
 from . import params as P
 from .neighbors import MAX_REALLOCATIONS, NeighborBuilder, error_code, until_it_fits
+from .runtime import ensure_configured
 from .step import State, make_step
 
 PACKING_VERSION = 4
@@ -393,6 +394,7 @@ def settled_packing(spec: dict, seed: int, *, cache: bool = True, verbose: bool 
 def build_system(preset: str = P.DEFAULT_PRESET, *, seed: int = 0, overrides=None,
                  settle_packing: bool = True, cache: bool = True, verbose: bool = False) -> System:
     """One system from a preset with overrides, on a settled packing."""
+    ensure_configured()
     spec = make_spec(preset, overrides)
     return build_batch([spec], [seed], settle_packing=settle_packing, cache=cache,
                        verbose=verbose, batched=False)
@@ -400,6 +402,9 @@ def build_system(preset: str = P.DEFAULT_PRESET, *, seed: int = 0, overrides=Non
 
 def build_batch(specs: list, seeds: list, *, settle_packing: bool = True, cache: bool = True,
                 verbose: bool = False, batched: bool = True) -> System:
+    # The process-wide defaults (devices, compilation cache) before the first
+    # JAX computation of the process, unless the user configured them.
+    ensure_configured()
     starts = []
     for sp, sd in zip(specs, seeds):
         if settle_packing:

@@ -33,7 +33,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import jaxgran as jg
-import jaxgran.plot as jp
+from jaxgran import plot as jp
 
 if FULL:
     preset, velocity, warmup, duration, every = jg.params.DEFAULT_PRESET, 8.0, 0.02, 0.1, 0.005

@@ -36,7 +36,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 
 import jaxgran as jg
-import jaxgran.plot as jp
+from jaxgran import plot as jp
 from jaxgran.report import analyze_file, format_table
 
 if FULL:

@@ -10,6 +10,12 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+# One CPU device per core and the compilation cache, before any test runs a
+# JAX computation (after one, the device count can no longer be set).
+import jaxgran  # noqa: E402
+
+jaxgran.configure()
+
 # Packings settled by the tests go to a private cache shared by the session.
 os.environ.setdefault("JAXGRAN_CACHE", os.path.join(tempfile.gettempdir(), "jaxgran-test-cache"))
 

@@ -188,3 +188,16 @@ def test_interval_in_records():
     s = jaxgran.Save(every=3e-4)
     assert [s.is_frame(k, 40, 15) for k in (15, 30, 39, 40)] == [True, True, False, True]
     assert s.n_frames(40, 40, 15) == 3 and s.n_frames(30, 40, 15) == 2
+
+
+def test_a_loaded_file_runs_on_as_if_never_stopped(runs):
+    """load_system gives the file's final state in a system; 10 more
+    records from it equal records 31-40 of one run of 40 (same chunks)."""
+    more = dict(chunk_steps=10 * REC, progress=False, verbose=False, save=jaxgran.Save(fields=()))
+    system = jaxgran.load_system(runs["path"])
+    for k, v in runs["a"].final_state.items():
+        assert np.array_equal(np.asarray(getattr(system.state, k)), v, equal_nan=True), k
+    c = jaxgran.run(system, duration=9.5 * REC_T, **more)
+    long = jaxgran.run(fresh(), duration=39.5 * REC_T, warmup=RUN["warmup"], **more)
+    for k in c.signals:
+        assert np.array_equal(c.signals[k], long.signals[k][30:]), k

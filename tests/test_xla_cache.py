@@ -38,7 +38,7 @@ def _run(cache, out):
 
 
 def _entries(cache):
-    return sorted((Path(cache) / jaxgran._host_key()).glob("*-cache"))
+    return sorted((Path(cache) / jaxgran.runtime.host_key()).glob("*-cache"))
 
 
 def _same(a, b):
@@ -77,7 +77,8 @@ def test_corrupt_entries_cost_a_recompile_and_are_replaced(tmp_path):
 
 
 def test_cache_folder_is_keyed_by_host():
-    key = jaxgran._host_key()
+    key = jaxgran.runtime.host_key()
+    jaxgran.runtime.ensure_configured()
     import jax
     import jaxlib
     assert key.startswith(f"jaxlib-{jaxlib.__version__}-")
