@@ -62,7 +62,7 @@ from .batching import over_batch
 from .driver import Progress, Runner, grow_capacity, pad_slots
 from .neighbors import (GROWABLE, MAX_DISP_RATIO, MAX_OVERLAP, NeighborBuilder, error_code,
                         until_it_fits)
-from .step import State, make_advance
+from .step import make_advance, state_from_arrays
 
 __all__ = ["OBSERVABLES", "DEFAULT_OBSERVABLES", "CALIBRATABLE", "CalibrationError", "Target",
            "Windows", "steady_windows", "window_statistics", "make_target",
@@ -371,7 +371,7 @@ def windows_from_target(target: Target) -> Windows:
     # The dtype first: it turns on x64 for a float64 target in a fresh
     # process, before any array is made (else they would come out float32).
     dtype = S._dtype(specs[0]["dtype"])
-    st = State(**{k: jnp.asarray(v) for k, v in target.states.items()})
+    st = state_from_arrays(target.states)
     rc = max(P.list_cutoff(sp) for sp in specs)
     boxes = np.stack([np.full(len(specs), [sp["L"] for sp in specs]),
                       np.asarray(st.ybox, np.float64)], axis=1)

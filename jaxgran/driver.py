@@ -108,10 +108,10 @@ def restore_state(system, state: dict):
     """Put a stored state (host arrays of every State field: a checkpoint,
     a file's /final_state) into ``system``, in place, after growing its
     neighbour capacity to the stored one."""
-    from .step import State
+    from .step import state_from_arrays
     while system.builder.capacity < np.shape(state["nbr_idx"])[-1]:
         grow_capacity(system)
-    system.state = State(**{k: jnp.asarray(v) for k, v in state.items()})
+    system.state = state_from_arrays(state)
 
 
 class Progress:

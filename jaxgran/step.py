@@ -19,17 +19,21 @@
     pos_ref [n, 2], hist [n, m], bond [n, m], wall_hist [n, w],
     cover_y, cover_vy, cover_fx, cover_fy, step, ybox, nbr_error,
     disp_ratio (largest 2 |dr| / skin seen between rebuilds),
-    pos_lo [n, 2], cover_x, cover_x_lo,
+    pos_lo [n, 2], cover_x, cover_x_lo, cover_y_lo,
     path (sum over the steps since the last rebuild of dt * max_i |v_i|: a
     bound on every disk's path, hence on its displacement, used for the skin
     check), ov_max (largest overlap seen at any step since the driver reset it).
 
-Positions and the cover position are advanced with compensated (Kahan)
-summation: ``pos`` is the rounded position used by the forces, ``pos_lo`` the
-running rounding error. In float32 a slow disk (0.2 mm/s moves 8.5e-8 cm per
-step, about one float32 ulp at x ~ 0.5 cm) would otherwise stall or move at
-the wrong speed; with the compensation its displacement is exact to float32
-rounding of the *total*, not of each step.
+Positions and the cover position (x and height) are advanced with
+compensated (Kahan) summation: ``pos`` is the rounded position used by the
+forces, ``pos_lo`` the running rounding error. In float32 a slow disk (0.2
+mm/s moves 8.5e-8 cm per step, about one float32 ulp at x ~ 0.5 cm) would
+otherwise stall or move at the wrong speed; with the compensation its
+displacement is exact to float32 rounding of the *total*, not of each step.
+The cover height needs it as much: at 0.2 mm/s its vertical speed is of
+order 3e-3 cm/s, a step of 1e-8 cm against an ulp of 3e-8 cm at 0.43 cm, and
+without the compensation the height stood still between 211 of 353
+consecutive records of paper-720-spring (it moved in jumps).
 
 Velocity Verlet with velocity-dependent forces: the tangential increments
 use the half-step velocities (``xi_t += v_{n+1/2} dt`` is then exactly the
@@ -83,6 +87,16 @@ class State:
     cover_x_lo: Any
     path: Any
     ov_max: Any
+    cover_y_lo: Any
+
+
+def state_from_arrays(arrays: dict) -> State:
+    """A State from stored arrays (a checkpoint, a file's final state, an
+    oracle target); a field that files written before it existed lack is
+    filled: ``cover_y_lo`` (the cover height's rounding error) with 0."""
+    a = {k: jnp.asarray(v) for k, v in arrays.items()}
+    a.setdefault("cover_y_lo", jnp.zeros_like(a["cover_y"]))
+    return State(**a)
 
 
 OBS_MEAN = ("cover_force_x", "cover_force_y")
@@ -362,7 +376,7 @@ def make_step(cfg: Config, builder=None):
         pos = pos.at[:, 0].set(wrap_periodic(pos[:, 0], p.L))
         pos = jnp.where(s.mask[:, None], pos, s.pos)
         pos_lo = jnp.where(s.mask[:, None], pos_lo, 0.0)
-        cy = s.cover_y + dt * cvy
+        cy, cy_lo = kahan_add(s.cover_y, s.cover_y_lo, dt * cvy)
         stp = s.step + 1
         cx, cx_lo = kahan_add(s.cover_x, s.cover_x_lo, cover_vx_mid(p, stp) * dt)
         cx = wrap_periodic(cx, p.L)
@@ -372,7 +386,7 @@ def make_step(cfg: Config, builder=None):
         vmax = jnp.sqrt(jnp.max(jnp.where(s.mask, jnp.sum(vel * vel, -1), 0.0)))
         # The cover too: the wall candidates hold while it moves less than skin/2.
         vmax = jnp.maximum(vmax, jnp.sqrt(cover_vx_mid(p, stp) ** 2 + cvy * cvy))
-        s = s.set(pos=pos, pos_lo=pos_lo, cover_y=cy, cover_vy=cvy, step=stp,
+        s = s.set(pos=pos, pos_lo=pos_lo, cover_y=cy, cover_y_lo=cy_lo, cover_vy=cvy, step=stp,
                   cover_x=cx, cover_x_lo=cx_lo, path=s.path + dt * vmax)
         s, aux = forces(p, s, vel, omega, cx, vel_damp, cvy_damp, walls)
         vel = vel + half * s.force / m

@@ -179,6 +179,7 @@ def _make_state(arr, cfg, nbr_idx, extra, dtype):
         step=jnp.asarray(extra.get("step", 0), jnp.int32), ybox=jnp.asarray(arr["ybox"], dtype),
         nbr_error=jnp.zeros((), jnp.uint8), disp_ratio=jnp.zeros((), dtype),
         pos_lo=z(n, 2), cover_x=jnp.zeros((), dtype), cover_x_lo=jnp.zeros((), dtype),
+        cover_y_lo=jnp.zeros((), dtype),
         path=jnp.zeros((), dtype), ov_max=jnp.zeros((), dtype))
     return st
 

@@ -71,3 +71,25 @@ def test_cover_position_matches_exact_motion_float64():
     x_exact, _ = cover_motion(s.params, jnp.asarray(steps))
     d = (np.asarray(sig["cover_x"]) - np.asarray(x_exact) + 0.5 * s.spec["L"]) % s.spec["L"] - 0.5 * s.spec["L"]
     assert np.max(np.abs(d)) < 1e-12
+
+
+def test_cover_height_is_compensated_in_float32():
+    """The cover's vertical motion in float32 follows float64: a kick of
+    1e-3 cm/s moves the cover by 4.2e-9 cm a step, below half an ulp of its
+    height (7.5e-9 cm at 0.22 cm), so an uncompensated height stands still
+    (it did, in jumps); compensated, its ringdown matches float64's."""
+    import jaxgran
+    traces = {}
+    for dtype in ("float32", "float64"):
+        system = jaxgran.build_system("small", velocity_mm_s=0.0, overrides={"dtype": dtype})
+        st = system.state
+        system.state = st.set(cover_vy=st.cover_vy + jnp.asarray(1e-3, st.cover_vy.dtype))
+        rec = system.spec["record_every"] * system.spec["dt"]
+        r = jaxgran.run(system, duration=29.5 * rec, chunk_steps=10 * system.spec["record_every"],
+                        progress=False, verbose=False, save=jaxgran.Save(fields=()))
+        h = np.asarray(r.signals["cover_height"], np.float64)
+        traces[dtype] = h - float(st.cover_y)
+    ulp = float(np.spacing(np.float32(0.22)))
+    assert np.ptp(traces["float64"]) > 30 * ulp                # the cover moves many ulps
+    # Three ulps: the float32 record of the height, and float32 forces.
+    np.testing.assert_allclose(traces["float32"], traces["float64"], rtol=0, atol=3 * ulp)
