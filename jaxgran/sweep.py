@@ -135,8 +135,10 @@ def run_specs(specs, seeds, *, duration: float, warmup: float, out, resume: bool
               group: bool = True, save=None) -> api.Result:
     """:func:`run_sweep` for any list of specs (one packing seed each)."""
     groups = size_groups(specs) if group else [list(range(len(specs)))]
-    if save is None:
-        save = Save(every=SWEEP_SAVE_STEPS * specs[0]["dt"])
+    if save is None or save.every is None:
+        # The sweep's own default cadence, with the fields asked for.
+        save = Save(every=SWEEP_SAVE_STEPS * specs[0]["dt"],
+                    **({} if save is None else dict(fields=save.fields, final=save.final)))
     run_kw = dict(duration=duration, warmup=warmup, chunk_steps=chunk_steps, progress=progress,
                   verbose=verbose, keep_going=keep_going, save=save)
     if len(groups) == 1:
