@@ -232,12 +232,6 @@ def print_diagnostics(specs, file=None):
     file.flush()
 
 
-def _n_records(seconds, spec, multiple):
-    steps = seconds / spec["dt"]
-    n = int(math.ceil(steps / spec["record_every"]))
-    return max(multiple, int(math.ceil(n / multiple)) * multiple) if seconds > 0 else 0
-
-
 def _state_host(system):
     return {k: to_host(v) for k, v in system.state.__dict__.items()}
 
