@@ -236,6 +236,18 @@ def _state_host(system):
     return {k: to_host(v) for k, v in system.state.__dict__.items()}
 
 
+def check_run_options(*, duration, warmup, chunk_steps, flags: bool = False):
+    """The one check of a run's times and chunking (``run``, and the command
+    line before any settling); ``flags``: name them as command-line options."""
+    name = (lambda n: "--" + n.replace("_", "-")) if flags else (lambda n: n)
+    if not duration > 0:
+        raise P.ParameterError(f"{name('duration')} must be > 0 s, got {duration}")
+    if not warmup >= 0:
+        raise P.ParameterError(f"{name('warmup')} must be >= 0 s, got {warmup}")
+    if chunk_steps < 1:
+        raise P.ParameterError(f"{name('chunk_steps')} must be >= 1, got {chunk_steps}")
+
+
 def run(system, *, duration: float, warmup: float = 0.0, save: Save | None = None, out=None,
         resume: bool = False, overwrite: bool = False, chunk_steps: int = 10000,
         progress: bool = True, verbose: bool = True, remat: bool = False,
@@ -281,10 +293,7 @@ def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk
     # arrays are immutable; the copy's attributes are rebound as it runs).
     system = _dc.replace(system)
     specs = system.specs
-    if duration <= 0:
-        raise P.ParameterError(f"duration must be > 0 s, got {duration}")
-    if warmup < 0:
-        raise P.ParameterError(f"warmup must be >= 0 s, got {warmup}")
+    check_run_options(duration=duration, warmup=warmup, chunk_steps=chunk_steps)
     dts = {sp["dt"] for sp in specs}
     if len(dts) > 1:
         raise P.ParameterError("dt must be the same for every system of a batch "

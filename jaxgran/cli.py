@@ -266,16 +266,12 @@ def _csv(text, name, conv=str):
 def _check_run_args(args):
     """The shared options of run and sweep; refuses to clobber a result file
     before any time is spent on settling."""
-    from .params import ParameterError
+    from .api import check_run_options
     args.warmup_is_default = args.warmup is None
     if args.warmup is None:
         args.warmup = DEFAULT_WARMUP
-    if args.duration <= 0:
-        raise ParameterError(f"--duration must be > 0 s, got {args.duration}")
-    if args.warmup < 0:
-        raise ParameterError(f"--warmup must be >= 0 s, got {args.warmup}")
-    if args.chunk_steps < 1:
-        raise ParameterError(f"--chunk-steps must be >= 1, got {args.chunk_steps}")
+    check_run_options(duration=args.duration, warmup=args.warmup, chunk_steps=args.chunk_steps,
+                      flags=True)
     from .save import Save
     # None: the front end's default (run: Save(); sweep: its own cadence).
     args.save_policy = None if args.save_every is None and args.save is None else \
