@@ -43,8 +43,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import jaxgran as jg  # first: sets up jax (CPU devices, compilation cache)
-import jax
+import jaxgran as jg
+
+jg.configure()  # before jax loads: XLA's log level, devices, compilation cache
+import jax  # noqa: E402
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))

@@ -20,8 +20,10 @@ import sys
 import time
 from pathlib import Path
 
-import jaxgran  # noqa: F401  (before jax: device count, caches)
-import jax
+import jaxgran
+
+jaxgran.configure()  # before jax loads: XLA's log level, devices, compilation cache
+import jax  # noqa: E402
 import jax.numpy as jnp
 import numpy as np
 

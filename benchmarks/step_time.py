@@ -18,8 +18,10 @@ import platform
 import statistics
 import time
 
-import jaxgran as jg  # first: it quiets jaxlib's cache-load log before jax loads
-import jax
+import jaxgran as jg
+
+jg.configure()  # before jax loads: XLA's log level, devices, compilation cache
+import jax  # noqa: E402
 import numpy as np
 from jaxgran.driver import Runner
 

@@ -106,7 +106,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-import jaxgran  # noqa: E402,F401  (first: sets up jax's CPU devices and compilation cache)
+import jaxgran  # noqa: E402
+
+jaxgran.configure()  # first: XLA's log level, CPU devices, compilation cache
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402

@@ -117,6 +117,9 @@ class Result:
         """System ``system`` alone (arrays without the system axis); a
         single-system result is its own system 0."""
         if self.batched:
+            if not isinstance(system, (int, np.integer)) or not -len(self) <= system < len(self):
+                raise P.ParameterError(f"system {system} out of range: this result holds "
+                                       f"{len(self)} systems (0..{len(self) - 1})")
             return self[system]
         if system not in (0, -1):
             raise P.ParameterError(f"system {system}: this result holds one system (use 0)")
@@ -258,9 +261,10 @@ def run(system, *, duration: float, warmup: float = 0.0, save: Save | None = Non
     save and how often; the frames are ``Result.trajectory`` and the file's
     /snapshots. ``chunk_steps`` is a performance setting: the chunks are cut
     at the frames, so it changes neither when frames are taken nor what
-    they hold, and a record is the same whatever the chunk. It still sets
-    how the warm-up and the duration are rounded up (to whole chunks,
-    ``driver.plan_run``).
+    they hold, and a record is the same whatever the chunk, except where a
+    chunk is redone or stopped as a whole (a ``keep_going`` stop, a faster
+    rebuild cadence after a skin violation). It still sets how the warm-up
+    and the duration are rounded up (to whole chunks, ``driver.plan_run``).
 
     ``system`` is not changed: the run advances a copy, returned as
     ``Result.system``.
@@ -435,6 +439,11 @@ def load_system(path):
     if "final_state" not in data:
         raise P.ParameterError(f"{path} has no final state (the run did not complete): "
                                "continue it with --resume instead")
+    if len({sp["N"] for sp in data["specs"]}) > 1:
+        # A grouped sweep's merged final state pads each group to the largest
+        # N with parked-slot values that no single batch of all of them has.
+        raise P.ParameterError(f"{path}: a sweep of several disk counts; load_system takes a run "
+                               "or a sweep of one disk count (run the groups as separate sweeps)")
     seeds = [int(s) for s in np.atleast_1d(data["systems"]["seed"])]
     batched = bool(data["attrs"].get("batched", len(data["specs"]) > 1))
     system = S.build_batch(data["specs"], seeds, batched=batched)

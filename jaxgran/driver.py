@@ -111,7 +111,9 @@ def restore_state(system, state: dict):
     from .step import state_from_arrays
     while system.builder.capacity < np.shape(state["nbr_idx"])[-1]:
         grow_capacity(system)
-    system.state = state_from_arrays(state)
+    # A state narrower than the builder (stored before a growth that this
+    # system's build already has) is widened to it.
+    system.state = pad_slots(state_from_arrays(state), system.builder.capacity, system.config.n)
 
 
 class Progress:
@@ -380,6 +382,9 @@ class Runner:
                 raise P.ParameterError("--resume: duration, warmup and chunking must match the "
                                        f"interrupted run ({meta})")
         saved = tuple(meta.get(k) for k in ("save_every_records", "save_fields", "save_final"))
+        if saved[0] is None:
+            raise P.ParameterError(f"--resume: {ckpt} was written before runs had a save policy; "
+                                   "rerun with --overwrite")
         if saved != (plan.every, list(save.fields), save.final):
             raise P.ParameterError(
                 f"--resume: the save policy must match the interrupted run's (frames every "

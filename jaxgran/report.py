@@ -152,6 +152,8 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
     snaps = r.snapshots or {}
     spos = snaps.get("pos")
     svel = snaps.get("vel")
+    if spos is None or svel is None:          # profiles need both (--save pos,vel)
+        spos = svel = None
     if spos is not None and spos.ndim == 3:
         spos, svel = spos[None], svel[None]
     # Steadiness re-judged from /warmup with the current test (files written

@@ -74,9 +74,14 @@ def reproduce(out_dir, *, quick: bool = False, resume: bool = False, progress: b
     print(f"reproduce ({'quick' if quick else 'full'}): {sweep_command(mode, h5)}", flush=True)
     if h5.exists() and jio.is_complete(h5):
         resume = True           # a complete sweep is reused (checked against the parameters)
+    # A frame per chunk, as the profiles of the figures were always pooled.
+    from .save import Save
+    from .system import make_spec
+    every = mode["chunk_steps"] * make_spec(mode["presets"][0])["dt"]
     run_sweep(mode["presets"], mode["velocities"], duration=mode["duration"],
               warmup=mode["warmup"], out=h5, resume=resume, overwrite=not resume,
-              chunk_steps=mode["chunk_steps"], progress=progress, group=mode["group"])
+              chunk_steps=mode["chunk_steps"], progress=progress, group=mode["group"],
+              save=Save(every=every))
     t_sweep = time.time() - t0
     from .report import analyze_file
     # One analysis pass (with the profiles and spectra) serves every figure.

@@ -146,6 +146,7 @@ def configure(*, cpu_devices: int | None = None, cache: bool | None = None,
     None take their defaults. Returns what was applied: ``cpu_devices``
     (None: JAX's backends had started, its own count kept) and
     ``cache_dir`` (None: no persistent cache)."""
+    before_jax()
     import jax
     done = {}
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):

@@ -11,12 +11,17 @@ whole records of the run; ``Save.interval_records`` says how many), at the
 end of that record, and at the last record of the run (``final=True``, the
 default, as diffrax's ``SaveAt(t1=True)``), and at no other time: the chunk
 length of the run (a performance setting) changes neither when frames are
-taken nor what they hold. The warm-up is not saved. Frames go to ``Result.trajectory`` and to
+taken nor what they hold, except where a chunk is redone or stopped as a
+whole (a system of a ``keep_going`` batch stopped from the start of its
+failing chunk; a chunk redone at a faster rebuild cadence), and the number
+of records (driver.plan_run rounds to whole chunks). The warm-up is not
+saved. Frames go to ``Result.trajectory`` and to
 the output file's ``/snapshots`` group, with the same cadence
 (docs/output.md).
 
-Fields (``N`` disk slots of the system, ``W`` the widest contact row of the
-run; padded slots of a batch hold NaN, or -1 for indices):
+Fields (``N`` disk slots of the system, ``W`` the neighbour-list slots per
+disk at the frame, padded with -1 to the widest of the run; padded slots of
+a batch hold NaN, or -1 for indices):
 
     pos        [N, 2]  disk centres, x in [0, L) [cm]
     vel        [N, 2]  velocities [cm/s]

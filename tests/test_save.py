@@ -201,3 +201,21 @@ def test_a_loaded_file_runs_on_as_if_never_stopped(runs):
     long = jaxgran.run(fresh(), duration=39.5 * REC_T, warmup=RUN["warmup"], **more)
     for k in c.signals:
         assert np.array_equal(c.signals[k], long.signals[k][30:]), k
+
+
+def test_analyze_and_show_a_run_saved_without_velocities(runs, tmp_path, capsys):
+    path = tmp_path / "pos.h5"
+    jaxgran.run(runs["a"].system, duration=9.5 * REC_T, chunk_steps=10 * REC, progress=False,
+                verbose=False, save=jaxgran.Save(every=10 * REC_T, fields=("pos",)), out=path)
+    assert cli.main(["analyze", str(path), "--no-store"]) == 0
+    assert cli.main(["show", str(path), "--out", str(tmp_path / "figs")]) == 0
+    assert (tmp_path / "figs" / "s0_cell.png").exists()
+    assert not (tmp_path / "figs" / "s0_profiles.png").exists()
+
+
+def test_system_out_of_range_is_one_line():
+    from jaxgran.api import Result
+    r = Result(signals={"time": np.zeros((2, 3))}, warmup={}, steady={}, path=None,
+               specs=[{}, {}])
+    with pytest.raises(ParameterError, match="system 5 out of range: this result holds 2"):
+        r.one(5)

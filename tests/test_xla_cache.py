@@ -1,4 +1,4 @@
-"""The persistent XLA compilation cache (jaxgran/__init__.py): a corrupt
+"""The persistent XLA compilation cache (jaxgran/runtime.py): a corrupt
 entry costs a recompile, not a crash or a wrong result, and is replaced; the
 cache folder is keyed by jaxlib version and the host's CPU features.
 
