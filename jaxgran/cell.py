@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 
 import jax.numpy as jnp
+import numpy as np
 
 
 def n_walls(n_blades: int) -> int:
@@ -31,8 +32,10 @@ def n_walls(n_blades: int) -> int:
 
 
 def wrap_dx(dx, L):
-    """Minimum-image x separation in a cell of period L."""
-    return dx - L * jnp.round(dx / L)
+    """Minimum-image x separation in a cell of period L. Numpy in, numpy
+    out (host code keeps float64 whatever jax's precision); jax otherwise."""
+    xp = np if isinstance(dx, (np.ndarray, np.generic)) else jnp
+    return dx - L * xp.round(dx / L)
 
 
 def is_cover_wall(n_blades: int):

@@ -305,8 +305,7 @@ def max_displacement(pos, pos_ref, L, mask):
 def brute_force_pairs(pos, L, cutoff, mask):
     """All pairs (i, j), i != j, closer than cutoff (numpy; for tests)."""
     pos = np.asarray(pos, dtype=np.float64)
-    dx = pos[:, None, 0] - pos[None, :, 0]
-    dx -= L * np.round(dx / L)
+    dx = wrap_dx(pos[:, None, 0] - pos[None, :, 0], L)
     dy = pos[:, None, 1] - pos[None, :, 1]
     r = np.sqrt(dx * dx + dy * dy)
     m = np.asarray(mask, bool)

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from .api import open_result
+from .cell import wrap_dx
 from .io import make_folder
 from .params import ParameterError
 
@@ -177,9 +178,8 @@ def cell(source, *, system: int = 0, frame: int = -1, color: str | None = "vx",
         i, k = np.nonzero((row >= 0) & (row > np.arange(N)[:, None]))
         j = row[i, k]
         a, b = pos[i], pos[j]
-        dx = b[:, 0] - a[:, 0]
         b = b.copy()
-        b[:, 0] = a[:, 0] + dx - L * np.round(dx / L)       # across the periodic edge
+        b[:, 0] = a[:, 0] + wrap_dx(b[:, 0] - a[:, 0], L)   # across the periodic edge
         ax.add_collection(LineCollection(np.stack([a, b], 1) / d, colors="k", lw=0.5))
     cx, cy = _cover_at(r, t)
     from .cell import blade_segments

@@ -46,6 +46,7 @@ import math
 
 import numpy as np
 
+from .cell import wrap_dx
 from .params import ParameterError
 
 FIELDS = ("pos", "vel", "omega", "force", "contacts")
@@ -124,10 +125,6 @@ class Save:
         return cls(every=every, fields=names)
 
 
-def _wrap(dx, L):
-    return dx - L * np.round(dx / L)
-
-
 def contact_rows(pos, radius, nbr_idx, bond, L, n_valid):
     """``(contacts, bonds)`` [N, W] of one system: the touching (and the
     bonded) partners of each disk from its neighbour list, compacted to
@@ -136,7 +133,7 @@ def contact_rows(pos, radius, nbr_idx, bond, L, n_valid):
     n, m = nbr_idx.shape
     ok = nbr_idx < n_valid
     j = np.where(ok, nbr_idx, 0)
-    dx = _wrap(pos[j, 0] - pos[:, None, 0], L)
+    dx = wrap_dx(pos[j, 0] - pos[:, None, 0], L)
     dy = pos[j, 1] - pos[:, None, 1]
     touching = ok & (dx * dx + dy * dy < (radius[:, None] + radius[j]) ** 2)
     bonded = ok & bond
