@@ -239,6 +239,19 @@ def _state_host(system):
     return {k: to_host(v) for k, v in system.state.__dict__.items()}
 
 
+def complete_result(out, n_main: int, *, verbose: bool = True) -> Result:
+    """The Result of a complete file that ``--resume`` has nothing to add
+    to, once it holds the ``n_main`` records asked for (run and sweep)."""
+    done = load(out)
+    n_have = np.asarray(done.signals["time"]).shape[-1]
+    if n_have != n_main:
+        raise P.ParameterError(f"--resume: {out} is complete with {n_have} records, but "
+                               f"--duration asks for {n_main}")
+    if verbose:
+        print(f"nothing to resume: {out} is complete", flush=True)
+    return done
+
+
 def check_run_options(*, duration, warmup, chunk_steps, flags: bool = False):
     """The one check of a run's times and chunking (``run``, and the command
     line before any settling); ``flags``: name them as command-line options."""
@@ -324,15 +337,7 @@ def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk
                                                   overwrite=overwrite, resume=resume))
         if resume and not ckpt.exists():
             if jio.is_complete(out):
-                done_res = load(out)
-                n_have = np.asarray(done_res.signals["time"]).shape[-1]
-                if n_have != plan.n_main:
-                    raise P.ParameterError(
-                        f"--resume: {out} is complete with {n_have} records, but "
-                        f"--duration asks for {plan.n_main}")
-                if verbose:
-                    print(f"nothing to resume: {out} is complete", flush=True)
-                return done_res
+                return complete_result(out, plan.n_main, verbose=verbose)
             raise FileNotFoundError(
                 f"--resume: no checkpoint {ckpt}: the run stopped before its first chunk was "
                 "checkpointed, so there is nothing to continue; rerun the same command with "

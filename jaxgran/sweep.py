@@ -195,14 +195,7 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw) 
                           chunk_steps=run_kw["chunk_steps"]).n_main
         # The header check (same parameters) of the writer, then the length.
         with jio.H5Writer(out, specs, seeds, batched=True, resume=True):
-            done = api.load(out)
-        n_have = np.asarray(done.signals["time"]).shape[-1]
-        if n_have != n_main:
-            raise P.ParameterError(f"--resume: {out} is complete with {n_have} records, but "
-                                   f"--duration asks for {n_main}")
-        if verbose:
-            print(f"nothing to resume: {out} is complete", flush=True)
-        return done
+            return api.complete_result(out, n_main, verbose=verbose)
     # The sweep's own file first: refuses to clobber results (or checks that
     # --resume continues the same sweep) before anything runs, and holds the
     # file's lock until the merge is written.
