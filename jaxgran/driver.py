@@ -376,9 +376,8 @@ class Runner:
         checkpoint. Returns the records done per phase."""
         from . import io as jio
         st, meta = jio.load_checkpoint(ckpt)
-        old = self._checkpoint_meta(plan, save, meta["done"])
         for key in ("n_warm", "n_main", "chunk"):
-            if meta[key] != old[key]:
+            if meta[key] != getattr(plan, key):
                 raise P.ParameterError("--resume: duration, warmup and chunking must match the "
                                        f"interrupted run ({meta})")
         saved = tuple(meta.get(k) for k in ("save_every_records", "save_fields", "save_final"))
@@ -431,6 +430,10 @@ class Runner:
         rec = sysm.config.record_every
         bar = Progress((plan.n_warm + plan.n_main) * rec, "run", enabled=progress)
         bar.update((done["warmup"] + done["signals"]) * rec)
+        # Checkpoints at most once per `chunk` records (frames can cut chunks
+        # much shorter), and at the end of each phase and on a stop; a kill
+        # loses at most that much, as before.
+        since = 0
         with StopSignals(enabled=checkpoint is not None) as stop:
             for phase, n_total in (("warmup", plan.n_warm), ("signals", plan.n_main)):
                 while done[phase] < n_total:
@@ -450,15 +453,21 @@ class Runner:
                         if fr is not None:
                             writer.append_frame(fr)
                     out[phase].append(sig)
-                    if checkpoint is not None:
+                    since += k
+                    # Read once: a signal that lands after this line stops
+                    # the run after the next chunk, which checkpoints.
+                    stopping = stop.received
+                    if checkpoint is not None and (since >= plan.chunk or done[phase] == n_total
+                                                   or stopping is not None):
                         jio.save_checkpoint(checkpoint, sysm.state,
                                             self._checkpoint_meta(plan, save, done))
+                        since = 0
                     fx = sig["cover_force_x"]
                     fx = np.nanmean(fx) if np.any(np.isfinite(fx)) else float("nan")
                     bar.update((done["warmup"] + done["signals"]) * rec, f"<Fx> {fx:9.3g} dyn")
-                    if stop.received is not None:
+                    if stopping is not None:
                         bar.close()
-                        name = signal.Signals(stop.received).name
+                        name = signal.Signals(stopping).name
                         where = writer.path if writer is not None else "the output"
                         raise RunInterrupted(
                             f"{name} received: stopped after step "
@@ -466,7 +475,7 @@ class Runner:
                             f"{done['warmup']}/{plan.n_warm} warm-up and "
                             f"{done['signals']}/{plan.n_main} recorded records and its checkpoint "
                             f"{checkpoint} agrees with it; continue with the same command and "
-                            "--resume", stop.received)
+                            "--resume", stopping)
         bar.close()
         return out
 

@@ -219,3 +219,42 @@ def test_system_out_of_range_is_one_line():
                specs=[{}, {}])
     with pytest.raises(ParameterError, match="system 5 out of range: this result holds 2"):
         r.one(5)
+
+
+def test_frames_closer_than_a_chunk_checkpoint_once_per_chunk_and_resume_exactly(
+        runs, tmp_path, monkeypatch):
+    """Frames every 5 records cut chunks of 10 in two; the checkpoint is
+    written once per 10 records. Killed inside the third recorded piece, the
+    run resumes from the checkpoint and ends with the frames and signals of
+    the uninterrupted run (the fixture's run in chunks of 10 and 5)."""
+    import jaxgran.io as jio
+    from jaxgran.driver import Runner
+    save = jaxgran.Save(every=5 * REC_T, fields=SV.FIELDS)
+    kw = dict(RUN, save=save, chunk_steps=10 * REC)
+    ref = jaxgran.run(fresh(), **kw)
+    saves, chunks = [], {"n": 0}
+    orig_save, orig_chunk = jio.save_checkpoint, Runner.chunk
+
+    def counted_save(path, state, meta):
+        saves.append(dict(meta["done"]))
+        return orig_save(path, state, meta)
+
+    def chunk(self, n):
+        chunks["n"] += 1
+        if chunks["n"] == 5:        # warm-up 1, then recorded pieces 1-3: killed in the 4th
+            raise KeyboardInterrupt
+        return orig_chunk(self, n)
+    monkeypatch.setattr(jio, "save_checkpoint", counted_save)
+    monkeypatch.setattr(Runner, "chunk", chunk)
+    path = tmp_path / "killed.h5"
+    with pytest.raises(KeyboardInterrupt):
+        jaxgran.run(fresh(), out=path, **kw)
+    monkeypatch.undo()
+    # Warm-up end, then after 10 recorded records (two pieces of 5); not after the first 5.
+    assert saves == [{"warmup": 10, "signals": 0}, {"warmup": 10, "signals": 10}]
+    res = jaxgran.run(fresh(), out=path, resume=True, **kw)
+    for k in ref.trajectory:
+        assert np.array_equal(res.trajectory[k], ref.trajectory[k], equal_nan=True), k
+    for k in ref.signals:
+        assert np.array_equal(res.signals[k], ref.signals[k]), k
+    assert len(ref.trajectory["time"]) == 6
