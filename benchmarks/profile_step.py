@@ -80,19 +80,19 @@ def main(argv=None):
             return jax.lax.scan(body, s, None, length=ITERS)[0]
         return run
 
-    # The steps between two rebuilds use the wall list made at the rebuild.
-    walls = jax.jit(vm(lambda p, s: fns["wall_list"](p, s)[1]))(p, s0)
+    # The steps between two rebuilds use the contact lists made at the rebuild.
+    lists = jax.jit(vm(lambda p, s: fns["contact_lists"](p, s)[1]))(p, s0)
 
     def forces_stage(p, w):
-        return lambda s: fns["forces"](p, s, s.vel, s.omega, s.cover_x, walls=w)[0]
+        return lambda s: fns["forces"](p, s, s.vel, s.omega, s.cover_x, lists=w)[0]
 
     res = {}
     step = jax.jit(vm(lambda p, s, w: looped(lambda s: fns["integrate"](p, s, w)[0])(p, s)))
-    res["step"] = _time(step, p, s0, walls)
+    res["step"] = _time(step, p, s0, lists)
     forces = jax.jit(vm(lambda p, s, w: looped(forces_stage(p, w))(p, s)))
-    res["forces"] = _time(forces, p, s0, walls)
+    res["forces"] = _time(forces, p, s0, lists)
     rebuild = jax.jit(vm(lambda p, s: looped(
-        lambda s: fns["wall_list"](p, fns["rebuild"](p, s))[0])(p, s)))
+        lambda s: fns["contact_lists"](p, fns["rebuild"](p, s))[0])(p, s)))
     res["rebuild"] = _time(rebuild, p, s0)
     runner = Runner(system, verbose=False)
     n_rec = 100

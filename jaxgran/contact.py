@@ -26,31 +26,38 @@ def effective(a, b):
     return a * b / (a + b)
 
 
-def normal_force(xi, xi_dot, r_eff, m_eff, Y, gamma):
+def normal_coefficients(r_eff, m_eff, Y, gamma):
+    r"""Stiffness and damping coefficient of the normal law, Eq. (1):
+    ``k_n = Y r_eff`` [dyn/cm] and ``c_n = gamma m_eff / r_eff`` [g/s]
+    (gamma / r_eff is a damping rate, interpretation N2 in docs/model.md).
+    They depend on the pair only, so the step computes them once per
+    neighbour-list rebuild."""
+    return Y * r_eff, gamma * m_eff / r_eff
+
+
+def normal_force(xi, xi_dot, k_n, c_n):
     r"""Normal contact force, Eq. (1) of the paper with a dissipative sign.
 
-    .. math::  f_n = Y\,r_{eff}\,\xi + \frac{\gamma\,m_{eff}}{r_{eff}}\,\dot\xi,
-               \qquad \xi > 0
+    .. math::  f_n = Y\,r_{eff}\,\xi + \frac{\gamma\,m_{eff}}{r_{eff}}\,\dot\xi
+               = k_n \xi + c_n \dot\xi, \qquad \xi > 0
 
-    and 0 out of contact. Eq. (1) as printed adds ``+gamma m_eff (v_ij.r_ij)
-    /(r_eff |r_ij|)`` along r_ij, which with v_ij = v_i - v_j and r_ij from i
-    to j *accelerates* an approaching pair; the sign here makes the dashpot
-    dissipate (docs/model.md, interpretation N1). Y r_eff is the normal
-    stiffness k_n [dyn/cm]; gamma / r_eff is a damping rate [1/s] (N2).
-    The force is not clipped at zero: near the end of a damped contact it is
-    slightly attractive, as in LAMMPS' gran/hooke.
+    and 0 out of contact (``k_n, c_n``: :func:`normal_coefficients`). Eq. (1)
+    as printed adds ``+gamma m_eff (v_ij.r_ij)/(r_eff |r_ij|)`` along r_ij,
+    which with v_ij = v_i - v_j and r_ij from i to j *accelerates* an
+    approaching pair; the sign here makes the dashpot dissipate
+    (docs/model.md, interpretation N1). The force is not clipped at zero:
+    near the end of a damped contact it is slightly attractive, as in
+    LAMMPS' gran/hooke.
 
     Source: Olivi-Tran, Pozo, Fraysse, Eq. (1); linear spring-dashpot
     (Cundall & Strack 1979).
     """
-    in_contact = xi > 0
-    f = Y * r_eff * xi + gamma * m_eff / r_eff * xi_dot
-    return jnp.where(in_contact, f, 0.0)
+    return jnp.where(xi > 0, k_n * xi + c_n * xi_dot, 0.0)
 
 
-def normal_energy(xi, r_eff, Y):
-    """Elastic energy of the normal spring, (1/2) Y r_eff xi^2 in contact."""
-    return jnp.where(xi > 0, 0.5 * Y * r_eff * xi * xi, 0.0)
+def normal_energy(xi, k_n):
+    """Elastic energy of the normal spring, (1/2) k_n xi^2 in contact."""
+    return jnp.where(xi > 0, 0.5 * k_n * xi * xi, 0.0)
 
 
 def tangential_history(xi_t, v_t, dt, in_contact, f_n, k_t, mu):

@@ -51,7 +51,7 @@ OWN_CELLS_ASPECT = 1.5
 ERROR_MASK = int(partition.PEC.NEIGHBOR_LIST_OVERFLOW | partition.PEC.CELL_LIST_OVERFLOW
                  | partition.PEC.CELL_SIZE_TOO_SMALL)
 # Set when more disks are within reach of a wall slot than Config.wall_capacity
-# (a bound that holds while no overlap exceeds MAX_OVERLAP: step.wall_list).
+# (a bound that holds while no overlap exceeds MAX_OVERLAP: step.contact_lists).
 # No capacity cures it; it means the packing is exploding.
 WALL_LIST_OVERFLOW = 1 << 6
 # The errors that more capacity cures (NeighborBuilder.grown).

@@ -104,12 +104,10 @@ OBS_INST = ("time", "cover_height", "cover_x", "cover_vy", "kinetic_energy",
             "potential_energy", "n_contacts", "n_bonds", "max_overlap")
 
 
-def _safe_dist(r2, valid):
-    """Distance from a squared distance, safe (and gradient-safe) at r2 = 0.
-
-    Returns ``(dist, ok)``; ``dist`` is 1 where ``ok`` is False."""
-    ok = valid & (r2 > 0)
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, r2, 1.0)), 1.0), ok
+def _dist(r2):
+    """|r| from r^2, finite with a zero gradient at r2 = 0 (an empty slot
+    points a disk at itself): sqrt(max(r2, tiny))."""
+    return jnp.sqrt(jnp.maximum(r2, jnp.finfo(r2.dtype).tiny))
 
 
 def _max_all(x):
@@ -119,6 +117,24 @@ def _max_all(x):
     the row maxima (a vectorised minor-axis reduction) from being merged
     back into it, so only 720 values go through the reduce-window."""
     return jnp.max(jax.lax.optimization_barrier(jnp.max(x, axis=-1)), axis=-1)
+
+
+def _materialise(key, tree):
+    """``tree``, computed into buffers of its own: XLA does not fuse across a
+    conditional. (``optimization_barrier`` would say it, but XLA's CPU
+    compiler removes barriers before fusion.) ``key >= 0`` is always true
+    but not known to the compiler."""
+    return jax.lax.cond(key >= 0, lambda t: t, lambda t: jax.tree.map(jnp.zeros_like, t), tree)
+
+
+def _row_sum(x):
+    """Sum over the minor axis as explicit column adds: on XLA's CPU backend
+    they fuse into the producer, where ``jnp.sum(x, -1)`` over 8 slots
+    became a separate reduce-window kernel (docs/performance.md 4.1)."""
+    out = x[..., 0]
+    for k in range(1, x.shape[-1]):
+        out = out + x[..., k]
+    return out
 
 
 def _ramp_path(p: Params, t):
@@ -171,6 +187,57 @@ def wrap_periodic(x, L):
     return jnp.where(x >= L, x - L, jnp.where(x < 0, x + L, x))
 
 
+class Kinematics(NamedTuple):
+    """What the forces see of the disks at one evaluation, ``[n]`` each:
+    positions, the velocities that drive the tangential springs (``vx,
+    vy``), the ones the normal dashpot sees (``vdx, vdy``, step.py's
+    docstring) and the spin ``w`` (None without rotation)."""
+    x: Any
+    y: Any
+    vx: Any
+    vy: Any
+    vdx: Any
+    vdy: Any
+    w: Any
+
+
+class PairList(NamedTuple):
+    """The neighbour list's pairs with what stays fixed between rebuilds,
+    ``[n, m]`` each (built by ``contact_lists``).
+
+    ``j`` is the partner; an empty slot, or a slot of a padded disk, points
+    the disk at itself and has ``reach = 0``, so it never touches, never
+    bonds and gives no force: the kernel needs no validity masks.
+    """
+    j: Any          # partner index (the disk itself on an empty slot)
+    reach: Any      # r_i + r_j, the centre distance of first contact; 0: empty
+    k_n: Any        # normal stiffness Y r_eff
+    c_n: Any        # normal damping coefficient gamma m_eff / r_eff
+    k_t: Any        # tangential stiffness kt_ratio Y r_eff
+    r_eff: Any      # harmonic mean radius (the capillary force K r_eff |r|)
+    d_min: Any      # 2 min(r_i, r_j) (the rupture gap is bond_rupture d_min)
+
+
+class WallList(NamedTuple):
+    """Per wall slot, the disks within reach of it ``[n_wall, c]`` and their
+    fixed coefficients (a wall is a partner of infinite radius and mass:
+    r_eff = r_i, m_eff = m_i). ``i`` is the disk (n: empty, dropped by the
+    scatters), ``ig`` the index the gathers use (0 on an empty entry, whose
+    ``reach`` is 0)."""
+    i: Any
+    ig: Any
+    reach: Any      # r_i + t/2 (t: the slot's thickness, 0 for plates)
+    k_n: Any
+    c_n: Any
+    k_t: Any
+    r: Any          # r_i (lever arm of the torque)
+
+
+class Lists(NamedTuple):
+    pairs: PairList
+    walls: WallList
+
+
 class Contact(NamedTuple):
     """What the contact law gives for each contact: the normal force ``fn``
     (> 0 repulsive; the force on the disk is ``-fn n``), the tangential force
@@ -183,38 +250,26 @@ class Contact(NamedTuple):
     in_contact: Any
 
 
-def contact_kernel(p: Params, *, nx, ny, dist, valid, reach, r_eff, m_eff, dvx, dvy,
-                   dvx_damp, dvy_damp, spin, hist) -> Contact:
+def contact_law(p: Params, *, xi, nx, ny, dvx, dvy, dvx_damp, dvy_damp, spin, hist,
+                k_n, c_n, k_t) -> Contact:
     """The contact law of docs/model.md 1.1-1.2, for disk-disk and disk-wall
     contacts alike (elementwise; any common shape).
 
-    ``n = (nx, ny)``: unit vector from the disk to its partner at distance
-    ``dist``; ``reach``: the distance at which they touch (r_i + r_j, or r_i
-    + t/2 for a wall of thickness t); ``dv``: the disk's velocity relative
-    to its partner (drives the tangential spring, Eq. 3), ``dv_damp``: the
-    one the normal dashpot sees (step.py's docstring); ``spin``: the
-    contact points' extra tangential speed from rotation (0 without);
-    ``hist``: the tangential elongation before the step. Normal force:
-    ``contact.normal_force``; tangential spring with its Coulomb cap:
-    ``contact.tangential_history`` with k_t = kt_ratio Y r_eff.
+    ``xi``: overlap (reach - distance; <= 0 out of contact and on empty
+    slots); ``n = (nx, ny)``: unit vector from the disk to its partner;
+    ``dv``: the disk's velocity relative to its partner (drives the
+    tangential spring, Eq. 3), ``dv_damp``: the one the normal dashpot sees
+    (step.py's docstring); ``spin``: the contact points' extra tangential
+    speed from rotation (0 without); ``hist``: the tangential elongation
+    before the step; ``k_n, c_n, k_t``: the pair's coefficients. Normal
+    force: ``contact.normal_force``; tangential spring with its Coulomb cap:
+    ``contact.tangential_history``.
     """
-    xi = reach - dist
-    xi_dot = dvx_damp * nx + dvy_damp * ny
+    in_contact = xi > 0
+    fn = contact.normal_force(xi, dvx_damp * nx + dvy_damp * ny, k_n, c_n)
     vt = -dvx * ny + dvy * nx + spin
-    in_contact = valid & (xi > 0)
-    fn = jnp.where(valid, contact.normal_force(xi, xi_dot, r_eff, m_eff, p.Y, p.gamma), 0.0)
-    hist, ft = contact.tangential_history(hist, vt, p.dt, in_contact, fn,
-                                          p.kt_ratio * p.Y * r_eff, p.mu)
-    return Contact(fn=fn, ft=jnp.where(valid, ft, 0.0), hist=hist, xi=xi, in_contact=in_contact)
-
-
-def gather_rows(fields: dict, j):
-    """``{name: [n]}`` -> ``{name: [n, m]}``, the fields of the partners ``j
-    [n, m]``, in one gather of the stacked rows (one gather is faster on
-    CPU than one per field: docs/performance.md)."""
-    names = list(fields)
-    g = jnp.stack([fields[k] for k in names])[:, j]
-    return {k: g[a] for a, k in enumerate(names)}
+    hist, ft = contact.tangential_history(hist, vt, p.dt, in_contact, fn, k_t, p.mu)
+    return Contact(fn=fn, ft=ft, hist=hist, xi=xi, in_contact=in_contact)
 
 
 def make_step(cfg: Config, builder=None):
@@ -222,48 +277,25 @@ def make_step(cfg: Config, builder=None):
     n = cfg.n
     rot = cfg.rotation
     cover_walls = cell.is_cover_wall(nb)
-
-    def pair_forces(p: Params, s: State, vel, omega, vel_damp):
-        """Stage 1, pairs: geometry of every slot of the dense list, the
-        contact law, then the reduction to per-disk forces (each pair is in
-        both rows, so each disk sums its own side)."""
-        idx = s.nbr_idx
-        valid = idx < n
-        j = jnp.where(valid, idx, 0)
-        own = dict(x=s.pos[:, 0], y=s.pos[:, 1], vx=vel[:, 0], vy=vel[:, 1],
-                   vdx=vel_damp[:, 0], vdy=vel_damp[:, 1], r=s.radius, m=s.mass,
-                   real=s.mask.astype(s.pos.dtype))
-        if rot:
-            own["w"] = omega
-        o = {k: v[:, None] for k, v in own.items()}
-        g = gather_rows(own, j)                     # partner fields, [n, m] each
-        valid = valid & s.mask[:, None] & (g["real"] > 0)
-        dx = cell.wrap_dx(g["x"] - o["x"], p.L)
-        dy = g["y"] - o["y"]
-        dist, valid = _safe_dist(dx * dx + dy * dy, valid)
-        nx, ny = dx / dist, dy / dist                   # i -> j
-        r_eff = contact.effective(o["r"], g["r"])
-        spin = (o["w"] * o["r"] + g["w"] * g["r"]) if rot else 0.0
-        c = contact_kernel(p, nx=nx, ny=ny, dist=dist, valid=valid, reach=o["r"] + g["r"],
-                           r_eff=r_eff, m_eff=contact.effective(o["m"], g["m"]),
-                           dvx=o["vx"] - g["vx"], dvy=o["vy"] - g["vy"],
-                           dvx_damp=o["vdx"] - g["vdx"], dvy_damp=o["vdy"] - g["vdy"],
-                           spin=spin, hist=s.hist)
-        bond, fcap = contact.capillary_bond(
-            s.bond & valid, dist, o["r"] + g["r"], 2.0 * jnp.minimum(o["r"], g["r"]), r_eff, p.K,
-            p.bond_rupture)
-        bond = bond & valid
-        fr = jnp.where(valid, jnp.where(bond, fcap, 0.0) - c.fn, 0.0)   # along n, on i
-        force = jnp.stack([jnp.sum(fr * nx - c.ft * ny, axis=1),
-                           jnp.sum(fr * ny + c.ft * nx, axis=1)], axis=-1)
-        torque = jnp.sum(o["r"] * c.ft, axis=1)
-        pe = 0.5 * jnp.sum(jnp.where(valid, contact.normal_energy(c.xi, r_eff, p.Y), 0.0))
-        return force, torque, c.hist, bond, dict(
-            pe=pe, n_contacts=0.5 * jnp.sum(c.in_contact), n_bonds=0.5 * jnp.sum(bond),
-            max_overlap=_max_all(jnp.where(c.in_contact, c.xi, 0.0)))
-
     n_wall = cell.n_walls(nb)
     slots = jnp.arange(n_wall)
+
+    # -- contact lists (at each rebuild) --------------------------------------
+
+    def pair_list(p: Params, s: State) -> PairList:
+        """The pairs of ``s.nbr_idx`` with their coefficients."""
+        idx = s.nbr_idx
+        self_ = jnp.arange(n, dtype=idx.dtype)[:, None]
+        valid = (idx < n) & s.mask[:, None]
+        j = jnp.where(valid, idx, self_)
+        valid = valid & s.mask[j]
+        j = jnp.where(valid, j, self_)
+        ri, rj = s.radius[:, None], s.radius[j]
+        r_eff = contact.effective(ri, rj)
+        k_n, c_n = contact.normal_coefficients(r_eff, contact.effective(s.mass[:, None], s.mass[j]),
+                                               p.Y, p.gamma)
+        return PairList(j=j, reach=jnp.where(valid, ri + rj, 0.0), k_n=k_n, c_n=c_n,
+                        k_t=p.kt_ratio * k_n, r_eff=r_eff, d_min=2.0 * jnp.minimum(ri, rj))
 
     def wall_candidates(p: Params, s: State, cover_x):
         """Per wall slot, the disks within reach of that wall (centre closer
@@ -283,73 +315,113 @@ def make_step(cfg: Config, builder=None):
                          for k in range(n_wall)]).astype(jnp.int32)
         return idx, near, jnp.any(jnp.sum(near, axis=0) > c)
 
-    def wall_list(p: Params, s: State):
-        """The wall candidates for the steps up to the next rebuild, and the
-        state with the history of every disk out of reach set to 0 (it is out
-        of contact) and WALL_LIST_OVERFLOW flagged if a slot overflowed."""
+    def wall_list(p: Params, s: State, idx) -> WallList:
+        """The wall candidates ``idx [n_wall, c]`` with their coefficients."""
+        ok = idx < n
+        ig = jnp.where(ok, idx, 0)
+        ok = ok & s.mask[ig]
+        r = s.radius[ig]
+        hw = cell.slot_half_widths(p.blade_thickness, s.pos.dtype)
+        k_n, c_n = contact.normal_coefficients(r, s.mass[ig], p.Y, p.gamma)
+        return WallList(i=idx, ig=ig, reach=jnp.where(ok, r + hw[:, None], 0.0), k_n=k_n,
+                        c_n=c_n, k_t=p.kt_ratio * k_n, r=r)
+
+    def contact_lists(p: Params, s: State):
+        """The lists for the steps up to the next rebuild, and the state with
+        the wall history of every disk out of a wall's reach set to 0 (it is
+        out of contact) and WALL_LIST_OVERFLOW flagged if a slot overflowed."""
         idx, near, over = wall_candidates(p, s, s.cover_x)
         flag = jnp.where(over, WALL_LIST_OVERFLOW, 0).astype(s.nbr_error.dtype)
-        return s.set(wall_hist=jnp.where(near, s.wall_hist, 0.0), nbr_error=s.nbr_error | flag), idx
+        s = s.set(wall_hist=jnp.where(near, s.wall_hist, 0.0), nbr_error=s.nbr_error | flag)
+        return s, Lists(pairs=pair_list(p, s), walls=wall_list(p, s, idx))
 
-    def wall_forces(p: Params, s: State, widx, vel, omega, cover_x, cover_y, cover_vy,
-                    vel_damp, cover_vy_damp):
-        """Stage 1, walls: the disks ``widx [n_wall, c]`` listed for each
-        wall slot, their geometry with that wall, the contact law (a wall is
-        a partner of infinite mass and radius, moving with the cover for the
-        cover's slots), then the forces scattered back to the disks."""
-        ok = widx < n
-        i = jnp.where(ok, widx, 0)
-        c = widx.shape[1]
-        pos = s.pos[i]                                  # [n_wall, c, 2]
-        vec = [cell.slot_vector(k, pos[k, :, 0], pos[k, :, 1], p.L, p.h, cover_x, cover_y, nb)
+    # -- contact forces --------------------------------------------------------
+
+    def pair_forces(p: Params, s: State, kin: Kinematics, pl: PairList):
+        """Pairs: geometry of every slot of the dense list, the contact law
+        and the capillary bond, then the reduction to per-disk forces (each
+        pair is in both rows, so each disk sums its own side)."""
+        j = pl.j
+        dx = cell.wrap_dx(kin.x[j] - kin.x[:, None], p.L)           # i -> j
+        dy = kin.y[j] - kin.y[:, None]
+        dist = _dist(dx * dx + dy * dy)
+        nx, ny = dx / dist, dy / dist
+        ri = s.radius[:, None]
+        spin = (kin.w[:, None] * ri + kin.w[j] * s.radius[j]) if rot else 0.0
+        c = contact_law(p, xi=pl.reach - dist, nx=nx, ny=ny,
+                        dvx=kin.vx[:, None] - kin.vx[j], dvy=kin.vy[:, None] - kin.vy[j],
+                        dvx_damp=kin.vdx[:, None] - kin.vdx[j],
+                        dvy_damp=kin.vdy[:, None] - kin.vdy[j],
+                        spin=spin, hist=s.hist, k_n=pl.k_n, c_n=pl.c_n, k_t=pl.k_t)
+        bond, fcap = contact.capillary_bond(s.bond, dist, pl.reach, pl.d_min, pl.r_eff, p.K,
+                                            p.bond_rupture)
+        fr = fcap - c.fn                                            # along n, on i
+        force = jnp.stack([_row_sum(fr * nx - c.ft * ny), _row_sum(fr * ny + c.ft * nx)], -1)
+        torque = _row_sum(ri * c.ft) if rot else None
+        return force, torque, c.hist, bond, dict(
+            pe=0.5 * jnp.sum(contact.normal_energy(c.xi, pl.k_n)),
+            n_contacts=0.5 * jnp.sum(c.in_contact), n_bonds=0.5 * jnp.sum(bond),
+            max_overlap=_max_all(jnp.where(c.in_contact, c.xi, 0.0)))
+
+    def wall_forces(p: Params, s: State, kin: Kinematics, wl: WallList, cover_x, cover_y,
+                    cover_vy, cover_vy_damp):
+        """Walls: the disks listed for each wall slot, their geometry with that
+        wall, the contact law (a wall moves with the cover for the cover's
+        slots), then the forces scattered back to the disks."""
+        ig = wl.ig
+        x, y = kin.x[ig], kin.y[ig]                     # [n_wall, c]
+        vec = [cell.slot_vector(k, x[k], y[k], p.L, p.h, cover_x, cover_y, nb)
                for k in range(n_wall)]                  # slot k of the disks listed for it
         dx = jnp.stack([v[0] for v in vec])
         dy = jnp.stack([v[1] for v in vec])
-        hw = cell.slot_half_widths(p.blade_thickness, s.pos.dtype)
-        valid = ok & s.mask[i]
-        dist, valid = _safe_dist(dx * dx + dy * dy, valid)
+        dist = _dist(dx * dx + dy * dy)
         nx, ny = -dx / dist, -dy / dist                 # disk -> wall
-        ri = s.radius[i]
         cov = cover_walls[:, None]
         wvx = jnp.where(cov, cover_vx_mid(p, s.step), 0.0)
         wvy, wvy_damp = jnp.where(cov, cover_vy, 0.0), jnp.where(cov, cover_vy_damp, 0.0)
-        v, vd = vel[i], vel_damp[i]
-        k = contact_kernel(p, nx=nx, ny=ny, dist=dist, valid=valid, reach=ri + hw[:, None],
-                           r_eff=ri, m_eff=s.mass[i], dvx=v[..., 0] - wvx, dvy=v[..., 1] - wvy,
-                           dvx_damp=vd[..., 0] - wvx, dvy_damp=vd[..., 1] - wvy_damp,
-                           spin=omega[i] * ri if rot else 0.0,
-                           hist=s.wall_hist[i, slots[:, None]])
+        k = contact_law(p, xi=wl.reach - dist, nx=nx, ny=ny,
+                        dvx=kin.vx[ig] - wvx, dvy=kin.vy[ig] - wvy,
+                        dvx_damp=kin.vdx[ig] - wvx, dvy_damp=kin.vdy[ig] - wvy_damp,
+                        spin=kin.w[ig] * wl.r if rot else 0.0,
+                        hist=s.wall_hist[ig, slots[:, None]], k_n=wl.k_n, c_n=wl.c_n,
+                        k_t=wl.k_t)
         fx = -k.fn * nx - k.ft * ny                     # on the disk
         fy = -k.fn * ny + k.ft * nx
-        target = widx.reshape(-1)
+        target = wl.i.reshape(-1)
         force = jnp.zeros_like(s.pos).at[target].add(
             jnp.stack([fx, fy], axis=-1).reshape(-1, 2), mode="drop")
-        torque = jnp.zeros_like(s.radius).at[target].add((ri * k.ft).reshape(-1), mode="drop")
-        wall_hist = s.wall_hist.at[target, jnp.repeat(slots, c)].set(k.hist.reshape(-1), mode="drop")
+        torque = (jnp.zeros_like(s.radius).at[target].add((wl.r * k.ft).reshape(-1), mode="drop")
+                  if rot else None)
+        wall_hist = s.wall_hist.at[target, jnp.repeat(slots, wl.i.shape[1])].set(
+            k.hist.reshape(-1), mode="drop")
         on_cover = -jnp.stack([jnp.sum(jnp.where(cov, fx, 0.0)), jnp.sum(jnp.where(cov, fy, 0.0))])
-        pe = jnp.sum(jnp.where(valid, contact.normal_energy(k.xi, ri, p.Y), 0.0))
         return force, torque, wall_hist, on_cover, dict(
-            pe=pe, n_contacts=jnp.sum(k.in_contact),
+            pe=jnp.sum(contact.normal_energy(k.xi, wl.k_n)), n_contacts=jnp.sum(k.in_contact),
             max_overlap=_max_all(jnp.where(k.in_contact, k.xi, 0.0)))
 
     def forces(p: Params, s: State, vel, omega, cover_x, vel_damp=None, cover_vy_damp=None,
-               walls=None):
+               lists=None):
         """``vel``, ``omega``, ``s.cover_vy`` drive the tangential increments;
         ``vel_damp``, ``cover_vy_damp`` (default: the same) the normal dashpot.
-        ``walls``: the wall candidates of the last rebuild (``wall_list``);
-        None: found at these positions."""
+        ``lists``: the contact lists of the last rebuild (``contact_lists``);
+        None: built at these positions."""
         vel_damp = vel if vel_damp is None else vel_damp
         cover_vy_damp = s.cover_vy if cover_vy_damp is None else cover_vy_damp
-        if walls is None:
-            walls = wall_candidates(p, s, cover_x)[0]
-        fp, tp, hist, bond, auxp = pair_forces(p, s, vel, omega, vel_damp)
-        fw, tw, wall_hist, on_cover, auxw = wall_forces(p, s, walls, vel, omega, cover_x,
-                                                        s.cover_y, s.cover_vy,
-                                                        vel_damp, cover_vy_damp)
+        if lists is None:
+            lists = Lists(pairs=pair_list(p, s),
+                          walls=wall_list(p, s, wall_candidates(p, s, cover_x)[0]))
+        # Materialised as contiguous [n] arrays before the gathers: otherwise
+        # XLA's CPU backend fuses the kicks that produce them into every
+        # gather, each then costing 15 us instead of 2 (profiler trace).
+        kin = _materialise(s.step, Kinematics(
+            x=s.pos[:, 0], y=s.pos[:, 1], vx=vel[:, 0], vy=vel[:, 1],
+            vdx=vel_damp[:, 0], vdy=vel_damp[:, 1], w=omega if rot else None))
+        fp, tp, hist, bond, auxp = pair_forces(p, s, kin, lists.pairs)
+        fw, tw, wall_hist, on_cover, auxw = wall_forces(p, s, kin, lists.walls, cover_x,
+                                                        s.cover_y, s.cover_vy, cover_vy_damp)
         grav = jnp.stack([s.mass * p.gravity_x, -s.mass * p.gravity], axis=-1)
         force = fp + fw + grav - p.drag * s.mass[:, None] * vel
-        mask2 = s.mask[:, None]
-        force = jnp.where(mask2, force, 0.0)
+        force = jnp.where(s.mask[:, None], force, 0.0)
         torque = jnp.where(s.mask, tp + tw, 0.0) if rot else jnp.zeros_like(s.omega)
         aux = dict(pe=auxp["pe"] + auxw["pe"], n_contacts=auxp["n_contacts"] + auxw["n_contacts"],
                    n_bonds=auxp["n_bonds"],
@@ -358,12 +430,14 @@ def make_step(cfg: Config, builder=None):
                   cover_fx=on_cover[0], cover_fy=on_cover[1])
         return s, aux
 
+    # -- integration and observables ------------------------------------------
+
     def inertia(s):
         return 0.5 * s.mass * s.radius ** 2
 
-    def integrate(p: Params, s: State, walls=None):
+    def integrate(p: Params, s: State, lists=None):
         """One velocity-Verlet step; returns the new state and the force aux.
-        ``walls``: as for ``forces``."""
+        ``lists``: as for ``forces``."""
         dt = p.dt
         half = 0.5 * dt
         m = s.mass[:, None]
@@ -388,7 +462,7 @@ def make_step(cfg: Config, builder=None):
         vmax = jnp.maximum(vmax, jnp.sqrt(cover_vx_mid(p, stp) ** 2 + cvy * cvy))
         s = s.set(pos=pos, pos_lo=pos_lo, cover_y=cy, cover_y_lo=cy_lo, cover_vy=cvy, step=stp,
                   cover_x=cx, cover_x_lo=cx_lo, path=s.path + dt * vmax)
-        s, aux = forces(p, s, vel, omega, cx, vel_damp, cvy_damp, walls)
+        s, aux = forces(p, s, vel, omega, cx, vel_damp, cvy_damp, lists)
         vel = vel + half * s.force / m
         vel = jnp.where(s.mask[:, None], vel, 0.0)
         if rot:
@@ -420,12 +494,12 @@ def make_step(cfg: Config, builder=None):
         s, aux = integrate(p, s)
         return s, observables(p, s, aux)
 
-    def observe(p: Params, s: State, walls=None):
+    def observe(p: Params, s: State, lists=None):
         """Observables of a state without advancing it: the force by-products
         are recomputed at the same positions (the history updates discarded;
-        the bond update is idempotent at fixed positions). ``walls``: as
+        the bond update is idempotent at fixed positions). ``lists``: as
         for ``forces``."""
-        _, aux = forces(p, s, s.vel, s.omega, s.cover_x, walls=walls)
+        _, aux = forces(p, s, s.vel, s.omega, s.cover_x, lists=lists)
         return observables(p, s, aux)
 
     def rebuild(p: Params, s: State):
@@ -448,7 +522,7 @@ def make_step(cfg: Config, builder=None):
         return s.set(force=s2.force, torque=s2.torque, cover_fx=s2.cover_fx, cover_fy=s2.cover_fy)
 
     return dict(step=step, integrate=integrate, observe=observe, forces=forces,
-                rebuild=rebuild, wall_list=wall_list, check_skin=check_skin,
+                rebuild=rebuild, contact_lists=contact_lists, check_skin=check_skin,
                 initial_forces=initial_forces)
 
 
@@ -463,18 +537,18 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
     rest (see OBS_MEAN, OBS_INST). ``n_records`` is static.
     """
     fns = make_step(cfg, builder)
-    rebuild, wall_list, check = fns["rebuild"], fns["wall_list"], fns["check_skin"]
+    rebuild, contact_lists, check = fns["rebuild"], fns["contact_lists"], fns["check_skin"]
     integrate, observe = fns["integrate"], fns["observe"]
     rb, rec = cfg.rebuild_every, cfg.record_every
 
-    def run_steps(p, s, k, walls):
+    def run_steps(p, s, k, lists):
         # Only the cover forces are needed every step (window means); the
         # instantaneous observables are evaluated once, at the end.
         def body(s, _):
-            s, _ = integrate(p, s, walls)
+            s, _ = integrate(p, s, lists)
             return s, (s.cover_fx, s.cover_fy)
         s, (fx, fy) = jax.lax.scan(body, s, None, length=k)
-        out = observe(p, s, walls)
+        out = observe(p, s, lists)
         out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
         return s, out
 
@@ -482,10 +556,10 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
         per_block = rb // rec
 
         def block(p, s):
-            s, walls = wall_list(p, rebuild(p, s))
+            s, lists = contact_lists(p, rebuild(p, s))
 
             def one(s, _):
-                return run_steps(p, s, rec, walls)
+                return run_steps(p, s, rec, lists)
             s, obs = jax.lax.scan(one, s, None, length=per_block)
             return check(p, s), obs
 
@@ -504,8 +578,8 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
         per_rec = rec // rb
 
         def block(p, s):
-            s, walls = wall_list(p, rebuild(p, s))
-            s, obs = run_steps(p, s, rb, walls)
+            s, lists = contact_lists(p, rebuild(p, s))
+            s, obs = run_steps(p, s, rb, lists)
             return check(p, s), obs
 
         if remat:

@@ -1,7 +1,7 @@
 """Wall contacts: exact forces of blades and plates, and the wall list.
 
 The wall contacts are computed only for the disks within reach of each wall
-slot (``step.wall_candidates``: listed at every rebuild, at most
+slot (``step.make_step``'s ``contact_lists``: listed at every rebuild, at most
 ``Config.wall_capacity`` per slot, a bound from ``cell.wall_capacity``).
 Checked here, in float64:
 
@@ -107,9 +107,9 @@ def test_wall_list_equals_every_wall_slot(sheared):
     assert 0 < cfg.wall_capacity < cfg.n
     dense = make_step(dataclasses.replace(cfg, wall_capacity=0), sysm.builder)
     listed = make_step(cfg, sysm.builder)
-    s, walls = listed["wall_list"](p, s)
+    s, lists = listed["contact_lists"](p, s)
     a, aux_a = dense["forces"](p, s, s.vel, s.omega, s.cover_x)
-    b, aux_b = listed["forces"](p, s, s.vel, s.omega, s.cover_x, walls=walls)
+    b, aux_b = listed["forces"](p, s, s.vel, s.omega, s.cover_x, lists=lists)
     # Contacts on every slot: plate, bottom blades, cover plate, cover blades.
     dx, dy, hw = cell.wall_geometry(s.pos, p.L, p.h, p.blade_thickness, s.cover_x, s.cover_y,
                                     cfg.n_blades)
@@ -151,6 +151,6 @@ def test_wall_capacity_bounds_the_densest_band():
 def test_wall_list_overflow_is_flagged(sheared):
     sysm = sheared
     cfg = dataclasses.replace(sysm.config, wall_capacity=2)
-    s, walls = make_step(cfg, sysm.builder)["wall_list"](sysm.params, sysm.state)
-    assert walls.shape == (4, 2)
+    s, lists = make_step(cfg, sysm.builder)["contact_lists"](sysm.params, sysm.state)
+    assert lists.walls.i.shape == (4, 2)
     assert int(s.nbr_error) & WALL_LIST_OVERFLOW
