@@ -61,26 +61,37 @@ def wall_geometry(pos, L, h, thickness, cover_x, cover_y, n_blades: int):
       ``dx, dy`` ``[n, 4]`` (wall point -> centre) and ``half_width`` ``[4]``
       (0 for plates, thickness/2 for blades).
     """
-    x, y = pos[:, 0], pos[:, 1]
-    vec = [slot_vector(k, x, y, L, h, cover_x, cover_y, n_blades) for k in range(4)]
-    dx = jnp.stack([v[0] for v in vec], axis=1)
-    dy = jnp.stack([v[1] for v in vec], axis=1)
+    dx, dy = slot_vectors(pos[:, 0:1], pos[:, 1:2], L, h, cover_x, cover_y, n_blades, axis=1)
     return dx, dy, slot_half_widths(thickness, pos.dtype)
 
 
-def slot_vector(k: int, x, y, L, h, cover_x, cover_y, n_blades: int):
-    """``(dx, dy)``, the vector from wall slot ``k``'s closest point to the
-    centres ``(x, y)`` (any common shape): one column of
-    :func:`wall_geometry`, for disks listed for that slot only."""
+def slot_vectors(x, y, L, h, cover_x, cover_y, n_blades: int, *, axis: int = 0):
+    """``(dx, dy)``, the vectors from the four wall slots' closest points to
+    the centres ``(x, y)``; the slots run along ``axis`` of the result (x,
+    y: of size 1 or 4 there, broadcast against the rest).
+
+    One expression for the four slots (one fused kernel on CPU, not four):
+    a slot is a vertical segment ``[lo, hi]`` at a blade's x, repeated with
+    the blade spacing, or a horizontal plate (``lo = hi``, dx = 0):
+
+        dx = mod(x - x_k + spacing/2, spacing) - spacing/2  (blades; 0: plates)
+        dy = y - clip(y, lo_k, hi_k)
+
+    with the bottom blades at x_k = (j + 1/2) spacing, [lo, hi] = [0, h],
+    the cover's at x_k = cover_x + j spacing, [cover_y - h, cover_y], the
+    bottom plate at y = 0 and the cover plate at cover_y.
+    """
     spacing = L / n_blades
-    if k == 0:                                  # bottom plate
-        return jnp.zeros_like(x), y
-    if k == 1:                                  # bottom blades at (j + 1/2) spacing:
-        return jnp.mod(x, spacing) - 0.5 * spacing, y - jnp.clip(y, 0.0, h)  # x's own interval
-    if k == 2:                                  # cover plate
-        return jnp.zeros_like(x), y - cover_y
-    u = jnp.mod(x - cover_x, spacing)           # cover blades at cover_x + j spacing
-    return jnp.where(u > 0.5 * spacing, u - spacing, u), y - jnp.clip(y, cover_y - h, cover_y)
+    shape = [1, 1]
+    shape[axis] = 4
+    zero = 0.0 * cover_y
+    col = lambda *v: jnp.stack([jnp.asarray(a, jnp.result_type(cover_y)) for a in v]).reshape(shape)
+    shift = col(zero, zero, zero, 0.5 * spacing - cover_x)     # x_k - spacing/2, negated
+    lo = col(zero, zero, cover_y, cover_y - h)
+    hi = col(zero, zero + h, cover_y, cover_y)
+    blade = jnp.array([False, True, False, True]).reshape(shape)
+    dx = jnp.where(blade, jnp.mod(x + shift, spacing) - 0.5 * spacing, 0.0)
+    return dx, y - jnp.clip(y, lo, hi)
 
 
 def slot_half_widths(thickness, dtype):

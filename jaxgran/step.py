@@ -370,10 +370,7 @@ def make_step(cfg: Config, builder=None):
         slots), then the forces scattered back to the disks."""
         ig = wl.ig
         x, y = kin.x[ig], kin.y[ig]                     # [n_wall, c]
-        vec = [cell.slot_vector(k, x[k], y[k], p.L, p.h, cover_x, cover_y, nb)
-               for k in range(n_wall)]                  # slot k of the disks listed for it
-        dx = jnp.stack([v[0] for v in vec])
-        dy = jnp.stack([v[1] for v in vec])
+        dx, dy = cell.slot_vectors(x, y, p.L, p.h, cover_x, cover_y, nb)   # row k: slot k
         dist = _dist(dx * dx + dy * dy)
         nx, ny = -dx / dist, -dy / dist                 # disk -> wall
         cov = cover_walls[:, None]
