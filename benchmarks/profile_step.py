@@ -13,8 +13,9 @@ loop):
 * rebuild: the neighbour-list rebuild with the remap of the tangential
   history and bond flags, and the wall list (done every rebuild_every = 10
   steps);
-* chunk: a whole driver chunk per step (steps, rebuilds every 10, skin
-  checks, a record every 20 steps), as a run pays it.
+* chunk: a whole driver chunk per step (steps, rebuilds, skin checks, a
+  record every 20 steps), as a run pays it; on CPU the list is rebuilt on
+  demand (Config.rebuild_on_demand), and the rebuilds are then in "rest".
 """
 
 from __future__ import annotations
@@ -108,11 +109,14 @@ def main(argv=None):
     us = {k: 1e6 * v for k, v in res.items()}
     # (Pair and wall kernels cannot be told apart by emptying the list: the
     # dense kernels compute every slot, valid or not.)
-    derived = dict(integration=us["step"] - us["forces"],
-                   rebuild_per_step=us["rebuild"] / cfg.rebuild_every,
-                   rest=us["chunk_per_step"] - us["step"] - us["rebuild"] / cfg.rebuild_every)
+    # On demand (the CPU's automatic policy) the rebuilds happen when the
+    # path bound asks for them: their cost is part of "rest", not a cadence.
+    per_rb = 0.0 if cfg.rebuild_on_demand else us["rebuild"] / cfg.rebuild_every
+    derived = dict(integration=us["step"] - us["forces"], rebuild_per_step=per_rb,
+                   rest=us["chunk_per_step"] - us["step"] - per_rb)
     out = dict(preset=a.preset, batch=a.batch, n=cfg.n, capacity=cfg.capacity,
-               devices=len(jax.devices()), us=us, derived_us=derived)
+               devices=len(jax.devices()), rebuild_on_demand=cfg.rebuild_on_demand,
+               us=us, derived_us=derived)
     if a.json:
         print(json.dumps(out))
     else:

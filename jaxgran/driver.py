@@ -249,7 +249,7 @@ class Runner:
         sysm = self.system
         rb = sysm.config.rebuild_every
         auto = all(int(sp["rebuild_every"]) == 0 for sp in sysm.specs)
-        return (auto and rb in P.AUTO_CADENCES[:-1]
+        return (auto and not sysm.config.rebuild_on_demand and rb in P.AUTO_CADENCES[:-1]
                 and float(np.max(to_host(state.disp_ratio))) > MAX_DISP_RATIO)
 
     def set_cadence(self, rebuild_every: int):

@@ -63,6 +63,12 @@ GROWABLE = int(partition.PEC.NEIGHBOR_LIST_OVERFLOW | partition.PEC.CELL_LIST_OV
 # list is certain to hold every pair within the cutoff.
 MAX_OVERLAP = 0.25
 MAX_DISP_RATIO = 1.0
+# On-demand rebuilds (Config.rebuild_on_demand): the list is rebuilt before a
+# step when the path bound (State.path) has reached this fraction of skin/2.
+# The step after it would have to move a disk by 5 % of the skin (1 % of d
+# for the presets, about 50 cm/s) to break MAX_DISP_RATIO, which the check
+# at every record still catches.
+REBUILD_AT = 0.9
 
 
 def make_neighbor_fn(cutoff: float, box_alloc, *, cell_list: bool = True,

@@ -141,6 +141,11 @@ class Config:
       wall_capacity: disks per wall slot that the wall contacts are computed
         for (the disks within reach of that wall, listed at each rebuild;
         ``cell.wall_capacity``, a bound); 0 = every disk, every slot.
+      rebuild_on_demand: rebuild the list before a step when the path bound
+        reaches ``neighbors.REBUILD_AT`` of skin/2 (LAMMPS' ``neigh_modify
+        every 1 check yes``) instead of every ``rebuild_every`` steps. Chosen
+        by ``system.assemble`` for automatic cadences where batches are
+        mapped (CPU): under ``vmap`` the conditional would rebuild every step.
     """
 
     n: int = dataclasses.static_field()
@@ -153,6 +158,7 @@ class Config:
     capacity: int = dataclasses.static_field()
     cell_list: bool = dataclasses.static_field()
     wall_capacity: int = dataclasses.static_field(default=0)
+    rebuild_on_demand: bool = dataclasses.static_field(default=False)
 
 
 CONFIG_DOC = {

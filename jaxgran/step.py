@@ -55,7 +55,7 @@ import jax.numpy as jnp
 from ._jaxmd import dataclasses
 
 from . import cell, contact
-from .neighbors import WALL_LIST_OVERFLOW, max_displacement, remap
+from .neighbors import REBUILD_AT, WALL_LIST_OVERFLOW, max_displacement, remap
 from .params import Config, Params
 
 
@@ -526,12 +526,25 @@ def make_step(cfg: Config, builder=None):
 def make_advance(cfg: Config, builder, *, remat: bool = False):
     """``advance(params, state, n_records) -> (state, signals)`` (jit/vmap-able).
 
-    Runs ``n_records * record_every`` steps; rebuilds the neighbour list
-    every ``rebuild_every`` steps at fixed positions in the step sequence
-    (step counts that are multiples of rebuild_every), so a chunked run and
-    an uninterrupted one take the same steps. ``signals`` holds one entry per
+    Runs ``n_records * record_every`` steps. ``signals`` holds one entry per
     record: window means of the cover forces, instantaneous values of the
-    rest (see OBS_MEAN, OBS_INST). ``n_records`` is static.
+    rest (see OBS_MEAN, OBS_INST). ``n_records`` is static. The neighbour
+    list is rebuilt
+
+    * on demand (``cfg.rebuild_on_demand``): before a step at which the path
+      bound ``state.path`` has reached ``REBUILD_AT`` of skin/2. The pairs'
+      coefficients come from ``state.nbr_idx`` and the wall candidates are
+      listed again from the positions at the start of each call (the path
+      since the last rebuild bounds the motion since then too, and a wall
+      contact's force does not depend on which other disks are listed), so
+      a chunked run and an uninterrupted one take the same steps, bit for
+      bit;
+    * or every ``rebuild_every`` steps, at step counts that are multiples of
+      it (what a vmapped batch needs: under vmap a conditional runs both
+      branches).
+
+    Either way the skin bound is checked at every record or rebuild
+    (``check_skin``: ``state.disp_ratio``).
     """
     fns = make_step(cfg, builder)
     rebuild, contact_lists, check = fns["rebuild"], fns["contact_lists"], fns["check_skin"]
@@ -548,6 +561,34 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
         out = observe(p, s, lists)
         out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
         return s, out
+
+    if cfg.rebuild_on_demand:
+        trigger = REBUILD_AT * 0.5 * cfg.skin
+
+        def step(p, c):
+            s, lists = c
+            s, lists = jax.lax.cond(s.path >= trigger,
+                                    lambda s, _: contact_lists(p, rebuild(p, s)),
+                                    lambda s, lists: (s, lists), s, lists)
+            s, _ = integrate(p, s, lists)
+            return (s, lists), (s.cover_fx, s.cover_fy)
+
+        def record(p, c):
+            c, (fx, fy) = jax.lax.scan(lambda c, _: step(p, c), c, None, length=rec)
+            s, lists = c
+            out = observe(p, s, lists)
+            out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
+            return (check(p, s), lists), out
+
+        if remat:
+            record = jax.checkpoint(record)
+
+        def advance(p, s, n_records: int):
+            c = contact_lists(p, s)
+            (s, _), obs = jax.lax.scan(lambda c, _: record(p, c), c, None, length=n_records)
+            return s, obs
+        advance.records_multiple = 1
+        return advance, fns
 
     if rec <= rb:
         per_block = rb // rec

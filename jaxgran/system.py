@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import cell
+from . import batching, cell
 from . import params as P
 from .neighbors import MAX_REALLOCATIONS, NeighborBuilder, error_code, until_it_fits
 from .runtime import ensure_configured
@@ -243,7 +243,13 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
                         rebuild_every=P.rebuild_cadence(specs), record_every=s0["record_every"],
                         skin=float(s0["skin"]), dtype=s0["dtype"], capacity=builder.capacity,
                         cell_list=s0["cell_list"],
-                        wall_capacity=max(P.wall_capacity(sp) for sp in specs))
+                        wall_capacity=max(P.wall_capacity(sp) for sp in specs),
+                        rebuild_on_demand=on_demand)
+    # An automatic cadence rebuilds on demand where batches are mapped (a
+    # conditional per step costs nothing there; under vmap it would rebuild
+    # every step): docs/model.md 1.6.
+    on_demand = (all(int(sp["rebuild_every"]) == 0 for sp in specs)
+                 and batching.batch_mode() == "map")
     cfg = config(builder)
     # Common column count of the starting per-contact arrays: a saved
     # packing may have more columns than this builder's capacity (its list

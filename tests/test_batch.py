@@ -64,8 +64,10 @@ def singles(batch):
 # Neighbour list completeness
 # ---------------------------------------------------------------------------
 
-def _check_complete(st, pos, spec, cutoff, n):
-    """The list of one member holds every pair within the cutoff of ``pos``."""
+def _check_complete(st, pos, spec, cutoff, n, pairs_per_disk=4, built_at_pos=True):
+    """The list of one member holds every pair within the cutoff of ``pos``
+    (and there are more than ``pairs_per_disk`` N of them); if it was
+    built at ``pos``, no other pair but at the cutoff's boundary."""
     N = spec["N"]
     idx = np.asarray(st.nbr_idx)
     mask = np.asarray(st.mask)
@@ -81,11 +83,13 @@ def _check_complete(st, pos, spec, cutoff, n):
         assert len(np.unique(filled)) == len(filled)
     listed = NB.list_pairs(idx, mask)
     brute = NB.brute_force_pairs(pos, spec["L"], cutoff * (1.0 - 1e-9), mask)
-    assert len(brute) > 4 * N          # a dense packing, not a vacuous check
+    assert len(brute) > pairs_per_disk * N     # a dense packing, not a vacuous check
     missing = brute - listed
     assert not missing, f"{len(missing)} pairs within the cutoff are missing, e.g. {sorted(missing)[:5]}"
     # The list is symmetric (each pair is evaluated from both sides).
     assert listed == {(j, i) for i, j in listed}
+    if not built_at_pos:
+        return
     # Extra pairs are allowed only at the cutoff boundary.
     p = np.asarray(pos, np.float64)
     for i, j in listed - brute:
@@ -104,17 +108,27 @@ def test_neighbour_list_complete_at_allocation(batch):
 
 
 def test_neighbour_list_complete_after_advance(batch):
-    """chunk() ends on a skin check, not a rebuild: the list belongs to pos_ref."""
+    """chunk() ends on a skin check, not a rebuild: the list belongs to pos_ref,
+    and at the current positions it holds every pair the path bound says it
+    must (within the cutoff less twice the largest path since the rebuild)."""
     system = batch["system"]
     for b, sp in enumerate(batch["specs"]):
         st = _member(batch["state1"], b)
         st0 = _member(batch["state0"], b)
         N = sp["N"]
         assert int(st.step) == N_CHUNKS * CHUNK * sp["record_every"]
-        # The disks moved and the list was rebuilt since the allocation.
-        assert np.max(np.abs(st.pos_ref[:N] - st0.pos[:N])) > 0
+        moved = np.max(np.abs(st.pos[:N] - st0.pos[:N]))
+        assert moved > 1e-3 * sp["d"]
+        if system.config.rebuild_on_demand:
+            # Rebuilt only if the path bound came near skin/2.
+            assert float(st.path) < NB.REBUILD_AT * 0.5 * sp["skin"]
+        else:
+            # The list was rebuilt since the allocation, at the fixed cadence.
+            assert np.max(np.abs(st.pos_ref[:N] - st0.pos[:N])) > 0
         assert float(st.disp_ratio) <= 1.0
         _check_complete(st, st.pos_ref, sp, system.builder.cutoff, system.config.n)
+        _check_complete(st, st.pos, sp, system.builder.cutoff - 2.0 * float(st.path),
+                        system.config.n, pairs_per_disk=2, built_at_pos=False)
 
 
 def test_neighbour_list_complete_after_rebuild(batch):

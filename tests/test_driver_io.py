@@ -468,8 +468,12 @@ def test_automatic_cadence_falls_back_on_a_skin_violation(monkeypatch, capsys):
     # Pretend the estimate allows 20 steps at 120 mm/s, where disks move at
     # up to ~27 cm/s: 20 steps break the skin bound (1.15 x skin/2 measured).
     monkeypatch.setattr(P, "AUTO_SAFETY", 1e-6)
+    # The automatic fixed cadence is the policy where batches are vmapped (on
+    # CPU, where they are mapped, the list is rebuilt on demand instead).
+    monkeypatch.setenv("JAXGRAN_BATCH", "vmap")
     sysm = jaxgran.build_system("small", velocity_mm_s=120.0, overrides={"dtype": "float64"},
                                 verbose=False)
+    assert not sysm.config.rebuild_on_demand
     assert sysm.config.rebuild_every == 20
     run = Runner(sysm, verbose=True)
     for _ in range(6):
@@ -505,8 +509,10 @@ def test_safety_checks_name_the_step_and_cause_and_keep_the_data(fault, needle, 
             runner.system.state = st.set(cover_vy=st.cover_vy + 1.0e3)
         elif fault == "jam":                       # disk 7 driven into disk 8
             runner.system.state = st.set(pos=st.pos.at[7].set(st.pos[8] + 0.2 * SPEC["d"]))
-        else:                                      # the cell height halved under the list
-            runner.system.state = st.set(ybox=0.5 * st.ybox)
+        else:                                      # the cell height halved under the list,
+            # and a rebuild due (an on-demand run rebuilds when the path bound
+            # nears skin/2; a fixed cadence resets it at its rebuild)
+            runner.system.state = st.set(ybox=0.5 * st.ybox, path=st.path + SPEC["skin"])
     _count_calls(monkeypatch, Runner, "chunk", 4, inject)
     with pytest.raises(SimulationError) as ei:
         jaxgran.run(fresh(), out=path, **RUN)

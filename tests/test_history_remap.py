@@ -253,3 +253,38 @@ def test_trajectory_independent_of_rebuild_cadence(dense):
         np.testing.assert_allclose(o1[key], o10[key], rtol=1e-10)
     # the runs are not trivially identical: contacts came and went, bonds broke
     assert np.ptp(o1["n_contacts"]) > 0 and np.ptp(o1["n_bonds"]) > 0
+
+
+def test_rebuilds_on_demand(dense):
+    """Rebuilding when the path bound reaches REBUILD_AT of skin/2 (the CPU's
+    automatic policy) gives the trajectory of a fixed cadence to rounding, it
+    does rebuild (the disks move fast here), the path bound stays below the
+    trigger plus one step, and a run cut in two chunks equals the
+    uninterrupted one bit for bit (the wall candidates listed again at the
+    cut change nothing)."""
+    import dataclasses
+    sysm, st = _dense_system(0)
+    cfg = dataclasses.replace(sysm.config, rebuild_on_demand=True)
+    adv, fns = make_advance(cfg, sysm.builder)
+    st = jax.jit(fns["initial_forces"])(sysm.params, st)
+    run = jax.jit(adv, static_argnums=2)
+    s, obs = run(sysm.params, st, N_REC)
+    _, _, s10, o10 = dense
+    d = sysm.spec["d"]
+    assert int(s.nbr_error) == 0 and float(s.disp_ratio) < 1.0
+    np.testing.assert_allclose(np.asarray(s.pos), np.asarray(s10.pos), rtol=0, atol=1e-10 * d)
+    vscale = float(np.max(np.abs(np.asarray(s10.vel))))
+    np.testing.assert_allclose(np.asarray(s.vel), np.asarray(s10.vel), rtol=0, atol=1e-10 * vscale)
+    for key in ("kinetic_energy", "n_contacts", "n_bonds"):
+        np.testing.assert_allclose(np.asarray(obs[key]), o10[key], rtol=1e-10)
+    # It rebuilt: the list belongs to later positions than the start's.
+    assert np.max(np.abs(np.asarray(s.pos_ref - st.pos))) > 0.05 * d
+    trigger = neighbors.REBUILD_AT * 0.5 * sysm.spec["skin"]
+    assert float(s.path) < 1.2 * trigger
+    # Two chunks of 15 records equal one of 30.
+    a, oa = run(sysm.params, st, N_REC // 2)
+    b, ob = run(sysm.params, a, N_REC // 2)
+    for f in ("pos", "vel", "omega", "hist", "bond", "wall_hist", "nbr_idx", "path"):
+        np.testing.assert_array_equal(np.asarray(getattr(b, f)), np.asarray(getattr(s, f)))
+    np.testing.assert_array_equal(np.concatenate([oa["cover_force_x"], ob["cover_force_x"]]),
+                                  np.asarray(obs["cover_force_x"]))

@@ -1,0 +1,524 @@
+"""One time step: contact forces, integration, observables.
+
+``make_step(config, builder)`` returns pure functions of ``(params, state)``:
+
+* ``forces(params, state) -> (state', aux)``: contact forces at the current
+  positions, with the per-contact state (tangential elongations, bond flags)
+  advanced by one step.
+* ``step(params, state) -> (state', obs)``: one velocity-Verlet step
+  (half kick, drift, forces, half kick) with the cover driven in x and free
+  in y.
+* ``rebuild(params, state) -> state'``: rebuild the neighbour list and remap
+  the per-contact state to the new slots.
+
+``State`` shapes, for ``n`` disk slots, ``m`` neighbour slots and
+``w = 2 n_blades + 2`` walls:
+
+    pos [n, 2], vel [n, 2], omega [n], force [n, 2], torque [n],
+    radius [n], mass [n], mask [n] (real disk), nbr_idx [n, m] (n = empty),
+    pos_ref [n, 2], hist [n, m], bond [n, m], wall_hist [n, w],
+    cover_y, cover_vy, cover_fx, cover_fy, step, ybox, nbr_error,
+    disp_ratio (largest 2 |dr| / skin seen between rebuilds),
+    pos_lo [n, 2], cover_x, cover_x_lo, cover_y_lo,
+    path (sum over the steps since the last rebuild of dt * max_i |v_i|: a
+    bound on every disk's path, hence on its displacement, used for the skin
+    check), ov_max (largest overlap seen at any step since the driver reset it).
+
+Positions and the cover position (x and height) are advanced with
+compensated (Kahan) summation: ``pos`` is the rounded position used by the
+forces, ``pos_lo`` the running rounding error. In float32 a slow disk (0.2
+mm/s moves 8.5e-8 cm per step, about one float32 ulp at x ~ 0.5 cm) would
+otherwise stall or move at the wrong speed; with the compensation its
+displacement is exact to float32 rounding of the *total*, not of each step.
+The cover height needs it as much: at 0.2 mm/s its vertical speed is of
+order 3e-3 cm/s, a step of 1e-8 cm against an ulp of 3e-8 cm at 0.43 cm, and
+without the compensation the height stood still between 211 of 353
+consecutive records of paper-720-spring (it moved in jumps).
+
+Velocity Verlet with velocity-dependent forces: the tangential increments
+use the half-step velocities (``xi_t += v_{n+1/2} dt`` is then exactly the
+tangential displacement over the step, as in LAMMPS). The normal dashpot uses
+the predicted full-step velocity ``v_n + dt a_n`` (``2 v_{n+1/2} - v_n``):
+with the half-step velocity (LAMMPS) the damping lags by dt/2, a first-order
+error that shifts the damping ratio by ``c dt / 4`` -- for the paper's
+heavily damped pair contacts (e ~ 0.01) the restitution coefficient is then
+off by ~50% at 50 steps per contact; with the prediction the error is second
+order (tests/test_contact_laws.py).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from ._jaxmd import dataclasses
+
+from . import _cell_old_tmp as cell
+from . import _contact_old_tmp as contact
+from .neighbors import WALL_LIST_OVERFLOW, max_displacement, remap
+from .params import Config, Params
+
+
+@dataclasses.dataclass
+class State:
+    pos: Any
+    vel: Any
+    omega: Any
+    force: Any
+    torque: Any
+    radius: Any
+    mass: Any
+    mask: Any
+    nbr_idx: Any
+    pos_ref: Any
+    hist: Any
+    bond: Any
+    wall_hist: Any
+    cover_y: Any
+    cover_vy: Any
+    cover_fx: Any
+    cover_fy: Any
+    step: Any
+    ybox: Any
+    nbr_error: Any
+    disp_ratio: Any
+    pos_lo: Any
+    cover_x: Any
+    cover_x_lo: Any
+    path: Any
+    ov_max: Any
+    cover_y_lo: Any
+
+
+def state_from_arrays(arrays: dict) -> State:
+    """A State from stored arrays (a checkpoint, a file's final state, an
+    oracle target); a field that files written before it existed lack is
+    filled: ``cover_y_lo`` (the cover height's rounding error) with 0."""
+    a = {k: jnp.asarray(v) for k, v in arrays.items()}
+    a.setdefault("cover_y_lo", jnp.zeros_like(a["cover_y"]))
+    return State(**a)
+
+
+OBS_MEAN = ("cover_force_x", "cover_force_y")
+OBS_INST = ("time", "cover_height", "cover_x", "cover_vy", "kinetic_energy",
+            "potential_energy", "n_contacts", "n_bonds", "max_overlap")
+
+
+def _safe_dist(r2, valid):
+    """Distance from a squared distance, safe (and gradient-safe) at r2 = 0.
+
+    Returns ``(dist, ok)``; ``dist`` is 1 where ``ok`` is False."""
+    ok = valid & (r2 > 0)
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, r2, 1.0)), 1.0), ok
+
+
+def _max_all(x):
+    """Largest entry of a 2-d array, row maxima first. XLA's CPU backend
+    rewrites a whole-array reduction into a reduce-window that took 14.7 us
+    a step for the [720, 8] overlaps (profiler trace); the barrier keeps
+    the row maxima (a vectorised minor-axis reduction) from being merged
+    back into it, so only 720 values go through the reduce-window."""
+    return jnp.max(jax.lax.optimization_barrier(jnp.max(x, axis=-1)), axis=-1)
+
+
+def _ramp_path(p: Params, t):
+    """Unwrapped cover displacement divided by cover_velocity at time t:
+    t^2 / (2 t_r) during the start-up ramp, t - t_r / 2 after it (t_r = 0:
+    t)."""
+    tr = p.ramp_time
+    ramp = tr > 0
+    trs = jnp.where(ramp, tr, 1.0)
+    return jnp.where(ramp & (t < tr), 0.5 * t * t / trs, t - jnp.where(ramp, 0.5 * tr, 0.0))
+
+
+def cover_motion(p: Params, step):
+    """Imposed horizontal cover motion at ``t = step * dt``: ``(x mod L, v_x)``.
+
+    The cover moves at exactly ``cover_velocity`` after a start-up ramp of
+    ``ramp_time`` seconds during which its velocity rises linearly from 0
+    (``ramp_time = 0``: an impulsive start). The closed form; the state
+    carries the position itself (compensated sum of :func:`cover_vx_mid`
+    increments, see ``integrate``), which tests compare with this.
+    """
+    t = step.astype(p.dt.dtype) * p.dt
+    tr = p.ramp_time
+    ramp = tr > 0
+    vx = jnp.where(ramp, jnp.clip(t / jnp.where(ramp, tr, 1.0), 0.0, 1.0), 1.0)
+    return jnp.mod(p.cover_velocity * _ramp_path(p, t), p.L), p.cover_velocity * vx
+
+
+def cover_vx_mid(p: Params, step):
+    """Mean cover velocity over the step that ends at ``step``: its exact
+    displacement over the step (ramp included) divided by dt. After the ramp
+    it is cover_velocity exactly (no cancellation of large times)."""
+    dt = p.dt
+    t1 = step.astype(dt.dtype) * dt
+    t0 = t1 - dt
+    during = (p.ramp_time > 0) & (t0 < p.ramp_time)
+    incr = (_ramp_path(p, t1) - _ramp_path(p, jnp.maximum(t0, 0.0))) / dt
+    return p.cover_velocity * jnp.where(during, incr, 1.0)
+
+
+def kahan_add(x, lo, dx):
+    """Compensated x + dx: returns the new rounded sum and its rounding error."""
+    y = dx - lo
+    t = x + y
+    return t, (t - x) - y
+
+
+def wrap_periodic(x, L):
+    """x in [-L, 2L) -> [0, L); exact (Sterbenz) for x within one period."""
+    return jnp.where(x >= L, x - L, jnp.where(x < 0, x + L, x))
+
+
+class Contact(NamedTuple):
+    """What the contact law gives for each contact: the normal force ``fn``
+    (> 0 repulsive; the force on the disk is ``-fn n``), the tangential force
+    ``ft`` (on the disk, along ``s = (-n_y, n_x)``), the new tangential
+    elongation ``hist``, the overlap ``xi`` and ``in_contact``."""
+    fn: Any
+    ft: Any
+    hist: Any
+    xi: Any
+    in_contact: Any
+
+
+def contact_kernel(p: Params, *, nx, ny, dist, valid, reach, r_eff, m_eff, dvx, dvy,
+                   dvx_damp, dvy_damp, spin, hist) -> Contact:
+    """The contact law of docs/model.md 1.1-1.2, for disk-disk and disk-wall
+    contacts alike (elementwise; any common shape).
+
+    ``n = (nx, ny)``: unit vector from the disk to its partner at distance
+    ``dist``; ``reach``: the distance at which they touch (r_i + r_j, or r_i
+    + t/2 for a wall of thickness t); ``dv``: the disk's velocity relative
+    to its partner (drives the tangential spring, Eq. 3), ``dv_damp``: the
+    one the normal dashpot sees (step.py's docstring); ``spin``: the
+    contact points' extra tangential speed from rotation (0 without);
+    ``hist``: the tangential elongation before the step. Normal force:
+    ``contact.normal_force``; tangential spring with its Coulomb cap:
+    ``contact.tangential_history`` with k_t = kt_ratio Y r_eff.
+    """
+    xi = reach - dist
+    xi_dot = dvx_damp * nx + dvy_damp * ny
+    vt = -dvx * ny + dvy * nx + spin
+    in_contact = valid & (xi > 0)
+    fn = jnp.where(valid, contact.normal_force(xi, xi_dot, r_eff, m_eff, p.Y, p.gamma), 0.0)
+    hist, ft = contact.tangential_history(hist, vt, p.dt, in_contact, fn,
+                                          p.kt_ratio * p.Y * r_eff, p.mu)
+    return Contact(fn=fn, ft=jnp.where(valid, ft, 0.0), hist=hist, xi=xi, in_contact=in_contact)
+
+
+def gather_rows(fields: dict, j):
+    """``{name: [n]}`` -> ``{name: [n, m]}``, the fields of the partners ``j
+    [n, m]``, in one gather of the stacked rows (one gather is faster on
+    CPU than one per field: docs/performance.md)."""
+    names = list(fields)
+    g = jnp.stack([fields[k] for k in names])[:, j]
+    return {k: g[a] for a, k in enumerate(names)}
+
+
+def make_step(cfg: Config, builder=None):
+    nb = cfg.n_blades
+    n = cfg.n
+    rot = cfg.rotation
+    cover_walls = cell.is_cover_wall(nb)
+
+    def pair_forces(p: Params, s: State, vel, omega, vel_damp):
+        """Stage 1, pairs: geometry of every slot of the dense list, the
+        contact law, then the reduction to per-disk forces (each pair is in
+        both rows, so each disk sums its own side)."""
+        idx = s.nbr_idx
+        valid = idx < n
+        j = jnp.where(valid, idx, 0)
+        own = dict(x=s.pos[:, 0], y=s.pos[:, 1], vx=vel[:, 0], vy=vel[:, 1],
+                   vdx=vel_damp[:, 0], vdy=vel_damp[:, 1], r=s.radius, m=s.mass,
+                   real=s.mask.astype(s.pos.dtype))
+        if rot:
+            own["w"] = omega
+        o = {k: v[:, None] for k, v in own.items()}
+        g = gather_rows(own, j)                     # partner fields, [n, m] each
+        valid = valid & s.mask[:, None] & (g["real"] > 0)
+        dx = cell.wrap_dx(g["x"] - o["x"], p.L)
+        dy = g["y"] - o["y"]
+        dist, valid = _safe_dist(dx * dx + dy * dy, valid)
+        nx, ny = dx / dist, dy / dist                   # i -> j
+        r_eff = contact.effective(o["r"], g["r"])
+        spin = (o["w"] * o["r"] + g["w"] * g["r"]) if rot else 0.0
+        c = contact_kernel(p, nx=nx, ny=ny, dist=dist, valid=valid, reach=o["r"] + g["r"],
+                           r_eff=r_eff, m_eff=contact.effective(o["m"], g["m"]),
+                           dvx=o["vx"] - g["vx"], dvy=o["vy"] - g["vy"],
+                           dvx_damp=o["vdx"] - g["vdx"], dvy_damp=o["vdy"] - g["vdy"],
+                           spin=spin, hist=s.hist)
+        bond, fcap = contact.capillary_bond(
+            s.bond & valid, dist, o["r"] + g["r"], 2.0 * jnp.minimum(o["r"], g["r"]), r_eff, p.K,
+            p.bond_rupture)
+        bond = bond & valid
+        fr = jnp.where(valid, jnp.where(bond, fcap, 0.0) - c.fn, 0.0)   # along n, on i
+        force = jnp.stack([jnp.sum(fr * nx - c.ft * ny, axis=1),
+                           jnp.sum(fr * ny + c.ft * nx, axis=1)], axis=-1)
+        torque = jnp.sum(o["r"] * c.ft, axis=1)
+        pe = 0.5 * jnp.sum(jnp.where(valid, contact.normal_energy(c.xi, r_eff, p.Y), 0.0))
+        return force, torque, c.hist, bond, dict(
+            pe=pe, n_contacts=0.5 * jnp.sum(c.in_contact), n_bonds=0.5 * jnp.sum(bond),
+            max_overlap=_max_all(jnp.where(c.in_contact, c.xi, 0.0)))
+
+    n_wall = cell.n_walls(nb)
+    slots = jnp.arange(n_wall)
+
+    def wall_candidates(p: Params, s: State, cover_x):
+        """Per wall slot, the disks within reach of that wall (centre closer
+        than r + t/2 + skin): ``idx [n_wall, c]`` (n = empty), the mask
+        ``near [n, n_wall]`` and whether a slot had more than c. Only these
+        disks can touch the wall before the next rebuild: each disk and the
+        cover move less than skin/2 in between (the path bound). ``c`` is
+        ``cfg.wall_capacity`` (0: every disk in every slot)."""
+        dx, dy, hw = cell.wall_geometry(s.pos, p.L, p.h, p.blade_thickness, cover_x, s.cover_y, nb)
+        reach = s.radius[:, None] + hw[None, :] + cfg.skin
+        near = s.mask[:, None] & (dx * dx + dy * dy < reach * reach)
+        if not cfg.wall_capacity:
+            idx = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (n_wall, n))
+            return idx, near, jnp.zeros((), bool)
+        c = cfg.wall_capacity
+        idx = jnp.stack([jnp.nonzero(near[:, k], size=c, fill_value=n)[0]
+                         for k in range(n_wall)]).astype(jnp.int32)
+        return idx, near, jnp.any(jnp.sum(near, axis=0) > c)
+
+    def wall_list(p: Params, s: State):
+        """The wall candidates for the steps up to the next rebuild, and the
+        state with the history of every disk out of reach set to 0 (it is out
+        of contact) and WALL_LIST_OVERFLOW flagged if a slot overflowed."""
+        idx, near, over = wall_candidates(p, s, s.cover_x)
+        flag = jnp.where(over, WALL_LIST_OVERFLOW, 0).astype(s.nbr_error.dtype)
+        return s.set(wall_hist=jnp.where(near, s.wall_hist, 0.0), nbr_error=s.nbr_error | flag), idx
+
+    def wall_forces(p: Params, s: State, widx, vel, omega, cover_x, cover_y, cover_vy,
+                    vel_damp, cover_vy_damp):
+        """Stage 1, walls: the disks ``widx [n_wall, c]`` listed for each
+        wall slot, their geometry with that wall, the contact law (a wall is
+        a partner of infinite mass and radius, moving with the cover for the
+        cover's slots), then the forces scattered back to the disks."""
+        ok = widx < n
+        i = jnp.where(ok, widx, 0)
+        c = widx.shape[1]
+        pos = s.pos[i]                                  # [n_wall, c, 2]
+        vec = [cell.slot_vector(k, pos[k, :, 0], pos[k, :, 1], p.L, p.h, cover_x, cover_y, nb)
+               for k in range(n_wall)]                  # slot k of the disks listed for it
+        dx = jnp.stack([v[0] for v in vec])
+        dy = jnp.stack([v[1] for v in vec])
+        hw = cell.slot_half_widths(p.blade_thickness, s.pos.dtype)
+        valid = ok & s.mask[i]
+        dist, valid = _safe_dist(dx * dx + dy * dy, valid)
+        nx, ny = -dx / dist, -dy / dist                 # disk -> wall
+        ri = s.radius[i]
+        cov = cover_walls[:, None]
+        wvx = jnp.where(cov, cover_vx_mid(p, s.step), 0.0)
+        wvy, wvy_damp = jnp.where(cov, cover_vy, 0.0), jnp.where(cov, cover_vy_damp, 0.0)
+        v, vd = vel[i], vel_damp[i]
+        k = contact_kernel(p, nx=nx, ny=ny, dist=dist, valid=valid, reach=ri + hw[:, None],
+                           r_eff=ri, m_eff=s.mass[i], dvx=v[..., 0] - wvx, dvy=v[..., 1] - wvy,
+                           dvx_damp=vd[..., 0] - wvx, dvy_damp=vd[..., 1] - wvy_damp,
+                           spin=omega[i] * ri if rot else 0.0,
+                           hist=s.wall_hist[i, slots[:, None]])
+        fx = -k.fn * nx - k.ft * ny                     # on the disk
+        fy = -k.fn * ny + k.ft * nx
+        target = widx.reshape(-1)
+        force = jnp.zeros_like(s.pos).at[target].add(
+            jnp.stack([fx, fy], axis=-1).reshape(-1, 2), mode="drop")
+        torque = jnp.zeros_like(s.radius).at[target].add((ri * k.ft).reshape(-1), mode="drop")
+        wall_hist = s.wall_hist.at[target, jnp.repeat(slots, c)].set(k.hist.reshape(-1), mode="drop")
+        on_cover = -jnp.stack([jnp.sum(jnp.where(cov, fx, 0.0)), jnp.sum(jnp.where(cov, fy, 0.0))])
+        pe = jnp.sum(jnp.where(valid, contact.normal_energy(k.xi, ri, p.Y), 0.0))
+        return force, torque, wall_hist, on_cover, dict(
+            pe=pe, n_contacts=jnp.sum(k.in_contact),
+            max_overlap=_max_all(jnp.where(k.in_contact, k.xi, 0.0)))
+
+    def forces(p: Params, s: State, vel, omega, cover_x, vel_damp=None, cover_vy_damp=None,
+               walls=None):
+        """``vel``, ``omega``, ``s.cover_vy`` drive the tangential increments;
+        ``vel_damp``, ``cover_vy_damp`` (default: the same) the normal dashpot.
+        ``walls``: the wall candidates of the last rebuild (``wall_list``);
+        None: found at these positions."""
+        vel_damp = vel if vel_damp is None else vel_damp
+        cover_vy_damp = s.cover_vy if cover_vy_damp is None else cover_vy_damp
+        if walls is None:
+            walls = wall_candidates(p, s, cover_x)[0]
+        fp, tp, hist, bond, auxp = pair_forces(p, s, vel, omega, vel_damp)
+        fw, tw, wall_hist, on_cover, auxw = wall_forces(p, s, walls, vel, omega, cover_x,
+                                                        s.cover_y, s.cover_vy,
+                                                        vel_damp, cover_vy_damp)
+        grav = jnp.stack([s.mass * p.gravity_x, -s.mass * p.gravity], axis=-1)
+        force = fp + fw + grav - p.drag * s.mass[:, None] * vel
+        mask2 = s.mask[:, None]
+        force = jnp.where(mask2, force, 0.0)
+        torque = jnp.where(s.mask, tp + tw, 0.0) if rot else jnp.zeros_like(s.omega)
+        aux = dict(pe=auxp["pe"] + auxw["pe"], n_contacts=auxp["n_contacts"] + auxw["n_contacts"],
+                   n_bonds=auxp["n_bonds"],
+                   max_overlap=jnp.maximum(auxp["max_overlap"], auxw["max_overlap"]))
+        s = s.set(force=force, torque=torque, hist=hist, bond=bond, wall_hist=wall_hist,
+                  cover_fx=on_cover[0], cover_fy=on_cover[1])
+        return s, aux
+
+    def inertia(s):
+        return 0.5 * s.mass * s.radius ** 2
+
+    def integrate(p: Params, s: State, walls=None):
+        """One velocity-Verlet step; returns the new state and the force aux.
+        ``walls``: as for ``forces``."""
+        dt = p.dt
+        half = 0.5 * dt
+        m = s.mass[:, None]
+        vel = s.vel + half * s.force / m
+        vel = jnp.where(s.mask[:, None], vel, 0.0)
+        omega = s.omega + half * s.torque / inertia(s) if rot else s.omega
+        M = p.cover_mass
+        cvy = s.cover_vy + half * (s.cover_fy / M - p.gravity - p.drag * s.cover_vy)
+        pos, pos_lo = kahan_add(s.pos, s.pos_lo, dt * vel)
+        pos = pos.at[:, 0].set(wrap_periodic(pos[:, 0], p.L))
+        pos = jnp.where(s.mask[:, None], pos, s.pos)
+        pos_lo = jnp.where(s.mask[:, None], pos_lo, 0.0)
+        cy, cy_lo = kahan_add(s.cover_y, s.cover_y_lo, dt * cvy)
+        stp = s.step + 1
+        cx, cx_lo = kahan_add(s.cover_x, s.cover_x_lo, cover_vx_mid(p, stp) * dt)
+        cx = wrap_periodic(cx, p.L)
+        # Predicted full-step velocities v_n + dt a_n for the normal dashpot.
+        vel_damp = jnp.where(s.mask[:, None], 2.0 * vel - s.vel, 0.0)
+        cvy_damp = 2.0 * cvy - s.cover_vy
+        vmax = jnp.sqrt(jnp.max(jnp.where(s.mask, jnp.sum(vel * vel, -1), 0.0)))
+        # The cover too: the wall candidates hold while it moves less than skin/2.
+        vmax = jnp.maximum(vmax, jnp.sqrt(cover_vx_mid(p, stp) ** 2 + cvy * cvy))
+        s = s.set(pos=pos, pos_lo=pos_lo, cover_y=cy, cover_y_lo=cy_lo, cover_vy=cvy, step=stp,
+                  cover_x=cx, cover_x_lo=cx_lo, path=s.path + dt * vmax)
+        s, aux = forces(p, s, vel, omega, cx, vel_damp, cvy_damp, walls)
+        vel = vel + half * s.force / m
+        vel = jnp.where(s.mask[:, None], vel, 0.0)
+        if rot:
+            omega = jnp.where(s.mask, omega + half * s.torque / inertia(s), 0.0)
+        cvy = (cvy + half * (s.cover_fy / M - p.gravity)) / (1.0 + half * p.drag)
+        return s.set(vel=vel, omega=omega, cover_vy=cvy,
+                     ov_max=jnp.maximum(s.ov_max, aux["max_overlap"])), aux
+
+    def observables(p: Params, s: State, aux):
+        """Instantaneous observables of a state (aux: the forces' by-products)."""
+        dt = p.dt
+        M = p.cover_mass
+        mk = s.mask
+        ke = 0.5 * jnp.sum(jnp.where(mk, s.mass * jnp.sum(s.vel * s.vel, -1), 0.0))
+        if rot:
+            ke = ke + 0.5 * jnp.sum(jnp.where(mk, inertia(s) * s.omega ** 2, 0.0))
+        ke = ke + 0.5 * M * s.cover_vy ** 2
+        # gravity_x is not included in the potential energy (x is periodic).
+        pe = aux["pe"] + p.gravity * (jnp.sum(jnp.where(mk, s.mass * s.pos[:, 1], 0.0))
+                                      + M * s.cover_y)
+        return dict(cover_force_x=s.cover_fx, cover_force_y=s.cover_fy,
+                    time=s.step.astype(dt.dtype) * dt, cover_height=s.cover_y,
+                    cover_x=s.cover_x, cover_vy=s.cover_vy, kinetic_energy=ke,
+                    potential_energy=pe, n_contacts=aux["n_contacts"].astype(dt.dtype),
+                    n_bonds=aux["n_bonds"].astype(dt.dtype), max_overlap=aux["max_overlap"])
+
+    def step(p: Params, s: State):
+        """One step and all its observables (``obs``: see OBS_MEAN, OBS_INST)."""
+        s, aux = integrate(p, s)
+        return s, observables(p, s, aux)
+
+    def observe(p: Params, s: State, walls=None):
+        """Observables of a state without advancing it: the force by-products
+        are recomputed at the same positions (the history updates discarded;
+        the bond update is idempotent at fixed positions). ``walls``: as
+        for ``forces``."""
+        _, aux = forces(p, s, s.vel, s.omega, s.cover_x, walls=walls)
+        return observables(p, s, aux)
+
+    def rebuild(p: Params, s: State):
+        box = jnp.stack([p.L, s.ybox]).astype(s.pos.dtype)
+        idx, err = builder.build(s.pos, box)
+        hist = remap(s.hist, s.nbr_idx, idx, n)
+        bond = remap(s.bond, s.nbr_idx, idx, n)
+        return s.set(nbr_idx=idx, pos_ref=s.pos, hist=hist, bond=bond, path=jnp.zeros_like(s.path),
+                     nbr_error=s.nbr_error | err.astype(s.nbr_error.dtype))
+
+    def check_skin(p: Params, s: State):
+        # The end-of-block displacement can miss a disk that went out and
+        # came back within the block; the path bound cannot.
+        disp = jnp.maximum(max_displacement(s.pos, s.pos_ref, p.L, s.mask), s.path)
+        return s.set(disp_ratio=jnp.maximum(s.disp_ratio, 2.0 * disp / cfg.skin))
+
+    def initial_forces(p: Params, s: State):
+        """Forces at t for a fresh state, without advancing any history."""
+        s2, _ = forces(p, s, s.vel, s.omega, s.cover_x)
+        return s.set(force=s2.force, torque=s2.torque, cover_fx=s2.cover_fx, cover_fy=s2.cover_fy)
+
+    return dict(step=step, integrate=integrate, observe=observe, forces=forces,
+                rebuild=rebuild, wall_list=wall_list, check_skin=check_skin,
+                initial_forces=initial_forces)
+
+
+def make_advance(cfg: Config, builder, *, remat: bool = False):
+    """``advance(params, state, n_records) -> (state, signals)`` (jit/vmap-able).
+
+    Runs ``n_records * record_every`` steps; rebuilds the neighbour list
+    every ``rebuild_every`` steps at fixed positions in the step sequence
+    (step counts that are multiples of rebuild_every), so a chunked run and
+    an uninterrupted one take the same steps. ``signals`` holds one entry per
+    record: window means of the cover forces, instantaneous values of the
+    rest (see OBS_MEAN, OBS_INST). ``n_records`` is static.
+    """
+    fns = make_step(cfg, builder)
+    rebuild, wall_list, check = fns["rebuild"], fns["wall_list"], fns["check_skin"]
+    integrate, observe = fns["integrate"], fns["observe"]
+    rb, rec = cfg.rebuild_every, cfg.record_every
+
+    def run_steps(p, s, k, walls):
+        # Only the cover forces are needed every step (window means); the
+        # instantaneous observables are evaluated once, at the end.
+        def body(s, _):
+            s, _ = integrate(p, s, walls)
+            return s, (s.cover_fx, s.cover_fy)
+        s, (fx, fy) = jax.lax.scan(body, s, None, length=k)
+        out = observe(p, s, walls)
+        out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
+        return s, out
+
+    if rec <= rb:
+        per_block = rb // rec
+
+        def block(p, s):
+            s, walls = wall_list(p, rebuild(p, s))
+
+            def one(s, _):
+                return run_steps(p, s, rec, walls)
+            s, obs = jax.lax.scan(one, s, None, length=per_block)
+            return check(p, s), obs
+
+        if remat:
+            block = jax.checkpoint(block)
+
+        def advance(p, s, n_records: int):
+            if n_records % per_block:
+                raise ValueError(f"n_records={n_records} must be a multiple of "
+                                 f"rebuild_every/record_every={per_block}")
+            s, obs = jax.lax.scan(lambda s, _: block(p, s), s, None,
+                                  length=n_records // per_block)
+            return s, {k: v.reshape((-1,) + v.shape[2:]) for k, v in obs.items()}
+        advance.records_multiple = per_block
+    else:
+        per_rec = rec // rb
+
+        def block(p, s):
+            s, walls = wall_list(p, rebuild(p, s))
+            s, obs = run_steps(p, s, rb, walls)
+            return check(p, s), obs
+
+        if remat:
+            block = jax.checkpoint(block)
+
+        def record(p, s):
+            s, obs = jax.lax.scan(lambda s, _: block(p, s), s, None, length=per_rec)
+            out = {k: obs[k].mean(0) for k in OBS_MEAN}
+            out.update({k: obs[k][-1] for k in OBS_INST})
+            return s, out
+
+        def advance(p, s, n_records: int):
+            return jax.lax.scan(lambda s, _: record(p, s), s, None, length=n_records)
+        advance.records_multiple = 1
+    return advance, fns
