@@ -308,20 +308,25 @@ def make_step(cfg: Config, builder=None):
         reach = s.radius[:, None] + hw[None, :] + cfg.skin
         near = s.mask[:, None] & (dx * dx + dy * dy < reach * reach)
         if not cfg.wall_capacity:
-            idx = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (n_wall, n))
-            return idx, near, jnp.zeros((), bool)
+            return None, near, jnp.zeros((), bool)
         c = cfg.wall_capacity
         idx = jnp.stack([jnp.nonzero(near[:, k], size=c, fill_value=n)[0]
                          for k in range(n_wall)]).astype(jnp.int32)
         return idx, near, jnp.any(jnp.sum(near, axis=0) > c)
 
     def wall_list(p: Params, s: State, idx) -> WallList:
-        """The wall candidates ``idx [n_wall, c]`` with their coefficients."""
+        """The wall candidates ``idx [n_wall, c]`` with their coefficients;
+        ``idx`` None: every disk in every slot, ``[n, n_wall]``."""
+        hw = cell.slot_half_widths(p.blade_thickness, s.pos.dtype)
+        if idx is None:
+            r = s.radius[:, None]
+            k_n, c_n = contact.normal_coefficients(r, s.mass[:, None], p.Y, p.gamma)
+            return WallList(i=None, ig=None, reach=jnp.where(s.mask[:, None], r + hw, 0.0),
+                            k_n=k_n, c_n=c_n, k_t=p.kt_ratio * k_n, r=r)
         ok = idx < n
         ig = jnp.where(ok, idx, 0)
         ok = ok & s.mask[ig]
         r = s.radius[ig]
-        hw = cell.slot_half_widths(p.blade_thickness, s.pos.dtype)
         k_n, c_n = contact.normal_coefficients(r, s.mass[ig], p.Y, p.gamma)
         return WallList(i=idx, ig=ig, reach=jnp.where(ok, r + hw[:, None], 0.0), k_n=k_n,
                         c_n=c_n, k_t=p.kt_ratio * k_n, r=r)
@@ -365,32 +370,45 @@ def make_step(cfg: Config, builder=None):
 
     def wall_forces(p: Params, s: State, kin: Kinematics, wl: WallList, cover_x, cover_y,
                     cover_vy, cover_vy_damp):
-        """Walls: the disks listed for each wall slot, their geometry with that
-        wall, the contact law (a wall moves with the cover for the cover's
-        slots), then the forces scattered back to the disks."""
-        ig = wl.ig
-        x, y = kin.x[ig], kin.y[ig]                     # [n_wall, c]
-        dx, dy = cell.slot_vectors(x, y, p.L, p.h, cover_x, cover_y, nb)   # row k: slot k
+        """Walls: the disks listed for each wall slot (``[n_wall, c]``,
+        gathered, the forces scattered back) or every disk in every slot
+        (``[n, n_wall]``, summed over the slots), their geometry with that
+        wall and the contact law (a wall moves with the cover for the
+        cover's slots)."""
+        dense = wl.i is None
+        if dense:
+            take = lambda a: a[:, None]
+            cov = cover_walls[None, :]
+            hist = s.wall_hist
+        else:
+            take = lambda a: a[wl.ig]
+            cov = cover_walls[:, None]
+            hist = s.wall_hist[wl.ig, slots[:, None]]
+        dx, dy = cell.slot_vectors(take(kin.x), take(kin.y), p.L, p.h, cover_x, cover_y, nb,
+                                   axis=1 if dense else 0)
         dist = _dist(dx * dx + dy * dy)
         nx, ny = -dx / dist, -dy / dist                 # disk -> wall
-        cov = cover_walls[:, None]
         wvx = jnp.where(cov, cover_vx_mid(p, s.step), 0.0)
         wvy, wvy_damp = jnp.where(cov, cover_vy, 0.0), jnp.where(cov, cover_vy_damp, 0.0)
         k = contact_law(p, xi=wl.reach - dist, nx=nx, ny=ny,
-                        dvx=kin.vx[ig] - wvx, dvy=kin.vy[ig] - wvy,
-                        dvx_damp=kin.vdx[ig] - wvx, dvy_damp=kin.vdy[ig] - wvy_damp,
-                        spin=kin.w[ig] * wl.r if rot else 0.0,
-                        hist=s.wall_hist[ig, slots[:, None]], k_n=wl.k_n, c_n=wl.c_n,
-                        k_t=wl.k_t)
+                        dvx=take(kin.vx) - wvx, dvy=take(kin.vy) - wvy,
+                        dvx_damp=take(kin.vdx) - wvx, dvy_damp=take(kin.vdy) - wvy_damp,
+                        spin=take(kin.w) * wl.r if rot else 0.0, hist=hist,
+                        k_n=wl.k_n, c_n=wl.c_n, k_t=wl.k_t)
         fx = -k.fn * nx - k.ft * ny                     # on the disk
         fy = -k.fn * ny + k.ft * nx
-        target = wl.i.reshape(-1)
-        force = jnp.zeros_like(s.pos).at[target].add(
-            jnp.stack([fx, fy], axis=-1).reshape(-1, 2), mode="drop")
-        torque = (jnp.zeros_like(s.radius).at[target].add((wl.r * k.ft).reshape(-1), mode="drop")
-                  if rot else None)
-        wall_hist = s.wall_hist.at[target, jnp.repeat(slots, wl.i.shape[1])].set(
-            k.hist.reshape(-1), mode="drop")
+        if dense:
+            force = jnp.stack([_row_sum(fx), _row_sum(fy)], -1)
+            torque = _row_sum(wl.r * k.ft) if rot else None
+            wall_hist = k.hist
+        else:
+            target = wl.i.reshape(-1)
+            force = jnp.zeros_like(s.pos).at[target].add(
+                jnp.stack([fx, fy], axis=-1).reshape(-1, 2), mode="drop")
+            torque = (jnp.zeros_like(s.radius).at[target].add((wl.r * k.ft).reshape(-1),
+                                                               mode="drop") if rot else None)
+            wall_hist = s.wall_hist.at[target, jnp.repeat(slots, wl.i.shape[1])].set(
+                k.hist.reshape(-1), mode="drop")
         on_cover = -jnp.stack([jnp.sum(jnp.where(cov, fx, 0.0)), jnp.sum(jnp.where(cov, fy, 0.0))])
         return force, torque, wall_hist, on_cover, dict(
             pe=jnp.sum(contact.normal_energy(k.xi, wl.k_n)), n_contacts=jnp.sum(k.in_contact),
