@@ -1,6 +1,19 @@
 """One time step: contact forces, integration, observables.
 
-``make_step(config, builder)`` returns pure functions of ``(params, state)``:
+``make_step(config, builder)`` returns pure functions of ``(params, state)``,
+built of named stages:
+
+1. contact lists (``contact_lists``, at each rebuild): the pairs of the
+   neighbour list and the disks within reach of each wall, with what stays
+   fixed between rebuilds (partner, contact distance, k_n, c_n, k_t):
+   ``PairList [n, m]``, ``WallList [n_wall, c]``;
+2. geometry (``pair_forces``, ``wall_forces``): unit vectors, overlaps and
+   relative velocities from the ``Kinematics`` of the disks;
+3. the contact law (``contact_law``), one for pairs and walls, and the
+   capillary bond for pairs;
+4. reduction to per-disk forces (row sums for pairs, each pair being in
+   both rows; scatter for the listed walls);
+5. integration (``integrate``) and observables (``observables``).
 
 * ``forces(params, state) -> (state', aux)``: contact forces at the current
   positions, with the per-contact state (tangential elongations, bond flags)
@@ -10,6 +23,7 @@
   in y.
 * ``rebuild(params, state) -> state'``: rebuild the neighbour list and remap
   the per-contact state to the new slots.
+* ``contact_lists(params, state) -> (state', Lists)``: stage 1.
 
 ``State`` shapes, for ``n`` disk slots, ``m`` neighbour slots and
 ``w = 2 n_blades + 2`` walls:
