@@ -15,6 +15,7 @@ target's material) and horizons of 100 ... 5000 steps:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -50,7 +51,10 @@ def main(argv=None):
         n_rec = H // rec
         row = dict(steps=H)
         for remat in (True, False):
-            adv, _ = make_advance(sysm.config, sysm.builder, remat=remat)
+            # vmapped below: the fixed cadence (on demand, vmap would rebuild
+            # at every step).
+            cfg = dataclasses.replace(sysm.config, rebuild_on_demand=False)
+            adv, _ = make_advance(cfg, sysm.builder, remat=remat)
             p0, s0 = sysm.params, sysm.state
 
             def f(theta, adv=adv):

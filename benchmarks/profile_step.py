@@ -11,8 +11,8 @@ loop):
   without rebuild, with the wall list of the settled packing;
 * forces: the contact forces alone (pair + walls + gravity);
 * rebuild: the neighbour-list rebuild with the remap of the tangential
-  history and bond flags, and the wall list (done every rebuild_every = 10
-  steps);
+  history and bond flags, and the contact lists (on demand on CPU, else
+  every rebuild_every steps);
 * chunk: a whole driver chunk per step (steps, rebuilds, skin checks, a
   record every 20 steps), as a run pays it; on CPU the list is rebuilt on
   demand (Config.rebuild_on_demand), and the rebuilds are then in "rest".

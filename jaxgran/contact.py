@@ -31,7 +31,8 @@ def normal_coefficients(r_eff, m_eff, Y, gamma):
     ``k_n = Y r_eff`` [dyn/cm] and ``c_n = gamma m_eff / r_eff`` [g/s]
     (gamma / r_eff is a damping rate, interpretation N2 in docs/model.md).
     They depend on the pair only, so the step computes them once per
-    neighbour-list rebuild."""
+    neighbour-list rebuild. Every disk slot, padded ones included, has r > 0
+    (padding uses d/2), so r_eff > 0 here."""
     return Y * r_eff, gamma * m_eff / r_eff
 
 

@@ -539,12 +539,15 @@ class Runner:
                     "the load or the impact speed (see the diagnostics). Data written before this "
                     "chunk are kept."))
             elif ratio[b] > MAX_DISP_RATIO:
+                cure = ("a disk moved that far within one step: lower dt or raise skin "
+                        "(--set dt=... / --set skin=...)" if self.system.config.rebuild_on_demand
+                        else "lower rebuild_every or raise skin (--set rebuild_every=... / "
+                        "--set skin=...)")
                 out[b] = (int(steps0[b]), (
                     f"skin bound violated{which} between rebuilds in the chunk starting at step "
                     f"{int(steps0[b])}: a disk moved {ratio[b]:.2f} x skin/2 between two rebuilds, "
-                    "so the neighbour list may have missed pairs. Lower rebuild_every or raise skin "
-                    "(--set rebuild_every=... / --set skin=...). Data written before this chunk "
-                    "are kept."))
+                    f"so the neighbour list may have missed pairs; {cure}. Data written before "
+                    "this chunk are kept."))
         return out
 
 

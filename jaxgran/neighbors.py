@@ -16,11 +16,14 @@ Contract:
   wide in every system (jax-md also flags ``CELL_SIZE_TOO_SMALL`` if not).
   y is periodic for jax-md only; ``Ybox`` is taller than the cell plus a
   cutoff, so no pair is ever formed across it.
-* Rebuilds happen on a fixed cadence (every ``rebuild_every`` steps), never
-  on a displacement trigger: under vmap a ``lax.cond`` evaluates both
-  branches, so a trigger would rebuild every step. The skin makes the
-  cadence safe; :func:`max_displacement` measures it at every rebuild, and
-  the driver stops (or redoes the chunk) if ``2 max|dr| > skin``.
+* Rebuilds happen on demand where batches are mapped (CPU): before a step
+  at which the path bound has reached ``REBUILD_AT`` of skin/2; or on a
+  fixed cadence (every ``rebuild_every`` steps) under vmap, where a
+  ``lax.cond`` evaluates both branches and a trigger would rebuild every
+  step (``Config.rebuild_on_demand``, step.make_advance). The skin makes
+  either safe; :func:`max_displacement` and the path bound measure it at
+  every rebuild and record, and the driver stops (or, at an automatic fixed
+  cadence, redoes the chunk) if ``2 max|dr| > skin``.
 * Per-contact state (tangential elongation, bond flag) lives in arrays of
   the same shape as ``idx``. :func:`remap` moves each entry to the slot that
   the new list gives the same partner (keyed by partner identity, not by

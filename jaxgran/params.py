@@ -697,7 +697,9 @@ def rebuild_cadence(specs: list) -> int:
     r"""Steps between neighbour-list rebuilds for a batch of specs.
 
     A spec's ``rebuild_every`` if set (> 0; the batch shares it). With 0
-    (automatic, the presets' default), the slowest cadence of
+    (automatic, the presets' default) the list is rebuilt on demand where
+    batches are mapped (``Config.rebuild_on_demand``, CPU) and this cadence
+    serves only under vmap: the slowest cadence of
     AUTO_CADENCES, common to the batch, at which every disk of every
     system could move at twice a speed scale and still stay within half the
     skin between rebuilds,

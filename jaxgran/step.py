@@ -26,7 +26,7 @@ built of named stages:
 * ``contact_lists(params, state) -> (state', Lists)``: stage 1.
 
 ``State`` shapes, for ``n`` disk slots, ``m`` neighbour slots and
-``w = 2 n_blades + 2`` walls:
+``w = cell.n_walls = 4`` wall slots:
 
     pos [n, 2], vel [n, 2], omega [n], force [n, 2], torque [n],
     radius [n], mass [n], mask [n] (real disk), nbr_idx [n, m] (n = empty),
@@ -136,9 +136,11 @@ def _max_all(x):
 def _materialise(key, tree):
     """``tree``, computed into buffers of its own: XLA does not fuse across a
     conditional. (``optimization_barrier`` would say it, but XLA's CPU
-    compiler removes barriers before fusion.) ``key >= 0`` is always true
-    but not known to the compiler."""
-    return jax.lax.cond(key >= 0, lambda t: t, lambda t: jax.tree.map(jnp.zeros_like, t), tree)
+    compiler removes barriers before fusion.) ``key``: the step count,
+    never the integer minimum in a run, which the compiler cannot know."""
+    never = jnp.iinfo(key.dtype).min
+    return jax.lax.cond(key != never, lambda t: t, lambda t: jax.tree.map(jnp.zeros_like, t),
+                        tree)
 
 
 def _row_sum(x):
@@ -352,7 +354,11 @@ def make_step(cfg: Config, builder=None):
         idx, near, over = wall_candidates(p, s, s.cover_x)
         flag = jnp.where(over, WALL_LIST_OVERFLOW, 0).astype(s.nbr_error.dtype)
         s = s.set(wall_hist=jnp.where(near, s.wall_hist, 0.0), nbr_error=s.nbr_error | flag)
-        return s, Lists(pairs=pair_list(p, s), walls=wall_list(p, s, idx))
+        pairs = pair_list(p, s)
+        # An empty slot cannot bond (reach 0); clear any flag left in one, which
+        # the kernel would otherwise carry along (it has no validity mask).
+        s = s.set(bond=s.bond & (pairs.reach > 0))
+        return s, Lists(pairs=pairs, walls=wall_list(p, s, idx))
 
     # -- contact forces --------------------------------------------------------
 
@@ -411,21 +417,31 @@ def make_step(cfg: Config, builder=None):
                         k_n=wl.k_n, c_n=wl.c_n, k_t=wl.k_t)
         fx = -k.fn * nx - k.ft * ny                     # on the disk
         fy = -k.fn * ny + k.ft * nx
+        # Per disk: the force, the part of it on the cover's slots, the
+        # elastic energy and the torque, so that the sums over the disks
+        # run in disk order whichever disks a list holds (a run cut into
+        # chunks lists the walls again at each cut and stays bit-equal).
+        # (The energy apart: only the observables need it, and the steps
+        # between records then drop it.)
+        cols = [fx, fy, jnp.where(cov, fx, 0.0), jnp.where(cov, fy, 0.0)]
+        cols += [wl.r * k.ft] if rot else []
+        energy = contact.normal_energy(k.xi, wl.k_n)
         if dense:
-            force = jnp.stack([_row_sum(fx), _row_sum(fy)], -1)
-            torque = _row_sum(wl.r * k.ft) if rot else None
+            per_disk = jnp.stack([_row_sum(c) for c in cols], -1)
+            pe = _row_sum(energy)
             wall_hist = k.hist
         else:
             target = wl.i.reshape(-1)
-            force = jnp.zeros_like(s.pos).at[target].add(
-                jnp.stack([fx, fy], axis=-1).reshape(-1, 2), mode="drop")
-            torque = (jnp.zeros_like(s.radius).at[target].add((wl.r * k.ft).reshape(-1),
-                                                               mode="drop") if rot else None)
+            per_disk = jnp.zeros((n, len(cols)), fx.dtype).at[target].add(
+                jnp.stack([c.reshape(-1) for c in cols], -1), mode="drop")
+            pe = jnp.zeros(n, fx.dtype).at[target].add(energy.reshape(-1), mode="drop")
             wall_hist = s.wall_hist.at[target, jnp.repeat(slots, wl.i.shape[1])].set(
                 k.hist.reshape(-1), mode="drop")
-        on_cover = -jnp.stack([jnp.sum(jnp.where(cov, fx, 0.0)), jnp.sum(jnp.where(cov, fy, 0.0))])
+        force = per_disk[:, 0:2]
+        torque = per_disk[:, 4] if rot else None
+        on_cover = -jnp.sum(per_disk[:, 2:4], axis=0)
         return force, torque, wall_hist, on_cover, dict(
-            pe=jnp.sum(contact.normal_energy(k.xi, wl.k_n)), n_contacts=jnp.sum(k.in_contact),
+            pe=jnp.sum(pe), n_contacts=jnp.sum(k.in_contact),
             max_overlap=_max_all(jnp.where(k.in_contact, k.xi, 0.0)))
 
     def forces(p: Params, s: State, vel, omega, cover_x, vel_damp=None, cover_vy_damp=None,
@@ -441,7 +457,7 @@ def make_step(cfg: Config, builder=None):
                           walls=wall_list(p, s, wall_candidates(p, s, cover_x)[0]))
         # Materialised as contiguous [n] arrays before the gathers: otherwise
         # XLA's CPU backend fuses the kicks that produce them into every
-        # gather, each then costing 15 us instead of 2 (profiler trace).
+        # gather, each then costing 15 us instead of 4 (profiler trace).
         kin = _materialise(s.step, Kinematics(
             x=s.pos[:, 0], y=s.pos[:, 1], vx=vel[:, 0], vy=vel[:, 1],
             vdx=vel_damp[:, 0], vdy=vel_damp[:, 1], w=omega if rot else None))
@@ -599,8 +615,9 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
 
         def step(p, c):
             s, lists = c
+            # The skin bound is checked before the rebuild resets the path.
             s, lists = jax.lax.cond(s.path >= trigger,
-                                    lambda s, _: contact_lists(p, rebuild(p, s)),
+                                    lambda s, _: contact_lists(p, rebuild(p, check(p, s))),
                                     lambda s, lists: (s, lists), s, lists)
             s, _ = integrate(p, s, lists)
             return (s, lists), (s.cover_fx, s.cover_fy)

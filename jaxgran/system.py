@@ -238,6 +238,14 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
     cap = capacity or int(s0.get("capacity", 0))
     builder = NeighborBuilder(rc, boxes, positions, cell_list=s0["cell_list"], capacity=cap)
 
+    # An automatic cadence rebuilds on demand where batches are mapped (a
+    # conditional per step costs nothing there; under vmap it would rebuild
+    # every step; on an accelerator it would also read the predicate back
+    # every step, so a single system keeps the fixed cadence there too):
+    # docs/model.md 1.6.
+    on_demand = (all(int(sp["rebuild_every"]) == 0 for sp in specs)
+                 and batching.batch_mode() == "map")
+
     def config(builder):
         return P.Config(n=n_slots, n_blades=s0["n_blades"], rotation=bool(s0["rotation"]),
                         rebuild_every=P.rebuild_cadence(specs), record_every=s0["record_every"],
@@ -245,11 +253,6 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
                         cell_list=s0["cell_list"],
                         wall_capacity=max(P.wall_capacity(sp) for sp in specs),
                         rebuild_on_demand=on_demand)
-    # An automatic cadence rebuilds on demand where batches are mapped (a
-    # conditional per step costs nothing there; under vmap it would rebuild
-    # every step): docs/model.md 1.6.
-    on_demand = (all(int(sp["rebuild_every"]) == 0 for sp in specs)
-                 and batching.batch_mode() == "map")
     cfg = config(builder)
     # Common column count of the starting per-contact arrays: a saved
     # packing may have more columns than this builder's capacity (its list

@@ -120,8 +120,9 @@ def test_neighbour_list_complete_after_advance(batch):
         moved = np.max(np.abs(st.pos[:N] - st0.pos[:N]))
         assert moved > 1e-3 * sp["d"]
         if system.config.rebuild_on_demand:
-            # Rebuilt only if the path bound came near skin/2.
-            assert float(st.path) < NB.REBUILD_AT * 0.5 * sp["skin"]
+            # Rebuilt whenever the path bound came near skin/2 (the last
+            # step may have crossed the trigger: one step's path more).
+            assert float(st.path) < 1.1 * NB.REBUILD_AT * 0.5 * sp["skin"]
         else:
             # The list was rebuilt since the allocation, at the fixed cadence.
             assert np.max(np.abs(st.pos_ref[:N] - st0.pos[:N])) > 0

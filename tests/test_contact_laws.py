@@ -246,7 +246,8 @@ def test_static_friction_prestressed_holds(rig):
     wh[:, 0] = rig.m * gx / kt
     s0 = rig.start(p, pos, wall_hist=wh)
     tr = _trajectory(rig, p, s0)
-    dx = tr["pos"][:, :, 0] - pos[None, :, 0]
+    # (minimum image: the disk at x = 0 may sit a rounding error left of it, at L)
+    dx = cell.wrap_dx(tr["pos"][:, :, 0] - pos[None, :, 0], rig.spec["L"])
     assert np.max(np.abs(dx)) < 1e-12 * rig.spec["d"]
     assert np.max(np.abs(tr["vel"])) < 1e-9
     assert np.allclose(tr["wall_hist"], rig.m * gx / kt, rtol=1e-9)

@@ -288,3 +288,18 @@ def test_rebuilds_on_demand(dense):
         np.testing.assert_array_equal(np.asarray(getattr(b, f)), np.asarray(getattr(s, f)))
     np.testing.assert_array_equal(np.concatenate([oa["cover_force_x"], ob["cover_force_x"]]),
                                   np.asarray(obs["cover_force_x"]))
+
+
+def test_on_demand_rebuild_checks_the_skin_first():
+    """A path past skin/2 when a rebuild falls due is flagged (disp_ratio >
+    1) before the rebuild resets it: the on-demand policy checks, it does not
+    trust."""
+    import dataclasses
+    sysm, st = _dense_system(0)
+    cfg = dataclasses.replace(sysm.config, rebuild_on_demand=True)
+    adv, fns = make_advance(cfg, sysm.builder)
+    st = jax.jit(fns["initial_forces"])(sysm.params, st)
+    st = st.set(path=jnp.asarray(sysm.spec["skin"], st.path.dtype))   # 2 x skin/2 moved
+    s, _ = jax.jit(adv, static_argnums=2)(sysm.params, st, 1)
+    assert float(s.disp_ratio) >= 2.0 - 1e-9
+    assert float(s.path) < float(st.path)                 # and it did rebuild
