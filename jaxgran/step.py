@@ -36,7 +36,9 @@ built of named stages:
     pos_lo [n, 2], cover_x, cover_x_lo, cover_y_lo,
     path (sum over the steps since the last rebuild of dt * max_i |v_i|: a
     bound on every disk's path, hence on its displacement, used for the skin
-    check), ov_max (largest overlap seen at any step since the driver reset it).
+    check), ov_max (largest overlap seen at any step since the driver reset it),
+    cover_x_ref, cover_y_ref (the cover's position at the last rebuild: with
+    pos_ref, what the wall lists are made from).
 
 Positions and the cover position (x and height) are advanced with
 compensated (Kahan) summation: ``pos`` is the rounded position used by the
@@ -102,14 +104,21 @@ class State:
     path: Any
     ov_max: Any
     cover_y_lo: Any
+    cover_x_ref: Any
+    cover_y_ref: Any
 
 
 def state_from_arrays(arrays: dict) -> State:
     """A State from stored arrays (a checkpoint, a file's final state, an
     oracle target); a field that files written before it existed lack is
-    filled: ``cover_y_lo`` (the cover height's rounding error) with 0."""
+    filled: ``cover_y_lo`` (the cover height's rounding error) with 0, the
+    cover's position at the last rebuild with its present one."""
     a = {k: jnp.asarray(v) for k, v in arrays.items()}
     a.setdefault("cover_y_lo", jnp.zeros_like(a["cover_y"]))
+    # (A cover position after the last rebuild lists the walls validly too:
+    # step.make_advance.)
+    a.setdefault("cover_x_ref", a["cover_x"])
+    a.setdefault("cover_y_ref", a["cover_y"])
     return State(**a)
 
 
@@ -313,14 +322,14 @@ def make_step(cfg: Config, builder=None):
         return PairList(j=j, reach=jnp.where(valid, ri + rj, 0.0), k_n=k_n, c_n=c_n,
                         k_t=p.kt_ratio * k_n, r_eff=r_eff, d_min=2.0 * jnp.minimum(ri, rj))
 
-    def wall_candidates(p: Params, s: State, cover_x):
+    def wall_candidates(p: Params, s: State, pos, cover_x, cover_y):
         """Per wall slot, the disks within reach of that wall (centre closer
         than r + t/2 + skin): ``idx [n_wall, c]`` (n = empty), the mask
         ``near [n, n_wall]`` and whether a slot had more than c. Only these
         disks can touch the wall before the next rebuild: each disk and the
         cover move less than skin/2 in between (the path bound). ``c`` is
         ``cfg.wall_capacity`` (0: every disk in every slot)."""
-        dx, dy, hw = cell.wall_geometry(s.pos, p.L, p.h, p.blade_thickness, cover_x, s.cover_y, nb)
+        dx, dy, hw = cell.wall_geometry(pos, p.L, p.h, p.blade_thickness, cover_x, cover_y, nb)
         reach = s.radius[:, None] + hw[None, :] + cfg.skin
         near = s.mask[:, None] & (dx * dx + dy * dy < reach * reach)
         if not cfg.wall_capacity:
@@ -351,7 +360,10 @@ def make_step(cfg: Config, builder=None):
         """The lists for the steps up to the next rebuild, and the state with
         the wall history of every disk out of a wall's reach set to 0 (it is
         out of contact) and WALL_LIST_OVERFLOW flagged if a slot overflowed."""
-        idx, near, over = wall_candidates(p, s, s.cover_x)
+        # From the positions of the last rebuild (pos_ref and the cover's
+        # then): the list a rebuild made is made again at the start of each
+        # advance, and a run cut into chunks stays bit-equal.
+        idx, near, over = wall_candidates(p, s, s.pos_ref, s.cover_x_ref, s.cover_y_ref)
         flag = jnp.where(over, WALL_LIST_OVERFLOW, 0).astype(s.nbr_error.dtype)
         s = s.set(wall_hist=jnp.where(near, s.wall_hist, 0.0), nbr_error=s.nbr_error | flag)
         pairs = pair_list(p, s)
@@ -417,31 +429,22 @@ def make_step(cfg: Config, builder=None):
                         k_n=wl.k_n, c_n=wl.c_n, k_t=wl.k_t)
         fx = -k.fn * nx - k.ft * ny                     # on the disk
         fy = -k.fn * ny + k.ft * nx
-        # Per disk: the force, the part of it on the cover's slots, the
-        # elastic energy and the torque, so that the sums over the disks
-        # run in disk order whichever disks a list holds (a run cut into
-        # chunks lists the walls again at each cut and stays bit-equal).
-        # (The energy apart: only the observables need it, and the steps
-        # between records then drop it.)
-        cols = [fx, fy, jnp.where(cov, fx, 0.0), jnp.where(cov, fy, 0.0)]
-        cols += [wl.r * k.ft] if rot else []
         energy = contact.normal_energy(k.xi, wl.k_n)
         if dense:
-            per_disk = jnp.stack([_row_sum(c) for c in cols], -1)
-            pe = _row_sum(energy)
+            force = jnp.stack([_row_sum(fx), _row_sum(fy)], -1)
+            torque = _row_sum(wl.r * k.ft) if rot else None
             wall_hist = k.hist
         else:
             target = wl.i.reshape(-1)
-            per_disk = jnp.zeros((n, len(cols)), fx.dtype).at[target].add(
-                jnp.stack([c.reshape(-1) for c in cols], -1), mode="drop")
-            pe = jnp.zeros(n, fx.dtype).at[target].add(energy.reshape(-1), mode="drop")
+            force = jnp.zeros_like(s.pos).at[target].add(
+                jnp.stack([fx, fy], axis=-1).reshape(-1, 2), mode="drop")
+            torque = (jnp.zeros_like(s.radius).at[target].add((wl.r * k.ft).reshape(-1),
+                                                               mode="drop") if rot else None)
             wall_hist = s.wall_hist.at[target, jnp.repeat(slots, wl.i.shape[1])].set(
                 k.hist.reshape(-1), mode="drop")
-        force = per_disk[:, 0:2]
-        torque = per_disk[:, 4] if rot else None
-        on_cover = -jnp.sum(per_disk[:, 2:4], axis=0)
+        on_cover = -jnp.stack([jnp.sum(jnp.where(cov, fx, 0.0)), jnp.sum(jnp.where(cov, fy, 0.0))])
         return force, torque, wall_hist, on_cover, dict(
-            pe=jnp.sum(pe), n_contacts=jnp.sum(k.in_contact),
+            pe=jnp.sum(energy), n_contacts=jnp.sum(k.in_contact),
             max_overlap=_max_all(jnp.where(k.in_contact, k.xi, 0.0)))
 
     def forces(p: Params, s: State, vel, omega, cover_x, vel_damp=None, cover_vy_damp=None,
@@ -454,7 +457,7 @@ def make_step(cfg: Config, builder=None):
         cover_vy_damp = s.cover_vy if cover_vy_damp is None else cover_vy_damp
         if lists is None:
             lists = Lists(pairs=pair_list(p, s),
-                          walls=wall_list(p, s, wall_candidates(p, s, cover_x)[0]))
+                          walls=wall_list(p, s, wall_candidates(p, s, s.pos, cover_x, s.cover_y)[0]))
         # Materialised as contiguous [n] arrays before the gathers: otherwise
         # XLA's CPU backend fuses the kicks that produce them into every
         # gather, each then costing 15 us instead of 4 (profiler trace).
@@ -552,7 +555,8 @@ def make_step(cfg: Config, builder=None):
         idx, err = builder.build(s.pos, box)
         hist = remap(s.hist, s.nbr_idx, idx, n)
         bond = remap(s.bond, s.nbr_idx, idx, n)
-        return s.set(nbr_idx=idx, pos_ref=s.pos, hist=hist, bond=bond, path=jnp.zeros_like(s.path),
+        return s.set(nbr_idx=idx, pos_ref=s.pos, cover_x_ref=s.cover_x, cover_y_ref=s.cover_y,
+                     hist=hist, bond=bond, path=jnp.zeros_like(s.path),
                      nbr_error=s.nbr_error | err.astype(s.nbr_error.dtype))
 
     def check_skin(p: Params, s: State):
@@ -581,11 +585,10 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
 
     * on demand (``cfg.rebuild_on_demand``): before a step at which the path
       bound ``state.path`` has reached ``REBUILD_AT`` of skin/2. The pairs'
-      coefficients come from ``state.nbr_idx`` and the wall candidates are
-      listed again from the positions at the start of each call (the path
-      since the last rebuild bounds the motion since then too, and a wall
-      contact's force does not depend on which other disks are listed), so
-      a chunked run and an uninterrupted one take the same steps, bit for
+      coefficients come from ``state.nbr_idx`` and the wall candidates from
+      the positions of the last rebuild (``pos_ref``, ``cover_x_ref``,
+      ``cover_y_ref``) at the start of each call, so a chunked run and an
+      uninterrupted one take the same steps with the same lists, bit for
       bit;
     * or every ``rebuild_every`` steps, at step counts that are multiples of
       it (what a vmapped batch needs: under vmap a conditional runs both

@@ -180,7 +180,8 @@ def _make_state(arr, cfg, nbr_idx, extra, dtype):
         nbr_error=jnp.zeros((), jnp.uint8), disp_ratio=jnp.zeros((), dtype),
         pos_lo=z(n, 2), cover_x=jnp.zeros((), dtype), cover_x_lo=jnp.zeros((), dtype),
         cover_y_lo=jnp.zeros((), dtype),
-        path=jnp.zeros((), dtype), ov_max=jnp.zeros((), dtype))
+        path=jnp.zeros((), dtype), ov_max=jnp.zeros((), dtype),
+        cover_x_ref=jnp.zeros((), dtype), cover_y_ref=jnp.asarray(arr["cover_y"], dtype))
     return st
 
 
