@@ -344,17 +344,16 @@ def make_step(cfg: Config, builder=None):
         ``idx`` None: every disk in every slot, ``[n, n_wall]``."""
         hw = cell.slot_half_widths(p.blade_thickness, s.pos.dtype)
         if idx is None:
-            r = s.radius[:, None]
-            k_n, c_n = contact.normal_coefficients(r, s.mass[:, None], p.Y, p.gamma)
-            return WallList(i=None, ig=None, reach=jnp.where(s.mask[:, None], r + hw, 0.0),
-                            k_n=k_n, c_n=c_n, k_t=p.kt_ratio * k_n, r=r)
-        ok = idx < n
-        ig = jnp.where(ok, idx, 0)
-        ok = ok & s.mask[ig]
-        r = s.radius[ig]
-        k_n, c_n = contact.normal_coefficients(r, s.mass[ig], p.Y, p.gamma)
-        return WallList(i=idx, ig=ig, reach=jnp.where(ok, r + hw[:, None], 0.0), k_n=k_n,
-                        c_n=c_n, k_t=p.kt_ratio * k_n, r=r)
+            ig, take, hw = None, lambda a: a[:, None], hw[None, :]
+            ok = take(s.mask)
+        else:
+            ig = jnp.where(idx < n, idx, 0)
+            take, hw = lambda a: a[ig], hw[:, None]
+            ok = (idx < n) & take(s.mask)
+        r = take(s.radius)
+        k_n, c_n = contact.normal_coefficients(r, take(s.mass), p.Y, p.gamma)
+        return WallList(i=idx, ig=ig, reach=jnp.where(ok, r + hw, 0.0), k_n=k_n, c_n=c_n,
+                        k_t=p.kt_ratio * k_n, r=r)
 
     def contact_lists(p: Params, s: State):
         """The lists for the steps up to the next rebuild, and the state with
@@ -602,16 +601,19 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
     integrate, observe = fns["integrate"], fns["observe"]
     rb, rec = cfg.rebuild_every, cfg.record_every
 
+    # Only the cover forces are needed every step (window means); the
+    # instantaneous observables are evaluated once, at the end of a window.
+    def window_signals(p, s, lists, fx, fy):
+        out = observe(p, s, lists)
+        out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
+        return out
+
     def run_steps(p, s, k, lists):
-        # Only the cover forces are needed every step (window means); the
-        # instantaneous observables are evaluated once, at the end.
         def body(s, _):
             s, _ = integrate(p, s, lists)
             return s, (s.cover_fx, s.cover_fy)
         s, (fx, fy) = jax.lax.scan(body, s, None, length=k)
-        out = observe(p, s, lists)
-        out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
-        return s, out
+        return s, window_signals(p, s, lists, fx, fy)
 
     if cfg.rebuild_on_demand:
         trigger = REBUILD_AT * 0.5 * cfg.skin
@@ -628,9 +630,7 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
         def record(p, c):
             c, (fx, fy) = jax.lax.scan(lambda c, _: step(p, c), c, None, length=rec)
             s, lists = c
-            out = observe(p, s, lists)
-            out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
-            return (check(p, s), lists), out
+            return (check(p, s), lists), window_signals(p, s, lists, fx, fy)
 
         if remat:
             record = jax.checkpoint(record)
