@@ -220,10 +220,12 @@ class Runner:
             self._compiled[n_records] = jax.jit(f)
         return self._compiled[n_records]
 
-    def stop_systems(self, failures: dict):
+    def stop_systems(self, failures: dict, state=None):
         """Stop the systems ``{b: info}``: refill their slots (params and
-        state) with a copy of the first healthy member."""
+        ``state``, default the system's) with a copy of the first healthy
+        member."""
         sysm = self.system
+        state = sysm.state if state is None else state
         self.stopped.update(failures)
         alive = [b for b in range(sysm.size) if b not in self.stopped]
         if not alive:
@@ -235,7 +237,7 @@ class Runner:
             self.stopped[b]["donor"] = donor
         refill = lambda x: x.at[dead].set(jnp.broadcast_to(x[donor], (len(dead),) + x.shape[1:]))
         sysm.params = self._place(jax.tree_util.tree_map(refill, sysm.params))
-        sysm.state = self._place(jax.tree_util.tree_map(refill, sysm.state))
+        sysm.state = self._place(jax.tree_util.tree_map(refill, state))
 
     def restore_stopped(self, stopped: dict):
         """After a resume: the checkpointed state already holds the refilled
@@ -331,7 +333,6 @@ class Runner:
             if err and not fails:
                 raise give_up(err)
             if fails and self.keep_going:
-                sysm.state = start
                 new = {}
                 for b, (step, msg) in fails.items():
                     new[b] = dict(step=int(step), time=float(step * sysm.specs[b]["dt"]),
@@ -343,8 +344,21 @@ class Runner:
                               f"{msg.split(' Data written')[0]} Its records from this chunk on "
                               "are NaN; the other systems go on.",
                               file=sys.stderr, flush=True)
-                self.stop_systems(new)
-                continue
+                # The members are independent: when the healthy ones raised
+                # no flag, their chunk stands, and a stopped slot ends as its
+                # donor ends (the copy that a redo would have recomputed).
+                # A flag of a healthy member (an overflow nobody grew for,
+                # the failure's NaN having vetoed the growth) needs the redo.
+                codes = np.atleast_1d(to_host(state.nbr_error))
+                healthy_flag = any(int(codes[b]) for b in range(codes.size)
+                                   if b not in self.stopped and b not in new)
+                if healthy_flag:
+                    sysm.state = start
+                    self.stop_systems(new)
+                    continue
+                self.stop_systems(new, state)
+                state = sysm.state
+                break
             if fails:
                 raise SimulationError(next(iter(fails.values()))[1])
             break
