@@ -43,8 +43,23 @@ def sweeps(tmp_path_factory):
     (8, 3000 mm/s: a blade impact at 3 m/s overlaps a disk by ~1 d)."""
     d = tmp_path_factory.mktemp("sweep")
     assert _sweep(d / "ok.h5", "8,120") == 0
-    assert _sweep(d / "bad.h5", "8,3000") == 0
+    # How the member was stopped: with the chunk's end state (no redo) or
+    # before a redo of the chunk.
+    orig, STOPS[:] = Runner.stop_systems, []
+
+    def spy(self, failures, state=None):
+        if failures:
+            STOPS.append("kept the chunk" if state is not None else "redid the chunk")
+        return orig(self, failures, state)
+    Runner.stop_systems = spy
+    try:
+        assert _sweep(d / "bad.h5", "8,3000") == 0
+    finally:
+        Runner.stop_systems = orig
     return d / "ok.h5", d / "bad.h5"
+
+
+STOPS = []
 
 
 def test_sweep_layout(sweeps):
@@ -83,6 +98,9 @@ def test_stopped_member_does_not_touch_the_others(sweeps):
         if k != "time":
             assert np.all(np.isnan(b.signals[k][1])), k
     assert np.all(np.isnan(b.snapshots["pos"][1]))
+    # The healthy member raised no flag in the failing chunk, so the chunk
+    # was kept, not computed again.
+    assert STOPS == ["kept the chunk"]
 
 
 def test_stop_on_failure_stops_the_sweep(tmp_path, capsys):
