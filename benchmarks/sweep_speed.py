@@ -14,9 +14,11 @@ particle-steps count the real disks, not padded slots:
 with the record counts read from the two files. Beside it, the benchmark's
 figure for the same systems (``benchmark_rate``: the same batches advanced
 in-process by the driver's Runner, no output), and their ratio. The configurations are the
-one-box sweeps and the mixed paper-720 + paper-1080 sweep, cohesionless and
-with cohesion, each grouped by disk count (the default) and as one padded
-batch (``--pad``), alternating so that slow phases of the machine hit both.
+one-box sweeps, the mixed paper-720 + paper-1080 sweep (reading C1),
+cohesionless and with cohesion, and the default presets (reading C3, what
+``jaxgran sweep`` runs without ``--presets``), each grouped by disk count
+(the default) and as one padded batch (``--pad``), alternating so that slow
+phases of the machine hit both.
 ``--quick``: the small cell, two velocities, tiny durations (a smoke test of
 the script; its rates mean nothing).
 """
@@ -47,6 +49,10 @@ FULL = [
                                                    "--velocities", V8]),
     ("paper-720 + paper-1080, cohesion, padded", ["--presets", "paper-720,paper-1080",
                                                   "--velocities", V8, "--pad"]),
+    # What `jaxgran sweep` runs without --presets: the default reading C3
+    # (paper-720-spring + paper-1080-spring, cohesion on; docs/model.md).
+    ("default presets (C3, cohesion), grouped", ["--velocities", V8]),
+    ("default presets (C3, cohesion), padded", ["--velocities", V8, "--pad"]),
 ]
 QUICK = [("small, 2 velocities, grouped", ["--presets", "small", "--velocities", "8,120"])]
 
@@ -76,8 +82,9 @@ def benchmark_rate(cfg, chunk_steps=2000, repeat=2):
     from jaxgran import system as S
     from jaxgran.driver import Runner
     import jax
+    from jaxgran.params import DEFAULT_PRESETS
     opts = dict(zip(cfg[0::2], cfg[1::2]))
-    presets = opts["--presets"].split(",")
+    presets = opts.get("--presets", ",".join(DEFAULT_PRESETS)).split(",")
     vels = [float(v) for v in opts["--velocities"].split(",")]
     ov = [opts["--set"]] if "--set" in opts else []
     specs = [S.make_spec(p, ov + [f"cover_velocity={v / 10.0!r}"]) for p, v in SW.grid(presets, vels)]
