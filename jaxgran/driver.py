@@ -377,7 +377,10 @@ class Runner:
         return {str(b): v for b, v in self.stopped.items()}
 
     def _checkpoint_meta(self, plan: Plan, save, done: dict) -> dict:
-        return dict(done=done, n_warm=plan.n_warm, n_main=plan.n_main, chunk=plan.chunk,
+        from . import io as jio
+        return dict(run=jio.run_fingerprint(self.system.specs, self.system.seeds),
+                    shape=list(self.system.state.pos.shape),
+                    done=done, n_warm=plan.n_warm, n_main=plan.n_main, chunk=plan.chunk,
                     save_every_records=plan.every, save_fields=list(save.fields),
                     save_final=save.final, stopped=self.stopped_json(),
                     rebuild_every=self.system.config.rebuild_every)
@@ -390,6 +393,14 @@ class Runner:
         checkpoint. Returns the records done per phase."""
         from . import io as jio
         st, meta = jio.load_checkpoint(ckpt)
+        sysm = self.system
+        # (Checkpoints older than the fingerprint are checked by shape only.)
+        if (meta.get("run", jio.run_fingerprint(sysm.specs, sysm.seeds))
+                != jio.run_fingerprint(sysm.specs, sysm.seeds)
+                or tuple(np.shape(st.get("pos"))) != tuple(sysm.state.pos.shape)):
+            raise P.ParameterError(
+                f"--resume: {ckpt} is the checkpoint of another run (other parameters, seeds or "
+                f"disk counts than {writer.path}): delete it and rerun with --overwrite")
         for key in ("n_warm", "n_main", "chunk"):
             if meta[key] != getattr(plan, key):
                 raise P.ParameterError("--resume: duration, warmup and chunking must match the "
@@ -404,7 +415,6 @@ class Runner:
                 f"{saved[0]} records of {saved[1]}; asked: every {plan.every} of "
                 f"{list(save.fields)})")
         done = meta["done"]
-        sysm = self.system
         # With the capacity it may have grown to before the kill.
         restore_state(sysm, st)
         self._setup()
@@ -553,15 +563,15 @@ class Runner:
                     "the load or the impact speed (see the diagnostics). Data written before this "
                     "chunk are kept."))
             elif ratio[b] > MAX_DISP_RATIO:
-                cure = ("a disk moved that far within one step: lower dt or raise skin "
-                        "(--set dt=... / --set skin=...)" if self.system.config.rebuild_on_demand
-                        else "lower rebuild_every or raise skin (--set rebuild_every=... / "
-                        "--set skin=...)")
+                cure = ("a disk moved that far within one step (lower dt or raise skin: "
+                        "--set dt=... / --set skin=...)" if self.system.config.rebuild_on_demand
+                        else "rebuilds too rare for these speeds (lower rebuild_every or raise "
+                        "skin: --set rebuild_every=... / --set skin=...)")
                 out[b] = (int(steps0[b]), (
                     f"skin bound violated{which} between rebuilds in the chunk starting at step "
                     f"{int(steps0[b])}: a disk moved {ratio[b]:.2f} x skin/2 between two rebuilds, "
-                    f"so the neighbour list may have missed pairs; {cure}. Data written before "
-                    "this chunk are kept."))
+                    f"so the neighbour list may have missed pairs; likely cause: {cure}. Data "
+                    "written before this chunk are kept."))
         return out
 
 

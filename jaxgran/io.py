@@ -44,6 +44,7 @@ from __future__ import annotations
 import datetime as _dt
 import errno
 import fcntl
+import hashlib
 import json
 import os
 import re
@@ -265,6 +266,13 @@ _RESERVE_FIXED = 128 * 1024
 
 def _spec_json(specs):
     return json.dumps([{k: v for k, v in sp.items()} for sp in specs], sort_keys=True, default=str)
+
+
+def run_fingerprint(specs, seeds) -> str:
+    """A short hash of a run's parameters and seeds: what a checkpoint
+    records so that it is never resumed into another run's file."""
+    text = _spec_json(specs) + json.dumps([int(s) for s in seeds])
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 class H5Writer:

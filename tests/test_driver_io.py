@@ -193,6 +193,52 @@ def test_checkpoint_ahead_of_the_file_is_refused(tmp_path, monkeypatch, capsys):
     assert path.read_bytes() == before
 
 
+def test_overlap_seen_only_between_records_stops_the_run():
+    """An overlap above the limit at a step between two records (the largest
+    of the chunk, State.ov_max), while every recorded overlap is below it:
+    the chunk fails, and the message says it was seen between records, from
+    which step, and the likely cause."""
+    system = fresh()
+    runner = Runner(system, verbose=False)
+    start = system.state
+    d = SPEC["d"]
+    sig = {k: np.zeros(CHUNK) for k in SIGNALS}
+    sig["time"] = runner._time(start, CHUNK)
+    sig["cover_height"][:] = float(start.cover_y)
+    sig["max_overlap"][:] = 0.1 * d
+    assert runner._failures(start, start.set(ov_max=jnp.asarray(0.1 * d)), sig) == {}
+    fails = runner._failures(start, start.set(ov_max=jnp.asarray(0.3 * d)), sig)
+    step, msg = fails[0]
+    assert step == int(start.step)
+    assert ("overlap of 0.30 d during the chunk starting at step " f"{int(start.step)} (seen between "
+            "records); likely cause: contacts too soft") in msg
+    assert "Data written before this chunk are kept" in msg
+
+
+def test_checkpoint_of_another_run_is_refused(tmp_path, monkeypatch, capsys):
+    """Two runs killed at the same point, at 8 and 16 mm/s: the checkpoint of
+    the first, put beside the file of the second, has the right shapes and
+    record counts, and would continue the 16 mm/s file from an 8 mm/s state.
+    Refused: exit 2, one line, the file untouched."""
+    paths = {v: tmp_path / f"v{v:g}.h5" for v in (V_MM_S, 2 * V_MM_S)}
+    for v, path in paths.items():
+        _count_calls(monkeypatch, Runner, "chunk", 5)
+        with pytest.raises(KeyboardInterrupt):
+            jaxgran.run(jaxgran.build_system("small", velocity_mm_s=v,
+                                             overrides={"dtype": "float64"}), out=path, **RUN)
+        monkeypatch.undo()
+    target = paths[2 * V_MM_S]
+    shutil.copy(jio.checkpoint_path(paths[V_MM_S]), jio.checkpoint_path(target))
+    before = target.read_bytes()
+    rc = cli.main(["run", "--preset", "small", "--set", "dtype=float64", "--velocity",
+                   str(2 * V_MM_S), "--out", str(target), "--resume", "--quiet", "--duration",
+                   repr(RUN["duration"]), "--warmup", repr(RUN["warmup"]), "--chunk-steps",
+                   str(RUN["chunk_steps"]), "--save-every", repr(SAVE.every)])
+    line = one_line(capsys.readouterr().err)
+    assert rc == 2 and "another run" in line and "--overwrite" in line, line
+    assert target.read_bytes() == before
+
+
 # ---------------------------------------------------------------------------
 # Overwrite protection
 # ---------------------------------------------------------------------------
@@ -493,6 +539,7 @@ def test_automatic_cadence_falls_back_on_a_skin_violation(monkeypatch, capsys):
     ("cover_up", "cover rose out of the cell"),
     ("jam", "overlap"),
     ("narrow", "neighbour cells smaller than the cutoff"),
+    ("skin", "skin bound violated"),
 ])
 def test_safety_checks_name_the_step_and_cause_and_keep_the_data(fault, needle, reference,
                                                                   tmp_path, monkeypatch):
@@ -509,6 +556,8 @@ def test_safety_checks_name_the_step_and_cause_and_keep_the_data(fault, needle, 
             runner.system.state = st.set(cover_vy=st.cover_vy + 1.0e3)
         elif fault == "jam":                       # disk 7 driven into disk 8
             runner.system.state = st.set(pos=st.pos.at[7].set(st.pos[8] + 0.2 * SPEC["d"]))
+        elif fault == "skin":                      # a path past skin/2 since the rebuild
+            runner.system.state = st.set(path=st.path + SPEC["skin"])
         else:                                      # the cell height halved under the list,
             # and a rebuild due (an on-demand run rebuilds when the path bound
             # nears skin/2; a fixed cadence resets it at its rebuild)

@@ -36,14 +36,16 @@ def _one_disk(extra=()):
     return S.make_spec("small", ov + list(extra), allow_sparse=True)
 
 
-def _static_force(spec, pos, cover_y, cover_x=0.0):
-    """Force on a resting disk at ``pos`` (cover at cover_x, cover_y); the
-    system's second disk rests far from it and from every wall."""
+def _static_force(spec, pos, cover_y, cover_x=0.0, **fields):
+    """Force on a resting disk at ``pos`` (cover at cover_x, cover_y; other
+    State ``fields`` as given); the system's second disk rests far from it
+    and from every wall."""
     far = (0.5 * spec["L"] / spec["n_blades"] + 0.25 * spec["L"], 0.5 * cover_y)
     sysm = S.assemble([spec], [0], [dict(pos=np.array([pos, far]), cover_y=cover_y)],
                       batched=False)
     fns = make_step(sysm.config, sysm.builder)
     s = sysm.state.set(cover_x=jnp.asarray(cover_x, sysm.state.pos.dtype))
+    s = s.set(**{k: jnp.asarray(v, getattr(s, k).dtype) for k, v in fields.items()})
     s = fns["rebuild"](sysm.params, s)
     s2, aux = fns["forces"](sysm.params, s, s.vel, s.omega, s.cover_x)
     return np.asarray(s2.force[0]), s2, aux
@@ -87,6 +89,38 @@ def test_cover_blade_across_the_periodic_boundary():
     assert x < r                                        # the disk is at the start of the cell
     assert f[0] == pytest.approx(spec["Y"] * r * delta, rel=1e-9)
     assert abs(f[1]) < 1e-9 * abs(f[0])
+
+
+@pytest.mark.parametrize("slipping", [False, True])
+def test_disk_pushed_by_a_moving_cover_blade(slipping):
+    """A disk at rest touching a cover blade that moves at V = cover_velocity
+    toward it (and at W = cover_vy upward): the normal force is Y r delta +
+    (gamma m / r) V (the blade approaches at V; docs/model.md 1.1, a wall has
+    r_eff = r, m_eff = m), the tangential spring stretches by W dt in one
+    step and drags the disk up with k_t W dt, or, with a spring already past
+    the Coulomb cone, slips: the force is mu f_n and the spring is cut back to
+    mu f_n / k_t (contact.tangential_history, LAMMPS' truncation). The cover
+    feels the opposite force."""
+    V, W = 1.2, 0.3                                     # cm/s
+    spec = _one_disk([("cover_velocity", V), ("ramp_time", 0.0)])
+    r, L, h, Y, dt = 0.5 * spec["d"], spec["L"], spec["h"], spec["Y"], spec["dt"]
+    cover_x, cover_y, delta = 0.15 * L, 0.5, 1e-4
+    kt = spec["kt_ratio"] * Y * r
+    wall_hist = np.zeros((2, 4))
+    # The cover blade is slot 3; a prestressed spring, far past the cone.
+    wall_hist[0, 3] = 10 * spec["mu"] * Y * r * delta / kt if slipping else 0.0
+    f, s2, aux = _static_force(spec, (cover_x + r - delta, cover_y - 0.5 * h), cover_y=cover_y,
+                               cover_x=cover_x, step=10, cover_vy=W, wall_hist=wall_hist)
+    m = float(s2.mass[0])
+    dashpot = spec["gamma"] * m / r * V
+    fn = Y * r * delta + dashpot
+    assert dashpot > 0.01 * fn                          # the dashpot term is tested too
+    ft = spec["mu"] * fn if slipping else kt * W * dt
+    assert f == pytest.approx([fn, ft], rel=1e-9)
+    assert float(s2.wall_hist[0, 3]) == pytest.approx(ft / kt, rel=1e-9)
+    assert np.all(np.asarray(s2.wall_hist)[:, :3] == 0.0)
+    assert [float(s2.cover_fx), float(s2.cover_fy)] == pytest.approx([-fn, -ft], rel=1e-9)
+    assert float(aux["max_overlap"]) == pytest.approx(delta, rel=1e-9)
 
 
 @pytest.fixture(scope="module")
