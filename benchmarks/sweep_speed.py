@@ -116,8 +116,17 @@ def main(argv=None):
     ap.add_argument("--long", type=float, default=0.06, help="second duration, s (default 0.06)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="rounds over all configurations (default 1)")
+    ap.add_argument("--only", default="",
+                    help="comma-separated parts of the labels of the configurations to run "
+                         "(default: all)")
     args = ap.parse_args(argv)
     configs, warmup = (QUICK, 0.0005) if args.quick else (FULL, 0.005)
+    if args.only:
+        keys = [k.strip() for k in args.only.split(",") if k.strip()]
+        configs = [c for c in configs if any(k in c[0] for k in keys)]
+        if not configs:
+            ap.error(f"--only {args.only!r} matches no configuration; labels: "
+                     + "; ".join(c[0] for c in (QUICK if args.quick else FULL)))
     short, long_ = (0.0005, 0.001) if args.quick else (args.short, args.long)
     meta = dict(date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), quick=args.quick,
                 python=sys.version.split()[0], command="python benchmarks/sweep_speed.py "
@@ -125,9 +134,25 @@ def main(argv=None):
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
 
+    def best(rows):
+        """Per configuration, over its rounds: the shortest wall time of each
+        duration and the benchmark's highest rate (the least disturbed
+        measurements of a noisy machine, docs/performance.md 9.2)."""
+        out = []
+        for label in dict.fromkeys(r["label"] for r in rows):
+            rs = [r for r in rows if r["label"] == label]
+            ws = min(r["short"]["wall_s"] for r in rs)
+            wl = min(r["long"]["wall_s"] for r in rs)
+            rate = sum(rs[0]["disks"]) * rs[0]["extra_steps"] / (wl - ws)
+            bench = max(r["benchmark_particle_steps_per_s"] for r in rs)
+            out.append(dict(label=label, rounds=len(rs), best_short_wall_s=ws,
+                            best_long_wall_s=wl, real_particle_steps_per_s=rate,
+                            benchmark_particle_steps_per_s=bench, sweep_over_benchmark=rate / bench))
+        return out
+
     def write(rows):
         tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps(dict(meta=meta, rows=rows), indent=1))
+        tmp.write_text(json.dumps(dict(meta=meta, rows=rows, best_of_rounds=best(rows)), indent=1))
         tmp.replace(out)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -151,6 +176,9 @@ def main(argv=None):
                       f"{steps} steps more, {rate:.4g} real particle-steps/s; benchmark "
                       f"{bench:.4g}, ratio {rate / bench:.3f}", flush=True)
     write(rows)
+    for b in best(rows):
+        print(f"{b['label']}, best of {b['rounds']}: {b['real_particle_steps_per_s']:.4g} against "
+              f"{b['benchmark_particle_steps_per_s']:.4g}, ratio {b['sweep_over_benchmark']:.3f}")
     print(f"wrote {args.out}")
 
 
