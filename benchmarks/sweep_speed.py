@@ -117,12 +117,12 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=1,
                     help="rounds over all configurations (default 1)")
     ap.add_argument("--only", default="",
-                    help="comma-separated parts of the labels of the configurations to run "
+                    help="semicolon-separated parts of the labels of the configurations to run "
                          "(default: all)")
     args = ap.parse_args(argv)
     configs, warmup = (QUICK, 0.0005) if args.quick else (FULL, 0.005)
     if args.only:
-        keys = [k.strip() for k in args.only.split(",") if k.strip()]
+        keys = [k.strip() for k in args.only.split(";") if k.strip()]
         configs = [c for c in configs if any(k in c[0] for k in keys)]
         if not configs:
             ap.error(f"--only {args.only!r} matches no configuration; labels: "

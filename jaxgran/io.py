@@ -181,11 +181,7 @@ def check_output(path, *, overwrite=False, resume=False):
         raise OutputPathError(f"{path}: cannot create the folder {missing}: {folder} is a file, "
                               "not a folder; choose another --out")
     try:
-        # A real file, not os.access: root passes access() on folders where
-        # no file can be created (/proc, /sys).
-        fd, probe = tempfile.mkstemp(dir=folder, prefix=".jaxgran-probe-")
-        os.close(fd)
-        os.unlink(probe)
+        _probe_writable(folder)
     except OSError as e:
         what = f"cannot create the folder {missing}" if missing else "cannot write in its folder"
         raise OutputPathError(f"{path}: {what}: {folder} is not writable ({e.strerror}); "
@@ -199,6 +195,8 @@ def check_output(path, *, overwrite=False, resume=False):
     if resume:
         if not path.exists():
             raise FileNotFoundError(f"--resume: {path} does not exist")
+        if checkpoint_path(path).exists():
+            load_checkpoint(checkpoint_path(path), meta_only=True)    # unreadable: one line now
     elif path.exists() and not overwrite:
         try:
             with h5py.File(path, "r") as f:
@@ -512,12 +510,13 @@ def save_checkpoint(path, state, meta: dict):
         raise _write_failed(path, out, e) from None
 
 
-def load_checkpoint(path):
+def load_checkpoint(path, *, meta_only: bool = False):
     """``(state arrays, meta)`` of a checkpoint; ParameterError (one line)
-    for a truncated or foreign file."""
+    for a truncated or foreign file. ``meta_only``: the state's arrays are
+    listed, not read (``{name: None}``; a quick check before any work)."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            state = {k[6:]: z[k] for k in z.files if k.startswith("state.")}
+            state = {k[6:]: None if meta_only else z[k] for k in z.files if k.startswith("state.")}
             meta = json.loads(str(z["meta_json"]))
     except FileNotFoundError:
         raise
@@ -531,14 +530,28 @@ def load_checkpoint(path):
     return state, meta
 
 
+def _probe_writable(folder):
+    """Create and remove a file in ``folder`` (OSError if it cannot): a real
+    file, not os.access, since root passes access() on folders where no file
+    can be created (/proc, /sys)."""
+    fd, probe = tempfile.mkstemp(dir=folder, prefix=".jaxgran-probe-")
+    os.close(fd)
+    os.unlink(probe)
+
+
 def make_folder(path, what: str) -> Path:
-    """``path`` as a folder (made with its parents), or one line naming
-    ``what`` it was for."""
+    """``path`` as a writable folder (made with its parents), or one line
+    naming ``what`` it was for."""
     path = Path(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise ParameterError(f"{path}: cannot create the {what} folder ({e.strerror})") from None
+    try:
+        _probe_writable(path)
+    except OSError as e:
+        raise ParameterError(f"{path}: cannot write in the {what} folder ({e.strerror}); choose "
+                             "another or make it writable") from None
     return path
 
 

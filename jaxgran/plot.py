@@ -42,7 +42,7 @@ import numpy as np
 
 from .api import open_result
 from .cell import wrap_dx
-from .io import make_folder
+from .io import is_read_only, make_folder
 from .params import ParameterError
 
 
@@ -256,6 +256,10 @@ def animate(source, out, *, system: int = 0, fps: int = 10, color: str | None = 
     out = Path(out)
     r = open_result(source).one(system)
     n = len(r.frames()["pos"])
+    make_folder(out.parent, "animation")
+    if out.is_dir() or (out.exists() and is_read_only(out)):
+        raise ParameterError(f"{out}: cannot write the animation there (a folder, or a read-only "
+                             "file); choose another --out")
     suffix = out.suffix.lower()
     if suffix == ".gif":
         writer = animation.PillowWriter(fps=fps)

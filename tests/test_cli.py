@@ -279,15 +279,30 @@ def _bad_files(tmp_path):
     return txt, foreign, truncated, ckpt
 
 
+READERS = {
+    "analyze": lambda f, d: ["analyze", f],
+    "show": lambda f, d: ["show", f, "--out", str(d / "figs")],
+    "animate": lambda f, d: ["animate", f, "--out", str(d / "cell.gif")],
+    "export": lambda f, d: ["export", f, "--vtk", str(d / "vtk")],
+    "calibrate": lambda f, d: ["calibrate", "--target", f, "--out", str(d / "cal")],
+}
+
+
+@pytest.mark.parametrize("command", sorted(READERS))
 @pytest.mark.parametrize("which,needle", [(0, "is not an HDF5 file"),
                                           (1, "not a jaxgran result"),
                                           (2, "is not an HDF5 file")])
-def test_analyze_bad_files_one_line_exit_2(which, needle, tmp_path, capsys):
+def test_reading_commands_refuse_bad_files_in_one_line(command, which, needle, tmp_path, capsys):
+    """Every command that reads a result file: a text file, an HDF5 file
+    that is not jaxgran's, a truncated one -- one line naming the file and
+    the problem, exit 2, no traceback."""
     path = _bad_files(tmp_path)[which]
-    rc = cli_status(["analyze", str(path)])
+    rc = cli_status(READERS[command](str(path), tmp_path))
     out, err = capsys.readouterr()
     assert rc == 2, (rc, out, err)
     line = one_line(err)
+    if command == "calibrate" and which == 1:               # what a target must hold
+        needle = "(a jaxgran run or sweep file)"
     assert needle in line and str(path) in line and "Traceback" not in err
 
 
@@ -299,10 +314,11 @@ def test_truncated_checkpoint_is_one_parameter_error(tmp_path):
     assert "\n" not in str(e.value) and "--overwrite" in str(e.value)
 
 
-def test_sigterm_stops_cleanly_and_resume_completes(tmp_path):
+def test_sigterm_stops_cleanly_and_resume_completes(tmp_path, capsys):
     """SIGTERM (a scheduler's end of job) while a run writes: the chunk in
     flight is finished, file and checkpoint agree, the message says how to go
-    on, exit status 128 + 15; --resume then completes the run."""
+    on, exit status 128 + 15; a truncated checkpoint is refused in one line;
+    --resume with the good one then completes the run."""
     import signal
     import time
     out = tmp_path / "run.h5"
@@ -324,6 +340,14 @@ def test_sigterm_stops_cleanly_and_resume_completes(tmp_path):
     n_done = meta["done"]["signals"]
     assert 0 < n_done < meta["n_main"]
     assert jio.read(out)["signals"]["time"].shape[-1] == n_done   # file and checkpoint agree
+    # A truncated checkpoint: refused in one line before any work, the file kept.
+    good, before = ckpt.read_bytes(), out.read_bytes()
+    ckpt.write_bytes(good[:len(good) // 2])
+    rc = cli_status(argv[3:] + ["--resume"])
+    line = one_line(capsys.readouterr().err)
+    assert rc == 2 and "the checkpoint cannot be read" in line and str(ckpt) in line, line
+    assert out.read_bytes() == before
+    ckpt.write_bytes(good)
     r = subprocess.run(argv + ["--resume"], capture_output=True, text=True, timeout=300,
                        cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]

@@ -24,7 +24,7 @@ import jaxgran.io as jio
 import jaxgran.system as S
 from jaxgran.driver import Runner, SimulationError
 from jaxgran.step import OBS_INST, OBS_MEAN
-from cli_helpers import cli_status, one_line
+from cli_helpers import cli_status, one_line, unwritable_folder, writable_again
 
 SPEC = S.make_spec("small", [])
 SIGNALS = sorted(set(OBS_MEAN) | set(OBS_INST))
@@ -111,27 +111,6 @@ def test_run_releases_the_lock_when_it_fails_or_ends(tmp_path, monkeypatch):
 # Output paths
 # ---------------------------------------------------------------------------
 
-def _unwritable_folder(folder):
-    """Make ``folder`` unwritable, for root too (chattr +i); None when this
-    machine cannot."""
-    folder.chmod(0o555)
-    if os.geteuid() == 0:
-        if subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode != 0:
-            return None
-    try:
-        (folder / "probe").write_text("")
-    except OSError:
-        return folder
-    (folder / "probe").unlink()
-    return None
-
-
-def _writable_again(folder):
-    if os.geteuid() == 0:
-        subprocess.run(["chattr", "-i", str(folder)], capture_output=True)
-    folder.chmod(0o755)
-
-
 @pytest.mark.parametrize("case,needle", [
     ("under a file", "is a file, not a folder"),
     ("a folder", "is a folder"),
@@ -159,8 +138,8 @@ def test_output_paths_that_cannot_be_written(case, needle, tmp_path, capsys, no_
     elif case.endswith("unwritable one") or case == "unwritable folder":
         locked = tmp_path / "ro"
         locked.mkdir()
-        if _unwritable_folder(locked) is None:
-            _writable_again(locked)
+        if unwritable_folder(locked) is None:
+            writable_again(locked)
             pytest.skip("cannot make a folder unwritable here")
         out = locked / ("run.h5" if case == "unwritable folder" else "new/run.h5")
     else:
@@ -183,7 +162,7 @@ def test_output_paths_that_cannot_be_written(case, needle, tmp_path, capsys, no_
             assert list(locked.iterdir()) == []
     finally:
         if locked is not None:
-            _writable_again(locked)
+            writable_again(locked)
     assert sorted(p.name for p in tmp_path.iterdir()) == before
 
 

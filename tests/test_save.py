@@ -21,7 +21,7 @@ import jaxgran.cli as cli  # noqa: E402
 from jaxgran import plot, save as SV, system as S  # noqa: E402
 from jaxgran.export import to_vtk  # noqa: E402
 from jaxgran.params import ParameterError  # noqa: E402
-from cli_helpers import one_line  # noqa: E402
+from cli_helpers import cli_status, one_line, unwritable_folder, writable_again  # noqa: E402
 
 SPEC = S.make_spec("small", [("cover_velocity", 0.8)])
 REC = SPEC["record_every"]
@@ -211,6 +211,37 @@ def test_analyze_and_show_a_run_saved_without_velocities(runs, tmp_path, capsys)
     assert cli.main(["show", str(path), "--out", str(tmp_path / "figs")]) == 0
     assert (tmp_path / "figs" / "s0_cell.png").exists()
     assert not (tmp_path / "figs" / "s0_profiles.png").exists()
+
+
+@pytest.mark.parametrize("where", ["under a file", "unwritable folder"])
+@pytest.mark.parametrize("command", ["show", "animate", "export"])
+def test_reading_commands_refuse_an_output_they_cannot_write(runs, tmp_path, capsys, command,
+                                                              where):
+    """show, animate and export into a folder that cannot be made or written:
+    one line naming it, exit 2, nothing written."""
+    if where == "under a file":
+        (tmp_path / "notes").write_text("x")
+        base = tmp_path / "notes" / "sub"
+    else:
+        base = tmp_path / "ro"
+        base.mkdir()
+        if unwritable_folder(base) is None:
+            writable_again(base)
+            pytest.skip("cannot make a folder unwritable here")
+    flag, out = {"show": ("--out", base / "figs"), "animate": ("--out", base / "cell.gif"),
+                 "export": ("--vtk", base / "vtk")}[command]
+    if where == "unwritable folder" and command != "animate":
+        out = base                                          # the folder itself
+    try:
+        rc = cli_status([command, str(runs["path"]), flag, str(out), *(
+            ["--quiet"] if command != "show" else [])])
+        line = one_line(capsys.readouterr().err)
+        assert rc == 2 and line.startswith("jaxgran: error: ") and str(base) in line, line
+        assert "cannot" in line
+    finally:
+        if where == "unwritable folder":
+            assert list(base.iterdir()) == []
+            writable_again(base)
 
 
 def test_system_out_of_range_is_one_line():
