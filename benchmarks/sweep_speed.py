@@ -13,7 +13,8 @@ particle-steps count the real disks, not padded slots:
 
 with the record counts read from the two files. Beside it, the benchmark's
 figure for the same systems (``benchmark_rate``: the same batches advanced
-in-process by the driver's Runner, no output), and their ratio. The configurations are the
+in-process by the driver's Runner, no output) at the start of shear, and
+over the same stretch of the run as the sweep's difference, and the ratios. The configurations are the
 one-box sweeps, the mixed paper-720 + paper-1080 sweep (reading C1),
 cohesionless and with cohesion, and the default presets (reading C3, what
 ``jaxgran sweep`` runs without ``--presets``), each grouped by disk count
@@ -72,12 +73,17 @@ def timed_sweep(args, out, duration, warmup):
     return dict(command=" ".join(cmd), wall_s=wall, records=records, N=n, record_every=rec_every)
 
 
-def benchmark_rate(cfg, chunk_steps=2000, repeat=2):
+def benchmark_rate(cfg, chunk_steps=2000, repeat=2, window=None):
     """The benchmark's figure for the same systems: each batch of the
     sweep (one per disk count, or one padded batch with --pad) advanced by
     the driver's Runner in-process, compiled and run once, then timed over
     ``repeat`` chunks of ``chunk_steps`` steps, no output; real
-    particle-steps over the summed time of the batches."""
+    particle-steps over the summed time of the batches.
+
+    ``window = (t0, t1)`` (s): instead, advanced untimed to t0 and timed
+    from there to t1, in chunks of ``chunk_steps`` -- the stretch of the run
+    that the sweep's difference of two durations times (the rebuild
+    frequency, and stopped members, change along a run)."""
     from jaxgran import sweep as SW     # first: it quiets jaxlib's cache-load log
     from jaxgran import system as S
     from jaxgran.driver import Runner
@@ -97,9 +103,16 @@ def benchmark_rate(cfg, chunk_steps=2000, repeat=2):
         runner = Runner(system, verbose=False, keep_going=True)
         n_rec = max(1, chunk_steps // system.config.record_every)
         n_rec = -(-n_rec // runner.records_multiple) * runner.records_multiple
-        runner.chunk(n_rec)
+        steps_chunk = n_rec * system.config.record_every
+        dt = max(specs[i]["dt"] for i in g)
+        n_untimed, n_timed = 1, repeat
+        if window is not None:
+            n_untimed = max(1, round(window[0] / dt / steps_chunk))
+            n_timed = max(1, round((window[1] - window[0]) / dt / steps_chunk))
+        for _ in range(n_untimed):
+            runner.chunk(n_rec)
         jax.block_until_ready(system.state.pos)
-        for _ in range(repeat):
+        for _ in range(n_timed):
             t0 = time.perf_counter()
             runner.chunk(n_rec)
             jax.block_until_ready(system.state.pos)
@@ -145,9 +158,12 @@ def main(argv=None):
             wl = min(r["long"]["wall_s"] for r in rs)
             rate = sum(rs[0]["disks"]) * rs[0]["extra_steps"] / (wl - ws)
             bench = max(r["benchmark_particle_steps_per_s"] for r in rs)
+            same = max(r["same_window_particle_steps_per_s"] for r in rs)
             out.append(dict(label=label, rounds=len(rs), best_short_wall_s=ws,
                             best_long_wall_s=wl, real_particle_steps_per_s=rate,
-                            benchmark_particle_steps_per_s=bench, sweep_over_benchmark=rate / bench))
+                            benchmark_particle_steps_per_s=bench, sweep_over_benchmark=rate / bench,
+                            same_window_particle_steps_per_s=same,
+                            sweep_over_same_window=rate / same))
         return out
 
     def write(rows):
@@ -165,20 +181,28 @@ def main(argv=None):
                 b = timed_sweep(cfg, Path(tmp) / "b.h5", long_, warmup)
                 steps = (b["records"] - a["records"]) * b["record_every"]
                 rate = sum(b["N"]) * steps / (b["wall_s"] - a["wall_s"])
-                bench = benchmark_rate(cfg, chunk_steps=200 if args.quick else 2000)
+                chunk = 200 if args.quick else 2000
+                bench = benchmark_rate(cfg, chunk_steps=chunk)
+                same = benchmark_rate(cfg, chunk_steps=chunk,
+                                      window=(warmup + short, warmup + long_))
                 rows.append(dict(label=label, round=rnd, systems=len(b["N"]), disks=b["N"],
                                  short=a, long=b, extra_steps=steps,
                                  real_particle_steps_per_s=rate,
                                  benchmark_particle_steps_per_s=bench,
-                                 sweep_over_benchmark=rate / bench))
+                                 sweep_over_benchmark=rate / bench,
+                                 same_window_particle_steps_per_s=same,
+                                 sweep_over_same_window=rate / same))
                 write(rows)             # after every row: a crash keeps what was measured
                 print(f"{label} (round {rnd}): {a['wall_s']:.2f} / {b['wall_s']:.2f} s, "
                       f"{steps} steps more, {rate:.4g} real particle-steps/s; benchmark "
-                      f"{bench:.4g}, ratio {rate / bench:.3f}", flush=True)
+                      f"{bench:.4g} (start of shear), ratio {rate / bench:.3f}; {same:.4g} (same "
+                      f"stretch of the run), ratio {rate / same:.3f}", flush=True)
     write(rows)
     for b in best(rows):
         print(f"{b['label']}, best of {b['rounds']}: {b['real_particle_steps_per_s']:.4g} against "
-              f"{b['benchmark_particle_steps_per_s']:.4g}, ratio {b['sweep_over_benchmark']:.3f}")
+              f"{b['benchmark_particle_steps_per_s']:.4g} (start of shear), ratio "
+              f"{b['sweep_over_benchmark']:.3f}; {b['same_window_particle_steps_per_s']:.4g} (same "
+              f"stretch), ratio {b['sweep_over_same_window']:.3f}")
     print(f"wrote {args.out}")
 
 

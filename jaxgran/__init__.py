@@ -16,7 +16,7 @@ jaxgran.runtime.
 
 import importlib as _importlib
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 _NAMES = {
     "build_system": "api", "build_batch": "api", "load": "api", "load_system": "api",

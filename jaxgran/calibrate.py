@@ -60,8 +60,8 @@ from . import params as P
 from . import system as S
 from .batching import over_batch
 from .driver import Progress, Runner, grow_capacity, pad_slots
-from .neighbors import (GROWABLE, MAX_DISP_RATIO, MAX_OVERLAP, NeighborBuilder, error_code,
-                        until_it_fits)
+from .neighbors import (GROWABLE, NeighborBuilder, error_code, overlap_too_large,
+                        skin_violated, until_it_fits)
 from .step import make_advance, state_from_arrays
 
 __all__ = ["OBSERVABLES", "DEFAULT_OBSERVABLES", "CALIBRATABLE", "CalibrationError", "Target",
@@ -236,10 +236,10 @@ def check_health(health, values) -> int:
     if not (math.isfinite(disp) and math.isfinite(ov)):
         raise CalibrationError(f"NaN in a window at {where}: the parameters left the range where "
                                "the contact law is stable")
-    if disp > MAX_DISP_RATIO and not code:
+    if skin_violated(disp) and not code:
         raise CalibrationError(f"a disk moved more than skin/2 between rebuilds in a window at "
                                f"{where} (2 max|dr| / skin = {disp:.3g}): raise skin")
-    if ov > MAX_OVERLAP:
+    if overlap_too_large(ov):
         raise CalibrationError(f"overlap of {ov:.3g} d in a window at {where}: contacts too soft "
                                "for these parameters")
     return code

@@ -100,6 +100,11 @@ def slot_half_widths(thickness, dtype):
                       0.5 * thickness]).astype(dtype)
 
 
+def cell_top(cover_y0):
+    """Highest cover position before the run is declared exploded [cm]."""
+    return 1.5 * cover_y0
+
+
 def wall_capacity(*, L: float, h: float, d: float, thickness: float, skin: float,
                   n_blades: int, max_overlap: float) -> int:
     r"""Most disks that can be within reach of one wall slot: a bound, not an estimate.

@@ -676,6 +676,31 @@ def _cmd_diagnose(args):
     return 0
 
 
+class _Terminated(BaseException):
+    """SIGTERM outside a run's chunks (settling, compiling, analysing):
+    raised by the handler main() installs, so the command ends with one line
+    instead of the silent default kill. (Within chunks, driver.StopSignals
+    finishes the chunk first.)"""
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated
+
+
+def _resume_hint(args) -> str:
+    """How to go on after a signal: --resume only where a checkpoint exists."""
+    out = getattr(args, "out", None)
+    if args.cmd == "reproduce":
+        return "; rerun with --resume to continue"
+    if args.cmd not in ("run", "sweep") or not out:
+        return ""
+    from .io import checkpoint_path
+    if checkpoint_path(out).exists():
+        return "; rerun the same command with --resume to continue"
+    again = " with --overwrite" if Path(out).exists() else ""
+    return f"; nothing was checkpointed yet: rerun the same command{again}"
+
+
 def main(argv=None):
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -687,6 +712,11 @@ def main(argv=None):
     from .params import ParameterError
     from .batching import batch_mode
     from .runtime import ensure_configured
+    import signal
+    import threading
+    old_term = None
+    if threading.current_thread() is threading.main_thread():
+        old_term = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         ensure_configured()  # devices and compilation cache (jaxgran.runtime)
         batch_mode()        # a bad JAXGRAN_BATCH is refused before any work
@@ -713,9 +743,15 @@ def main(argv=None):
         print(f"\njaxgran: calibration stopped: {e}", file=sys.stderr)
         return 3
     except KeyboardInterrupt:
-        hint = "" if args.cmd == "calibrate" else "; rerun with --resume to continue"
-        print(f"\njaxgran: interrupted{hint}", file=sys.stderr)
+        print(f"\njaxgran: interrupted (SIGINT){_resume_hint(args)}", file=sys.stderr)
         return 130
+    except _Terminated:
+        print(f"\njaxgran: SIGTERM received outside a chunk (start-up, settling, compiling)"
+              f"{_resume_hint(args)}", file=sys.stderr)
+        return 128 + int(signal.SIGTERM)
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
 
 
 if __name__ == "__main__":

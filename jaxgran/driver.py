@@ -30,11 +30,11 @@ import numpy as np
 
 from ._jaxmd import partition
 from .batching import batch_sharding, over_batch, place
+from .cell import cell_top
 from . import params as P
-from .neighbors import (MAX_DISP_RATIO, MAX_OVERLAP, MAX_REALLOCATIONS,
-                        WALL_LIST_OVERFLOW, error_code, until_it_fits)
+from .neighbors import (MAX_OVERLAP, MAX_REALLOCATIONS, WALL_LIST_OVERFLOW, error_code,
+                        overlap_too_large, skin_violated, until_it_fits)
 from .step import make_advance
-from .system import cell_top
 
 
 class SimulationError(RuntimeError):
@@ -252,7 +252,7 @@ class Runner:
         rb = sysm.config.rebuild_every
         auto = all(int(sp["rebuild_every"]) == 0 for sp in sysm.specs)
         return (auto and not sysm.config.rebuild_on_demand and rb in P.AUTO_CADENCES[:-1]
-                and float(np.max(to_host(state.disp_ratio))) > MAX_DISP_RATIO)
+                and bool(np.any(skin_violated(to_host(state.disp_ratio)))))
 
     def set_cadence(self, rebuild_every: int):
         """Rebuild the neighbour list every ``rebuild_every`` steps from now on
@@ -528,7 +528,7 @@ class Runner:
         for k, v in sig.items():
             bad |= ~np.isfinite(as2(v))
         dmax = max(sp["d"] for sp in sysm.specs)
-        bad_ov = as2(sig["max_overlap"]) > MAX_OVERLAP * dmax
+        bad_ov = overlap_too_large(as2(sig["max_overlap"]) / dmax)
         top = np.asarray([cell_top(s0) for s0 in np.atleast_1d(np.asarray(sysm.cover_y0))])
         bad_top = as2(sig["cover_height"]) > top[:, None]
         ov = np.atleast_1d(to_host(state.ov_max))
@@ -556,13 +556,13 @@ class Runner:
                         out[b] = (step, msg)
             if b in out:
                 continue
-            if ov[b] > MAX_OVERLAP * dmax:
+            if overlap_too_large(ov[b] / dmax):
                 out[b] = (int(steps0[b]), (
                     f"overlap of {ov[b] / dmax:.2f} d{which} during the chunk starting at step "
                     f"{int(steps0[b])} (seen between records); likely cause: contacts too soft for "
                     "the load or the impact speed (see the diagnostics). Data written before this "
                     "chunk are kept."))
-            elif ratio[b] > MAX_DISP_RATIO:
+            elif skin_violated(ratio[b]):
                 cure = ("a disk moved that far within one step (lower dt or raise skin: "
                         "--set dt=... / --set skin=...)" if self.system.config.rebuild_on_demand
                         else "rebuilds too rare for these speeds (lower rebuild_every or raise "

@@ -64,8 +64,7 @@ from .calibrate import CalibrationError
 from .batching import batch_sharding, place
 from .driver import Progress, grow_capacity
 from .measured import SignalTarget
-from .neighbors import (MAX_DISP_RATIO, MAX_OVERLAP, MAX_REALLOCATIONS, error_code,
-                        until_it_fits)
+from .neighbors import MAX_REALLOCATIONS, error_code, healthy, until_it_fits
 from .sigstats import blocking_se, check_names
 from .sweep import make_block_statistics
 
@@ -210,8 +209,7 @@ class Population:
         disp = np.asarray(health["disp_ratio"], np.float64)
         per = {k: np.asarray(v, np.float64) for k, v in per.items()}
         finite = np.all(np.stack([np.all(np.isfinite(v), -1) for v in per.values()]), 0)
-        ok = (finite & np.isfinite(ov) & (ov <= MAX_OVERLAP) & np.isfinite(disp) &
-              (disp <= MAX_DISP_RATIO))
+        ok = finite & healthy(ov, disp)
         # A failed member restarts from a healthy member of its velocity
         # (same rate, other point or replica) so the batch keeps its shape.
         if not np.all(ok):

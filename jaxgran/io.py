@@ -58,7 +58,7 @@ import h5py
 import jax
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .params import ParameterError
 
 

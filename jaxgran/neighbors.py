@@ -66,12 +66,31 @@ GROWABLE = int(partition.PEC.NEIGHBOR_LIST_OVERFLOW | partition.PEC.CELL_LIST_OV
 # list is certain to hold every pair within the cutoff.
 MAX_OVERLAP = 0.25
 MAX_DISP_RATIO = 1.0
+
 # On-demand rebuilds (Config.rebuild_on_demand): the list is rebuilt before a
 # step when the path bound (State.path) has reached this fraction of skin/2.
 # The step after it would have to move a disk by 5 % of the skin (1 % of d
 # for the presets, about 50 cm/s) to break MAX_DISP_RATIO, which the check
 # at every record still catches.
 REBUILD_AT = 0.9
+
+
+def overlap_too_large(overlap_d):
+    """Host check: an overlap (in units of d; any shape) above MAX_OVERLAP.
+    NaN is not flagged here (finiteness is checked on its own)."""
+    return np.asarray(overlap_d, np.float64) > MAX_OVERLAP
+
+
+def skin_violated(disp_ratio):
+    """Host check: a displacement between rebuilds, 2 max|dr| / skin, above
+    MAX_DISP_RATIO (the list may have missed a pair)."""
+    return np.asarray(disp_ratio, np.float64) > MAX_DISP_RATIO
+
+
+def healthy(overlap_d, disp_ratio):
+    """Both finite and within both bounds (elementwise, broadcast)."""
+    ov, dr = np.asarray(overlap_d, np.float64), np.asarray(disp_ratio, np.float64)
+    return (np.isfinite(ov) & np.isfinite(dr) & ~overlap_too_large(ov) & ~skin_violated(dr))
 
 
 def make_neighbor_fn(cutoff: float, box_alloc, *, cell_list: bool = True,

@@ -32,6 +32,7 @@ import numpy as np
 
 from . import batching, cell
 from . import params as P
+from .driver import Runner
 from .neighbors import MAX_REALLOCATIONS, NeighborBuilder, error_code, until_it_fits
 from .runtime import ensure_configured
 from .step import State, make_step
@@ -131,15 +132,10 @@ class System:
         return len(self.specs)
 
 
-def cell_top(cover_y0):
-    """Highest cover position before the run is declared exploded [cm]."""
-    return 1.5 * cover_y0
-
-
 def _ybox(spec, cover_y0, n_park, rc):
     per_row = max(1, int(spec["L"] // (1.5 * rc)))
     park_rows = math.ceil(n_park / per_row) if n_park else 0
-    y_cell = cell_top(cover_y0) + 2 * rc
+    y_cell = cell.cell_top(cover_y0) + 2 * rc
     return y_cell, y_cell + park_rows * 1.5 * rc + 2 * rc, per_row
 
 
@@ -344,7 +340,6 @@ def settle(spec: dict, seed: int, *, max_time: float = 0.3, drag: float = 100.0,
                       0.98 * P.stability_limit(sspec, P.LATTICE_FACTOR))
     P.validate(sspec, allow_sparse=True)
     sys_ = assemble([sspec], [seed], [dict(pos=pos, cover_y=cover_y)], batched=False)
-    from .driver import Runner
     runner = Runner(sys_, verbose=verbose)
     per = runner.records_multiple
     n_rec = max(per, (2000 // sys_.config.record_every) // per * per)

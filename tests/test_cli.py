@@ -314,6 +314,30 @@ def test_truncated_checkpoint_is_one_parameter_error(tmp_path):
     assert "\n" not in str(e.value) and "--overwrite" in str(e.value)
 
 
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGINT"])
+def test_signal_before_the_first_chunk_is_one_message(signame, tmp_path):
+    """SIGTERM or SIGINT while the run starts (settling, compiling): no
+    traceback, no silent kill, one message that does not offer a --resume
+    with no checkpoint to resume from, exit 128 + signal."""
+    import signal
+    out = tmp_path / "run.h5"
+    p = subprocess.Popen([sys.executable, "-m", "jaxgran.cli", "run", "--preset", "small",
+                          "--duration", "0.3", "--quiet", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().startswith("jaxgran ")      # printed before the build
+    sig = getattr(signal, signame)
+    p.send_signal(sig)
+    so, se = p.communicate(timeout=240)
+    assert p.returncode == 128 + sig, (so, se)
+    assert "Traceback" not in se
+    line = [ln for ln in se.splitlines() if ln.startswith("jaxgran: ")]
+    assert len(line) == 1, se
+    assert (signame == "SIGINT" and "interrupted (SIGINT)" in line[0]) or \
+        (signame == "SIGTERM" and "SIGTERM received" in line[0]), se
+    if not (tmp_path / "run.h5.ckpt.npz").exists():
+        assert "--resume" not in line[0] and "rerun the same command" in line[0], se
+
+
 def test_sigterm_stops_cleanly_and_resume_completes(tmp_path, capsys):
     """SIGTERM (a scheduler's end of job) while a run writes: the chunk in
     flight is finished, file and checkpoint agree, the message says how to go
