@@ -1,0 +1,123 @@
+"""Is the characteristic frequency the cover's mode on the bed?  Change the
+cover mass and the contact stiffness by known factors and see how the peak
+moves (issue 13).
+
+    python experiments/peak_scaling.py OUT_DIR [--rates 16,30,60] [--factor 4]
+        [--duration 0.36] [--warmup 0.04] [--quick]
+
+The default reading's systems (paper-720-spring, paper-1080-spring) at the
+rates where their force shows periodic peaks (docs/reproduction.md,
+"Reading of the frequencies"), sheared as in that section's sweep, in three
+variants run as three sweeps:
+
+* ``base``: the presets;
+* ``cover mass x F``: the cover F times heavier (its weight too, so the
+  normal load on the bed grows F-fold);
+* ``stiffness x F``: Y x F and gamma x sqrt(F) (every contact F times
+  stiffer with its restitution kept; dt shrinks by sqrt(F) by itself).
+
+A mass on a spring rings at sqrt(k / M): if the peak is the cover's mode on
+the bed, it moves by 1/sqrt(F) with the cover mass (if the bed's stiffness
+does not depend on the load) and by sqrt(F) with the contact stiffness. A
+frequency set by the driving (blade passage v n_blades / L, v / d) does not
+move in either. Each sweep is analysed with jaxgran.report.analyze_file (the
+same test of significance as the reproduction report); OUT_DIR gets one
+HDF5 file per variant, ``peak_scaling.json`` (per system and variant: the
+periodic verdict, the peak of -F_x, the strongest peak of the spectrum
+whether significant or not, the cover height's peak, mu_eff, and the ratios
+to ``base``) and the table printed. ``--quick``: the small cell, two rates,
+tiny durations (a smoke test; its numbers mean nothing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import jaxgran as jg
+from jaxgran import params as P
+from jaxgran import system as S
+from jaxgran import sweep as SW
+from jaxgran.report import analyze_file
+
+PRESETS = ("paper-720-spring", "paper-1080-spring")
+FIELDS = ("periodic", "peak_frequency_hz", "soft_peak_hz", "height_periodic",
+          "height_peak_frequency_hz", "mu_eff", "blade_frequency_hz", "stopped")
+
+
+def variants(preset: str, factor: float) -> dict:
+    base = P.preset(preset)
+    return {
+        "base": [],
+        f"cover mass x {factor:g}": [f"cover_mass={base['cover_mass'] * factor!r}"],
+        f"stiffness x {factor:g}": [f"Y={base['Y'] * factor!r}",
+                                    f"gamma={base['gamma'] * math.sqrt(factor)!r}"],
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out_dir")
+    ap.add_argument("--rates", default="16,30,60", help="cover velocities, mm/s")
+    ap.add_argument("--factor", type=float, default=4.0)
+    ap.add_argument("--duration", type=float, default=0.36)
+    ap.add_argument("--warmup", type=float, default=0.04)
+    ap.add_argument("--quick", action="store_true")
+    a = ap.parse_args(argv)
+    jg.configure()
+    presets, rates = PRESETS, [float(v) for v in a.rates.split(",")]
+    duration, warmup = a.duration, a.warmup
+    if a.quick:
+        presets, rates, duration, warmup = ("small",), [8.0, 120.0], 0.004, 0.001
+    if not a.factor > 0:
+        raise SystemExit(f"--factor must be > 0, got {a.factor}")
+    out = Path(a.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    names = list(variants(presets[0], a.factor))
+    rows, walls = [], {}
+    for k, name in enumerate(names):
+        specs = [S.make_spec(p, variants(p, a.factor)[name] + [f"cover_velocity={v / 10.0!r}"])
+                 for p in presets for v in rates]
+        path = out / f"variant{k}.h5"
+        t0 = time.perf_counter()
+        SW.run_specs(specs, [0] * len(specs), duration=duration, warmup=warmup, out=path,
+                     overwrite=True, chunk_steps=2000, progress=False, verbose=False)
+        walls[name] = time.perf_counter() - t0
+        res = analyze_file(path, store=True)
+        for sysm in res["systems"]:
+            rows.append(dict(variant=name, file=path.name, preset=sysm["preset"],
+                             velocity_mm_s=sysm["velocity_mm_s"],
+                             cover_mass_g=specs[sysm["system"]]["cover_mass"],
+                             Y=specs[sysm["system"]]["Y"], dt_s=specs[sysm["system"]]["dt"],
+                             **{f: sysm.get(f) for f in FIELDS}))
+    base = {(r["preset"], r["velocity_mm_s"]): r for r in rows if r["variant"] == "base"}
+    for r in rows:
+        b = base[(r["preset"], r["velocity_mm_s"])]
+        for f in ("peak_frequency_hz", "soft_peak_hz", "height_peak_frequency_hz"):
+            ok = r.get(f) is not None and b.get(f) not in (None, 0)
+            r[f"{f}_over_base"] = r[f] / b[f] if ok else None
+    pred = {names[0]: 1.0, names[1]: 1.0 / math.sqrt(a.factor), names[2]: math.sqrt(a.factor)}
+    (out / "peak_scaling.json").write_text(json.dumps(dict(
+        command="python experiments/peak_scaling.py " + " ".join(argv if argv is not None else
+                                                                 __import__("sys").argv[1:]),
+        date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), factor=a.factor,
+        duration_s=duration, warmup_s=warmup, wall_s=walls,
+        cover_mode_prediction=pred, rows=rows), indent=1, default=float))
+    print("| variant | preset | v mm/s | periodic | peak Hz | / base | strongest Hz | / base | "
+          "height peak Hz | mu_eff |")
+    print("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    fmt = lambda x: "-" if x is None else (f"{x:.4g}" if isinstance(x, float) else str(x))
+    for r in rows:
+        print(f"| {r['variant']} | {r['preset']} | {r['velocity_mm_s']:g} | {r['periodic']} | "
+              f"{fmt(r['peak_frequency_hz'])} | {fmt(r['peak_frequency_hz_over_base'])} | "
+              f"{fmt(r['soft_peak_hz'])} | {fmt(r['soft_peak_hz_over_base'])} | "
+              f"{fmt(r['height_peak_frequency_hz'])} | {fmt(r['mu_eff'])} |")
+    print(f"cover-mode prediction of the ratio: {pred}")
+    print(f"wrote {out / 'peak_scaling.json'}")
+
+
+if __name__ == "__main__":
+    main()
