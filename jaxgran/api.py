@@ -252,9 +252,13 @@ def complete_result(out, n_main: int, *, verbose: bool = True) -> Result:
     return done
 
 
-def check_run_options(*, duration, warmup, chunk_steps, flags: bool = False):
-    """The one check of a run's times and chunking (``run``, and the command
-    line before any settling); ``flags``: name them as command-line options."""
+def check_run_options(*, duration, warmup, chunk_steps, specs=None, out=None, resume=False,
+                      flags: bool = False):
+    """The one check of a run's options (``run``, ``run_sweep``, and the
+    command line before any settling): its times and chunking, one dt for
+    every system of a batch or sweep (``specs``), and an output to resume
+    (``resume`` needs ``out``); ``flags``: name them as command-line
+    options."""
     name = (lambda n: "--" + n.replace("_", "-")) if flags else (lambda n: n)
     if not duration > 0:
         raise P.ParameterError(f"{name('duration')} must be > 0 s, got {duration}")
@@ -262,6 +266,12 @@ def check_run_options(*, duration, warmup, chunk_steps, flags: bool = False):
         raise P.ParameterError(f"{name('warmup')} must be >= 0 s, got {warmup}")
     if chunk_steps < 1:
         raise P.ParameterError(f"{name('chunk_steps')} must be >= 1, got {chunk_steps}")
+    dts = sorted({sp["dt"] for sp in specs or ()})
+    if len(dts) > 1:
+        raise P.ParameterError(f"dt must be the same for every system of a batch or sweep (got "
+                               f"{dts}); set it with --set dt=...")
+    if resume and out is None:
+        raise P.ParameterError("--resume needs --out")
 
 
 def run(system, *, duration: float, warmup: float = 0.0, save: Save | None = None, out=None,
@@ -310,11 +320,8 @@ def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk
     # arrays are immutable; the copy's attributes are rebound as it runs).
     system = _dc.replace(system)
     specs = system.specs
-    check_run_options(duration=duration, warmup=warmup, chunk_steps=chunk_steps)
-    dts = {sp["dt"] for sp in specs}
-    if len(dts) > 1:
-        raise P.ParameterError("dt must be the same for every system of a batch "
-                               f"(got {sorted(dts)}); set it with --set dt=...")
+    check_run_options(duration=duration, warmup=warmup, chunk_steps=chunk_steps, specs=specs,
+                      out=out, resume=resume)
     if verbose:
         print_diagnostics(specs)
         ramp = max(sp.get("ramp_time", 0.0) for sp in specs)
@@ -347,8 +354,6 @@ def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk
             if verbose:
                 print(f"resuming {out}: warm-up {done['warmup']}/{plan.n_warm}, "
                       f"signals {done['signals']}/{plan.n_main} records", flush=True)
-    elif resume:
-        raise P.ParameterError("--resume needs --out")
     collected = runner.record(plan, save, done=done, writer=writer, checkpoint=ckpt,
                               progress=progress)
 

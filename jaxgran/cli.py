@@ -229,10 +229,9 @@ def build_parser():
 
 def _spec_overrides(args):
     ov = list(args.overrides)
+    from .params import check_velocity
     v = DEFAULT_VELOCITY if args.velocity is None else args.velocity
-    if v < 0:
-        from .params import ParameterError
-        raise ParameterError(f"--velocity must be >= 0 mm/s, got {v}")
+    check_velocity(v)
     ov.append(f"cover_velocity={v / 10.0!r}")
     return ov
 

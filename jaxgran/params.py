@@ -38,6 +38,13 @@ class ParameterError(ValueError):
     """Bad user input. The message names the parameter and the allowed range."""
 
 
+def check_velocity(v_mm_s, option: str = "--velocity"):
+    """A cover velocity asked for in mm/s: >= 0 (the one check of every
+    front end's velocities)."""
+    if not v_mm_s >= 0:
+        raise ParameterError(f"{option} must be >= 0 mm/s, got {v_mm_s}")
+
+
 @dataclasses.dataclass
 class Params:
     """Physical parameters of one system (CGS). Every field is a scalar leaf.

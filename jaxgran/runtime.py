@@ -114,30 +114,81 @@ def _backends_started() -> bool:
         return True
 
 
+def _entry_digest(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
 def _evict_unreadable_entries():
-    """An entry that cannot be read (truncated by a kill during its write,
-    damaged) is deleted when read. JAX warns and recompiles, but never
-    replaces it (its LRUCache.put skips a key already on disk): without this
-    every later run would recompile it again."""
+    """Guard the persistent cache's reads (installed once, by configure):
+
+    * an entry that cannot be read (truncated by a kill during its write,
+      damaged) is deleted when read. JAX warns and recompiles, but never
+      replaces it (its LRUCache.put skips a key already on disk): without
+      this every later run would recompile it again;
+    * a foreign entry -- readable, but not what jaxgran wrote under that key
+      (copied from another cache, put under the wrong name) -- would be
+      deserialized and run as if it were the program asked for: a crash or
+      a wrong result. Each entry jaxgran writes gets a ``KEY-jaxgran``
+      file beside it with the SHA-256 of its bytes; an entry whose bytes do
+      not match it (or that has none) is deleted before JAX reads it, which
+      costs a recompile.
+    """
     from jax._src import compilation_cache as _cc
-    get = _cc.get_executable_and_time
+    get, put = _cc.get_executable_and_time, _cc.put_executable_and_time
     if getattr(get, "_jaxgran", False):
         return
 
+    def entry_paths(backend, cache_key):
+        cache = _cc._get_cache(backend)
+        folder = getattr(cache, "path", None) or getattr(cache, "_path", None)
+        if folder is None:
+            return None, None
+        folder = str(folder)
+        return (os.path.join(folder, f"{cache_key}-cache"),
+                os.path.join(folder, f"{cache_key}-jaxgran"))
+
+    def evict(paths):
+        for path in paths:
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
+
     def get_or_evict(cache_key, compile_options, backend, *args, **kw):
+        entry, stamp = entry_paths(backend, cache_key)
+        if entry is not None and os.path.exists(entry):
+            try:
+                with open(entry, "rb") as fh:
+                    data = fh.read()
+                with open(stamp) as fh:
+                    known = fh.read().strip()
+            except OSError:
+                known, data = None, b""
+            if known != _entry_digest(data):
+                evict((entry, stamp))
+                return None, None          # a miss: JAX compiles and writes it
         try:
             return get(cache_key, compile_options, backend, *args, **kw)
         except Exception:
-            cache = _cc._get_cache(backend)
-            folder = getattr(cache, "path", None) or getattr(cache, "_path", None)
-            if folder is not None:
-                try:
-                    os.unlink(os.path.join(str(folder), f"{cache_key}-cache"))
-                except OSError:
-                    pass
+            if entry is not None:
+                evict((entry, stamp))
             raise                  # JAX warns and recompiles
+
+    def put_and_stamp(cache_key, module_name, executable, backend, *args, **kw):
+        put(cache_key, module_name, executable, backend, *args, **kw)
+        entry, stamp = entry_paths(backend, cache_key)
+        try:
+            with open(entry, "rb") as fh:
+                digest = _entry_digest(fh.read())
+            tmp = f"{stamp}.{os.getpid()}.tmp"
+            with open(tmp, "w") as fh:
+                fh.write(digest)
+            os.replace(tmp, stamp)
+        except (OSError, TypeError):       # not written (too small, another process)
+            pass
     get_or_evict._jaxgran = True
     _cc.get_executable_and_time = get_or_evict
+    _cc.put_executable_and_time = put_and_stamp
 
 
 def configure(*, cpu_devices: int | None = None, cache: bool | None = None,

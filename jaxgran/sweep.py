@@ -69,8 +69,7 @@ def grid(presets, velocities_mm_s):
     for name in presets:
         P.preset(name)          # unknown names fail here, with the allowed list
     for v in velocities_mm_s:
-        if not v >= 0:
-            raise P.ParameterError(f"--velocities must be >= 0 mm/s, got {v}")
+        P.check_velocity(v, "--velocities")
     return [(p, float(v)) for p in presets for v in velocities_mm_s]
 
 
@@ -134,6 +133,8 @@ def run_specs(specs, seeds, *, duration: float, warmup: float, out, resume: bool
               cache: bool = True, progress: bool = True, verbose: bool = True,
               group: bool = True, save=None) -> api.Result:
     """:func:`run_sweep` for any list of specs (one packing seed each)."""
+    api.check_run_options(duration=duration, warmup=warmup, chunk_steps=chunk_steps, specs=specs,
+                          out=out, resume=resume)
     groups = size_groups(specs) if group else [list(range(len(specs)))]
     if save is None or save.every is None:
         # The sweep's own default cadence, with the fields asked for.
@@ -168,10 +169,6 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw) 
     resumes from its checkpoint, missing ones run. A merge that was
     interrupted is redone from the parts."""
     verbose = run_kw["verbose"]
-    dts = {sp["dt"] for sp in specs}
-    if len(dts) > 1:
-        raise P.ParameterError("dt must be the same for every system of a sweep "
-                               f"(got {sorted(dts)}); set it with --set dt=...")
     systems = [S.build_batch([specs[i] for i in g], [seeds[i] for i in g], cache=cache,
                              verbose=verbose, batched=True) for g in groups]
     if verbose:
@@ -179,8 +176,6 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw) 
         print(f"sweep: {len(specs)} systems in {len(groups)} batches by disk count ({sizes} "
               f"disks), dt = {specs[0]['dt']:.4g} s", flush=True)
     if out is None:
-        if resume:
-            raise P.ParameterError("--resume needs --out")
         results = [api.run(sysm, **run_kw) for sysm in systems]
         merged = merge_results(results, groups, specs)
         steady = steady_report(merged["warmup"])

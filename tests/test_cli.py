@@ -127,6 +127,19 @@ def test_bad_input_one_line_exit_2(case, tmp_path, capsys, no_build):
     assert not (tmp_path / "out.h5").exists()
 
 
+def test_sweep_options_are_checked_before_building(no_build):
+    """The checks the command line cannot reach (one dt per sweep: every
+    preset shares it; --resume without an output): refused by
+    sweep.run_specs before anything is settled."""
+    from jaxgran import sweep as SW
+    a = S.make_spec("small")
+    b = S.make_spec("small", [("dt", 0.5 * a["dt"])])
+    with pytest.raises(P.ParameterError, match="dt must be the same for every system"):
+        SW.run_specs([a, b], [0, 0], duration=0.01, warmup=0.0, out=None)
+    with pytest.raises(P.ParameterError, match="--resume needs --out"):
+        SW.run_specs([a], [0], duration=0.01, warmup=0.0, out=None, resume=True)
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["run", "--set", "d=0"], "d must be > 0"),
     (["run", "--preset", "paper-720", "--set", "N=50"], "N must be >="),

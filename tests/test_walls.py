@@ -123,6 +123,36 @@ def test_disk_pushed_by_a_moving_cover_blade(slipping):
     assert float(aux["max_overlap"]) == pytest.approx(delta, rel=1e-9)
 
 
+def test_wall_geometry_is_the_nearest_blade_by_brute_force():
+    """cell.wall_geometry against every blade and its periodic images: slot
+    1 (3) is the vector from the closest point of the nearest bottom (cover)
+    blade, slots 0 and 2 from the plates, for random centres, with a cover
+    blade close to the periodic boundary."""
+    L, h, nb, t = 0.4, 0.04, 2, 0.005
+    cover_x, cover_y = 0.39, 0.3
+    rng = np.random.default_rng(0)
+    pos = np.stack([rng.uniform(0, L, 400), rng.uniform(0, cover_y, 400)], -1)
+    dx, dy, hw = (np.asarray(a, np.float64) for a in
+                  cell.wall_geometry(jnp.asarray(pos), L, h, t, cover_x, cover_y, nb))
+    assert hw.tolist() == pytest.approx([0.0, t / 2, 0.0, t / 2])
+    spacing = L / nb
+
+    def nearest(xs, lo, hi):
+        cand = [(pos[:, 0] - (xk + j * L), pos[:, 1] - np.clip(pos[:, 1], lo, hi))
+                for xk in xs for j in (-1, 0, 1)]
+        v = np.array(cand)                                   # [blade image, 2, n]
+        k = np.argmin(np.hypot(v[:, 0], v[:, 1]), axis=0)
+        return v[k, 0, np.arange(len(pos))], v[k, 1, np.arange(len(pos))]
+    bottom = nearest([(k + 0.5) * spacing for k in range(nb)], 0.0, h)
+    cover = nearest([(cover_x + k * spacing) % L for k in range(nb)], cover_y - h, cover_y)
+    tol = dict(rel=0, abs=1e-6 * L)
+    assert dx[:, 1] == pytest.approx(bottom[0], **tol) and dy[:, 1] == pytest.approx(bottom[1], **tol)
+    assert dx[:, 3] == pytest.approx(cover[0], **tol) and dy[:, 3] == pytest.approx(cover[1], **tol)
+    assert np.all(dx[:, [0, 2]] == 0.0)
+    assert dy[:, 0] == pytest.approx(pos[:, 1], **tol)
+    assert dy[:, 2] == pytest.approx(pos[:, 1] - cover_y, **tol)
+
+
 @pytest.fixture(scope="module")
 def sheared():
     """A small float64 cell sheared for 0.03 s at 12 mm/s, and its systems."""

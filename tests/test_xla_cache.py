@@ -1,11 +1,13 @@
-"""The persistent XLA compilation cache (jaxgran/runtime.py): a corrupt
-entry costs a recompile, not a crash or a wrong result, and is replaced; the
-cache folder is keyed by jaxlib version and the host's CPU features.
+"""The persistent XLA compilation cache (jaxgran/runtime.py): a corrupt or
+foreign entry costs a recompile, not a crash or a wrong result, and is
+replaced; the cache folder is keyed by jaxlib version and the host's CPU
+features.
 
 Real processes with a private cache folder: fill it, damage every entry,
 run again, compare the signals with the first run.
 """
 
+import hashlib
 import os
 import random
 import subprocess
@@ -48,32 +50,44 @@ def _same(a, b):
             assert np.array_equal(a[grp][k], b[grp][k], equal_nan=True), (grp, k)
 
 
-def test_corrupt_entries_cost_a_recompile_and_are_replaced(tmp_path):
+def _stamp(entry):
+    return entry.with_name(entry.name[:-len("-cache")] + "-jaxgran")
+
+
+def _stamped(entries):
+    """Every entry a readable executable with the digest jaxgran wrote beside it."""
+    for p in entries:
+        data = p.read_bytes()
+        assert decompress_executable(data), p
+        assert _stamp(p).read_text() == hashlib.sha256(data).hexdigest(), p
+
+
+def test_corrupt_and_foreign_entries_cost_a_recompile_and_are_replaced(tmp_path):
+    """Two rounds of damage to every entry, each followed by a run whose
+    signals and final state equal the first run's, the entries then
+    recompiled and stamped again: a foreign entry (a valid executable of
+    another program under this key: it would run) and a truncated one (a
+    kill while JAX wrote it); then random bytes and a valid compressed
+    stream that holds no executable."""
     cache = tmp_path / "xla"
     first, _ = _run(cache, tmp_path / "a.h5")
     entries = _entries(cache)
     assert len(entries) >= 2, list(cache.rglob("*"))
+    _stamped(entries)
     good = {p: p.read_bytes() for p in entries}
     rng = random.Random(0)
-    # Truncated (a kill while JAX wrote it), random bytes, and a valid
-    # compressed stream that holds no executable.
-    for i, p in enumerate(entries):
-        kind = i % 3
-        if kind == 0:
-            p.write_bytes(good[p][:len(good[p]) // 3])
-        elif kind == 1:
-            p.write_bytes(rng.randbytes(len(good[p])))
-        else:
-            p.write_bytes(zlib.compress(rng.randbytes(4096)))
-    second, err = _run(cache, tmp_path / "b.h5")
-    _same(first, second)
-    # Replaced by the recompile: a third run reads them all back.
-    for p in entries:
-        assert p.exists() and p.read_bytes() != b"", p
-        assert decompress_executable(p.read_bytes()), p
-    third, err3 = _run(cache, tmp_path / "c.h5")
-    _same(first, third)
-    assert "Error reading persistent compilation cache" not in err3, err3[-2000:]
+    damage = [
+        (lambda i, p: good[entries[(i + 1) % len(entries)]],
+         lambda i, p: good[p][:len(good[p]) // 3]),
+        (lambda i, p: rng.randbytes(len(good[p])),
+         lambda i, p: zlib.compress(rng.randbytes(4096))),
+    ]
+    for k, kinds in enumerate(damage):
+        for i, p in enumerate(entries):
+            p.write_bytes(kinds[i % 2](i, p))
+        again, _ = _run(cache, tmp_path / f"run{k}.h5")
+        _same(first, again)
+        _stamped(entries)
 
 
 def test_cache_folder_is_keyed_by_host():
