@@ -96,8 +96,12 @@ def main(argv=None):
     base = {(r["preset"], r["velocity_mm_s"]): r for r in rows if r["variant"] == "base"}
     for r in rows:
         b = base[(r["preset"], r["velocity_mm_s"])]
-        for f in ("peak_frequency_hz", "soft_peak_hz", "height_peak_frequency_hz"):
-            ok = r.get(f) is not None and b.get(f) not in (None, 0)
+        # A peak counts only where the analysis found it significant
+        # (periodic); the strongest peak of the spectrum is compared always.
+        for f, gate in (("peak_frequency_hz", "periodic"), ("soft_peak_hz", None),
+                        ("height_peak_frequency_hz", "height_periodic")):
+            ok = (r.get(f) is not None and b.get(f) not in (None, 0)
+                  and (gate is None or (r.get(gate) and b.get(gate))))
             r[f"{f}_over_base"] = r[f] / b[f] if ok else None
     pred = {names[0]: 1.0, names[1]: 1.0 / math.sqrt(a.factor), names[2]: math.sqrt(a.factor)}
     (out / "peak_scaling.json").write_text(json.dumps(dict(
@@ -106,15 +110,17 @@ def main(argv=None):
         date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), factor=a.factor,
         duration_s=duration, warmup_s=warmup, wall_s=walls,
         cover_mode_prediction=pred, rows=rows), indent=1, default=float))
-    print("| variant | preset | v mm/s | periodic | peak Hz | / base | strongest Hz | / base | "
-          "height peak Hz | mu_eff |")
+    print("| variant | preset | v mm/s | periodic | significant peak Hz | / base | strongest Hz | "
+          "/ base | cover height's significant peak Hz | mu_eff |")
     print("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     fmt = lambda x: "-" if x is None else (f"{x:.4g}" if isinstance(x, float) else str(x))
     for r in rows:
+        peak = r["peak_frequency_hz"] if r["periodic"] else None
+        hpeak = r["height_peak_frequency_hz"] if r["height_periodic"] else None
         print(f"| {r['variant']} | {r['preset']} | {r['velocity_mm_s']:g} | {r['periodic']} | "
-              f"{fmt(r['peak_frequency_hz'])} | {fmt(r['peak_frequency_hz_over_base'])} | "
+              f"{fmt(peak)} | {fmt(r['peak_frequency_hz_over_base'])} | "
               f"{fmt(r['soft_peak_hz'])} | {fmt(r['soft_peak_hz_over_base'])} | "
-              f"{fmt(r['height_peak_frequency_hz'])} | {fmt(r['mu_eff'])} |")
+              f"{fmt(hpeak)} | {fmt(r['mu_eff'])} |")
     print(f"cover-mode prediction of the ratio: {pred}")
     print(f"wrote {out / 'peak_scaling.json'}")
 
