@@ -482,17 +482,36 @@ def make_step(cfg: Config, builder=None):
     def inertia(s):
         return 0.5 * s.mass * s.radius ** 2
 
+    def half_kick(p: Params, s: State):
+        """The first half kick of a step: the disks' velocities (0 on padded
+        slots) and the cover's vertical velocity at t + dt/2."""
+        half = 0.5 * p.dt
+        vel = jnp.where(s.mask[:, None], s.vel + half * s.force / s.mass[:, None], 0.0)
+        cvy = s.cover_vy + half * (s.cover_fy / p.cover_mass - p.gravity - p.drag * s.cover_vy)
+        return vel, cvy
+
+    def path_increment(p: Params, s: State, vel, cvy):
+        """What the coming drift adds to the path bound: dt times the largest
+        speed of a disk or of the cover (the wall candidates hold while the
+        cover, too, moves less than skin/2)."""
+        vmax = jnp.sqrt(jnp.max(jnp.where(s.mask, jnp.sum(vel * vel, -1), 0.0)))
+        vmax = jnp.maximum(vmax, jnp.sqrt(cover_vx_mid(p, s.step + 1) ** 2 + cvy * cvy))
+        return p.dt * vmax
+
+    def next_path(p: Params, s: State):
+        """The path bound after the next step (on-demand rebuilds look ahead
+        with it: make_advance)."""
+        return s.path + path_increment(p, s, *half_kick(p, s))
+
     def integrate(p: Params, s: State, lists=None):
         """One velocity-Verlet step; returns the new state and the force aux.
         ``lists``: as for ``forces``."""
         dt = p.dt
         half = 0.5 * dt
         m = s.mass[:, None]
-        vel = s.vel + half * s.force / m
-        vel = jnp.where(s.mask[:, None], vel, 0.0)
+        vel, cvy = half_kick(p, s)
         omega = s.omega + half * s.torque / inertia(s) if rot else s.omega
         M = p.cover_mass
-        cvy = s.cover_vy + half * (s.cover_fy / M - p.gravity - p.drag * s.cover_vy)
         pos, pos_lo = kahan_add(s.pos, s.pos_lo, dt * vel)
         pos = pos.at[:, 0].set(wrap_periodic(pos[:, 0], p.L))
         pos = jnp.where(s.mask[:, None], pos, s.pos)
@@ -504,11 +523,9 @@ def make_step(cfg: Config, builder=None):
         # Predicted full-step velocities v_n + dt a_n for the normal dashpot.
         vel_damp = jnp.where(s.mask[:, None], 2.0 * vel - s.vel, 0.0)
         cvy_damp = 2.0 * cvy - s.cover_vy
-        vmax = jnp.sqrt(jnp.max(jnp.where(s.mask, jnp.sum(vel * vel, -1), 0.0)))
-        # The cover too: the wall candidates hold while it moves less than skin/2.
-        vmax = jnp.maximum(vmax, jnp.sqrt(cover_vx_mid(p, stp) ** 2 + cvy * cvy))
+        path = s.path + path_increment(p, s, vel, cvy)
         s = s.set(pos=pos, pos_lo=pos_lo, cover_y=cy, cover_y_lo=cy_lo, cover_vy=cvy, step=stp,
-                  cover_x=cx, cover_x_lo=cx_lo, path=s.path + dt * vmax)
+                  cover_x=cx, cover_x_lo=cx_lo, path=path)
         s, aux = forces(p, s, vel, omega, cx, vel_damp, cvy_damp, lists)
         vel = vel + half * s.force / m
         vel = jnp.where(s.mask[:, None], vel, 0.0)
@@ -571,7 +588,7 @@ def make_step(cfg: Config, builder=None):
 
     return dict(step=step, integrate=integrate, observe=observe, forces=forces,
                 rebuild=rebuild, contact_lists=contact_lists, check_skin=check_skin,
-                initial_forces=initial_forces)
+                initial_forces=initial_forces, next_path=next_path)
 
 
 def make_advance(cfg: Config, builder, *, remat: bool = False):
@@ -582,8 +599,10 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
     rest (see OBS_MEAN, OBS_INST). ``n_records`` is static. The neighbour
     list is rebuilt
 
-    * on demand (``cfg.rebuild_on_demand``): before a step at which the path
-      bound ``state.path`` has reached ``REBUILD_AT`` of skin/2. The pairs'
+    * on demand (``cfg.rebuild_on_demand``): before a step after which the
+      path bound ``state.path`` would reach ``REBUILD_AT`` of skin/2 (the
+      coming drift is known from the half kick: a fast disk or a falling
+      cover cannot overshoot the trigger in one step). The pairs'
       coefficients come from ``state.nbr_idx`` and the wall candidates from
       the positions of the last rebuild (``pos_ref``, ``cover_x_ref``,
       ``cover_y_ref``) at the start of each call, so a chunked run and an
@@ -598,7 +617,7 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
     """
     fns = make_step(cfg, builder)
     rebuild, contact_lists, check = fns["rebuild"], fns["contact_lists"], fns["check_skin"]
-    integrate, observe = fns["integrate"], fns["observe"]
+    integrate, observe, next_path = fns["integrate"], fns["observe"], fns["next_path"]
     rb, rec = cfg.rebuild_every, cfg.record_every
 
     # Only the cover forces are needed every step (window means); the
@@ -621,7 +640,7 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
         def step(p, c):
             s, lists = c
             # The skin bound is checked before the rebuild resets the path.
-            s, lists = jax.lax.cond(s.path >= trigger,
+            s, lists = jax.lax.cond(next_path(p, s) >= trigger,
                                     lambda s, _: contact_lists(p, rebuild(p, check(p, s))),
                                     lambda s, lists: (s, lists), s, lists)
             s, _ = integrate(p, s, lists)

@@ -280,7 +280,7 @@ def test_rebuilds_on_demand(dense):
     # It rebuilt: the list belongs to later positions than the start's.
     assert np.max(np.abs(np.asarray(s.pos_ref - st.pos))) > 0.05 * d
     trigger = neighbors.REBUILD_AT * 0.5 * sysm.spec["skin"]
-    assert float(s.path) < 1.2 * trigger
+    assert float(s.path) < trigger                       # it looks ahead a step
     # Two chunks of 15 records equal one of 30.
     a, oa = run(sysm.params, st, N_REC // 2)
     b, ob = run(sysm.params, a, N_REC // 2)
@@ -293,13 +293,23 @@ def test_rebuilds_on_demand(dense):
 def test_on_demand_rebuild_checks_the_skin_first():
     """A path past skin/2 when a rebuild falls due is flagged (disp_ratio >
     1) before the rebuild resets it: the on-demand policy checks, it does not
-    trust."""
+    trust. And it looks ahead: a disk about to move 0.3 of the trigger in
+    one step, with the path at 0.85 of it, is rebuilt for before that step
+    (a trigger on the path alone would let the path reach 1.15 of the
+    trigger, past skin/2, a violation; a heavier cover falling while
+    settling did)."""
     import dataclasses
     sysm, st = _dense_system(0)
     cfg = dataclasses.replace(sysm.config, rebuild_on_demand=True)
     adv, fns = make_advance(cfg, sysm.builder)
     st = jax.jit(fns["initial_forces"])(sysm.params, st)
-    st = st.set(path=jnp.asarray(sysm.spec["skin"], st.path.dtype))   # 2 x skin/2 moved
-    s, _ = jax.jit(adv, static_argnums=2)(sysm.params, st, 1)
-    assert float(s.disp_ratio) >= 2.0 - 1e-9
-    assert float(s.path) < float(st.path)                 # and it did rebuild
+    run = jax.jit(adv, static_argnums=2)
+    s, _ = run(sysm.params, st.set(path=jnp.asarray(sysm.spec["skin"], st.path.dtype)), 1)
+    assert float(s.disp_ratio) >= 2.0 - 1e-9             # 2 x skin/2 moved: flagged
+    assert float(s.path) < float(sysm.spec["skin"])       # and it did rebuild
+    trigger = neighbors.REBUILD_AT * 0.5 * sysm.spec["skin"]
+    fast = st.vel.at[0].set(jnp.asarray([0.3 * trigger / sysm.spec["dt"], 0.0], st.vel.dtype))
+    ahead = st.set(path=jnp.asarray(0.85 * trigger, st.path.dtype), vel=fast)
+    assert float(fns["next_path"](sysm.params, ahead)) > trigger
+    s, _ = run(sysm.params, ahead, 1)
+    assert float(s.disp_ratio) < 1.0 and float(s.path) < trigger

@@ -123,6 +123,50 @@ def test_resume_after_the_first_group(runs, tmp_path, monkeypatch):
         da["signals"]["time"].shape[1]
 
 
+_LIMITED_SWEEP = """
+import pickle, resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), resource.RLIM_INFINITY))
+from jaxgran import sweep as SW
+from jaxgran.io import OutputWriteError
+specs, seeds, kw = pickle.load(open(sys.argv[2], "rb"))
+try:
+    SW.run_specs(specs, seeds, out=sys.argv[3], **kw)
+except OutputWriteError as e:
+    print(e)
+    sys.exit(4)
+"""
+
+
+def test_full_disk_stops_the_sweep_and_resume_completes(runs, tmp_path):
+    """The grouped sweep under a file-size limit below its merged file: it
+    stops with the output error (what its checkpoint or parts hold, free
+    space, --resume); resumed without the limit it ends equal to the
+    uninterrupted sweep."""
+    import pickle
+    import subprocess
+    import sys
+    d, _, _ = runs
+    ref = d / "grouped.h5"
+    path = tmp_path / "full.h5"
+    args = tmp_path / "args.pkl"
+    args.write_bytes(pickle.dumps((SPECS, SEEDS, KW)))
+    limit = int(0.9 * ref.stat().st_size)
+    r = subprocess.run([sys.executable, "-c", _LIMITED_SWEEP, str(limit), str(args), str(path)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 4, (r.returncode, r.stderr[-3000:])
+    line = r.stdout.strip().splitlines()[-1]
+    assert line.startswith("cannot write ") and "free space" in line and "--resume" in line, line
+    assert not jio.is_complete(path)
+    SW.run_specs(SPECS, SEEDS, out=path, resume=True, **KW)
+    da, db = jio.read(ref), jio.read(path)
+    assert db["attrs"]["complete"]
+    for grp in ("signals", "warmup", "snapshots", "final_state"):
+        for k in da[grp]:
+            np.testing.assert_array_equal(da[grp][k], db[grp][k], err_msg=f"{grp}/{k}")
+    assert not (tmp_path / "full.h5.parts").exists()
+
+
 def test_sweep_takes_the_override_forms_of_build_system():
     """A dict of overrides works in build_sweep as in build_system (it kept
     only the names before)."""
