@@ -17,7 +17,7 @@ Contract:
   y is periodic for jax-md only; ``Ybox`` is taller than the cell plus a
   cutoff, so no pair is ever formed across it.
 * Rebuilds happen on demand where batches are mapped (CPU): before a step
-  at which the path bound has reached ``REBUILD_AT`` of skin/2; or on a
+  after which the path bound would reach ``REBUILD_AT`` of skin/2; or on a
   fixed cadence (every ``rebuild_every`` steps) under vmap, where a
   ``lax.cond`` evaluates both branches and a trigger would rebuild every
   step (``Config.rebuild_on_demand``, step.make_advance). The skin makes
@@ -68,10 +68,10 @@ MAX_OVERLAP = 0.25
 MAX_DISP_RATIO = 1.0
 
 # On-demand rebuilds (Config.rebuild_on_demand): the list is rebuilt before a
-# step when the path bound (State.path) has reached this fraction of skin/2.
-# The step after it would have to move a disk by 5 % of the skin (1 % of d
-# for the presets, about 50 cm/s) to break MAX_DISP_RATIO, which the check
-# at every record still catches.
+# step after which the path bound (State.path) would reach this fraction of
+# skin/2 (step.next_path looks one drift ahead). Only a single step moving a
+# disk by more than skin/2 can then break MAX_DISP_RATIO, which the check at
+# every record still catches.
 REBUILD_AT = 0.9
 
 

@@ -148,8 +148,8 @@ class Config:
       wall_capacity: disks per wall slot that the wall contacts are computed
         for (the disks within reach of that wall, listed at each rebuild;
         ``cell.wall_capacity``, a bound); 0 = every disk, every slot.
-      rebuild_on_demand: rebuild the list before a step when the path bound
-        reaches ``neighbors.REBUILD_AT`` of skin/2 (LAMMPS' ``neigh_modify
+      rebuild_on_demand: rebuild the list before a step after which the path
+        bound would reach ``neighbors.REBUILD_AT`` of skin/2 (LAMMPS' ``neigh_modify
         every 1 check yes``) instead of every ``rebuild_every`` steps. Chosen
         by ``system.assemble`` for automatic cadences where batches are
         mapped (CPU): under ``vmap`` the conditional would rebuild every step.
