@@ -10,7 +10,9 @@ of ``driver.Runner.record`` (the whole recording loop of every group:
 chunks, frames, appends, checkpoints) and of ``driver.Runner.chunk`` (the
 compiled advance with its checks and host transfers -- what
 benchmarks/sweep_speed.py's in-process benchmark and compare_lammps.py
-time), and their difference, the sweep's own cost per record. Unlike a
+time; only the calls made by ``record``, and each batch's first call
+includes loading its compiled program), and their difference, the sweep's
+own cost per record. Unlike a
 difference of two wall times this share does not move with the machine's
 slow phases: both parts are timed in the same run. The fixed costs of a
 sweep (start-up, settling or loading packings, compiling, the final merge)
@@ -72,9 +74,14 @@ def main(argv=None):
                + " ".join(argv if argv is not None else sys.argv[1:]),
                sweep="jaxgran " + " ".join(argv_sweep[:-3] + ["TMP/s.h5", "--overwrite", "--quiet"]),
                date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), wall_s=wall)
-    for (fname, line, func), (_, ncalls, _, cum, _) in pstats.Stats(prof).stats.items():
+    for (fname, line, func), (_, ncalls, _, cum, callers) in pstats.Stats(prof).stats.items():
         key = FUNCS.get((Path(fname).name, func))
         if key and "jaxgran" in fname:
+            if key == "chunks_s":
+                # Only the chunks of the recording loop (settling runs chunks too).
+                calls = [v for (f, _, fn), v in callers.items()
+                         if Path(f).name == "driver.py" and fn == "record"]
+                ncalls, cum = sum(v[1] for v in calls), sum(v[3] for v in calls)
             out[key] = out.get(key, 0.0) + cum
             out[key[:-2] + "_calls"] = ncalls
     out["outside_chunks_s"] = out["record_loop_s"] - out["chunks_s"]

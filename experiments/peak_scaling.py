@@ -65,6 +65,10 @@ def main(argv=None):
     ap.add_argument("--factor", type=float, default=4.0)
     ap.add_argument("--duration", type=float, default=0.36)
     ap.add_argument("--warmup", type=float, default=0.04)
+    ap.add_argument("--seed", type=int, default=0, help="packing seed of every system")
+    ap.add_argument("--variants", default="0,1,2",
+                    help="which variants to run (0 base, 1 cover mass, 2 stiffness); "
+                         "ratios need the base")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
     jg.configure()
@@ -77,13 +81,18 @@ def main(argv=None):
     out = Path(a.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     names = list(variants(presets[0], a.factor))
+    chosen = [int(k) for k in a.variants.split(",")]
+    if 0 not in chosen or not set(chosen) <= {0, 1, 2}:
+        raise SystemExit(f"--variants must include 0 (the base) and be among 0,1,2; got {a.variants}")
     rows, walls = [], {}
     for k, name in enumerate(names):
+        if k not in chosen:
+            continue
         specs = [S.make_spec(p, variants(p, a.factor)[name] + [f"cover_velocity={v / 10.0!r}"])
                  for p in presets for v in rates]
         path = out / f"variant{k}.h5"
         t0 = time.perf_counter()
-        SW.run_specs(specs, [0] * len(specs), duration=duration, warmup=warmup, out=path,
+        SW.run_specs(specs, [a.seed] * len(specs), duration=duration, warmup=warmup, out=path,
                      overwrite=True, chunk_steps=2000, progress=False, verbose=False)
         walls[name] = time.perf_counter() - t0
         res = analyze_file(path, store=True)
@@ -104,10 +113,11 @@ def main(argv=None):
                   and (gate is None or (r.get(gate) and b.get(gate))))
             r[f"{f}_over_base"] = r[f] / b[f] if ok else None
     pred = {names[0]: 1.0, names[1]: 1.0 / math.sqrt(a.factor), names[2]: math.sqrt(a.factor)}
+    pred = {k: v for i, (k, v) in enumerate(pred.items()) if i in chosen}
     (out / "peak_scaling.json").write_text(json.dumps(dict(
         command="python experiments/peak_scaling.py " + " ".join(argv if argv is not None else
                                                                  __import__("sys").argv[1:]),
-        date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), factor=a.factor,
+        date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), factor=a.factor, seed=a.seed,
         duration_s=duration, warmup_s=warmup, wall_s=walls,
         cover_mode_prediction=pred, rows=rows), indent=1, default=float))
     print("| variant | preset | v mm/s | periodic | significant peak Hz | / base | strongest Hz | "

@@ -676,10 +676,11 @@ def _cmd_diagnose(args):
 
 
 class _Terminated(BaseException):
-    """SIGTERM outside a run's chunks (settling, compiling, analysing):
-    raised by the handler main() installs, so the command ends with one line
-    instead of the silent default kill. (Within chunks, driver.StopSignals
-    finishes the chunk first.)"""
+    """SIGTERM where driver.StopSignals is not in charge (start-up,
+    settling, compiling, a run without an output file): raised by the
+    handler main() installs once Python regains control from the call in
+    flight, so the command ends with one line instead of the silent default
+    kill. (In a run with an output, StopSignals finishes the chunk first.)"""
 
 
 def _raise_terminated(signum, frame):
@@ -687,14 +688,17 @@ def _raise_terminated(signum, frame):
 
 
 def _resume_hint(args) -> str:
-    """How to go on after a signal: --resume only where a checkpoint exists."""
+    """How to go on after a signal: for run and sweep, --resume only where a
+    checkpoint exists (a sweep of several batches keeps its checkpoints and
+    finished batches in OUT.parts/)."""
     out = getattr(args, "out", None)
     if args.cmd == "reproduce":
         return "; rerun with --resume to continue"
     if args.cmd not in ("run", "sweep") or not out:
         return ""
     from .io import checkpoint_path
-    if checkpoint_path(out).exists():
+    parts = Path(str(out) + ".parts")
+    if checkpoint_path(out).exists() or (parts.is_dir() and any(parts.iterdir())):
         return "; rerun the same command with --resume to continue"
     again = " with --overwrite" if Path(out).exists() else ""
     return f"; nothing was checkpointed yet: rerun the same command{again}"
@@ -713,9 +717,9 @@ def main(argv=None):
     from .runtime import ensure_configured
     import signal
     import threading
-    old_term = None
+    installed, old_term = False, None
     if threading.current_thread() is threading.main_thread():
-        old_term = signal.signal(signal.SIGTERM, _raise_terminated)
+        old_term, installed = signal.signal(signal.SIGTERM, _raise_terminated), True
     try:
         ensure_configured()  # devices and compilation cache (jaxgran.runtime)
         batch_mode()        # a bad JAXGRAN_BATCH is refused before any work
@@ -745,12 +749,11 @@ def main(argv=None):
         print(f"\njaxgran: interrupted (SIGINT){_resume_hint(args)}", file=sys.stderr)
         return 130
     except _Terminated:
-        print(f"\njaxgran: SIGTERM received outside a chunk (start-up, settling, compiling)"
-              f"{_resume_hint(args)}", file=sys.stderr)
+        print(f"\njaxgran: SIGTERM received{_resume_hint(args)}", file=sys.stderr)
         return 128 + int(signal.SIGTERM)
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        if installed:   # (None: a handler not set from Python; the default stands in)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if old_term is None else old_term)
 
 
 if __name__ == "__main__":

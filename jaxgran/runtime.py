@@ -114,8 +114,10 @@ def _backends_started() -> bool:
         return True
 
 
-def _entry_digest(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
+def _entry_digest(cache_key: str, data: bytes) -> str:
+    """SHA-256 of a cache entry's key and bytes: an entry moved under another
+    key, its stamp with it, does not match either."""
+    return hashlib.sha256(cache_key.encode() + b"\0" + data).hexdigest()
 
 
 def _evict_unreadable_entries():
@@ -129,9 +131,10 @@ def _evict_unreadable_entries():
       (copied from another cache, put under the wrong name) -- would be
       deserialized and run as if it were the program asked for: a crash or
       a wrong result. Each entry jaxgran writes gets a ``KEY-jaxgran``
-      file beside it with the SHA-256 of its bytes; an entry whose bytes do
-      not match it (or that has none) is deleted before JAX reads it, which
-      costs a recompile.
+      file beside it with the SHA-256 of its key and bytes; an entry that
+      does not match it (or that has none) is deleted before JAX reads it,
+      which costs a recompile (also when another process is still writing
+      it: JAX writes entries in place).
     """
     from jax._src import compilation_cache as _cc
     get, put = _cc.get_executable_and_time, _cc.put_executable_and_time
@@ -142,10 +145,11 @@ def _evict_unreadable_entries():
         cache = _cc._get_cache(backend)
         folder = getattr(cache, "path", None) or getattr(cache, "_path", None)
         if folder is None:
-            return None, None
+            return None, None, None
         folder = str(folder)
         return (os.path.join(folder, f"{cache_key}-cache"),
-                os.path.join(folder, f"{cache_key}-jaxgran"))
+                os.path.join(folder, f"{cache_key}-jaxgran"),
+                os.path.join(folder, f"{cache_key}-atime"))
 
     def evict(paths):
         for path in paths:
@@ -155,7 +159,7 @@ def _evict_unreadable_entries():
                 pass
 
     def get_or_evict(cache_key, compile_options, backend, *args, **kw):
-        entry, stamp = entry_paths(backend, cache_key)
+        entry, stamp, atime = entry_paths(backend, cache_key)
         if entry is not None and os.path.exists(entry):
             try:
                 with open(entry, "rb") as fh:
@@ -164,22 +168,22 @@ def _evict_unreadable_entries():
                     known = fh.read().strip()
             except OSError:
                 known, data = None, b""
-            if known != _entry_digest(data):
-                evict((entry, stamp))
+            if known != _entry_digest(cache_key, data):
+                evict((entry, stamp, atime))
                 return None, None          # a miss: JAX compiles and writes it
         try:
             return get(cache_key, compile_options, backend, *args, **kw)
         except Exception:
             if entry is not None:
-                evict((entry, stamp))
+                evict((entry, stamp, atime))
             raise                  # JAX warns and recompiles
 
     def put_and_stamp(cache_key, module_name, executable, backend, *args, **kw):
         put(cache_key, module_name, executable, backend, *args, **kw)
-        entry, stamp = entry_paths(backend, cache_key)
+        entry, stamp, _ = entry_paths(backend, cache_key)
         try:
             with open(entry, "rb") as fh:
-                digest = _entry_digest(fh.read())
+                digest = _entry_digest(cache_key, fh.read())
             tmp = f"{stamp}.{os.getpid()}.tmp"
             with open(tmp, "w") as fh:
                 fh.write(digest)

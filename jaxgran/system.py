@@ -37,7 +37,7 @@ from .neighbors import MAX_REALLOCATIONS, NeighborBuilder, error_code, until_it_
 from .runtime import ensure_configured
 from .step import State, make_step
 
-PACKING_VERSION = 4
+PACKING_VERSION = 5
 SETTLE_DT_FACTOR = 3.0
 # Parameters that do not change the settled packing.
 _NOT_SETTLING = {"cover_velocity", "drag", "dt", "record_every", "rebuild_every",

@@ -59,7 +59,8 @@ def _stamped(entries):
     for p in entries:
         data = p.read_bytes()
         assert decompress_executable(data), p
-        assert _stamp(p).read_text() == hashlib.sha256(data).hexdigest(), p
+        key = p.name[:-len("-cache")]
+        assert _stamp(p).read_text() == hashlib.sha256(key.encode() + b"\0" + data).hexdigest(), p
 
 
 def test_corrupt_and_foreign_entries_cost_a_recompile_and_are_replaced(tmp_path):
