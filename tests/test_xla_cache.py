@@ -54,9 +54,15 @@ def _stamp(entry):
     return entry.with_name(entry.name[:-len("-cache")] + "-jaxgran")
 
 
-def _stamped(entries):
-    """Every entry a readable executable with the digest jaxgran wrote beside it."""
-    for p in entries:
+def _stamped(entries, *, all_of_them=True):
+    """Every entry a readable executable with the digest jaxgran wrote beside
+    it. ``all_of_them=False``: an entry may be missing -- JAX writes only
+    programs that took 0.5 s or more to compile (jaxgran.runtime), and a
+    recompile near that threshold can fall below it -- but one at least is
+    there."""
+    present = [p for p in entries if all_of_them or p.exists()]
+    assert present, entries
+    for p in present:
         data = p.read_bytes()
         assert decompress_executable(data), p
         key = p.name[:-len("-cache")]
@@ -88,7 +94,7 @@ def test_corrupt_and_foreign_entries_cost_a_recompile_and_are_replaced(tmp_path)
             p.write_bytes(kinds[i % 2](i, p))
         again, _ = _run(cache, tmp_path / f"run{k}.h5")
         _same(first, again)
-        _stamped(entries)
+        _stamped(entries, all_of_them=False)
 
 
 def test_cache_folder_is_keyed_by_host():
