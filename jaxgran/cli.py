@@ -11,6 +11,7 @@ holds: free space and rerun with --resume (docs/output.md).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -675,16 +676,25 @@ def _cmd_diagnose(args):
     return 0
 
 
-class _Terminated(BaseException):
-    """SIGTERM where driver.StopSignals is not in charge (start-up,
-    settling, compiling, a run without an output file): raised by the
-    handler main() installs once Python regains control from the call in
-    flight, so the command ends with one line instead of the silent default
-    kill. (In a run with an output, StopSignals finishes the chunk first.)"""
-
-
-def _raise_terminated(signum, frame):
-    raise _Terminated
+def _terminate_now(args):
+    """The SIGTERM handler where driver.StopSignals is not in charge
+    (start-up, settling, compiling, a run without an output file, the final
+    write): one line, then exit 143 at once. An exception raised from a
+    handler can be swallowed (Python drops one raised inside a garbage-
+    collection callback), and SIGTERM's default is to end the process
+    anyway; what a run has written survives this as it survives kill -9
+    (docs/output.md)."""
+    def handler(signum, frame):
+        try:
+            sys.stdout.flush()
+        except Exception:
+            pass
+        try:
+            sys.stderr.write(f"\njaxgran: SIGTERM received{_resume_hint(args)}\n")
+            sys.stderr.flush()
+        finally:
+            os._exit(128 + signum)
+    return handler
 
 
 def _resume_hint(args) -> str:
@@ -719,7 +729,7 @@ def main(argv=None):
     import threading
     installed, old_term = False, None
     if threading.current_thread() is threading.main_thread():
-        old_term, installed = signal.signal(signal.SIGTERM, _raise_terminated), True
+        old_term, installed = signal.signal(signal.SIGTERM, _terminate_now(args)), True
     try:
         ensure_configured()  # devices and compilation cache (jaxgran.runtime)
         batch_mode()        # a bad JAXGRAN_BATCH is refused before any work
@@ -748,9 +758,6 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f"\njaxgran: interrupted (SIGINT){_resume_hint(args)}", file=sys.stderr)
         return 130
-    except _Terminated:
-        print(f"\njaxgran: SIGTERM received{_resume_hint(args)}", file=sys.stderr)
-        return 128 + int(signal.SIGTERM)
     finally:
         if installed:   # (None: a handler not set from Python; the default stands in)
             signal.signal(signal.SIGTERM, signal.SIG_DFL if old_term is None else old_term)
