@@ -336,12 +336,9 @@ def test_signal_before_the_first_chunk_is_one_message(signame, tmp_path):
     as it did here once; a second Ctrl-C then stops the run.)"""
     import signal
     out = tmp_path / "run.h5"
-    # A job started in the background inherits SIGINT ignored (the shell's
-    # doing), and Python then keeps it ignored: give the child the default.
     p = subprocess.Popen([sys.executable, "-m", "jaxgran.cli", "run", "--preset", "small",
                           "--duration", "0.3", "--quiet", "--out", str(out)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert p.stdout.readline().startswith("jaxgran ")      # printed before the build
     sig = getattr(signal, signame)
     p.send_signal(sig)
