@@ -250,8 +250,7 @@ class Runner:
         """A skin violation at an automatic cadence that has a faster one left."""
         sysm = self.system
         rb = sysm.config.rebuild_every
-        auto = all(int(sp["rebuild_every"]) == 0 for sp in sysm.specs)
-        return (auto and not sysm.config.rebuild_on_demand and rb in P.AUTO_CADENCES[:-1]
+        return (P.automatic_cadence(sysm.specs) and not sysm.config.rebuild_on_demand and rb in P.AUTO_CADENCES[:-1]
                 and bool(np.any(skin_violated(to_host(state.disp_ratio)))))
 
     def set_cadence(self, rebuild_every: int):
@@ -379,7 +378,6 @@ class Runner:
     def _checkpoint_meta(self, plan: Plan, save, done: dict) -> dict:
         from . import io as jio
         return dict(run=jio.run_fingerprint(self.system.specs, self.system.seeds),
-                    shape=list(self.system.state.pos.shape),
                     done=done, n_warm=plan.n_warm, n_main=plan.n_main, chunk=plan.chunk,
                     save_every_records=plan.every, save_fields=list(save.fields),
                     save_final=save.final, stopped=self.stopped_json(),
@@ -394,9 +392,9 @@ class Runner:
         from . import io as jio
         st, meta = jio.load_checkpoint(ckpt)
         sysm = self.system
+        run = jio.run_fingerprint(sysm.specs, sysm.seeds)
         # (Checkpoints older than the fingerprint are checked by shape only.)
-        if (meta.get("run", jio.run_fingerprint(sysm.specs, sysm.seeds))
-                != jio.run_fingerprint(sysm.specs, sysm.seeds)
+        if (meta.get("run", run) != run
                 or tuple(np.shape(st.get("pos"))) != tuple(sysm.state.pos.shape)):
             raise P.ParameterError(
                 f"--resume: {ckpt} is the checkpoint of another run (other parameters, seeds or "

@@ -700,6 +700,12 @@ AUTO_CADENCES = (20, 10)
 AUTO_SAFETY = 2.0
 
 
+def automatic_cadence(specs: list) -> bool:
+    """No spec sets ``rebuild_every`` (0: automatic): the rebuild policy is
+    jaxgran's to choose (on demand or ``rebuild_cadence``)."""
+    return all(int(sp["rebuild_every"]) == 0 for sp in specs)
+
+
 def rebuild_cadence(specs: list) -> int:
     r"""Steps between neighbour-list rebuilds for a batch of specs.
 

@@ -240,8 +240,7 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
     # every step; on an accelerator it would also read the predicate back
     # every step, so a single system keeps the fixed cadence there too):
     # docs/model.md 1.6.
-    on_demand = (all(int(sp["rebuild_every"]) == 0 for sp in specs)
-                 and batching.batch_mode() == "map")
+    on_demand = P.automatic_cadence(specs) and batching.batch_mode() == "map"
 
     def config(builder):
         return P.Config(n=n_slots, n_blades=s0["n_blades"], rotation=bool(s0["rotation"]),
