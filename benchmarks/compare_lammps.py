@@ -14,6 +14,11 @@ Cases (particle-steps per second = disks x steps / wall time of the steps):
 * ``paper-720`` batches: jaxgran advancing B = 1, 8, 16, 32, 64 systems at
   once (a sweep of cover velocities 0.2 ... 30 mm/s), against the same
   LAMMPS single-system numbers (LAMMPS runs one system per process).
+* ``--pinned B:P``: jaxgran's batch of B as P processes at once, each
+  pinned to a core with one XLA device and B/P of the members
+  (benchmarks/pinned_worker.py), the aggregate summed as for LAMMPS's
+  concurrent single-rank processes; ``1:1`` is one system on one core, as
+  a single-rank LAMMPS process runs.
 * ``wide-K``: the paper-720 cell tiled K times in x (N = 720 K disks,
   L = 0.8 K cm, 4 K blades per plate), up to ~1e5 disks.
 
@@ -116,6 +121,45 @@ class JaxgranCase:
         t0 = time.perf_counter()
         self._chunk()
         return self.n_particles * self.steps / (time.perf_counter() - t0)
+
+
+class PinnedJaxgran:
+    """``processes`` jaxgran processes at once, each pinned to a core of its
+    own with one XLA device and ``batch // processes`` of the members
+    (benchmarks/pinned_worker.py): for jaxgran what LAMMPS's concurrent
+    single-rank processes are for LAMMPS. ``time_once`` times one chunk in
+    every process at the same moment and returns the sum of their rates,
+    as run_lammps_concurrent's aggregate is summed."""
+
+    def __init__(self, case, batch, steps, processes, dtype="float32"):
+        cores = sorted(os.sched_getaffinity(0))
+        if batch % processes or processes > len(cores):
+            raise ValueError(f"--pinned {batch}:{processes}: the batch must split evenly over "
+                             f"at most {len(cores)} processes (one per core)")
+        worker = Path(__file__).with_name("pinned_worker.py")
+        self.batch, self.processes = batch, processes
+        self.procs = [subprocess.Popen(
+            [sys.executable, str(worker), str(cores[c]), case, str(batch // processes),
+             str(steps), dtype], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            for c in range(processes)]
+        ready = [p.stdout.readline().split() for p in self.procs]
+        if any(not r or r[0] != "ready" for r in ready):
+            self.close()
+            raise RuntimeError(f"a pinned jaxgran worker did not start ({case}, B={batch})")
+        self.first_s = max(float(r[1]) for r in ready)
+        self.steps = int(ready[0][2])
+
+    def time_once(self) -> float:
+        for p in self.procs:
+            p.stdin.write("time\n")
+            p.stdin.flush()
+        return sum(float(p.stdout.readline()) for p in self.procs)
+
+    def close(self):
+        for p in self.procs:
+            if p.stdin:
+                p.stdin.close()
+            p.wait(timeout=120)
 
 
 def lammps_env():
@@ -251,6 +295,9 @@ def main(argv=None):
     ap.add_argument("--copies", type=int, default=2,
                     help="also run this many single-rank LAMMPS processes at once (the aggregate "
                          "of a user's sweep on this machine); 0: do not")
+    ap.add_argument("--pinned", default="1:1,16:2",
+                    help="jaxgran as processes pinned to one core each, B:P[,B:P...]: B members "
+                         "split over P processes at once ('' = none; paper-720 only)")
     ap.add_argument("--lammps-ref", type=float, default=None,
                     help="a single-rank LAMMPS paper-720 throughput measured elsewhere (particle-"
                          "steps/s), e.g. on the CPU machine, for ratios where LAMMPS is not run "
@@ -259,6 +306,12 @@ def main(argv=None):
     if a.quick:
         a.reps, a.steps, a.batches, a.wide = 2, 1000, "1,16", "4"
     batches = [int(b) for b in a.batches.split(",") if b]
+    try:
+        pinned = [tuple(int(x) for x in q.split(":")) for q in a.pinned.split(",") if q]
+        if any(len(q) != 2 or q[0] < 1 or q[1] < 1 or q[0] % q[1] for q in pinned):
+            raise ValueError
+    except ValueError:
+        ap.error(f"--pinned: expected B:P pairs with B a multiple of P, e.g. 1:1,16:2; got {a.pinned!r}")
     wide = [int(k) for k in a.wide.split(",") if k]
     ranks = [int(r) for r in a.ranks.split(",") if r]
     decks = [d for d in a.decks.split(",") if d]
@@ -290,8 +343,13 @@ def main(argv=None):
         for B in bs:
             st = steps_for(n_case * B, a.steps)
             jc = JaxgranCase(case, B, st, a.dtype)
-            jcases[B] = jc
+            jcases[(B, 0)] = jc
             log(f"[{case}] jaxgran B={B}: compile + first chunk {jc.first_s:.1f} s ({jc.steps} steps)")
+        for B, P in (pinned if case == "paper-720" else ()):
+            jc = PinnedJaxgran(case, B, steps_for(n_case * B // P, a.steps), P, a.dtype)
+            jcases[(B, P)] = jc
+            log(f"[{case}] jaxgran B={B} as {P} pinned processes: compile + first chunk "
+                f"{jc.first_s:.1f} s ({jc.steps} steps)")
         do_lammps = bool(ranks) and (not k_wide or k_wide <= a.lammps_wide_max)
         starts = {deck: deck_start(case, deck) for deck in decks} if do_lammps else {}
         lsteps = steps_for(n_case, a.steps)
@@ -310,8 +368,8 @@ def main(argv=None):
                         sp, st, wd, copies=copies, n_warm=200, n_run=lsteps, deck=deck,
                         suffix=suffix))
                 samples.setdefault(("lammps", setup), []).append(rate)
-            for B, jc in jcases.items():
-                samples.setdefault(("jaxgran", B), []).append(jc.time_once())
+            for key, jc in jcases.items():
+                samples.setdefault(("jaxgran", key), []).append(jc.time_once())
             log(f"[{case}] repetition {rep + 1}/{a.reps} done")
         for (code, x), vals in samples.items():
             med, spread = _median(vals)
@@ -321,14 +379,21 @@ def main(argv=None):
                 deck, rk, suffix, copies = x
                 r.update(batch=1, ranks=rk, deck=deck, suffix=suffix or "", copies=copies,
                          steps=lsteps, label=lammps_label(deck, rk, suffix, copies))
+            elif x[1]:
+                jc = jcases[x]
+                r.update(batch=x[0], processes=x[1], pinned=True, devices=x[1], steps=jc.steps,
+                         first_chunk_s=jc.first_s, dtype=a.dtype,
+                         label=f"B = {x[0]} as {x[1]} pinned single-device processes at once")
+                jc.close()
             else:
                 jc = jcases[x]
-                r.update(batch=x, devices=jc.runner.n_devices, steps=jc.steps,
+                r.update(batch=x[0], processes=1, pinned=False, devices=jc.runner.n_devices,
+                         steps=jc.steps,
                          compile_s=max(0.0, jc.first_s - jc.n_particles * jc.steps / med),
-                         first_chunk_s=jc.first_s, dtype=jc.spec["dtype"])
+                         first_chunk_s=jc.first_s, dtype=jc.spec["dtype"],
+                         label=f"B = {x[0]}, one process, {jc.runner.n_devices} device(s)")
             results.append(r)
-            log(f"  {code:8s} {case:10s} B={r['batch']:3d} n={r['n']:6d} "
-                + (r["label"] if code == "lammps" else f"devices={r['devices']}")
+            log(f"  {code:8s} {case:10s} B={r['batch']:3d} n={r['n']:6d} " + r["label"]
                 + f": {med:.3e} particle-steps/s (spread {100 * spread:.0f} %)")
     ratios = []
     for r in results:
@@ -336,7 +401,8 @@ def main(argv=None):
             continue
         for l in results:
             if l["code"] == "lammps" and l["case"] == r["case"]:
-                ratios.append(dict(case=r["case"], batch=r["batch"], lammps=l["label"],
+                ratios.append(dict(case=r["case"], batch=r["batch"], jaxgran=r["label"],
+                                   lammps=l["label"],
                                    lammps_ranks=l["ranks"], deck=l["deck"], copies=l["copies"],
                                    ratio=r["particle_steps_per_s"] / l["particle_steps_per_s"]))
     if a.lammps_ref:
@@ -346,7 +412,7 @@ def main(argv=None):
                                    lammps_ranks="ref", ratio=r["particle_steps_per_s"] / a.lammps_ref))
     log("\njaxgran / LAMMPS (particle-steps per second):")
     for q in ratios:
-        log(f"  {q['case']:10s} B={q['batch']:3d} vs LAMMPS {q['lammps']}: {q['ratio']:.2f}")
+        log(f"  {q['case']:10s} {q.get('jaxgran', '')} vs LAMMPS {q['lammps']}: {q['ratio']:.3f}")
     info = dict(machine=platform.processor() or platform.machine(), cpus=os.cpu_count(),
                 jax=jax.__version__, devices=[str(d) for d in jax.devices()],
                 date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv))
@@ -372,9 +438,13 @@ def write_report(out: Path, res: dict):
     R = res["results"]
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     jb = sorted((r["batch"], r["particle_steps_per_s"]) for r in R
-                if r["code"] == "jaxgran" and r["case"] == "paper-720")
+                if r["code"] == "jaxgran" and r["case"] == "paper-720" and not r.get("pinned"))
     if jb:
         ax[0].plot(*zip(*jb), "o-", color="C0", label="jaxgran, B systems at once")
+    jp = sorted((r["batch"], r["particle_steps_per_s"]) for r in R
+                if r["code"] == "jaxgran" and r["case"] == "paper-720" and r.get("pinned"))
+    if jp:
+        ax[0].plot(*zip(*jp), "D", color="C1", label="jaxgran, one pinned process per core")
     styles = ["-", "--", ":", "-.", (0, (5, 1)), (0, (1, 3))]
     lam = [r for r in R if r["code"] == "lammps" and r["case"] == "paper-720"]
     for k, r in enumerate(lam):
@@ -386,7 +456,8 @@ def write_report(out: Path, res: dict):
     ax[0].set_ylim(0, None)
     ax[0].legend(fontsize=8)
     single = lambda r: r["batch"] == 1 and r["case"] != "paper-1080"
-    pts = sorted((r["n"], r["particle_steps_per_s"]) for r in R if r["code"] == "jaxgran" and single(r))
+    pts = sorted((r["n"], r["particle_steps_per_s"]) for r in R
+                 if r["code"] == "jaxgran" and single(r) and not r.get("pinned"))
     if pts:
         ax[1].plot(*zip(*pts), "o-", color="C0", label="jaxgran, one system")
     for k, label in enumerate(sorted({r["label"] for r in R if r["code"] == "lammps"})):

@@ -392,7 +392,12 @@ def make_step(cfg: Config, builder=None):
         bond, fcap = contact.capillary_bond(s.bond, dist, pl.reach, pl.d_min, pl.r_eff, p.K,
                                             p.bond_rupture)
         fr = fcap - c.fn                                            # along n, on i
-        force = jnp.stack([_row_sum(fr * nx - c.ft * ny), _row_sum(fr * ny + c.ft * nx)], -1)
+        # Each contact's force in buffers of its own before the row sums:
+        # otherwise XLA's CPU backend fuses the contact law and the bond
+        # into the reduction, which then cost 8 us a step more (paper-720,
+        # one core, docs/performance.md 4.3).
+        fx, fy = _materialise(s.step, (fr * nx - c.ft * ny, fr * ny + c.ft * nx))
+        force = jnp.stack([_row_sum(fx), _row_sum(fy)], -1)
         torque = _row_sum(ri * c.ft) if rot else None
         return force, torque, c.hist, bond, dict(
             pe=0.5 * jnp.sum(contact.normal_energy(c.xi, pl.k_n)),
@@ -428,6 +433,9 @@ def make_step(cfg: Config, builder=None):
                         k_n=wl.k_n, c_n=wl.c_n, k_t=wl.k_t)
         fx = -k.fn * nx - k.ft * ny                     # on the disk
         fy = -k.fn * ny + k.ft * nx
+        # As for the pairs: XLA would otherwise compute the wall law again in
+        # each scatter's operand (3.5 us a step, docs/performance.md 4.3).
+        fx, fy, k = _materialise(s.step, (fx, fy, k))
         energy = contact.normal_energy(k.xi, wl.k_n)
         if dense:
             force = jnp.stack([_row_sum(fx), _row_sum(fy)], -1)
@@ -498,18 +506,27 @@ def make_step(cfg: Config, builder=None):
         vmax = jnp.maximum(vmax, jnp.sqrt(cover_vx_mid(p, s.step + 1) ** 2 + cvy * cvy))
         return p.dt * vmax
 
-    def next_path(p: Params, s: State):
-        """The path bound after the next step (on-demand rebuilds look ahead
-        with it: make_advance)."""
-        return s.path + path_increment(p, s, *half_kick(p, s))
+    def look_ahead(p: Params, s: State):
+        """``(kick, increment)``: the next step's first half kick and what
+        its drift adds to the path bound. On-demand rebuilds decide with them
+        (make_advance) and hand them to ``integrate``: a rebuild changes
+        neither the velocities nor the forces they are made of."""
+        kick = half_kick(p, s)
+        return kick, path_increment(p, s, *kick)
 
-    def integrate(p: Params, s: State, lists=None):
+    def next_path(p: Params, s: State):
+        """The path bound after the next step."""
+        return s.path + look_ahead(p, s)[1]
+
+    def integrate(p: Params, s: State, lists=None, ahead=None):
         """One velocity-Verlet step; returns the new state and the force aux.
-        ``lists``: as for ``forces``."""
+        ``lists``: as for ``forces``; ``ahead``: ``look_ahead(p, s)`` if
+        already computed."""
         dt = p.dt
         half = 0.5 * dt
         m = s.mass[:, None]
-        vel, cvy = half_kick(p, s)
+        (vel, cvy), increment = look_ahead(p, s) if ahead is None else ahead
+        path = s.path + increment
         omega = s.omega + half * s.torque / inertia(s) if rot else s.omega
         M = p.cover_mass
         pos, pos_lo = kahan_add(s.pos, s.pos_lo, dt * vel)
@@ -523,7 +540,6 @@ def make_step(cfg: Config, builder=None):
         # Predicted full-step velocities v_n + dt a_n for the normal dashpot.
         vel_damp = jnp.where(s.mask[:, None], 2.0 * vel - s.vel, 0.0)
         cvy_damp = 2.0 * cvy - s.cover_vy
-        path = s.path + path_increment(p, s, vel, cvy)
         s = s.set(pos=pos, pos_lo=pos_lo, cover_y=cy, cover_y_lo=cy_lo, cover_vy=cvy, step=stp,
                   cover_x=cx, cover_x_lo=cx_lo, path=path)
         s, aux = forces(p, s, vel, omega, cx, vel_damp, cvy_damp, lists)
@@ -588,7 +604,7 @@ def make_step(cfg: Config, builder=None):
 
     return dict(step=step, integrate=integrate, observe=observe, forces=forces,
                 rebuild=rebuild, contact_lists=contact_lists, check_skin=check_skin,
-                initial_forces=initial_forces, next_path=next_path)
+                initial_forces=initial_forces, next_path=next_path, look_ahead=look_ahead)
 
 
 def make_advance(cfg: Config, builder, *, remat: bool = False):
@@ -617,7 +633,7 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
     """
     fns = make_step(cfg, builder)
     rebuild, contact_lists, check = fns["rebuild"], fns["contact_lists"], fns["check_skin"]
-    integrate, observe, next_path = fns["integrate"], fns["observe"], fns["next_path"]
+    integrate, observe, look_ahead = fns["integrate"], fns["observe"], fns["look_ahead"]
     rb, rec = cfg.rebuild_every, cfg.record_every
 
     # Only the cover forces are needed every step (window means); the
@@ -639,11 +655,12 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
 
         def step(p, c):
             s, lists = c
+            ahead = look_ahead(p, s)
             # The skin bound is checked before the rebuild resets the path.
-            s, lists = jax.lax.cond(next_path(p, s) >= trigger,
+            s, lists = jax.lax.cond(s.path + ahead[1] >= trigger,
                                     lambda s, _: contact_lists(p, rebuild(p, check(p, s))),
                                     lambda s, lists: (s, lists), s, lists)
-            s, _ = integrate(p, s, lists)
+            s, _ = integrate(p, s, lists, ahead)
             return (s, lists), (s.cover_fx, s.cover_fy)
 
         def record(p, c):
