@@ -286,8 +286,8 @@ def run(system, *, duration: float, warmup: float = 0.0, save: Save | None = Non
     at the frames, so it changes neither when frames are taken nor what
     they hold, and a record is the same whatever the chunk, except where a
     chunk is redone or stopped as a whole (a ``keep_going`` stop, a faster
-    rebuild cadence after a skin violation). It still sets how the warm-up
-    and the duration are rounded up (to whole chunks, ``driver.plan_run``).
+    rebuild cadence after a skin violation). The warm-up and the duration
+    are rounded up to whole records, not chunks (``driver.plan_run``).
 
     ``system`` is not changed: the run advances a copy, returned as
     ``Result.system``.

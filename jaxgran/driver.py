@@ -161,20 +161,19 @@ def _n_records(seconds, spec, multiple):
 
 def plan_run(spec, mult: int, *, duration: float, warmup: float, chunk_steps: int,
              save=None) -> Plan:
-    """One chunk length for the whole run (one compilation, plus the
-    lengths that the frames cut); the warm-up and the recorded duration are
-    rounded up to whole chunks, or the chunk is shortened to the whole run
-    when that is shorter. ``mult``: the advance's records_multiple."""
+    """The warm-up and the recorded duration in records (each rounded up to
+    a whole record, or to ``mult`` records, the advance's
+    records_multiple), and one chunk length for the whole run, shortened to
+    the longer phase when that is shorter. The chunk is a performance
+    setting only: a shorter chunk (a phase's tail, a cut at a frame) runs
+    in the program of this length (Runner.chunk), so the records do not
+    depend on it."""
     from .save import Save
     save = Save() if save is None else save
     chunk = max(mult, (chunk_steps // spec["record_every"]) // mult * mult)
     n_warm = _n_records(warmup, spec, mult)
     n_main = _n_records(duration, spec, mult)
-    chunk = min(chunk, max(n_main, mult))
-    if n_warm:
-        chunk = min(chunk, n_warm)
-        n_warm = -(-n_warm // chunk) * chunk
-    n_main = -(-n_main // chunk) * chunk
+    chunk = min(chunk, max(n_main, n_warm, mult))
     return Plan(chunk=chunk, n_warm=n_warm, n_main=n_main,
                 every=save.interval_records(spec, mult))
 
@@ -195,6 +194,9 @@ class Runner:
         self.keep_going = keep_going and system.batched
         self.stopped: dict[int, dict] = {}
         self._compiled = {}
+        # The compiled chunk length that shorter chunks run in (set by
+        # ``record`` to its plan's chunk; None: each length its own).
+        self.program_records = None
         self.sharding = batch_sharding(system.size) if (shard and system.batched) else None
         self._setup()
 
@@ -212,11 +214,14 @@ class Runner:
         return place(tree, self.sharding)
 
     def _fn(self, n_records: int):
+        """The program of ``n_records`` records, ``(params, state, n_active)
+        -> (state, signals)``: it runs the first ``n_active`` of them."""
         if n_records not in self._compiled:
-            adv = self.advance_fn
-            f = lambda p, s: adv(p, s, n_records)
-            if self.system.batched:
-                f = over_batch(f, self.sharding)
+            adv, batched, sharding = self.advance_fn, self.system.batched, self.sharding
+
+            def f(p, s, n_active):
+                g = lambda p, s: adv(p, s, n_records, n_active)
+                return (over_batch(g, sharding) if batched else g)(p, s)
             self._compiled[n_records] = jax.jit(f)
         return self._compiled[n_records]
 
@@ -274,12 +279,15 @@ class Runner:
         if n_records % self.records_multiple:
             raise ValueError(f"chunk length must be a multiple of {self.records_multiple} records")
         sysm = self.system
+        # A shorter chunk runs in the program of the run's chunk length: no
+        # compilation per tail or frame cut, and the same steps either way.
+        length = max(n_records, self.program_records or 0)
 
         def attempt():
             start = self._place(sysm.state.set(nbr_error=jnp.zeros_like(sysm.state.nbr_error),
                                                disp_ratio=jnp.zeros_like(sysm.state.disp_ratio),
                                                ov_max=jnp.zeros_like(sysm.state.ov_max)))
-            state, sig = self._fn(n_records)(self._place(sysm.params), start)
+            state, sig = self._fn(length)(self._place(sysm.params), start, np.int32(n_records))
             codes = np.atleast_1d(to_host(state.nbr_error))
             err = error_code(codes)
             small = int(partition.PEC.CELL_SIZE_TOO_SMALL)
@@ -293,7 +301,9 @@ class Runner:
                     "smaller than the one the list was allocated for (a state whose box was "
                     "changed after the system was built: build the system again). Data written "
                     "before this chunk are kept.")
-            sig = {k: np.array(to_host(v)) for k, v in sig.items()}
+            axis = 1 if sysm.batched else 0
+            sig = {k: np.array(np.take(to_host(v), np.arange(n_records), axis=axis))
+                   for k, v in sig.items()}
             sig["time"] = self._time(start, n_records)
             # NaN positions land in arbitrary cells and overflow the cell list:
             # growing cannot help, and the checks below name the first bad step.
@@ -399,9 +409,10 @@ class Runner:
             raise P.ParameterError(
                 f"--resume: {ckpt} is the checkpoint of another run (other parameters, seeds or "
                 f"disk counts than {writer.path}): delete it and rerun with --overwrite")
-        for key in ("n_warm", "n_main", "chunk"):
+        # The chunk length may differ: the records do not depend on it.
+        for key in ("n_warm", "n_main"):
             if meta[key] != getattr(plan, key):
-                raise P.ParameterError("--resume: duration, warmup and chunking must match the "
+                raise P.ParameterError("--resume: duration and warmup must match the "
                                        f"interrupted run ({meta})")
         saved = tuple(meta.get(k) for k in ("save_every_records", "save_fields", "save_final"))
         if saved[0] is None:
@@ -447,6 +458,7 @@ class Runner:
         from . import io as jio
         from .save import frame
         sysm = self.system
+        self.program_records = plan.chunk
         done = dict(done or {"warmup": 0, "signals": 0})
         out = {"warmup": [], "signals": [], "frames": []}
         rec = sysm.config.record_every

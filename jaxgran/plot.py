@@ -30,7 +30,8 @@ What each draws:
   per preset, with the cell's kinematic frequencies v/L, blade passage and
   v/d (the paper's Fig. 6).
 * ``animate``: the frames of ``cell`` as a GIF (Pillow, always there) or an
-  MP4 (needs ffmpeg on PATH or the imageio-ffmpeg package), with a
+  MP4 (needs ffmpeg on PATH or the imageio-ffmpeg package: the ``movie``
+  extra), with a
   progress bar; returns the number of frames written.
 """
 
@@ -270,7 +271,8 @@ def animate(source, out, *, system: int = 0, fps: int = 10, color: str | None = 
                 matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
             except ImportError:
                 raise ParameterError(f"{out}: an .mp4 needs ffmpeg (on PATH, or `pip install "
-                                     "imageio-ffmpeg`); write a .gif instead") from None
+                                     "imageio-ffmpeg`: jaxgran's movie extra); write a .gif "
+                                     "instead") from None
         writer = animation.FFMpegWriter(fps=fps)
     else:
         raise ParameterError(f"{out}: the animation is written as .gif or .mp4, got "

@@ -607,13 +607,38 @@ def make_step(cfg: Config, builder=None):
                 initial_forces=initial_forces, next_path=next_path, look_ahead=look_ahead)
 
 
+def _gated(f, n_active, step_of):
+    """A scan body ``(c, k) -> f(c)`` that leaves the carry as it is, with
+    zero outputs, from index ``k = n_active`` on (a traced count; None:
+    always ``f``). One compiled program then runs any shorter count.
+    ``step_of(c)``: the carry's step count, which the zeros are made from
+    (under shard_map they must vary over the devices as f's outputs do)."""
+    if n_active is None:
+        return lambda c, k: f(c)
+
+    def skip(c, out):
+        zero = step_of(c) * 0
+        return c, jax.tree.map(lambda a: jnp.full(a.shape, zero, a.dtype), out)
+
+    def body(c, k):
+        out = jax.eval_shape(f, c)[1]
+        return jax.lax.cond(k < n_active, f, lambda c: skip(c, out), c)
+    return body
+
+
 def make_advance(cfg: Config, builder, *, remat: bool = False):
-    """``advance(params, state, n_records) -> (state, signals)`` (jit/vmap-able).
+    """``advance(params, state, n_records, n_active=None) -> (state,
+    signals)`` (jit/vmap-able).
 
     Runs ``n_records * record_every`` steps. ``signals`` holds one entry per
     record: window means of the cover forces, instantaneous values of the
-    rest (see OBS_MEAN, OBS_INST). ``n_records`` is static. The neighbour
-    list is rebuilt
+    rest (see OBS_MEAN, OBS_INST). ``n_records`` is static. ``n_active`` (a
+    traced integer, a multiple of ``advance.records_multiple``; None: all)
+    runs only the first ``n_active`` records: the state stops there and the
+    signals after it are zeros, so one compiled length serves every shorter
+    chunk of a run (the driver's tail chunks and frame cuts). The
+    conditional is not batched (every member runs the same count), so it
+    stays a conditional under vmap. The neighbour list is rebuilt
 
     * on demand (``cfg.rebuild_on_demand``): before a step after which the
       path bound ``state.path`` would reach ``REBUILD_AT`` of skin/2 (the
@@ -671,9 +696,10 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
         if remat:
             record = jax.checkpoint(record)
 
-        def advance(p, s, n_records: int):
+        def advance(p, s, n_records: int, n_active=None):
             c = contact_lists(p, s)
-            (s, _), obs = jax.lax.scan(lambda c, _: record(p, c), c, None, length=n_records)
+            (s, _), obs = jax.lax.scan(_gated(lambda c: record(p, c), n_active,
+                                              lambda c: c[0].step), c, jnp.arange(n_records))
             return s, obs
         advance.records_multiple = 1
         return advance, fns
@@ -692,12 +718,13 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
         if remat:
             block = jax.checkpoint(block)
 
-        def advance(p, s, n_records: int):
+        def advance(p, s, n_records: int, n_active=None):
             if n_records % per_block:
                 raise ValueError(f"n_records={n_records} must be a multiple of "
                                  f"rebuild_every/record_every={per_block}")
-            s, obs = jax.lax.scan(lambda s, _: block(p, s), s, None,
-                                  length=n_records // per_block)
+            s, obs = jax.lax.scan(
+                _gated(lambda s: block(p, s), None if n_active is None else n_active // per_block,
+                       lambda s: s.step), s, jnp.arange(n_records // per_block))
             return s, {k: v.reshape((-1,) + v.shape[2:]) for k, v in obs.items()}
         advance.records_multiple = per_block
     else:
@@ -717,7 +744,8 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
             out.update({k: obs[k][-1] for k in OBS_INST})
             return s, out
 
-        def advance(p, s, n_records: int):
-            return jax.lax.scan(lambda s, _: record(p, s), s, None, length=n_records)
+        def advance(p, s, n_records: int, n_active=None):
+            return jax.lax.scan(_gated(lambda s: record(p, s), n_active, lambda s: s.step), s,
+                                jnp.arange(n_records))
         advance.records_multiple = 1
     return advance, fns

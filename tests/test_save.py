@@ -60,6 +60,24 @@ def test_chunk_length_changes_no_frame(runs):
     np.testing.assert_array_equal(a.trajectory["pos"][-1], a.final_state["pos"])
 
 
+def test_chunk_length_changes_no_record_count(runs, monkeypatch):
+    """Chunks of 7 records, which divide neither phase (10 warm-up and 30
+    recorded records): the phases are not rounded up to whole chunks (they
+    were to 14 and 35), each tail runs in the one compiled chunk program,
+    and every record and frame equals the run in chunks of 10."""
+    from jaxgran import driver
+    lengths, system, fn = set(), fresh(), driver.Runner._fn
+    monkeypatch.setattr(driver.Runner, "_fn", lambda self, n: lengths.add(n) or fn(self, n))
+    c = jaxgran.run(system, chunk_steps=7 * REC, **RUN)
+    assert lengths == {7}
+    a = runs["a"]
+    assert len(c.signals["time"]) == 30 and int(c.final_state["step"]) == 40 * REC
+    for k in a.signals:
+        assert np.array_equal(a.signals[k], c.signals[k]), k
+    for k in a.trajectory:
+        assert np.array_equal(a.trajectory[k], c.trajectory[k], equal_nan=True), k
+
+
 def test_the_file_holds_the_same_frames(runs):
     data = jaxgran.load(runs["path"])
     for k, v in runs["a"].trajectory.items():
@@ -131,12 +149,20 @@ def test_export_reads_back_with_meshio(runs, tmp_path):
         np.testing.assert_array_equal(m.point_data["n_contacts"], (tr["contacts"][k] >= 0).sum(1))
 
 
-def test_animation_has_one_frame_per_saved_frame(runs, tmp_path):
-    from PIL import Image
-    out = tmp_path / "cell.gif"
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_animation_has_one_frame_per_saved_frame(runs, tmp_path, suffix):
+    """Both formats, read back: the GIF by Pillow, the MP4 by the ffmpeg
+    that imageio-ffmpeg ships (the test extra installs it)."""
+    out = tmp_path / f"cell{suffix}"
     rc = cli.main(["animate", str(runs["path"]), "--out", str(out), "--quiet"])
     assert rc == 0
-    assert Image.open(out).n_frames == len(runs["a"].trajectory["time"]) == 3
+    if suffix == ".gif":
+        from PIL import Image
+        frames = Image.open(out).n_frames
+    else:
+        import imageio_ffmpeg
+        frames = imageio_ffmpeg.count_frames_and_secs(str(out))[0]
+    assert frames == len(runs["a"].trajectory["time"]) == 3
 
 
 def test_show_writes_the_standard_figures(runs, tmp_path):
