@@ -40,12 +40,16 @@ from jaxgran.system import make_spec
 REPO = Path(__file__).resolve().parents[1]
 
 # The arguments of tests/test_cli.py's SIGTERM test (chunks of 20 records,
-# K=0), with a warm-up: 2 warm-up chunks and 3 recorded chunks (one
-# compilation, served by the persistent cache after the first run).
-# A frame every chunk (400 steps), as the plan below reads.
-_EVERY = 400 * make_spec("small", [("K", 0.0)])["dt"]
-RUN_ARGS = ["run", "--preset", "small", "--set", "K=0", "--duration", "0.0045", "--warmup", "0.0025",
-            "--chunk-steps", "400", "--save-every", repr(_EVERY), "--quiet"]
+# K=0), with a warm-up: 2 warm-up chunks and 3 recorded chunks (39.5 and
+# 59.5 records, rounded up to 40 and 60; one compilation, served by the
+# persistent cache after the first run). A frame every chunk (400 steps),
+# as the plan below reads.
+_SPEC = make_spec("small", [("K", 0.0)])
+_RECORD = _SPEC["record_every"] * _SPEC["dt"]
+_EVERY = 400 * _SPEC["dt"]
+RUN_ARGS = ["run", "--preset", "small", "--set", "K=0", "--duration", repr(59.5 * _RECORD),
+            "--warmup", repr(39.5 * _RECORD), "--chunk-steps", "400", "--save-every", repr(_EVERY),
+            "--quiet"]
 
 # The fixed chain of --quick: each entry is one process, killed by the
 # given fault point (None: runs to the end). A process resumed counts its
