@@ -91,12 +91,13 @@ def _assert_same_file(a, b):
 # Resume
 # ---------------------------------------------------------------------------
 
-@pytest.mark.parametrize("where,at", [
-    ("chunk", 3),          # killed in the first recorded chunk
-    ("chunk", 4),          # killed after one recorded chunk
-    ("checkpoint", 4),     # killed after the 4th append, before its checkpoint
+@pytest.mark.parametrize("where,at,resume_chunk", [
+    ("chunk", 3, CHUNK),       # killed in the first recorded chunk
+    ("chunk", 4, CHUNK),       # killed after one recorded chunk
+    ("chunk", 4, 7),           # the same, resumed in chunks of 7 records
+    ("checkpoint", 4, CHUNK),  # killed after the 4th append, before its checkpoint
 ])
-def test_resume_is_exact(reference, tmp_path, monkeypatch, where, at):
+def test_resume_is_exact(reference, tmp_path, monkeypatch, where, at, resume_chunk):
     ref_path, ref_res = reference
     path = tmp_path / "killed.h5"
     if where == "chunk":
@@ -117,7 +118,7 @@ def test_resume_is_exact(reference, tmp_path, monkeypatch, where, at):
             # The file holds one chunk more than the checkpoint.
             assert f["signals/time"].shape == (meta["done"]["signals"] + CHUNK,)
             assert f["snapshots/time"].shape == (meta["done"]["signals"] // CHUNK + 1,)
-    res = jaxgran.run(fresh(), out=path, resume=True, **RUN)
+    res = jaxgran.run(fresh(), out=path, resume=True, **{**RUN, "chunk_steps": resume_chunk * REC})
     assert not ckpt.exists()
     _assert_same_file(ref_path, path)
     for k in SIGNALS:
