@@ -68,16 +68,24 @@ def signal(source, name: str = "cover_force_x", *, system: int = 0, ax=None):
     t = np.asarray(r.signals["time"])
     y = np.asarray(r.signals[name], np.float64)
     if name == "cover_force_x":
-        L = r.spec["L"]
-        ax.plot(t, -y, lw=0.6)
-        ax.set_ylabel("-F_x on the cover (dyn)")
-        sec = ax.secondary_yaxis("right", functions=(lambda x: x / L, lambda x: x * L))
-        sec.set_ylabel("-F_x / L (dyn/cm)")
+        draw_cover_force(ax, t, y, r.spec["L"])
     else:
         ax.plot(t, y, lw=0.6)
         ax.set_ylabel(name)
-    ax.set_xlabel("t (s)")
+        ax.set_xlabel("t (s)")
     ax.set_title(_title(r), fontsize=9)
+    return ax
+
+
+def draw_cover_force(ax, t, fx, L):
+    """The force the grains exert against the cover's motion, ``-F_x``
+    (dyn), against ``t``, with ``-F_x / L`` (dyn/cm) on the right axis
+    (``signal``, figures.fig2_stress_signal)."""
+    ax.plot(t, -np.asarray(fx), lw=0.6)
+    ax.set_ylabel("-F_x on the cover (dyn)")
+    sec = ax.secondary_yaxis("right", functions=(lambda x: x / L, lambda x: x * L))
+    sec.set_ylabel("-F_x / L (dyn/cm)")
+    ax.set_xlabel("t (s)")
     return ax
 
 
@@ -92,18 +100,29 @@ def spectrum(source, *, system: int = 0, significance: float = 0.99, ax=None):
     dt = r.spec["dt"] * r.spec["record_every"]
     st, (freqs, power, bg) = spectrum_stats(fx, dt, significance=significance)
     ax = _axes(ax, figsize=(6, 4))
-    m = freqs > 0
-    ax.loglog(freqs[m], power[m], lw=0.6, label="PSD of -F_x")
-    ax.loglog(freqs[m], bg[m], "k-", lw=0.8, label="AR(1) background")
-    ax.loglog(freqs[m], bg[m] * st["peak_threshold"], "r--", lw=0.8,
-              label=f"{100 * significance:g} % threshold")
-    ax.axvspan(freqs[m][0], st["fmin_hz"], color="grey", alpha=0.2, label="not tested")
-    ax.axvline(st["peak_frequency_hz"], color="C2", lw=0.8)
+    draw_spectrum(ax, freqs, power, bg, threshold=st["peak_threshold"], fmin_hz=st["fmin_hz"],
+                  peak_hz=st["peak_frequency_hz"], significance=significance)
     verdict = "periodic" if st["periodic"] else "no characteristic peak"
     ax.set_title(f"{_title(r)}: {verdict}, f = {st['peak_frequency_hz']:.3g} Hz", fontsize=9)
+    ax.legend(fontsize=7)
+    return ax
+
+
+def draw_spectrum(ax, freqs, power, background, *, threshold, fmin_hz, peak_hz,
+                  significance: float = 0.99):
+    """A spectrum of ``-F_x`` on log axes with its AR(1) background, the
+    significance threshold (``threshold`` x background), the band below
+    ``fmin_hz`` that the test leaves out, and the peak (``spectrum``,
+    figures.fig_spectra; the numbers are report.spectrum_stats')."""
+    m = freqs > 0
+    ax.loglog(freqs[m], power[m], lw=0.6, label="PSD of -F_x")
+    ax.loglog(freqs[m], background[m], "k-", lw=0.8, label="AR(1) background")
+    ax.loglog(freqs[m], background[m] * threshold, "r--", lw=0.8,
+              label=f"{100 * significance:g} % threshold")
+    ax.axvspan(freqs[m][0], fmin_hz, color="grey", alpha=0.2, label="not tested")
+    ax.axvline(peak_hz, color="C2", lw=0.8)
     ax.set_xlabel("f (Hz)")
     ax.set_ylabel("PSD (dyn^2/Hz)")
-    ax.legend(fontsize=7)
     return ax
 
 

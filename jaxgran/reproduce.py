@@ -5,8 +5,9 @@ cohesion readings (docs/model.md: C3, the default, K a spring constant,
 presets ``paper-*-spring``; C1 keeps K/Y, presets ``paper-720`` /
 ``paper-1080``; C2 keeps the paper's capillary force / weight, presets
 ``paper-*-weak``) over the paper's cover velocities, then
-:func:`jaxgran.report.analyze_file`, then the figure scripts of
-``experiments/`` (each writes its PNG and the HDF5 data it plots).
+:func:`jaxgran.report.analyze_file`, then the figures of
+:mod:`jaxgran.figures` (each writes its PNG and the HDF5 data it plots;
+experiments/fig*.py are their command lines).
 
 Modes (simulated seconds; wall times in docs/reproduction.md):
 
@@ -21,7 +22,6 @@ same parameters is reused, so the figures can be redrawn without rerunning.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 import time
@@ -35,26 +35,6 @@ FULL = dict(group=True, presets=["paper-720-spring", "paper-1080-spring", "paper
 # run of a few milliseconds (the test suite's budget is compile time).
 QUICK = dict(group=False, presets=["paper-720", "paper-1080"], velocities=[0.2, 8, 120],
              warmup=0.002, duration=0.004, chunk_steps=400)
-
-FIGURES = ["fig2_stress_signal", "fig3_density_profiles", "fig4_5_velocity_profiles",
-           "fig6_frequencies", "fig_snapshot", "fig_spectra"]
-
-
-def experiments_dir() -> Path:
-    """experiments/ of the source tree (the package is installed editable)."""
-    return Path(__file__).resolve().parent.parent / "experiments"
-
-
-def _load_script(name: str):
-    path = experiments_dir() / f"{name}.py"
-    if not path.exists():
-        raise FileNotFoundError(f"figure script {path} not found (jaxgran reproduce needs the "
-                                "source tree: pip install -e .)")
-    spec = importlib.util.spec_from_file_location(f"jaxgran_experiments_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
 
 def sweep_command(mode: dict, out) -> str:
     """The equivalent ``jaxgran sweep`` command line (for the docs)."""
@@ -90,10 +70,10 @@ def reproduce(out_dir, *, quick: bool = False, resume: bool = False, progress: b
     (out_dir / "analysis.json").write_text(json.dumps(table, indent=1, default=float))
     from .report import claim_numbers
     (out_dir / "claims.json").write_text(json.dumps(claim_numbers(res), indent=1, default=float))
+    from .figures import FIGURES
     written = []
-    for name in FIGURES:
-        mod = _load_script(name)
-        written += mod.make(h5, out_dir, analysis=res)
+    for make in FIGURES.values():
+        written += make(h5, out_dir, analysis=res)
     t_all = time.time() - t0
     summary = dict(mode="quick" if quick else "full", sweep_wall_s=t_sweep, total_wall_s=t_all,
                    files=[str(p) for p in written], command=sweep_command(mode, h5))
