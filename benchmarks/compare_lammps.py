@@ -15,7 +15,8 @@ Cases (particle-steps per second = disks x steps / wall time of the steps):
   once (a sweep of cover velocities 0.2 ... 30 mm/s), against the same
   LAMMPS single-system numbers (LAMMPS runs one system per process).
 * ``--pinned B:P``: jaxgran's batch of B as P processes at once, each
-  pinned to a core with one XLA device and B/P of the members
+  pinned to a core with one XLA device and a batch of B/P members (its own
+  sweep of velocities 0.2 ... 30 mm/s)
   (benchmarks/pinned_worker.py), the aggregate summed as for LAMMPS's
   concurrent single-rank processes; ``1:1`` is one system on one core, as
   a single-rank LAMMPS process runs.
@@ -310,6 +311,10 @@ def main(argv=None):
         pinned = [tuple(int(x) for x in q.split(":")) for q in a.pinned.split(",") if q]
         if any(len(q) != 2 or q[0] < 1 or q[1] < 1 or q[0] % q[1] for q in pinned):
             raise ValueError
+        cores = len(os.sched_getaffinity(0))
+        if any(q[1] > cores for q in pinned):
+            ap.error(f"--pinned {a.pinned}: at most {cores} processes here (one per core); "
+                     "pass --pinned '' to leave them out")
     except ValueError:
         ap.error(f"--pinned: expected B:P pairs with B a multiple of P, e.g. 1:1,16:2; got {a.pinned!r}")
     wide = [int(k) for k in a.wide.split(",") if k]

@@ -5,14 +5,14 @@
 
 The process binds itself to CPU ``CORE`` and to one XLA CPU device before
 JAX starts, builds compare_lammps's system for ``CASE`` with ``BATCH``
-members, compiles it and runs one chunk, then prints ``ready
-FIRST_CHUNK_S``. Each line ``time`` on its standard input runs one chunk of
+members (a batch of its own: velocities 0.2 ... 30 mm/s, geometric),
+compiles it and runs one chunk, then prints its ready line. Each line ``time`` on its standard input runs one chunk of
 about ``STEPS`` steps and prints its particle-steps per second; end of input
-ends it.
+ends it. The ready line is ``ready FIRST_CHUNK_S STEPS DEVICES``.
 
 Why pinned: on this 2-core machine XLA runs a small program's independent
-kernels on both cores, and one paper-720 system then advances at about 87
-us per step against 65 us on one core (docs/performance.md 4.3). A LAMMPS
+kernels on both cores, and one paper-720 system then advanced at 98-115
+us per step against 61.93 us on one core (docs/performance.md 3.4, 4.3). A LAMMPS
 user sweeping runs one single-rank process per core; these workers are the
 same set-up for jaxgran, each with its share of the batch.
 """

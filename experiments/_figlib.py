@@ -12,8 +12,7 @@ from pathlib import Path
 
 import matplotlib
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402,F401  (stiffness_check draws with it)
+matplotlib.use("Agg")                   # the scripts write files only
 
 
 def main(make):

@@ -33,8 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _figlib as F  # noqa: E402
+import matplotlib
+
+matplotlib.use("Agg")                   # writes a file only
+import matplotlib.pyplot as plt  # noqa: E402
+
 import jaxgran as jg  # noqa: E402
 from jaxgran import params as P  # noqa: E402
 from jaxgran import system as S  # noqa: E402
@@ -65,7 +68,7 @@ def main(out_dir, quick=False):
     res = jg.run(system, duration=dur, warmup=warm, out=h5, overwrite=True, chunk_steps=4000,
                  progress=not quick, keep_going=True)
     rows = []
-    fig, ax = F.plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(7, 4))
     for b, sp in enumerate(res.specs):
         ov = np.concatenate([np.atleast_2d(res.warmup["max_overlap"])[b],
                              np.atleast_2d(res.signals["max_overlap"])[b]]) / sp["d"]
@@ -87,7 +90,7 @@ def main(out_dir, quick=False):
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "stiffness_check.png", dpi=120)
-    F.plt.close(fig)
+    plt.close(fig)
     (out / "stiffness_check.json").write_text(json.dumps(rows, indent=1))
     for r in rows:
         print(r)

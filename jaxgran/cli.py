@@ -647,6 +647,8 @@ def _cmd_calibrate_oracle(args):
 
 
 def _cmd_reproduce(args):
+    import matplotlib
+    matplotlib.use("Agg")                   # files only, as show and animate
     from .reproduce import reproduce
     reproduce(args.out, quick=args.quick, resume=args.resume, progress=not args.quiet)
     return 0

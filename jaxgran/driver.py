@@ -1,8 +1,9 @@
 """Chunked long-run driver: compiled chunks, checks between chunks, recovery.
 
 ``Runner(system)`` compiles ``advance`` once per chunk length (over the
-batch with ``batching.over_batch`` when the system is a batch) and runs it
-chunk by chunk. Between chunks it
+batch with ``batching.over_batch`` when the system is a batch; a run's
+shorter chunks use the program of its chunk length) and runs it chunk by
+chunk. Between chunks it
 
 * checks the neighbour list: on overflow (jax-md's neighbour or cell-list
   buffer) it grows the buffers, recompiles and *redoes the chunk* from its
@@ -302,7 +303,7 @@ class Runner:
                     "changed after the system was built: build the system again). Data written "
                     "before this chunk are kept.")
             axis = 1 if sysm.batched else 0
-            sig = {k: np.array(np.take(to_host(v), np.arange(n_records), axis=axis))
+            sig = {k: np.array(to_host(v)[(slice(None),) * axis + (slice(n_records),)])
                    for k, v in sig.items()}
             sig["time"] = self._time(start, n_records)
             # NaN positions land in arbitrary cells and overflow the cell list:
@@ -412,8 +413,10 @@ class Runner:
         # The chunk length may differ: the records do not depend on it.
         for key in ("n_warm", "n_main"):
             if meta[key] != getattr(plan, key):
-                raise P.ParameterError("--resume: duration and warmup must match the "
-                                       f"interrupted run ({meta})")
+                raise P.ParameterError(
+                    "--resume: duration and warmup must match the interrupted run (it planned "
+                    f"{meta['n_warm']} warm-up and {meta['n_main']} recorded records, this command "
+                    f"{plan.n_warm} and {plan.n_main})")
         saved = tuple(meta.get(k) for k in ("save_every_records", "save_fields", "save_final"))
         if saved[0] is None:
             raise P.ParameterError(f"--resume: {ckpt} was written before runs had a save policy; "

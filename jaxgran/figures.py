@@ -3,9 +3,10 @@ analysis (``jaxgran reproduce`` draws them; experiments/fig*.py are their
 command lines).
 
 Every figure is ``name(sweep_h5, out_dir, analysis=None) -> [paths]``: it
-writes ``OUT_DIR/name.png`` and an HDF5 file with exactly the arrays it
-plots (units in the dataset attributes). ``analysis``: the sweep's
-``report.analyze_file(..., profiles=True)`` result, computed when None.
+writes ``OUT_DIR/name.png`` (fig_spectra: one per preset) and an HDF5
+file with exactly the arrays it plots (units in the dataset attributes).
+``analysis``: the sweep's ``report.analyze_file(..., profiles=True)``
+result, computed when None.
 The drawing shared with the per-run pictures (the cell, the spectrum, the
 cover force) is jaxgran.plot's. ``FIGURES`` maps the names to the
 functions.
@@ -132,14 +133,15 @@ def stopped_note(s):
 def fig2_stress_signal(sweep_h5, out_dir, analysis=None) -> list:
     """Figure 2: the force on the cover versus time in the permanent regime.
 
-The paper shows the total horizontal force on the cover at 0.2 mm/s (box 1).
-Here: box 1 (720 disks) at the lowest and at an intermediate rate of the
-sweep (30 mm/s, or the nearest), one row per cohesion reading present in the
-file.  The plotted force is the one the grains exert against the cover's
-motion, -F_x (dyn); the right axis gives it as a shear stress per unit cell
-length, -F_x / L (dyn/cm).
+    The paper shows the total horizontal force on the cover at 0.2 mm/s (box 1).
+    Here: box 1 (720 disks) at the lowest and at an intermediate rate of the
+    sweep (30 mm/s, or the nearest), one row per cohesion reading present in the
+    file.  The plotted force is the one the grains exert against the cover's
+    motion, -F_x (dyn); the right axis gives it as a shear stress per unit cell
+    length, -F_x / L (dyn/cm).
 
-    Writes OUT_DIR/fig2_stress_signal.png and the arrays it plots as .h5; returns their paths."""
+    Writes OUT_DIR/fig2_stress_signal.png and the arrays it plots
+    (OUT_DIR/fig2_stress_signal.h5); returns their paths."""
     sw = Sweep(sweep_h5, analysis)
     rows = box1_presets(sw)
     vs = sorted({v for p in rows for v in sw.velocities(p)})
@@ -167,13 +169,14 @@ length, -F_x / L (dyn/cm).
 def fig3_density_profiles(sweep_h5, out_dir, analysis=None) -> list:
     """Figure 3: number density of disk centres versus height (in d).
 
-Box 1 at the lowest and the highest rate of the sweep (the paper: 0.2 and
-120 mm/s), one panel per cohesion reading; bins of d/10, pooled over the
-snapshots of the recorded phase (disks per unit height in d per snapshot).
-The layering height (jaxgran.analysis.layering_height) is marked, and the
-bottom blades' tips (y = h) are drawn.
+    Box 1 at the lowest and the highest rate of the sweep (the paper: 0.2 and
+    120 mm/s), one panel per cohesion reading; bins of d/10, pooled over the
+    snapshots of the recorded phase (disks per unit height in d per snapshot).
+    The layering height (jaxgran.analysis.layering_height) is marked, and the
+    bottom blades' tips (y = h) are drawn.
 
-    Writes OUT_DIR/fig3_density_profiles.png and the arrays it plots as .h5; returns their paths."""
+    Writes OUT_DIR/fig3_density_profiles.png and the arrays it plots
+    (OUT_DIR/fig3_density_profiles.h5); returns their paths."""
     sw = Sweep(sweep_h5, analysis)
     rows = box1_presets(sw)
     prof = sw.profiles
@@ -208,14 +211,15 @@ bottom blades' tips (y = h) are drawn.
 def fig4_5_velocity_profiles(sweep_h5, out_dir, analysis=None) -> list:
     """Figures 4 and 5: horizontal velocities of the disks versus height.
 
-The paper's Figs. 4 (0.2 mm/s) and 5 (120 mm/s) are snapshots of the
-instantaneous horizontal velocity of every disk against its height.  Here,
-for box 1 at the lowest and highest rate of the sweep, one panel per
-(rate, reading): the last snapshot of the recorded phase as points
-(v_x / v against height in d), the time-averaged profile <v_x>/v over all
-snapshots (bins of d/2) as a line, with its 10 %-90 % shear band shaded.
+    The paper's Figs. 4 (0.2 mm/s) and 5 (120 mm/s) are snapshots of the
+    instantaneous horizontal velocity of every disk against its height.  Here,
+    for box 1 at the lowest and highest rate of the sweep, one panel per
+    (rate, reading): the last snapshot of the recorded phase as points
+    (v_x / v against height in d), the time-averaged profile <v_x>/v over all
+    snapshots (bins of d/2) as a line, with its 10 %-90 % shear band shaded.
 
-    Writes OUT_DIR/fig4_5_velocity_profiles.png and the arrays it plots as .h5; returns their paths."""
+    Writes OUT_DIR/fig4_5_velocity_profiles.png and the arrays it plots
+    (OUT_DIR/fig4_5_velocity_profiles.h5); returns their paths."""
     sw = Sweep(sweep_h5, analysis)
     rows = box1_presets(sw)
     prof = sw.profiles
@@ -263,15 +267,16 @@ snapshots (bins of d/2) as a line, with its 10 %-90 % shear band shaded.
 def fig6_frequencies(sweep_h5, out_dir, analysis=None) -> list:
     """Figure 6: characteristic frequency of the force signal versus shear rate.
 
-For every preset of the sweep (both boxes; both cohesion readings when
-present): the frequency of the largest spectral peak of -F_x against the
-cover velocity.  Filled markers passed the red-noise peak test
-(jaxgran.report, 99 %), open ones did not (shown for completeness); error
-bars are the frequency resolution 1/T.  Lines: ordinary least-squares fits
-over the periodic systems with 8 <= v <= 120 mm/s, slope +- standard error
-and R^2 in the legend; dotted: the blade-passage frequency v n_blades / L.
+    For every preset of the sweep (both boxes; both cohesion readings when
+    present): the frequency of the largest spectral peak of -F_x against the
+    cover velocity.  Filled markers passed the red-noise peak test
+    (jaxgran.report, 99 %), open ones did not (shown for completeness); error
+    bars are the frequency resolution 1/T.  Lines: ordinary least-squares fits
+    over the periodic systems with 8 <= v <= 120 mm/s, slope +- standard error
+    and R^2 in the legend; dotted: the blade-passage frequency v n_blades / L.
 
-    Writes OUT_DIR/fig6_frequencies.png and the arrays it plots as .h5; returns their paths."""
+    Writes OUT_DIR/fig6_frequencies.png and the arrays it plots
+    (OUT_DIR/fig6_frequencies.h5); returns their paths."""
     sw = Sweep(sweep_h5, analysis)
     fits = frequency_fits(sw.analysis)
     fig, ax = _plt().subplots(figsize=(7.5, 5))
@@ -310,18 +315,19 @@ and R^2 in the legend; dotted: the blade-passage frequency v n_blades / L.
     ax.set_title("filled: peak significant at 99 %; open: not significant", fontsize=9)
     ax.legend(fontsize=6.5)
     return finish(fig, out_dir, "fig6_frequencies", data, units,
-                    {"fits_json": json.dumps(fits, default=float)})
+                  {"fits_json": json.dumps(fits, default=float)})
 
 
 def fig_snapshot(sweep_h5, out_dir, analysis=None) -> list:
     """A snapshot of the cell (not in the paper): disks coloured by v_x / v.
 
-Box 1 at the lowest and highest rate of the sweep, the last snapshot of the
-recorded phase, one row per cohesion reading; bottom and cover blades drawn
-(vertical segments of height h; the cover blades from the cover position of
-the snapshot).
+    Box 1 at the lowest and highest rate of the sweep, the last snapshot of the
+    recorded phase, one row per cohesion reading; bottom and cover blades drawn
+    (vertical segments of height h; the cover blades from the cover position of
+    the snapshot).
 
-    Writes OUT_DIR/fig_snapshot.png and the arrays it plots as .h5; returns their paths."""
+    Writes OUT_DIR/fig_snapshot.png and the arrays it plots
+    (OUT_DIR/fig_snapshot.h5); returns their paths."""
     sw = Sweep(sweep_h5, analysis)
     rows = box1_presets(sw)
     vs = sorted({v for p in rows for v in sw.velocities(p)})
@@ -358,13 +364,14 @@ the snapshot).
 def fig_spectra(sweep_h5, out_dir, analysis=None) -> list:
     """The spectra behind Fig. 6 (not in the paper): one panel per rate.
 
-For every preset of the sweep, a grid with one panel per cover velocity:
-the one-sided power spectral density of -F_x (Hann window, linear detrend,
-dyn^2/Hz), the fitted AR(1) red-noise background, the 99 % (Sidak) detection
-threshold (background x threshold), the tested band (f >= 2/T) and the
-detected peak.  One PNG per preset.
+    For every preset of the sweep, a grid with one panel per cover velocity:
+    the one-sided power spectral density of -F_x (Hann window, linear detrend,
+    dyn^2/Hz), the fitted AR(1) red-noise background, the 99 % (Sidak) detection
+    threshold (background x threshold), the tested band (f >= 2/T) and the
+    detected peak.  One PNG per preset.
 
-    Writes OUT_DIR/fig_spectra.png and the arrays it plots as .h5; returns their paths."""
+    Writes OUT_DIR/fig_spectra_PRESET.png per preset and the arrays they plot as
+    fig_spectra.h5; returns their paths."""
     sw = Sweep(sweep_h5, analysis)
     out = Path(out_dir)
     written = []
@@ -403,4 +410,6 @@ detected peak.  One PNG per preset.
     return written
 
 
-FIGURES = {f.__name__: f for f in (fig2_stress_signal, fig3_density_profiles, fig4_5_velocity_profiles, fig6_frequencies, fig_snapshot, fig_spectra)}
+FIGURES = {f.__name__: f for f in (fig2_stress_signal, fig3_density_profiles,
+                                   fig4_5_velocity_profiles, fig6_frequencies, fig_snapshot,
+                                   fig_spectra)}

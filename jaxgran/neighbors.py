@@ -69,7 +69,7 @@ MAX_DISP_RATIO = 1.0
 
 # On-demand rebuilds (Config.rebuild_on_demand): the list is rebuilt before a
 # step after which the path bound (State.path) would reach this fraction of
-# skin/2 (step.next_path looks one drift ahead). Only a single step moving a
+# skin/2 (step's look_ahead: one drift ahead). Only a single step moving a
 # disk by more than skin/2 can then break MAX_DISP_RATIO, which the check at
 # every record still catches.
 REBUILD_AT = 0.9

@@ -146,7 +146,12 @@ def _materialise(key, tree):
     """``tree``, computed into buffers of its own: XLA does not fuse across a
     conditional. (``optimization_barrier`` would say it, but XLA's CPU
     compiler removes barriers before fusion.) ``key``: the step count,
-    never the integer minimum in a run, which the compiler cannot know."""
+    never the integer minimum in a run, which the compiler cannot know.
+    The fusions it undoes are XLA:CPU's; on an accelerator a conditional
+    of one system reads its predicate back every step, so there ``tree``
+    is returned as it is (decided when the step is traced)."""
+    if jax.default_backend() != "cpu":
+        return tree
     never = jnp.iinfo(key.dtype).min
     return jax.lax.cond(key != never, lambda t: t, lambda t: jax.tree.map(jnp.zeros_like, t),
                         tree)
@@ -514,10 +519,6 @@ def make_step(cfg: Config, builder=None):
         kick = half_kick(p, s)
         return kick, path_increment(p, s, *kick)
 
-    def next_path(p: Params, s: State):
-        """The path bound after the next step."""
-        return s.path + look_ahead(p, s)[1]
-
     def integrate(p: Params, s: State, lists=None, ahead=None):
         """One velocity-Verlet step; returns the new state and the force aux.
         ``lists``: as for ``forces``; ``ahead``: ``look_ahead(p, s)`` if
@@ -604,7 +605,7 @@ def make_step(cfg: Config, builder=None):
 
     return dict(step=step, integrate=integrate, observe=observe, forces=forces,
                 rebuild=rebuild, contact_lists=contact_lists, check_skin=check_skin,
-                initial_forces=initial_forces, next_path=next_path, look_ahead=look_ahead)
+                initial_forces=initial_forces, look_ahead=look_ahead)
 
 
 def _gated(f, n_active, step_of):

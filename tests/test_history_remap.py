@@ -310,6 +310,6 @@ def test_on_demand_rebuild_checks_the_skin_first():
     trigger = neighbors.REBUILD_AT * 0.5 * sysm.spec["skin"]
     fast = st.vel.at[0].set(jnp.asarray([0.3 * trigger / sysm.spec["dt"], 0.0], st.vel.dtype))
     ahead = st.set(path=jnp.asarray(0.85 * trigger, st.path.dtype), vel=fast)
-    assert float(fns["next_path"](sysm.params, ahead)) > trigger
+    assert float(ahead.path + fns["look_ahead"](sysm.params, ahead)[1]) > trigger
     s, _ = run(sysm.params, ahead, 1)
     assert float(s.disp_ratio) < 1.0 and float(s.path) < trigger

@@ -78,6 +78,27 @@ def test_chunk_length_changes_no_record_count(runs, monkeypatch):
         assert np.array_equal(a.trajectory[k], c.trajectory[k], equal_nan=True), k
 
 
+def test_chunk_length_changes_no_record_of_a_vmapped_batch(monkeypatch):
+    """The same for a batch of two, vmapped (and sharded over the devices),
+    at a fixed cadence of one rebuild per two records (records_multiple 2,
+    the other advance of step.make_advance): chunks of 6 and of 10 records
+    give the same records and frames."""
+    monkeypatch.setenv("JAXGRAN_BATCH", "vmap")
+
+    def batch():
+        return jaxgran.build_batch(["small", "small"], [8.0, 16.0],
+                                   overrides={"rebuild_every": 2 * REC})
+    first = batch()
+    assert not first.config.rebuild_on_demand and first.config.rebuild_every == 2 * REC
+    a = jaxgran.run(first, chunk_steps=10 * REC, **RUN)
+    b = jaxgran.run(batch(), chunk_steps=6 * REC, **RUN)
+    assert a.signals["time"].shape == (2, 30)
+    for k in a.signals:
+        assert np.array_equal(a.signals[k], b.signals[k]), k
+    for k in a.trajectory:
+        assert np.array_equal(a.trajectory[k], b.trajectory[k], equal_nan=True), k
+
+
 def test_the_file_holds_the_same_frames(runs):
     data = jaxgran.load(runs["path"])
     for k, v in runs["a"].trajectory.items():
