@@ -8,14 +8,16 @@ Each DIR holds the ``peak_scaling.json`` of one ``experiments/peak_scaling.py
 DIR --seed S`` run (same rates, factor and durations). Writes OUT.json: per
 system (preset, velocity), the significant peak of -F_x of every variant
 and seed (None where that run is not periodic) and the ratios to the same
-seed's base; and over all systems and seeds, the range of the ratios per
-variant and the range of the base peak between seeds of the same system
-(largest over smallest). Prints the table.
+seed's base; and over all systems and seeds, the range, the median and the
+count above 1 of the ratios per variant, and the range of the base peak
+between seeds of the same system (largest over smallest). Prints the
+table.
 """
 
 from __future__ import annotations
 
 import json
+import statistics
 import sys
 from pathlib import Path
 
@@ -54,6 +56,8 @@ def main(argv):
         command="python experiments/peak_scaling_seeds.py " + " ".join(argv), seeds=seeds,
         cover_mode_prediction=runs[0]["cover_mode_prediction"], systems=table,
         ratio_range={var: [min(r), max(r), len(r)] if r else None for var, r in ratios.items()},
+        ratio_median={var: statistics.median(r) if r else None for var, r in ratios.items()},
+        ratios_above_1={var: sum(x > 1 for x in r) for var, r in ratios.items()},
         base_spread_range=[min(base_spread), max(base_spread), len(base_spread)]
         if base_spread else None)
     out.write_text(json.dumps(summary, indent=1, default=float))
@@ -70,7 +74,8 @@ def main(argv):
                 cells.append(fmt(val))
         print(f"| {row['preset']} | {row['velocity_mm_s']:g} | " + " | ".join(cells)
               + f" | {fmt(row['base_spread_between_seeds'])} |")
-    print(f"ratio ranges [min, max, n]: {summary['ratio_range']}; "
+    print(f"ratio ranges [min, max, n]: {summary['ratio_range']}; medians "
+          f"{summary['ratio_median']}; above 1: {summary['ratios_above_1']}; "
           f"base peak between seeds [min, max, n]: {summary['base_spread_range']}")
     print(f"wrote {out}")
 
