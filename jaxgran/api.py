@@ -221,6 +221,8 @@ def build_batch(presets, velocities_mm_s, *, seeds=None, overrides=None, cache=T
 
 
 def print_diagnostics(specs, file=None):
+    """Per system of ``specs``, a header line (preset, velocity) and the block of
+    ``params.format_diagnostics`` with its warnings, to ``file`` (stdout)."""
     # sys.stdout looked up at call time (a default bound at import would
     # ignore redirect_stdout / captured output).
     file = sys.stdout if file is None else file
@@ -462,6 +464,9 @@ def load_system(path):
 
 
 def load(path) -> Result:
+    """The Result of a jaxgran output file (a run or a sweep, complete or not): signals,
+    warm-up, frames, the final state and the steady-state report, as ``run``
+    returned it."""
     data = jio.read(path)
     steady = {}
     if "steady_json" in data["attrs"]:

@@ -276,6 +276,9 @@ class Target:
         return tuple(self.stats)
 
     def scales(self) -> dict:
+        """Per statistic, the scale its residual is divided by in the loss: ``sigma`` if
+        the target has one, else the statistic's root mean square over the
+        velocities (1 where that is 0)."""
         if self.sigma is not None:
             return {k: np.asarray(self.sigma[k], np.float64) for k in self.stats}
         out = {}
@@ -285,6 +288,8 @@ class Target:
         return out
 
     def save(self, path, *, overwrite: bool = False):
+        """Write the target (statistics, velocities, specs, its meta) to an HDF5
+        file; refuses an existing one unless ``overwrite``."""
         import h5py
         path = Path(path)
         if path.exists() and not overwrite:
@@ -416,6 +421,8 @@ class CalibrationResult:
         return {k: self.recovered[k] / self.true[k] - 1.0 for k in self.names if k in self.true}
 
     def as_json(self) -> dict:
+        """The result as a JSON-ready dict (the CLI's ``--json`` and the history file's
+        attribute)."""
         out = dict(true=self.true, initial=self.initial, recovered=self.recovered,
                    iterations=self.iterations, converged=self.converged, loss=self.loss,
                    seconds=round(self.seconds, 2), method=self.method,
@@ -729,6 +736,8 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
 
 
 def save_history(path, result: CalibrationResult, target: Target):
+    """A calibration's history arrays and its result (JSON), with the target's
+    source, observables and velocities, to an HDF5 file."""
     import h5py
     with h5py.File(path, "w") as f:
         g = f.create_group("history")
@@ -741,6 +750,7 @@ def save_history(path, result: CalibrationResult, target: Target):
 
 
 def load_history(path) -> dict:
+    """What ``save_history`` wrote: the history arrays and ``result`` (the result's dict)."""
     import h5py
     with h5py.File(path, "r") as f:
         out = {k: f["history"][k][()] for k in f["history"]}

@@ -80,6 +80,8 @@ def _add_frames_args(p):
 
 
 def build_parser():
+    """The ``jaxgran`` command line's parser: one subcommand per task (run, sweep, analyze,
+    show, animate, export, calibrate, reproduce, presets, diagnose)."""
     ap = _Parser(prog="jaxgran", description="2D cohesive frictional disks in a bladed shear cell "
                  "(Olivi-Tran, Pozo, Fraysse), in JAX.")
     sub = ap.add_subparsers(dest="cmd", parser_class=_Parser)
@@ -717,6 +719,8 @@ def _resume_hint(args) -> str:
 
 
 def main(argv=None):
+    """The ``jaxgran`` command: returns its exit status (0 done, 2 bad input in one line, 3
+    a run stopped by a check, 130 after Ctrl-C; SIGTERM exits 143)."""
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.cmd is None:

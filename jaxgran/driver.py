@@ -126,6 +126,7 @@ class Progress:
         self.done = 0
 
     def update(self, done: int, extra: str = ""):
+        """Redraw the bar at ``done`` of ``total`` steps, with an ETA and ``extra``."""
         self.done = done
         if not self.enabled:
             return
@@ -138,6 +139,7 @@ class Progress:
         sys.stderr.flush()
 
     def close(self):
+        """End the bar's line."""
         if self.enabled:
             sys.stderr.write("\n")
             sys.stderr.flush()

@@ -40,6 +40,7 @@ READING = {"paper-720": "C1 (K/Y kept)", "paper-1080": "C1 (K/Y kept)",
 
 
 def label(s: dict) -> str:
+    """A system's preset with its reading's name (``READING``), for titles."""
     return f"{s['preset']} {READING.get(s['preset'], '')}".strip()
 
 
@@ -59,6 +60,7 @@ class Sweep:
         self.spectra = analysis["spectra"]         # per system: (freqs, power, background)
 
     def presets(self):
+        """The sweep's presets in the order of its systems."""
         seen = []
         for s in self.systems:
             if s["preset"] not in seen:
@@ -66,6 +68,7 @@ class Sweep:
         return seen
 
     def velocities(self, preset):
+        """The cover velocities (mm/s) of a preset's systems, sorted."""
         return sorted(s["velocity_mm_s"] for s in self.systems if s["preset"] == preset)
 
     def find(self, preset, velocity):
@@ -77,6 +80,7 @@ class Sweep:
                                                      / (velocity + 1e-3))))
 
     def signal(self, b, name="cover_force_x"):
+        """``(time, signal)`` of system ``b``, cut to its analysed records."""
         x = np.atleast_2d(self.result.signals[name])[b]
         n = self.systems[b]["n_records"]
         return np.atleast_2d(self.result.signals["time"])[b][:n], x[:n]
@@ -127,6 +131,7 @@ def save_data(path, arrays: dict, units: dict, attrs=None):
 
 
 def stopped_note(s):
+    """The reason a system stopped, shortened for a title ('' if it did not)."""
     return "stopped: " + s["stopped"].split(" in system")[0] if s.get("stopped") else ""
 
 

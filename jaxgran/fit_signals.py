@@ -170,6 +170,8 @@ class Population:
         return {k: np.repeat(np.exp(points[:, i]), rep) for i, k in enumerate(self.names)}
 
     def set_points(self, points):
+        """Place the members at ``points [P, n_params]`` (one row per member, in the fit's
+        parameter order)."""
         points = np.atleast_2d(np.asarray(points, np.float64))
         if points.shape != (self.P, len(self.names)):
             raise ValueError(f"points must be [{self.P}, {len(self.names)}], got {points.shape}")
@@ -566,6 +568,7 @@ class FitResult:
     birge_ratio: float = 1.0
 
     def errors(self):
+        """Relative errors ``recovered / true - 1`` per parameter (None without ``true``)."""
         if not self.true:
             return None
         return {k: self.recovered[k] / self.true[k] - 1.0 for k in self.names if k in self.true}
@@ -578,6 +581,8 @@ class FitResult:
         return {k: inside(self.interval[k], self.true[k]) for k in self.names if k in self.true}
 
     def as_json(self) -> dict:
+        """The fit as a JSON-ready dict (the CLI's ``--json``, the history file's
+        attribute)."""
         out = dict(method=self.method, params=list(self.names), initial=self.initial,
                    recovered={k: (self.recovered[k] if self.identifiable[k] else None)
                               for k in self.names},
@@ -592,6 +597,7 @@ class FitResult:
 
 
 def inside(interval, x) -> bool:
+    """Whether ``x`` lies in ``interval = (lo, hi)`` (None: unbounded on that side)."""
     lo, hi = interval
     return bool((lo is None or lo <= x) and (hi is None or x <= hi))
 
@@ -934,6 +940,7 @@ def reanalyze(path, **missing) -> dict:
 
 
 def save_history(path, result: FitResult):
+    """The iterations of a signals-only fit and its result to an HDF5 file."""
     import h5py
     with h5py.File(path, "w") as f:
         g = f.create_group("history")

@@ -63,7 +63,7 @@ from .params import ParameterError
 
 
 class OutputExistsError(FileExistsError):
-    pass
+    """An output file exists and neither ``--overwrite`` nor ``--resume`` was given."""
 
 
 class OutputPathError(ParameterError):
@@ -81,6 +81,7 @@ class OutputWriteError(Exception):
 
 
 def checkpoint_path(out) -> Path:
+    """The checkpoint beside an output file: ``OUT.ckpt.npz``."""
     out = Path(out)
     return out.with_name(out.name + ".ckpt.npz")
 
@@ -132,6 +133,7 @@ class OutputLock:
         self._fd = fd
 
     def release(self):
+        """Remove the lock file if it is still this lock's (idempotent)."""
         if self._fd is None:
             return
         try:
@@ -422,6 +424,7 @@ class H5Writer:
             f.flush()
 
     def append_signals(self, phase: str, sig: dict):
+        """One chunk's signals to ``/warmup`` or ``/signals`` (``phase``), flushed."""
         self._append(phase, sig)
 
     def append_frame(self, frame: dict):
@@ -443,6 +446,7 @@ class H5Writer:
                         ds.resize(tuple(new))
 
     def finish(self, final_state: dict, attrs: dict):
+        """Write ``/final_state`` and the run's attributes, and mark the file complete."""
         final_state = {k: np.asarray(v) for k, v in final_state.items()}
         with self._writing(sum(v.nbytes for v in final_state.values()), len(final_state)) as f:
             if "final_state" in f:
@@ -493,6 +497,8 @@ def is_complete(path) -> bool:
 
 
 def save_checkpoint(path, state, meta: dict):
+    """The state and ``meta`` (plan, records done, run fingerprint) to ``path``, atomically
+    (a temporary file renamed)."""
     path = Path(path)
     arrays = {f"state.{k}": np.asarray(v) for k, v in state.__dict__.items()}
     arrays["meta_json"] = np.array(json.dumps(meta, default=str))

@@ -238,6 +238,8 @@ class NeighborBuilder:
         return idx.astype(jnp.int32), jnp.asarray(err, jnp.uint8)
 
     def build(self, pos, box):
+        """The neighbour list of ``pos [n, 2]`` in ``box = [L, Ybox]``: ``(idx [n,
+        capacity], error code)`` (jit-able)."""
         if self.own_cells:
             return self._build_cells(pos, box, int(self.template.cell_list_capacity), self.capacity)
         frac = fractional(pos, box)
@@ -343,6 +345,8 @@ def brute_force_pairs(pos, L, cutoff, mask):
 
 
 def list_pairs(idx, mask):
+    """The set of pairs ``(i, j)``, i < j, of a neighbour list ``idx`` among the real disks
+    ``mask`` (for tests and checks, on the host)."""
     idx = np.asarray(idx)
     n = idx.shape[0]
     m = np.asarray(mask, bool)

@@ -338,6 +338,7 @@ def _parse_value(name: str, text: str):
 
 
 def known_names() -> list[str]:
+    """Every name ``--set`` accepts: N, the physical parameters and the configuration."""
     return ["N"] + list(PARAM_DOC) + list(CONFIG_DOC)
 
 
@@ -752,6 +753,7 @@ def wall_capacity(spec: dict) -> int:
 
 
 def params_array(p: Params, dtype) -> Params:
+    """``p`` with every leaf an array of ``dtype``."""
     return Params(**{f.name: jnp.asarray(getattr(p, f.name), dtype) for f in _dc.fields(p)})
 
 

@@ -45,6 +45,9 @@ def sweep_command(mode: dict, out) -> str:
 
 
 def reproduce(out_dir, *, quick: bool = False, resume: bool = False, progress: bool = True):
+    """Run the sweep of ``FULL`` (or ``QUICK``) into ``out_dir/sweep.h5``, analyse it and
+    draw every figure of ``jaxgran.figures``; returns the summary written to
+    ``reproduce.json``."""
     from . import io as jio
     from .sweep import run_sweep
     mode = QUICK if quick else FULL

@@ -77,6 +77,8 @@ from .params import Config, Params
 
 @dataclasses.dataclass
 class State:
+    """The state of one system, a pytree (the fields and their shapes are in
+    the module docstring); ``state.set(field=value)`` returns a copy."""
     pos: Any
     vel: Any
     omega: Any
@@ -303,6 +305,10 @@ def contact_law(p: Params, *, xi, nx, ny, dvx, dvy, dvx_damp, dvy_damp, spin, hi
 
 
 def make_step(cfg: Config, builder=None):
+    """The step's pure functions for ``cfg`` (the module docstring's stages): a dict of
+    ``step``, ``integrate``, ``observe``, ``forces``, ``rebuild``,
+    ``contact_lists``, ``check_skin``, ``initial_forces``, ``look_ahead``.
+    ``builder``: the neighbour-list builder (``rebuild`` needs it)."""
     nb = cfg.n_blades
     n = cfg.n
     rot = cfg.rotation

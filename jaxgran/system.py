@@ -104,6 +104,7 @@ def _settle_key(spec: dict, seed: int) -> str:
 
 
 def cache_dir() -> Path:
+    """Where settled packings are cached: ``$JAXGRAN_CACHE``, else ``~/.cache/jaxgran``."""
     return Path(os.environ.get("JAXGRAN_CACHE", Path.home() / ".cache" / "jaxgran"))
 
 
@@ -407,6 +408,11 @@ def build_system(preset: str = P.DEFAULT_PRESET, *, seed: int = 0, overrides=Non
 
 def build_batch(specs: list, seeds: list, *, settle_packing: bool = True, cache: bool = True,
                 verbose: bool = False, batched: bool = True) -> System:
+    """A System of the ``specs`` with packing ``seeds``: each settled (or
+    loaded from the packing cache), or a loose lattice when
+    ``settle_packing`` is False, assembled by ``assemble`` (padded to a
+    common disk count; ``batched=False`` for one spec: an unbatched system).
+    What api.build_batch, the CLI and the calibrators build with."""
     # The process-wide defaults (devices, compilation cache) before the first
     # JAX computation of the process, unless the user configured them.
     ensure_configured()
