@@ -28,9 +28,13 @@
 # usually is not: docs/calibration.md, section 11).
 #
 # `FULL = False`: a two-iteration fit on a 0.04 s target (what the test
-# suite executes: the numbers mean nothing). `FULL = True`: the study of
-# docs/calibration.md, table D (one start, ten iterations, a 0.32 s target
-# at three velocities; about half an hour on two cores).
+# suite executes: the numbers mean nothing). `FULL = True`: the start K x 2,
+# gamma / 2 of docs/calibration.md, table D, on one target packing instead
+# of four (ten iterations, a 0.32 s target at three velocities). Run so on
+# 2026-12-17 on the project's 2-core machine: 377.7 s, K = 2.619e5 (true
+# 3.105e5) and gamma = 62.37 (true 121.2), neither identifiable, the truth
+# inside both 2-sd intervals (table D's same start with four packings: K
+# -10.4 %, gamma -50.0 %).
 
 # %%
 FULL = False
