@@ -3,7 +3,7 @@ cover mass and the contact stiffness by known factors and see how the peak
 moves (issue 13).
 
     python experiments/peak_scaling.py OUT_DIR [--rates 16,30,60] [--factor 4]
-        [--duration 0.36] [--warmup 0.04] [--quick]
+        [--duration 0.36] [--warmup 0.04] [--seed S] [--presets P1,P2] [--quick]
 
 The default reading's systems (paper-720-spring, paper-1080-spring) at the
 rates where their force shows periodic peaks (docs/reproduction.md,
@@ -62,6 +62,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out_dir")
     ap.add_argument("--rates", default="16,30,60", help="cover velocities, mm/s")
+    ap.add_argument("--presets", default=",".join(PRESETS),
+                    help="the systems' presets (default: the default reading C3's two boxes)")
     ap.add_argument("--factor", type=float, default=4.0)
     ap.add_argument("--duration", type=float, default=0.36)
     ap.add_argument("--warmup", type=float, default=0.04)
@@ -72,7 +74,10 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
     jg.configure()
-    presets, rates = PRESETS, [float(v) for v in a.rates.split(",")]
+    presets, rates = tuple(p for p in a.presets.split(",") if p), [float(v) for v in a.rates.split(",")]
+    bad = [p for p in presets if p not in P.PRESETS]
+    if bad or not presets:
+        raise SystemExit(f"--presets: unknown {bad or a.presets!r}; allowed: {', '.join(P.PRESETS)}")
     duration, warmup = a.duration, a.warmup
     if a.quick:
         presets, rates, duration, warmup = ("small",), [8.0, 120.0], 0.004, 0.001
