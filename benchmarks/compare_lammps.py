@@ -133,12 +133,10 @@ class PinnedJaxgran:
     as run_lammps_concurrent's aggregate is summed."""
 
     def __init__(self, case, batch, steps, processes, dtype="float32"):
+        # main() has checked that the batch splits evenly over at most one
+        # process per core (--pinned).
         cores = sorted(os.sched_getaffinity(0))
-        if batch % processes or processes > len(cores):
-            raise ValueError(f"--pinned {batch}:{processes}: the batch must split evenly over "
-                             f"at most {len(cores)} processes (one per core)")
         worker = Path(__file__).with_name("pinned_worker.py")
-        self.batch, self.processes = batch, processes
         self.procs = [subprocess.Popen(
             [sys.executable, str(worker), str(cores[c]), case, str(batch // processes),
              str(steps), dtype], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
