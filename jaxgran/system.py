@@ -391,7 +391,8 @@ def settled_packing(spec: dict, seed: int, *, cache: bool = True, verbose: bool 
     out = settle(spec, seed, verbose=verbose)
     if cache:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
+        # A name of its own: two processes may settle the same packing at once.
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
         np.savez(tmp, **{k: v for k, v in out.items()})
         os.replace(tmp, path)
     return out
