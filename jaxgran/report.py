@@ -31,6 +31,14 @@ Per system (units in the key names or stated here):
   ``grain_frequency_hz`` = v / d (one grain per period); the cover's own
   vertical motion: ``height_peak_frequency_hz``, ``height_peak_ratio`` and
   ``height_periodic``, the same peak test on the cover height;
+* slip events (:mod:`jaxgran.slips`: drops of the force record larger than
+  its increments' noise could make): ``slip_events``, ``slip_rate_hz``,
+  ``slip_size_median_dyn``, ``slip_size_p90_dyn``, ``slip_size_max_dyn``,
+  ``slip_size_over_mean``, ``slip_interval_s``, ``slip_interval_cv``,
+  ``slip_fraction``, ``loading_rate_dyn_s``, ``noise_sigma_dyn``, and
+  ``signal_kind``, what the record shows: "stick-slip" (regular, fast
+  drops), "intermittent slips", "resonance" (a significant peak without
+  them) or "noise" (null when ``short``);
 * profiles (pooled over the snapshots of the recorded phase, one per chunk):
   ``layering_height_d`` and ``n_layers`` (:func:`~jaxgran.analysis.layering_height`
   of the density of centres in bins of d/10, smoothed by 0.05 d),
@@ -63,6 +71,7 @@ import numpy as np
 from . import analysis as A
 from . import api
 from .params import ParameterError
+from .slips import kind_of as slip_kind_of, slip_statistics
 
 MIN_RECORDS = 64
 DENSITY_BIN = 0.1      # d
@@ -206,6 +215,9 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
             if row["short"]:
                 st["periodic"] = hst["periodic"] = None
             row.update(st)
+            row.update(slip_statistics(fx[:n], rdt))
+            row["signal_kind"] = (None if row["short"] else
+                                  slip_kind_of(row, periodic=row["periodic"]))
             row.update(height_periodic=hst["periodic"],
                        height_peak_frequency_hz=hst["peak_frequency_hz"],
                        height_peak_ratio=hst["peak_ratio"])

@@ -127,6 +127,27 @@ def test_analysis_mu_eff_is_positive_and_the_summary_one(sweep_run):
     assert [f"mu_eff = {m:.3f}," in out.getvalue() for m in want] == [True, True]
 
 
+def test_slip_events_study_quick(sweep_run, tmp_path):
+    """experiments/slip_events.py --quick on a sweep file: the analysis rows
+    carry the slip numbers of each record, and the study reports them."""
+    import importlib.util
+    from pathlib import Path
+    from jaxgran import report, slips
+    spec = importlib.util.spec_from_file_location(
+        "slip_events", Path(__file__).resolve().parents[1] / "experiments" / "slip_events.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = sweep_run[1]
+    summary = mod.main([res.path, str(tmp_path), "--quick"])
+    assert (tmp_path / "slips.json").exists() and (tmp_path / "slips.png").stat().st_size > 5000
+    rows = report.analyze_file(res.path, store=False)["systems"]
+    for b, row in enumerate(summary["systems"]):
+        fx = -np.asarray(res.signals["cover_force_x"][b], np.float64)
+        want = slips.slip_statistics(fx, rows[b]["record_dt_s"])
+        assert row["slip_events"] == want["slip_events"] == rows[b]["slip_events"]
+        assert row["signal_kind"] in slips.KINDS + (None,)
+
+
 # --- the warm-up advice: the default is not the user's choice ---------------
 
 NOT_JUDGED = dict(steady=False, steady_each=[False], judged_each=[False], effective_samples=[2.0],
