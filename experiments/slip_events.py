@@ -32,7 +32,7 @@ import jaxgran as jg
 from jaxgran import slips as SL
 from jaxgran.report import analyze_file
 
-COLUMNS = ("preset", "velocity_mm_s", "signal_kind", "slip_events", "slip_rate_hz",
+COLUMNS = ("preset", "velocity_mm_s", "signal_kind", "slip_events", "rise_events", "slip_rate_hz",
            "slip_interval_cv", "slip_fraction", "slip_size_over_mean", "periodic",
            "peak_frequency_hz", "blade_frequency_hz")
 
@@ -54,18 +54,22 @@ def main(argv=None):
         n = row["n_records"]
         fx = -np.asarray(r.signals["cover_force_x"][b][:n], np.float64) if r.batched else \
             -np.asarray(r.signals["cover_force_x"][:n], np.float64)
-        ev = SL.slip_events(fx, row["record_dt_s"])
-        sizes.append(ev["size"] / np.mean(fx) if n else np.zeros(0))
+        ev = SL.slip_events(fx, row["record_dt_s"]) if n else dict(size=np.zeros(0))
+        # Sizes over the mean force (the figure's log axis needs it positive).
+        mean = float(np.mean(fx)) if n else float("nan")
+        sizes.append(ev["size"] / mean if mean > 0 else np.zeros(0))
         keep = {k: row.get(k) for k in row if k.startswith("slip_") or k in COLUMNS
-                or k.endswith("frequency_hz") or k in ("short", "duration_s", "noise_sigma_dyn",
-                                                       "loading_rate_dyn_s", "force_mean_dyn")}
-        rate = row.get("slip_rate_hz") or float("nan")
+                or k.endswith("frequency_hz") or k in ("short", "duration_s", "rise_events",
+                                                       "noise_sigma_dyn", "loading_rate_dyn_s",
+                                                       "drift_dyn_s", "force_mean_dyn")}
+        rate = row.get("slip_rate_hz", float("nan"))
         keep["slip_rate_over_blade"] = rate / row["blade_frequency_hz"]
         keep["slip_rate_over_grain"] = rate / row["grain_frequency_hz"]
         pk = row.get("peak_frequency_hz")
         keep["slip_rate_over_peak"] = rate / pk if pk else float("nan")
         rows.append(keep)
     summary = dict(file=str(a.sweep_h5), z_slip=SL.Z_SLIP, min_events=SL.MIN_EVENTS,
+                   asymmetry=SL.ASYMMETRY,
                    max_cv_regular=SL.MAX_CV_REGULAR, max_slip_fraction=SL.MAX_SLIP_FRACTION,
                    systems=rows)
     (out / "slips.json").write_text(json.dumps(summary, indent=1, default=float))
@@ -94,7 +98,7 @@ def _figure(rows, sizes, path):
                 continue
             x = np.sort(s)[::-1]
             ax.loglog(x, np.arange(1, len(x) + 1) / len(x), ".-", ms=3,
-                      label=f"{r['velocity_mm_s']:g} mm/s ({r['signal_kind']})")
+                      label=f"{r['velocity_mm_s']:g} mm/s ({r.get('signal_kind') or 'short: undetermined'})")
         ax.set_xlabel("slip size / mean force")
         ax.set_ylabel("fraction of slips larger")
         ax.set_title(pr)

@@ -145,7 +145,11 @@ def test_slip_events_study_quick(sweep_run, tmp_path):
         fx = -np.asarray(res.signals["cover_force_x"][b], np.float64)
         want = slips.slip_statistics(fx, rows[b]["record_dt_s"])
         assert row["slip_events"] == want["slip_events"] == rows[b]["slip_events"]
-        assert row["signal_kind"] in slips.KINDS + (None,)
+        assert row["rise_events"] == want["rise_events"]
+        np.testing.assert_allclose(row["slip_rate_over_blade"],
+                                   want["slip_rate_hz"] / rows[b]["blade_frequency_hz"])
+        assert row["signal_kind"] == (None if rows[b]["short"] else
+                                      slips.kind_of(want, periodic=rows[b]["periodic"]))
 
 
 # --- the warm-up advice: the default is not the user's choice ---------------

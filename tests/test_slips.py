@@ -1,5 +1,6 @@
 """jaxgran.slips: slip events on records whose drops are known exactly."""
 import numpy as np
+import pytest
 
 from jaxgran import slips as SL
 
@@ -31,14 +32,22 @@ def test_sawtooth_gives_its_slips_their_size_interval_and_loading_rate():
     st = SL.slip_statistics(f, DT)
     n_cycles = T * DT / period
     assert abs(st["slip_events"] - n_cycles) <= 1
-    np.testing.assert_allclose(st["slip_interval_s"], period, rtol=1e-9)
-    assert st["slip_interval_cv"] < 1e-6
+    # (Noise can move a drop's start by one record.)
+    assert abs(st["slip_interval_s"] - period) <= DT
+    assert st["slip_interval_cv"] < 0.02
+    assert st["rise_events"] == 0          # the loading is slow: no rise beats the drift
     np.testing.assert_allclose(st["slip_size_median_dyn"], size, rtol=0.02)
     # Loading at size / (period - one record) dyn/s.
     np.testing.assert_allclose(st["loading_rate_dyn_s"], size / (period - DT), rtol=0.02)
     assert st["slip_fraction"] < 0.05
     assert SL.kind_of(st, periodic=True) == "stick-slip"
     np.testing.assert_allclose(st["noise_sigma_dyn"], 0.05 * np.sqrt(2), rtol=0.1)
+
+
+def test_sawtooth_kind_does_not_hang_on_the_seed():
+    kinds = [SL.kind_of(SL.slip_statistics(sawtooth(0.02, 30.0, noise=0.05, seed=s), DT),
+                        periodic=True) for s in range(20)]
+    assert set(kinds) == {"stick-slip"}
 
 
 def test_white_noise_has_no_slip_events():
@@ -49,9 +58,48 @@ def test_white_noise_has_no_slip_events():
         assert SL.kind_of(st, periodic=False) == "noise"
 
 
-def test_random_walk_noise_has_no_slip_events():
-    f = 100.0 + np.cumsum(np.random.default_rng(1).standard_normal(T))
-    assert SL.slip_statistics(f, DT)["slip_events"] <= 1
+@pytest.mark.parametrize("seed", range(4))
+def test_a_long_random_walk_is_noise(seed):
+    # As long as the 10.5 s record of docs/reproduction.md 1.5: the
+    # threshold grows with the record, and rises balance the drops.
+    n = 124_136
+    f = 100.0 + np.cumsum(np.random.default_rng(seed).standard_normal(n))
+    st = SL.slip_statistics(f, DT)
+    assert st["slip_z"] > SL.Z_SLIP
+    assert st["slip_events"] < SL.MIN_EVENTS or st["slip_events"] < SL.ASYMMETRY * st["rise_events"]
+    assert SL.kind_of(st, periodic=False) == "noise"
+
+
+@pytest.mark.parametrize("width", [5, 20, 50])
+def test_correlated_noise_is_not_slips(width):
+    rng = np.random.default_rng(width)
+    x = np.arange(-3 * width, 3 * width + 1)
+    kernel = np.exp(-0.5 * (x / width) ** 2)
+    for seed in range(3):
+        e = np.random.default_rng([width, seed]).standard_normal(T + len(x))
+        f = 100.0 + np.convolve(e, kernel / kernel.sum(), mode="valid")[:T]
+        st = SL.slip_statistics(f, DT)
+        assert SL.kind_of(st, periodic=False) == "noise", st
+    del rng
+
+
+def test_constant_quantised_and_short_records():
+    st = SL.slip_statistics(np.full(100, 3.0), DT)
+    assert st["slip_events"] == 0 and SL.kind_of(st, periodic=False) == "noise"
+    f = np.full(1000, 3.0)
+    f[::10] += 1e-6                         # most increments 0: sigma from the mean deviation
+    st = SL.slip_statistics(f, DT)
+    # Its bumps rise as they fall: no slips, whatever the counts.
+    assert st["noise_sigma_dyn"] > 0 and abs(st["rise_events"] - st["slip_events"]) <= 1
+    assert SL.kind_of(st, periodic=False) == "noise"
+    assert SL.slip_statistics([1.0], DT)["slip_events"] == 0
+    st = SL.slip_statistics(np.linspace(10, 0, 50), DT)      # one long fall, no noise
+    assert st["slip_events"] <= 1
+
+
+def test_non_finite_records_are_refused():
+    with pytest.raises(ValueError, match="non-finite"):
+        SL.slip_statistics([1.0, np.nan, 2.0], DT)
 
 
 def test_a_sinusoid_is_a_resonance_not_stick_slip():
@@ -63,6 +111,8 @@ def test_a_sinusoid_is_a_resonance_not_stick_slip():
     assert st["slip_events"] >= SL.MIN_EVENTS
     np.testing.assert_allclose(st["slip_fraction"], 0.5, atol=0.05)
     assert st["slip_interval_cv"] < 0.05
+    # It rises as it falls: as many rise events.
+    assert abs(st["rise_events"] - st["slip_events"]) <= 1
     # A regular, symmetric oscillation: the spectrum decides.
     assert SL.kind_of(st, periodic=True) == "resonance"
     assert SL.kind_of(st, periodic=False) == "noise"
