@@ -306,7 +306,7 @@ def contact_law(p: Params, *, xi, nx, ny, dvx, dvy, dvx_damp, dvy_damp, spin, hi
 
 def make_step(cfg: Config, builder=None):
     """The step's pure functions for ``cfg`` (the module docstring's stages): a dict of
-    ``step``, ``integrate``, ``observe``, ``observables``, ``forces``, ``rebuild``,
+    ``step``, ``integrate``, ``observe``, ``forces``, ``rebuild``,
     ``contact_lists``, ``check_skin``, ``initial_forces``, ``look_ahead``.
     ``builder``: the neighbour-list builder (``rebuild`` needs it)."""
     nb = cfg.n_blades
@@ -609,9 +609,9 @@ def make_step(cfg: Config, builder=None):
         s2, _ = forces(p, s, s.vel, s.omega, s.cover_x)
         return s.set(force=s2.force, torque=s2.torque, cover_fx=s2.cover_fx, cover_fy=s2.cover_fy)
 
-    return dict(step=step, integrate=integrate, observe=observe, observables=observables,
-                forces=forces, rebuild=rebuild, contact_lists=contact_lists,
-                check_skin=check_skin, initial_forces=initial_forces, look_ahead=look_ahead)
+    return dict(step=step, integrate=integrate, observe=observe, forces=forces,
+                rebuild=rebuild, contact_lists=contact_lists, check_skin=check_skin,
+                initial_forces=initial_forces, look_ahead=look_ahead)
 
 
 def _gated(f, n_active, step_of):
@@ -665,25 +665,27 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
     """
     fns = make_step(cfg, builder)
     rebuild, contact_lists, check = fns["rebuild"], fns["contact_lists"], fns["check_skin"]
-    integrate, look_ahead, observables = fns["integrate"], fns["look_ahead"], fns["observables"]
+    integrate, observe, look_ahead = fns["integrate"], fns["observe"], fns["look_ahead"]
     rb, rec = cfg.rebuild_every, cfg.record_every
 
     # Only the cover forces are needed every step (window means); the
     # instantaneous observables are evaluated once, at the end of a window,
-    # from the by-products (``aux``) of the window's last force evaluation:
-    # they depend on the positions and bonds only, which the last step
-    # leaves as they are (what ``observe`` would recompute).
-    def window_signals(p, s, fx, fy, aux):
-        out = observables(p, s, jax.tree.map(lambda a: a[-1], aux))
+    # by a force evaluation of their own. Keeping the last step's force
+    # by-products instead was slower: XLA drops the by-products' reductions
+    # from the steps that discard them, and keeping them costs every step
+    # (a driver chunk 98-101 against 106-110 us per step, one core,
+    # benchmarks/profile_step.py, 2026-12-17; docs/performance.md 4.4).
+    def window_signals(p, s, lists, fx, fy):
+        out = observe(p, s, lists)
         out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
         return out
 
     def run_steps(p, s, k, lists):
         def body(s, _):
-            s, aux = integrate(p, s, lists)
-            return s, (s.cover_fx, s.cover_fy, aux)
-        s, (fx, fy, aux) = jax.lax.scan(body, s, None, length=k)
-        return s, window_signals(p, s, fx, fy, aux)
+            s, _ = integrate(p, s, lists)
+            return s, (s.cover_fx, s.cover_fy)
+        s, (fx, fy) = jax.lax.scan(body, s, None, length=k)
+        return s, window_signals(p, s, lists, fx, fy)
 
     if cfg.rebuild_on_demand:
         trigger = REBUILD_AT * 0.5 * cfg.skin
@@ -695,13 +697,13 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
             s, lists = jax.lax.cond(s.path + ahead[1] >= trigger,
                                     lambda s, _: contact_lists(p, rebuild(p, check(p, s))),
                                     lambda s, lists: (s, lists), s, lists)
-            s, aux = integrate(p, s, lists, ahead)
-            return (s, lists), (s.cover_fx, s.cover_fy, aux)
+            s, _ = integrate(p, s, lists, ahead)
+            return (s, lists), (s.cover_fx, s.cover_fy)
 
         def record(p, c):
-            c, (fx, fy, aux) = jax.lax.scan(lambda c, _: step(p, c), c, None, length=rec)
+            c, (fx, fy) = jax.lax.scan(lambda c, _: step(p, c), c, None, length=rec)
             s, lists = c
-            return (check(p, s), lists), window_signals(p, s, fx, fy, aux)
+            return (check(p, s), lists), window_signals(p, s, lists, fx, fy)
 
         if remat:
             record = jax.checkpoint(record)

@@ -314,15 +314,3 @@ def test_on_demand_rebuild_checks_the_skin_first():
     s, _ = run(sysm.params, ahead, 1)
     assert float(s.disp_ratio) < 1.0 and float(s.path) < trigger
 
-
-def test_a_records_observables_are_those_of_its_final_state(dense):
-    """make_advance takes a record's instantaneous observables from the by-
-    products of its last force evaluation; they must be what ``observe``
-    computes afresh at the final state (positions, bonds and velocities)."""
-    sysm, fns, s, obs = dense
-    want = jax.jit(fns["observe"])(sysm.params, s)
-    for key in ("potential_energy", "kinetic_energy", "n_contacts", "n_bonds", "max_overlap",
-                "cover_height", "time"):
-        np.testing.assert_allclose(obs[key][-1], np.asarray(want[key]), rtol=1e-12, atol=0,
-                                   err_msg=key)
-    assert obs["n_bonds"][-1] > 0 and obs["potential_energy"][-1] != 0
