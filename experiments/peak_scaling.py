@@ -14,7 +14,10 @@ variants run as three sweeps:
 * ``cover mass x F``: the cover F times heavier (its weight too, so the
   normal load on the bed grows F-fold);
 * ``stiffness x F``: Y x F and gamma x sqrt(F) (every contact F times
-  stiffer with its restitution kept; dt shrinks by sqrt(F) by itself).
+  stiffer with its restitution kept; dt shrinks by sqrt(F) by itself);
+* ``gravity x F`` (``--variants 0,3``): g x F, which moves a time scale set
+  by gravity and the grain size (sqrt(d / g): a disk falling into a gap) by
+  sqrt(F) and the cover's mode on a bed of linear contacts not at all.
 
 A mass on a spring rings at sqrt(k / M): if the peak is the cover's mode on
 the bed, it moves by 1/sqrt(F) with the cover mass (if the bed's stiffness
@@ -45,7 +48,8 @@ from jaxgran.report import analyze_file
 
 PRESETS = ("paper-720-spring", "paper-1080-spring")
 FIELDS = ("periodic", "peak_frequency_hz", "soft_peak_hz", "height_periodic",
-          "height_peak_frequency_hz", "mu_eff", "blade_frequency_hz", "stopped")
+          "height_peak_frequency_hz", "mu_eff", "blade_frequency_hz", "stopped",
+          "signal_kind", "slip_events", "rise_events", "slip_rate_hz")
 
 
 def variants(preset: str, factor: float) -> dict:
@@ -55,6 +59,7 @@ def variants(preset: str, factor: float) -> dict:
         f"cover mass x {factor:g}": [f"cover_mass={base['cover_mass'] * factor!r}"],
         f"stiffness x {factor:g}": [f"Y={base['Y'] * factor!r}",
                                     f"gamma={base['gamma'] * math.sqrt(factor)!r}"],
+        f"gravity x {factor:g}": [f"gravity={base['gravity'] * factor!r}"],
     }
 
 
@@ -69,7 +74,7 @@ def main(argv=None):
     ap.add_argument("--warmup", type=float, default=0.04)
     ap.add_argument("--seed", type=int, default=0, help="packing seed of every system")
     ap.add_argument("--variants", default="0,1,2",
-                    help="which variants to run (0 base, 1 cover mass, 2 stiffness); "
+                    help="which variants to run (0 base, 1 cover mass, 2 stiffness, 3 gravity); "
                          "ratios need the base")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
@@ -87,8 +92,9 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     names = list(variants(presets[0], a.factor))
     chosen = [int(k) for k in a.variants.split(",")]
-    if 0 not in chosen or not set(chosen) <= {0, 1, 2}:
-        raise SystemExit(f"--variants must include 0 (the base) and be among 0,1,2; got {a.variants}")
+    if 0 not in chosen or not set(chosen) <= {0, 1, 2, 3}:
+        raise SystemExit(f"--variants must include 0 (the base) and be among 0,1,2,3; "
+                         f"got {a.variants}")
     rows, walls = [], {}
     for k, name in enumerate(names):
         if k not in chosen:
@@ -113,21 +119,26 @@ def main(argv=None):
         # A peak counts only where the analysis found it significant
         # (periodic); the strongest peak of the spectrum is compared always.
         for f, gate in (("peak_frequency_hz", "periodic"), ("soft_peak_hz", None),
-                        ("height_peak_frequency_hz", "height_periodic")):
+                        ("height_peak_frequency_hz", "height_periodic"), ("slip_rate_hz", None)):
             ok = (r.get(f) is not None and b.get(f) not in (None, 0)
                   and (gate is None or (r.get(gate) and b.get(gate))))
             r[f"{f}_over_base"] = r[f] / b[f] if ok else None
-    pred = {names[0]: 1.0, names[1]: 1.0 / math.sqrt(a.factor), names[2]: math.sqrt(a.factor)}
+    pred = {names[0]: 1.0, names[1]: 1.0 / math.sqrt(a.factor), names[2]: math.sqrt(a.factor),
+            names[3]: 1.0}
     pred = {k: v for i, (k, v) in enumerate(pred.items()) if i in chosen}
+    # A time scale set by gravity and the grain size (a disk falling into a
+    # gap, sqrt(d / g)) moves by sqrt(F) with gravity only.
+    pred_g = {k: (math.sqrt(a.factor) if k == names[3] else 1.0) for k in pred}
     (out / "peak_scaling.json").write_text(json.dumps(dict(
         command="python experiments/peak_scaling.py " + " ".join(argv if argv is not None else
                                                                  __import__("sys").argv[1:]),
         date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), factor=a.factor, seed=a.seed,
         duration_s=duration, warmup_s=warmup, wall_s=walls,
-        cover_mode_prediction=pred, rows=rows), indent=1, default=float))
+        cover_mode_prediction=pred, gravity_scale_prediction=pred_g, rows=rows), indent=1,
+        default=float))
     print("| variant | preset | v mm/s | periodic | significant peak Hz | / base | strongest Hz | "
-          "/ base | cover height's significant peak Hz | mu_eff |")
-    print("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+          "/ base | cover height's significant peak Hz | mu_eff | kind | slip rate Hz | / base |")
+    print("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: |")
     fmt = lambda x: "-" if x is None else (f"{x:.4g}" if isinstance(x, float) else str(x))
     for r in rows:
         peak = r["peak_frequency_hz"] if r["periodic"] else None
@@ -135,8 +146,10 @@ def main(argv=None):
         print(f"| {r['variant']} | {r['preset']} | {r['velocity_mm_s']:g} | {r['periodic']} | "
               f"{fmt(peak)} | {fmt(r['peak_frequency_hz_over_base'])} | "
               f"{fmt(r['soft_peak_hz'])} | {fmt(r['soft_peak_hz_over_base'])} | "
-              f"{fmt(hpeak)} | {fmt(r['mu_eff'])} |")
+              f"{fmt(hpeak)} | {fmt(r['mu_eff'])} | {fmt(r['signal_kind'])} | "
+              f"{fmt(r['slip_rate_hz'])} | {fmt(r['slip_rate_hz_over_base'])} |")
     print(f"cover-mode prediction of the ratio: {pred}")
+    print(f"gravity-scale prediction of the ratio: {pred_g}")
     print(f"wrote {out / 'peak_scaling.json'}")
 
 
