@@ -402,11 +402,17 @@ def summary(sig, steady, specs, *, batched=False, file=None, stopped=None, warmu
     print("summary", file=file)
     for b, sp in enumerate(specs):
         d = sp["d"]
+        # A system's own records: a stopped one, or a shorter one of a sweep
+        # with durations by rate, ends in NaN.
+        ok = np.isfinite(fx[b])
+        k = len(ok) if ok.all() else max(int(np.argmin(ok)), 1)
+        x, y, h = fx[b, :k], fy[b, :k], hy[b, :k]
         print(f"  [{sp.get('preset', '?')}, v = {10 * sp['cover_velocity']:g} mm/s] "
-              f"t = {t[b, 0]:.4g}..{t[b, -1]:.4g} s ({fx.shape[1]} records): "
-              f"<F_x> = {fx[b].mean():.4g} +- {fx[b].std():.3g} dyn, <F_y> = {fy[b].mean():.4g} dyn, "
-              f"mu_eff = {effective_friction(fx[b], fy[b]):.3f}, "
-              f"cover at {hy[b].mean() / d:.3f} d, contacts {nc[b].mean():.0f}, bonds {nb[b].mean():.0f}",
+              f"t = {t[b, 0]:.4g}..{t[b, k - 1]:.4g} s ({k} records): "
+              f"<F_x> = {x.mean():.4g} +- {x.std():.3g} dyn, <F_y> = {y.mean():.4g} dyn, "
+              f"mu_eff = {effective_friction(x, y):.3f}, "
+              f"cover at {h.mean() / d:.3f} d, contacts {nc[b, :k].mean():.0f}, "
+              f"bonds {nb[b, :k].mean():.0f}",
               file=file)
         if stopped and b in stopped:
             print(f"    STOPPED at t = {stopped[b]['time']:.6g} s: {stopped[b]['reason']}", file=file)

@@ -97,7 +97,8 @@ def build_parser():
                         "vmapped batch (one batch per disk count, sharded over the visible "
                         "devices), with the chunked "
                         "driver of `run`. All systems share the warm-up and duration (in s): slow "
-                        "shear rates cover less cover travel; `jaxgran analyze` flags them. A system "
+                        "shear rates cover less cover travel; `jaxgran analyze` flags them; "
+                        "--passages gives each rate a duration that fits it. A system "
                         "that fails a check is stopped (NaN records, reason in the file) and the "
                         "others go on, unless --stop-on-failure.")
     sw.add_argument("--presets", default=",".join(DEFAULT_PRESETS), metavar="A,B",
@@ -110,6 +111,13 @@ def build_parser():
     _add_run_args(sw, duration=None, chunk=2000)
     sw.add_argument("--stop-on-failure", action="store_true",
                     help="stop the whole sweep when one system fails a check")
+    sw.add_argument("--passages", type=float, default=None, metavar="P",
+                    help="durations by rate: each system records the shortest of --duration x "
+                    "1, 2, 4, ... that covers P blade passages (L / n_blades of cover travel), "
+                    "at most --max-duration; systems run in batches by disk count and "
+                    "duration, a shorter system's records end in NaN in the merged file")
+    sw.add_argument("--max-duration", type=float, default=None, metavar="SECONDS",
+                    help="with --passages: the longest recorded duration of any system")
     sw.add_argument("--pad", action="store_true",
                     help="run every system in one batch padded to the largest disk count "
                     "(default: one batch per disk count, one after the other, merged into "
@@ -291,7 +299,8 @@ def _cmd_sweep(args):
               overrides=args.overrides, seed=args.seed, resume=args.resume,
               overwrite=args.overwrite, chunk_steps=args.chunk_steps,
               keep_going=not args.stop_on_failure, cache=not args.no_cache,
-              progress=not args.quiet, group=not args.pad, save=args.save_policy)
+              progress=not args.quiet, group=not args.pad, save=args.save_policy,
+              passages=args.passages, max_duration=args.max_duration)
     print(f"wrote {args.out}")
     return 0
 

@@ -86,21 +86,60 @@ def build_sweep(presets, velocities_mm_s, *, overrides=(), seed: int = 0, cache:
     return S.build_batch(specs, [seed] * len(specs), cache=cache, verbose=verbose, batched=True)
 
 
-def size_groups(specs) -> list[list[int]]:
-    """The systems of a sweep grouped by disk count: lists of indices into
-    ``specs``, in order of first appearance, each list in order."""
-    groups: dict[int, list[int]] = {}
+def size_groups(specs, durations=None) -> list[list[int]]:
+    """The systems of a sweep grouped by disk count (and by recorded
+    duration, where ``durations`` gives one per system): lists of indices
+    into ``specs``, in order of first appearance, each list in order."""
+    groups: dict[tuple, list[int]] = {}
     for i, sp in enumerate(specs):
-        groups.setdefault(int(sp["N"]), []).append(i)
+        key = (int(sp["N"]), None if durations is None else float(durations[i]))
+        groups.setdefault(key, []).append(i)
     return list(groups.values())
+
+
+def rate_durations(specs, *, duration: float, passages: float,
+                   max_duration: float | None = None) -> list[float]:
+    """Per system, a recorded duration that fits its rate: the shortest of
+    ``duration`` x 1, 2, 4, ... that gives ``passages`` blade passages (a
+    cover travel of ``passages`` L / n_blades at its velocity), at most
+    ``max_duration``. Durations are powers of two of ``duration`` so that
+    the systems fall into a few velocity classes, each run as one batch:
+    a system does not run on as padding of a slower one."""
+    if not passages > 0:
+        raise P.ParameterError(f"passages must be > 0, got {passages}")
+    if max_duration is not None and not max_duration >= duration:
+        raise P.ParameterError(f"max_duration must be >= duration ({duration:g} s), got "
+                               f"{max_duration}")
+    out = []
+    for sp in specs:
+        if not sp["cover_velocity"] > 0:
+            if max_duration is None:
+                raise P.ParameterError("passages: a cover at rest passes no blade; give "
+                                       "max_duration for the systems at velocity 0")
+            out.append(max_duration)
+            continue
+        need = passages * sp["L"] / sp["n_blades"] / sp["cover_velocity"]
+        T = duration
+        while T < need * (1.0 - 1e-12) and (max_duration is None or T < max_duration):
+            T *= 2.0
+        out.append(T if max_duration is None else min(T, max_duration))
+    return out
 
 
 def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, overrides=(),
               seed: int = 0, resume: bool = False, overwrite: bool = False,
               chunk_steps: int = 2000, keep_going: bool = True, cache: bool = True,
               progress: bool = True, verbose: bool = True, group: bool = True,
-              save=None) -> api.Result:
+              save=None, passages: float | None = None,
+              max_duration: float | None = None) -> api.Result:
     """Build and run a sweep; returns the :class:`jaxgran.api.Result`.
+
+    ``passages`` (None: every system records ``duration``): each system
+    records the duration of :func:`rate_durations` (at least ``duration``,
+    enough for ``passages`` blade passages, at most ``max_duration``); the
+    systems run in batches by disk count and duration, and the records of
+    the shorter ones end in NaN in the merged file (``jaxgran analyze``
+    reads each system's own records).
 
     ``save`` (``jaxgran.Save``): the frames to keep; default: positions and
     velocities every SWEEP_SAVE_STEPS steps.
@@ -113,13 +152,24 @@ def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, 
     one per group). Measured on paper-720 + paper-1080: docs/performance.md,
     section 9.1."""
     specs = grid_specs(presets, velocities_mm_s, overrides)
+    durations = None
+    if passages is not None:
+        durations = rate_durations(specs, duration=duration, passages=passages,
+                                   max_duration=max_duration)
+    elif max_duration is not None:
+        raise P.ParameterError("max_duration applies with passages only")
     if verbose:
         print(f"sweep: {len(specs)} systems ({len(presets)} presets x {len(velocities_mm_s)} "
               "velocities)", flush=True)
+        if durations is not None:
+            print("sweep: recorded durations by rate: " + ", ".join(
+                f"{10 * sp['cover_velocity']:g} mm/s {T:g} s" for sp, T in
+                dict(((sp["cover_velocity"], sp["N"]), (sp, T))
+                     for sp, T in zip(specs, durations)).values()), flush=True)
     return run_specs(specs, [seed] * len(specs), duration=duration, warmup=warmup, out=out,
                      resume=resume, overwrite=overwrite, chunk_steps=chunk_steps,
                      keep_going=keep_going, cache=cache, progress=progress, verbose=verbose,
-                     group=group, save=save)
+                     group=group, save=save, durations=durations)
 
 
 # A sweep's default frame cadence: the one its default chunk (2000 steps)
@@ -131,11 +181,23 @@ SWEEP_SAVE_STEPS = 2000
 def run_specs(specs, seeds, *, duration: float, warmup: float, out, resume: bool = False,
               overwrite: bool = False, chunk_steps: int = 2000, keep_going: bool = True,
               cache: bool = True, progress: bool = True, verbose: bool = True,
-              group: bool = True, save=None) -> api.Result:
-    """:func:`run_sweep` for any list of specs (one packing seed each)."""
+              group: bool = True, save=None, durations=None) -> api.Result:
+    """:func:`run_sweep` for any list of specs (one packing seed each);
+    ``durations``: one recorded duration per system (None: ``duration``
+    for all)."""
     api.check_run_options(duration=duration, warmup=warmup, chunk_steps=chunk_steps, specs=specs,
                           out=out, resume=resume)
-    groups = size_groups(specs) if group else [list(range(len(specs)))]
+    if durations is not None:
+        if len(durations) != len(specs):
+            raise P.ParameterError(f"durations: one per system ({len(specs)}), got "
+                                   f"{len(durations)}")
+        for T in durations:
+            api.check_run_options(duration=T, warmup=warmup, chunk_steps=chunk_steps)
+        if len(set(durations)) == 1:
+            duration, durations = float(durations[0]), None
+        elif not group:
+            raise P.ParameterError("durations by rate need batches by duration; drop --pad")
+    groups = size_groups(specs, durations) if group else [list(range(len(specs)))]
     if save is None or save.every is None:
         # The sweep's own default cadence, with the fields asked for.
         save = Save(every=SWEEP_SAVE_STEPS * specs[0]["dt"],
@@ -151,7 +213,7 @@ def run_specs(specs, seeds, *, duration: float, warmup: float, out, resume: bool
                   f"{system.spec['dt']:.4g} s", flush=True)
         return api.run(system, out=out, resume=resume, overwrite=overwrite, **run_kw)
     return _run_groups(specs, list(seeds), groups, out=out, resume=resume,
-                       overwrite=overwrite, cache=cache, run_kw=run_kw)
+                       overwrite=overwrite, cache=cache, run_kw=run_kw, durations=durations)
 
 
 def _part_paths(out: Path, n_groups: int) -> list[Path]:
@@ -159,7 +221,8 @@ def _part_paths(out: Path, n_groups: int) -> list[Path]:
     return [folder / f"group{k}.h5" for k in range(n_groups)]
 
 
-def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw) -> api.Result:
+def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
+                durations=None) -> api.Result:
     """Run each group of ``groups`` as its own batch, then merge (run_sweep).
 
     With ``out``, group k writes ``<out>.parts/group<k>.h5`` (an ordinary
@@ -169,15 +232,21 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw) 
     resumes from its checkpoint, missing ones run. A merge that was
     interrupted is redone from the parts."""
     verbose = run_kw["verbose"]
+    # Each group's own duration (durations by rate), else the sweep's.
+    group_kw = [dict(run_kw, duration=run_kw["duration"] if durations is None
+                     else float(durations[g[0]])) for g in groups]
     systems = [S.build_batch([specs[i] for i in g], [seeds[i] for i in g], cache=cache,
                              verbose=verbose, batched=True) for g in groups]
     if verbose:
-        sizes = ", ".join(f"{len(g)} x {specs[g[0]]['N']}" for g in groups)
-        print(f"sweep: {len(specs)} systems in {len(groups)} batches by disk count ({sizes} "
+        sizes = ", ".join(f"{len(g)} x {specs[g[0]]['N']}" + (
+            "" if durations is None else f" ({kw['duration']:g} s)") for g, kw in
+            zip(groups, group_kw))
+        by = "disk count" if durations is None else "disk count and duration"
+        print(f"sweep: {len(specs)} systems in {len(groups)} batches by {by} ({sizes} "
               f"disks), dt = {specs[0]['dt']:.4g} s", flush=True)
     if out is None:
-        results = [api.run(sysm, **run_kw) for sysm in systems]
-        merged = merge_results(results, groups, specs)
+        results = [api.run(sysm, **kw) for sysm, kw in zip(systems, group_kw)]
+        merged = merge_results(results, groups, specs, ragged=durations is not None)
         steady = steady_report(merged["warmup"])
         return api.Result(signals=merged["signals"], warmup=merged["warmup"], steady=steady,
                           path=None, specs=specs, final_state=merged["final_state"],
@@ -186,8 +255,8 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw) 
     parts = _part_paths(out, len(groups))
     if resume and jio.is_complete(out) and not parts[0].parent.exists():
         mult = make_advance(systems[0].config, systems[0].builder)[0].records_multiple
-        n_main = plan_run(specs[0], mult, duration=run_kw["duration"], warmup=run_kw["warmup"],
-                          chunk_steps=run_kw["chunk_steps"]).n_main
+        n_main = max(plan_run(specs[0], mult, duration=kw["duration"], warmup=kw["warmup"],
+                              chunk_steps=kw["chunk_steps"]).n_main for kw in group_kw)
         # The header check (same parameters) of the writer, then the length.
         with jio.H5Writer(out, specs, seeds, batched=True, resume=True):
             return api.complete_result(out, n_main, verbose=verbose)
@@ -203,9 +272,9 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw) 
             if verbose:
                 print(f"sweep batch {k + 1}/{len(groups)}: {len(g)} systems of "
                       f"{specs[g[0]]['N']} disks -> {part}", flush=True)
-            api.run(sysm, out=part, resume=again, overwrite=not again, **run_kw)
+            api.run(sysm, out=part, resume=again, overwrite=not again, **group_kw[k])
             results.append(api.load(part))
-        merged = merge_results(results, groups, specs)
+        merged = merge_results(results, groups, specs, ragged=durations is not None)
         steady = steady_report(merged["warmup"])
         # A merge that was interrupted is redone from the header.
         writer.truncate({"warmup": 0, "signals": 0, "snapshots": 0})
@@ -236,13 +305,15 @@ def _pad_to(a, shape, fill):
     return out
 
 
-def merge_results(results, groups, specs) -> dict:
+def merge_results(results, groups, specs, *, ragged: bool = False) -> dict:
     """One batch's worth of arrays from the Results of ``groups``: signals,
     warm-up and snapshots [B, T, ...] in grid order (snapshots padded to
     the largest N with NaN, like a padded batch's slots), the final states
     padded to the largest slot count and list capacity (mask False, index
     sentinel = slot count, NaN positions, zeros elsewhere), stopped systems
-    renumbered. Every group must hold the same number of records."""
+    renumbered. Every group must hold the same number of records, unless
+    ``ragged`` (durations by rate): the shorter groups' records and frames
+    are then padded at the end with NaN (-1 for integers)."""
     B = len(specs)
     n_max = max(int(sp["N"]) for sp in specs)
     order = np.empty(B, dtype=np.int64)
@@ -261,7 +332,7 @@ def merge_results(results, groups, specs) -> dict:
         for key in dicts[0]:
             arrs = [np.asarray(d[key]) for d in dicts]
             shape = tuple(max(a.shape[i] for a in arrs) for i in range(arrs[0].ndim))
-            if fill_for is None and len({a.shape[1] for a in arrs}) > 1:
+            if fill_for is None and not ragged and len({a.shape[1] for a in arrs}) > 1:
                 raise ValueError(f"the groups of a sweep hold different record counts for "
                                  f"{key}: {[a.shape for a in arrs]}")
             padded = []

@@ -172,3 +172,48 @@ def test_sweep_takes_the_override_forms_of_build_system():
     only the names before)."""
     s = SW.build_sweep(["small"], [8.0], overrides={"dtype": "float64"}, verbose=False)
     assert s.specs[0]["dtype"] == "float64"
+
+
+def test_rate_durations_are_classes_that_fit_the_rate():
+    fast, slow = SPECS[2], SPECS[1]
+    spacing = slow["L"] / slow["n_blades"]
+    D = 0.1
+    # Two passages at 0.8 cm/s need 2 spacing / 0.8 s.
+    need = 2 * spacing / 0.8
+    got = SW.rate_durations([slow, fast], duration=D, passages=2)
+    k = int(np.ceil(np.log2(need / D) - 1e-12))
+    assert got[0] == D * 2 ** k and got[0] >= need > got[0] / 2
+    assert got[1] == (D if 2 * spacing / 12.0 <= D else got[1])
+    assert SW.rate_durations([slow], duration=D, passages=2, max_duration=1.5 * D) == [1.5 * D]
+    with pytest.raises(S.P.ParameterError, match="passages must be > 0"):
+        SW.rate_durations([slow], duration=D, passages=0)
+
+
+def test_durations_by_rate_run_as_their_own_batches(runs, tmp_path):
+    """Two systems whose rates ask for D and 2 D: each records its own
+    duration, in its own batch, merged with the shorter one NaN at the end,
+    and each equals the same system of a sweep at a common duration."""
+    from jaxgran import report
+    _, grouped, _ = runs
+    D = KW["duration"]
+    specs = SPECS[1:]
+    spacing = specs[0]["L"] / specs[0]["n_blades"]
+    passages = 2 * D * 0.8 / spacing              # the slow system needs exactly 2 D
+    durations = SW.rate_durations(specs, duration=D, passages=passages)
+    assert durations == [2 * D, D]
+    kw = dict(KW)
+    del kw["duration"]
+    res = SW.run_specs(specs, SEEDS[1:], duration=D, durations=durations,
+                       out=tmp_path / "rates.h5", **kw)
+    fx = res.signals["cover_force_x"]
+    n_short = grouped.signals["time"].shape[1]
+    assert fx.shape[1] > n_short
+    assert np.all(np.isfinite(fx[0])) and np.all(np.isfinite(fx[1, :n_short]))
+    assert np.all(np.isnan(fx[1, n_short:]))
+    for k in ("cover_force_x", "kinetic_energy", "cover_height"):
+        for b in (0, 1):
+            np.testing.assert_allclose(res.signals[k][b, :n_short], grouped.signals[k][b + 1],
+                                       rtol=1e-12, atol=1e-12 * np.max(np.abs(grouped.signals[k])),
+                                       err_msg=k)
+    rows = report.analyze_file(res.path, store=False)["systems"]
+    assert [r["n_records"] for r in rows] == [fx.shape[1], n_short]
