@@ -10,8 +10,9 @@ system (preset, velocity), the significant peak of -F_x of every variant
 and seed (None where that run is not periodic) and the ratios to the same
 seed's base; and over all systems and seeds, the range, the median and the
 count above 1 of the ratios per variant, and the range of the base peak
-between seeds of the same system (largest over smallest). Prints the
-table.
+between seeds of the same system (largest over smallest); the same for
+the rate of slip events (:mod:`jaxgran.slips`) where the runs have it.
+Prints the table.
 """
 
 from __future__ import annotations
@@ -38,10 +39,13 @@ def main(argv):
             key = (row["preset"], row["velocity_mm_s"])
             peak = row["peak_frequency_hz"] if row["periodic"] else None
             entry = systems.setdefault(key, {v: {} for v in variants})
-            entry[row["variant"]][str(seed)] = dict(peak_hz=peak,
-                                                    ratio=row["peak_frequency_hz_over_base"])
+            entry[row["variant"]][str(seed)] = dict(
+                peak_hz=peak, ratio=row["peak_frequency_hz_over_base"],
+                slip_rate_hz=row.get("slip_rate_hz"),
+                slip_rate_ratio=row.get("slip_rate_hz_over_base"))
     table = []
     ratios = {v: [] for v in variants[1:]}
+    rate_ratios = {v: [] for v in variants[1:]}
     base_spread = []
     for (preset, v), entry in systems.items():
         base = [e["peak_hz"] for e in entry[variants[0]].values() if e["peak_hz"]]
@@ -50,6 +54,8 @@ def main(argv):
             base_spread.append(spread)
         for var in variants[1:]:
             ratios[var] += [e["ratio"] for e in entry[var].values() if e["ratio"] is not None]
+            rate_ratios[var] += [e["slip_rate_ratio"] for e in entry[var].values()
+                                 if e.get("slip_rate_ratio") is not None]
         table.append(dict(preset=preset, velocity_mm_s=v, base_spread_between_seeds=spread,
                           **{var: entry[var] for var in variants}))
     summary = dict(
@@ -58,6 +64,11 @@ def main(argv):
         ratio_range={var: [min(r), max(r), len(r)] if r else None for var, r in ratios.items()},
         ratio_median={var: statistics.median(r) if r else None for var, r in ratios.items()},
         ratios_above_1={var: sum(x > 1 for x in r) for var, r in ratios.items()},
+        gravity_scale_prediction=runs[0].get("gravity_scale_prediction"),
+        slip_rate_ratio_range={var: [min(r), max(r), len(r)] if r else None
+                               for var, r in rate_ratios.items()},
+        slip_rate_ratio_median={var: statistics.median(r) if r else None
+                                for var, r in rate_ratios.items()},
         base_spread_range=[min(base_spread), max(base_spread), len(base_spread)]
         if base_spread else None)
     out.write_text(json.dumps(summary, indent=1, default=float))
@@ -77,6 +88,8 @@ def main(argv):
     print(f"ratio ranges [min, max, n]: {summary['ratio_range']}; medians "
           f"{summary['ratio_median']}; above 1: {summary['ratios_above_1']}; "
           f"base peak between seeds [min, max, n]: {summary['base_spread_range']}")
+    print(f"slip-event rate ratios [min, max, n]: {summary['slip_rate_ratio_range']}; medians "
+          f"{summary['slip_rate_ratio_median']}")
     print(f"wrote {out}")
 
 
