@@ -149,12 +149,22 @@ class Result:
             sel = idx if keep_axis else idx[0]
             return {k: np.asarray(v)[sel] for k, v in d.items()}
 
+        def own(d):
+            """One system's records or frames without the NaN tail that a
+            sweep with durations by rate gives its shorter systems (their
+            times are NaN; a stopped system's stay finite)."""
+            if not d or keep_axis or "time" not in d:
+                return d
+            ok = np.isfinite(np.asarray(d["time"]))
+            k = len(ok) if ok.all() else int(np.argmin(ok))
+            return {key: np.asarray(v)[:k] for key, v in d.items()}
+
         stopped = {j: self.stopped[b] for j, b in enumerate(idx) if b in self.stopped}
-        return Result(signals=cut(self.signals), warmup=cut(self.warmup),
+        return Result(signals=own(cut(self.signals)), warmup=cut(self.warmup),
                       steady=_steady_take(self.steady, idx, len(self)),
                       path=self.path, specs=[self.specs[b] for b in idx],
                       final_state=None if self.final_state is None else cut(self.final_state),
-                      trajectory=None if self.trajectory is None else cut(self.trajectory),
+                      trajectory=None if self.trajectory is None else own(cut(self.trajectory)),
                       stopped=stopped)
 
 

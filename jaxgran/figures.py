@@ -357,7 +357,7 @@ def fig_snapshot(sweep_h5, out_dir, analysis=None) -> list:
             # The frame the snapshot is: jaxgran.plot.cell draws it (disks by
             # v_x / v, plates, blades from the cover's recorded position).
             frames = np.atleast_2d(sw.result.trajectory["time"])[b]
-            plot.cell(sw.result, system=b, frame=int(np.argmin(np.abs(frames - t))), ax=ax)
+            plot.cell(sw.result, system=b, frame=int(np.nanargmin(np.abs(frames - t))), ax=ax)
             ax.set_title(title + f", t = {t:.3g} s", fontsize=9)
             key = f"{pr}/v{s['velocity_mm_s']:g}"
             data[f"{key}/x"] = pos[:, 0] / d

@@ -46,9 +46,11 @@ runs on it.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from pathlib import Path
 
+import h5py
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -101,12 +103,13 @@ def rate_durations(specs, *, duration: float, passages: float,
                    max_duration: float | None = None) -> list[float]:
     """Per system, a recorded duration that fits its rate: the shortest of
     ``duration`` x 1, 2, 4, ... that gives ``passages`` blade passages (a
-    cover travel of ``passages`` L / n_blades at its velocity), at most
-    ``max_duration``. Durations are powers of two of ``duration`` so that
+    cover travel of ``passages`` L / n_blades at its velocity), or
+    ``max_duration`` where that is shorter (a system at velocity 0 needs
+    it). Durations are powers of two of ``duration`` so that
     the systems fall into a few velocity classes, each run as one batch:
     a system does not run on as padding of a slower one."""
-    if not passages > 0:
-        raise P.ParameterError(f"passages must be > 0, got {passages}")
+    if not (passages > 0 and math.isfinite(passages)):
+        raise P.ParameterError(f"passages must be a finite number > 0, got {passages}")
     if max_duration is not None and not max_duration >= duration:
         raise P.ParameterError(f"max_duration must be >= duration ({duration:g} s), got "
                                f"{max_duration}")
@@ -192,6 +195,8 @@ def run_specs(specs, seeds, *, duration: float, warmup: float, out, resume: bool
             raise P.ParameterError(f"durations: one per system ({len(specs)}), got "
                                    f"{len(durations)}")
         for T in durations:
+            if not math.isfinite(T):
+                raise P.ParameterError(f"durations must be finite, got {T}")
             api.check_run_options(duration=T, warmup=warmup, chunk_steps=chunk_steps)
         if len(set(durations)) == 1:
             duration, durations = float(durations[0]), None
@@ -257,7 +262,17 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
         mult = make_advance(systems[0].config, systems[0].builder)[0].records_multiple
         n_main = max(plan_run(specs[0], mult, duration=kw["duration"], warmup=kw["warmup"],
                               chunk_steps=kw["chunk_steps"]).n_main for kw in group_kw)
-        # The header check (same parameters) of the writer, then the length.
+        # The header check (same parameters) of the writer, the durations
+        # by rate asked for (the header holds the specs only), the length.
+        with h5py.File(out, "r") as f:
+            stored = f.attrs.get("durations_json")
+        asked = None if durations is None else json.dumps([float(T) for T in durations])
+        if (stored if stored is None else str(stored)) != asked:
+            raise P.ParameterError(
+                f"--resume: {out} is complete with recorded durations "
+                f"{stored or 'the same for every system'}, but these options ask for "
+                f"{asked or 'the same for every system'} (--duration, --passages, "
+                "--max-duration)")
         with jio.H5Writer(out, specs, seeds, batched=True, resume=True):
             return api.complete_result(out, n_main, verbose=verbose)
     # The sweep's own file first: refuses to clobber results (or checks that
@@ -283,9 +298,11 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
                 writer.append_signals(phase, merged[phase])
         if merged["snapshots"]:
             writer.append_signals("snapshots", merged["snapshots"])
-        writer.finish(merged["final_state"], {
-            "steady_json": json.dumps(steady),
-            "stopped_json": json.dumps({str(b): v for b, v in merged["stopped"].items()})})
+        attrs = {"steady_json": json.dumps(steady),
+                 "stopped_json": json.dumps({str(b): v for b, v in merged["stopped"].items()})}
+        if durations is not None:
+            attrs["durations_json"] = json.dumps([float(T) for T in durations])
+        writer.finish(merged["final_state"], attrs)
     shutil.rmtree(parts[0].parent)
     if verbose:
         api.summary(merged["signals"], steady, specs, batched=True, stopped=merged["stopped"])
@@ -322,17 +339,17 @@ def merge_results(results, groups, specs, *, ragged: bool = False) -> dict:
         order[g] = np.arange(pos, pos + len(g))
         pos += len(g)
 
-    def stack(dicts, fill_for=None):
+    def stack(dicts, fill_for=None, may_differ=False):
         """Concatenate over the groups, padded on every axis after the
         first; without ``fill_for`` (records) axis 1 counts records and
-        must agree."""
+        must agree, unless ``may_differ``."""
         if not dicts[0]:
             return {}
         out = {}
         for key in dicts[0]:
             arrs = [np.asarray(d[key]) for d in dicts]
             shape = tuple(max(a.shape[i] for a in arrs) for i in range(arrs[0].ndim))
-            if fill_for is None and not ragged and len({a.shape[1] for a in arrs}) > 1:
+            if fill_for is None and not may_differ and len({a.shape[1] for a in arrs}) > 1:
                 raise ValueError(f"the groups of a sweep hold different record counts for "
                                  f"{key}: {[a.shape for a in arrs]}")
             padded = []
@@ -354,9 +371,9 @@ def merge_results(results, groups, specs, *, ragged: bool = False) -> dict:
         return np.nan if key in _NAN_FILL else 0
     snaps = [r.snapshots or {} for r in results]
     merged = dict(
-        signals=stack([r.signals for r in results]),
+        signals=stack([r.signals for r in results], may_differ=ragged),
         warmup=stack([r.warmup for r in results]),
-        snapshots=stack(snaps) if all(snaps) else {},
+        snapshots=stack(snaps, may_differ=ragged) if all(snaps) else {},
         final_state=stack([r.final_state for r in results], state_fill),
         stopped={})
     for g, r in zip(groups, results):

@@ -183,10 +183,12 @@ def test_rate_durations_are_classes_that_fit_the_rate():
     got = SW.rate_durations([slow, fast], duration=D, passages=2)
     k = int(np.ceil(np.log2(need / D) - 1e-12))
     assert got[0] == D * 2 ** k and got[0] >= need > got[0] / 2
-    assert got[1] == (D if 2 * spacing / 12.0 <= D else got[1])
+    assert 2 * spacing / 12.0 <= D and got[1] == D
     assert SW.rate_durations([slow], duration=D, passages=2, max_duration=1.5 * D) == [1.5 * D]
-    with pytest.raises(S.P.ParameterError, match="passages must be > 0"):
+    with pytest.raises(S.P.ParameterError, match="passages must be a finite number > 0"):
         SW.rate_durations([slow], duration=D, passages=0)
+    with pytest.raises(S.P.ParameterError, match="passages must be a finite number > 0"):
+        SW.rate_durations([slow], duration=D, passages=float("inf"))
 
 
 def test_durations_by_rate_run_as_their_own_batches(runs, tmp_path):
@@ -207,7 +209,10 @@ def test_durations_by_rate_run_as_their_own_batches(runs, tmp_path):
                        out=tmp_path / "rates.h5", **kw)
     fx = res.signals["cover_force_x"]
     n_short = grouped.signals["time"].shape[1]
-    assert fx.shape[1] > n_short
+    mult = Runner(S.build_batch(specs[:1], [0], batched=True), verbose=False).records_multiple
+    n_long = SW.plan_run(specs[0], mult, duration=2 * D, warmup=KW["warmup"],
+                         chunk_steps=KW["chunk_steps"]).n_main
+    assert fx.shape[1] == n_long > n_short
     assert np.all(np.isfinite(fx[0])) and np.all(np.isfinite(fx[1, :n_short]))
     assert np.all(np.isnan(fx[1, n_short:]))
     for k in ("cover_force_x", "kinetic_energy", "cover_height"):
@@ -217,3 +222,16 @@ def test_durations_by_rate_run_as_their_own_batches(runs, tmp_path):
                                        err_msg=k)
     rows = report.analyze_file(res.path, store=False)["systems"]
     assert [r["n_records"] for r in rows] == [fx.shape[1], n_short]
+    # One system of the file is its own records and frames, without the tail.
+    short = jaxgran.load(res.path)[1]
+    assert len(short.signals["time"]) == n_short and np.all(np.isfinite(short.signals["time"]))
+    assert np.all(np.isfinite(short.trajectory["time"]))
+    assert len(short.trajectory["time"]) < len(jaxgran.load(res.path)[0].trajectory["time"])
+    # A resume of the complete file: the same durations have nothing to do,
+    # others are refused in one line.
+    again = SW.run_specs(specs, SEEDS[1:], duration=D, durations=durations,
+                         out=tmp_path / "rates.h5", resume=True, **kw)
+    np.testing.assert_array_equal(again.signals["cover_force_x"], fx)
+    with pytest.raises(S.P.ParameterError, match="complete with recorded durations"):
+        SW.run_specs(specs, SEEDS[1:], duration=D, durations=[4 * D, D],
+                     out=tmp_path / "rates.h5", resume=True, **kw)
