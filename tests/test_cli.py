@@ -60,7 +60,7 @@ BAD = {
     "sweep: unknown preset": (["sweep", "--presets", "paper-720,nope", "--duration", "0.1",
                                "--out", "x.h5"], ["unknown preset 'nope'", "allowed"]),
     "sweep: --passages 0": (["sweep", "--passages", "0", "--duration", "0.1", "--out", "x.h5"],
-                            ["passages must be > 0"]),
+                            ["passages must be a finite number > 0"]),
     "sweep: --max-duration alone": (["sweep", "--max-duration", "1", "--duration", "0.1",
                                      "--out", "x.h5"], ["max_duration applies with passages"]),
     "sweep: negative velocity": (["sweep", "--velocities", "8,-1", "--duration", "0.1",
