@@ -52,11 +52,10 @@ def main(argv=None):
     for row in systems:
         b = row["system"]
         n = row["n_records"]
-        fx = -np.asarray(r.signals["cover_force_x"][b][:n], np.float64) if r.batched else \
-            -np.asarray(r.signals["cover_force_x"][:n], np.float64)
+        fx = -np.asarray(r.one(b).signals["cover_force_x"][:n], np.float64)
         ev = SL.slip_events(fx, row["record_dt_s"]) if n else dict(size=np.zeros(0))
         # Sizes over the mean force (the figure's log axis needs it positive).
-        mean = float(np.mean(fx)) if n else float("nan")
+        mean = row.get("force_mean_dyn", float("nan"))
         sizes.append(ev["size"] / mean if mean > 0 else np.zeros(0))
         keep = {k: row.get(k) for k in row if k.startswith("slip_") or k in COLUMNS
                 or k.endswith("frequency_hz") or k in ("short", "duration_s", "rise_events",

@@ -155,8 +155,7 @@ class Result:
             times are NaN; a stopped system's stay finite)."""
             if not d or keep_axis or "time" not in d:
                 return d
-            ok = np.isfinite(np.asarray(d["time"]))
-            k = len(ok) if ok.all() else int(np.argmin(ok))
+            k = valid_prefix(d["time"])
             return {key: np.asarray(v)[:k] for key, v in d.items()}
 
         stopped = {j: self.stopped[b] for j, b in enumerate(idx) if b in self.stopped}
@@ -166,6 +165,14 @@ class Result:
                       final_state=None if self.final_state is None else cut(self.final_state),
                       trajectory=None if self.trajectory is None else own(cut(self.trajectory)),
                       stopped=stopped)
+
+
+def valid_prefix(x) -> int:
+    """Number of leading finite samples of ``x [T]``: a stopped system's
+    records end in NaN, and so do the shorter systems' of a sweep with
+    durations by rate."""
+    ok = np.isfinite(np.asarray(x))
+    return int(np.argmin(ok)) if not ok.all() else len(ok)
 
 
 def _steady_take(steady, idx, n):
@@ -272,8 +279,8 @@ def check_run_options(*, duration, warmup, chunk_steps, specs=None, out=None, re
     (``resume`` needs ``out``); ``flags``: name them as command-line
     options."""
     name = (lambda n: "--" + n.replace("_", "-")) if flags else (lambda n: n)
-    if not duration > 0:
-        raise P.ParameterError(f"{name('duration')} must be > 0 s, got {duration}")
+    if not (duration > 0 and math.isfinite(duration)):
+        raise P.ParameterError(f"{name('duration')} must be > 0 s and finite, got {duration}")
     if not warmup >= 0:
         raise P.ParameterError(f"{name('warmup')} must be >= 0 s, got {warmup}")
     if chunk_steps < 1:
@@ -414,8 +421,7 @@ def summary(sig, steady, specs, *, batched=False, file=None, stopped=None, warmu
         d = sp["d"]
         # A system's own records: a stopped one, or a shorter one of a sweep
         # with durations by rate, ends in NaN.
-        ok = np.isfinite(fx[b])
-        k = len(ok) if ok.all() else max(int(np.argmin(ok)), 1)
+        k = max(valid_prefix(fx[b]), 1)
         x, y, h = fx[b, :k], fy[b, :k], hy[b, :k]
         print(f"  [{sp.get('preset', '?')}, v = {10 * sp['cover_velocity']:g} mm/s] "
               f"t = {t[b, 0]:.4g}..{t[b, k - 1]:.4g} s ({k} records): "

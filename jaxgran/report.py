@@ -79,12 +79,6 @@ VELOCITY_BIN = 0.5     # d
 BOTTOM_ZONE = 5.0      # d: "near the bottom" of claim 4
 
 
-def _valid_prefix(x):
-    """Number of leading finite samples (a stopped system's records end in NaN)."""
-    ok = np.isfinite(x)
-    return int(np.argmin(ok)) if not ok.all() else len(x)
-
-
 def spectrum_stats(signal, dt, *, significance=0.99):
     """Peak test and soft peak of one signal [T] (numpy in, floats out), and
     the spectrum ``(freqs, power, background)`` they were read from."""
@@ -173,7 +167,7 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
     judged_each = [None] * B
     if warm:
         for b in range(B):
-            n_w = _valid_prefix(warm["cover_force_x"][b])
+            n_w = api.valid_prefix(warm["cover_force_x"][b])
             if n_w == warm["cover_force_x"].shape[1]:
                 rep_w = steady_report({k: v[b] for k, v in warm.items()})
                 steady_each[b] = rep_w["steady"]
@@ -184,7 +178,7 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
         d, v = sp["d"], sp["cover_velocity"]
         spacing = sp["L"] / sp["n_blades"]
         fx = -sig["cover_force_x"][b]
-        n = _valid_prefix(fx)
+        n = api.valid_prefix(fx)
         t = sig["time"][b][:n]
         rdt = float(sp["dt"] * sp["record_every"])
         T = n * rdt

@@ -59,7 +59,7 @@ Kinds (:func:`kind_of`):
 
 from __future__ import annotations
 
-import math
+from statistics import NormalDist
 
 import numpy as np
 
@@ -97,13 +97,8 @@ def drift_and_noise(force):
 
 def threshold_z(n_records: int, z: float = Z_SLIP) -> float:
     """``max(z, q)`` with ``q`` the one-sided Gaussian quantile of ``1 - 0.5 /
-    n_records`` (bisection on erfc)."""
-    p = 0.5 / max(n_records, 1)
-    lo, hi = 0.0, 40.0
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if 0.5 * math.erfc(mid / math.sqrt(2.0)) > p else (lo, mid)
-    return max(z, hi)
+    n_records``."""
+    return max(z, NormalDist().inv_cdf(1.0 - 0.5 / max(n_records, 1)))
 
 
 def _events(f, mu, sigma, z):

@@ -195,8 +195,6 @@ def run_specs(specs, seeds, *, duration: float, warmup: float, out, resume: bool
             raise P.ParameterError(f"durations: one per system ({len(specs)}), got "
                                    f"{len(durations)}")
         for T in durations:
-            if not math.isfinite(T):
-                raise P.ParameterError(f"durations must be finite, got {T}")
             api.check_run_options(duration=T, warmup=warmup, chunk_steps=chunk_steps)
         if len(set(durations)) == 1:
             duration, durations = float(durations[0]), None
@@ -237,6 +235,8 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
     resumes from its checkpoint, missing ones run. A merge that was
     interrupted is redone from the parts."""
     verbose = run_kw["verbose"]
+    # The durations by rate as the file stores them (None: one for all).
+    durations_json = None if durations is None else json.dumps([float(T) for T in durations])
     # Each group's own duration (durations by rate), else the sweep's.
     group_kw = [dict(run_kw, duration=run_kw["duration"] if durations is None
                      else float(durations[g[0]])) for g in groups]
@@ -266,12 +266,12 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
         # by rate asked for (the header holds the specs only), the length.
         with h5py.File(out, "r") as f:
             stored = f.attrs.get("durations_json")
-        asked = None if durations is None else json.dumps([float(T) for T in durations])
-        if (stored if stored is None else str(stored)) != asked:
+        stored = None if stored is None else str(stored)
+        if stored != durations_json:
             raise P.ParameterError(
                 f"--resume: {out} is complete with recorded durations "
                 f"{stored or 'the same for every system'}, but these options ask for "
-                f"{asked or 'the same for every system'} (--duration, --passages, "
+                f"{durations_json or 'the same for every system'} (--duration, --passages, "
                 "--max-duration)")
         with jio.H5Writer(out, specs, seeds, batched=True, resume=True):
             return api.complete_result(out, n_main, verbose=verbose)
@@ -300,8 +300,8 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
             writer.append_signals("snapshots", merged["snapshots"])
         attrs = {"steady_json": json.dumps(steady),
                  "stopped_json": json.dumps({str(b): v for b, v in merged["stopped"].items()})}
-        if durations is not None:
-            attrs["durations_json"] = json.dumps([float(T) for T in durations])
+        if durations_json is not None:
+            attrs["durations_json"] = durations_json
         writer.finish(merged["final_state"], attrs)
     shutil.rmtree(parts[0].parent)
     if verbose:
