@@ -19,6 +19,7 @@ chunk. Between chunks it
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import signal
 import sys
@@ -181,6 +182,27 @@ def plan_run(spec, mult: int, *, duration: float, warmup: float, chunk_steps: in
                 every=save.interval_records(spec, mult))
 
 
+# Compiled chunk programs, shared by every Runner of the same static set-up
+# in this process (a notebook cell run again, the runs of one command, the
+# calibrators' rebuilt batches): without this each new Runner traces and
+# lowers its program again, 1.6 s for the small cell even when the XLA
+# cache holds the executable (docs/performance.md 5). Kept: the last
+# PROGRAMS_KEPT set-ups.
+PROGRAMS_KEPT = 32
+_programs: collections.OrderedDict = collections.OrderedDict()
+
+
+def shared_program(key, make):
+    """The program stored under ``key``, else ``make()`` stored under it."""
+    f = _programs.pop(key, None)
+    if f is None:
+        f = make()
+    _programs[key] = f
+    while len(_programs) > PROGRAMS_KEPT:
+        _programs.popitem(last=False)
+    return f
+
+
 class Runner:
     """Advances a System chunk by chunk with overflow recovery and checks;
     ``record`` runs a whole plan (chunks, frames, appends, checkpoints,
@@ -212,6 +234,9 @@ class Runner:
         self.advance_fn, _ = make_advance(sysm.config, sysm.builder, remat=self.remat)
         self.records_multiple = self.advance_fn.records_multiple
         self._compiled = {}
+        # Everything the program is made of besides its arguments.
+        self._key = (sysm.config, sysm.builder.program_key(), self.remat, sysm.batched,
+                     self.sharding)
 
     def _place(self, tree):
         return place(tree, self.sharding)
@@ -225,7 +250,8 @@ class Runner:
             def f(p, s, n_active):
                 g = lambda p, s: adv(p, s, n_records, n_active)
                 return (over_batch(g, sharding) if batched else g)(p, s)
-            self._compiled[n_records] = jax.jit(f)
+            self._compiled[n_records] = shared_program(self._key + (n_records,),
+                                                       lambda: jax.jit(f))
         return self._compiled[n_records]
 
     def stop_systems(self, failures: dict, state=None):

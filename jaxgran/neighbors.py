@@ -33,6 +33,7 @@ Contract:
 from __future__ import annotations
 
 import dataclasses as _dc
+import hashlib
 import math
 
 import jax.numpy as jnp
@@ -252,6 +253,24 @@ class NeighborBuilder:
         # jax-md 0.2.29 sets MALFORMED_BOX when the box *is* valid
         # (err.update(MALFORMED_BOX, is_box_valid(box))): ignore that bit.
         return nbrs.idx, nbrs.error.code & jnp.uint8(ERROR_MASK)
+
+    def program_key(self) -> tuple:
+        """What ``build`` depends on besides its arguments, as a hashable
+        value: the cutoff, the allocation box, the grid and the capacities,
+        and the template's arrays (they are constants of a compiled program).
+        Two builders with equal keys build the same list from the same
+        positions, so their programs are interchangeable (driver.Runner
+        shares them)."""
+        t = self.template
+        digest = hashlib.sha256()
+        for a in (t.idx, t.reference_position):
+            a = np.asarray(a)
+            digest.update(f"{a.shape}{a.dtype}".encode())
+            digest.update(a.tobytes())
+        return (self.cutoff, bool(self.cell_list), bool(self.own_cells), self.grid,
+                int(self.capacity), np.asarray(self.box_alloc, np.float64).tobytes(),
+                t.cell_list_capacity, int(t.max_occupancy), str(t.format), str(t.cell_size),
+                digest.hexdigest())
 
     def grown(self, code: int | None = None) -> "NeighborBuilder":
         """A builder with more capacity, after an overflow with jax-md error ``code``.

@@ -575,3 +575,27 @@ def test_safety_checks_name_the_step_and_cause_and_keep_the_data(fault, needle, 
     assert not data["attrs"]["complete"]
     for k in SIGNALS:
         assert np.array_equal(data["signals"][k], ref["signals"][k][:CHUNK]), k
+
+
+def test_runners_of_one_set_up_share_their_programs():
+    """A second Runner of an equal system runs the first one's compiled
+    program, and so does one at another velocity (parameters are arguments,
+    not constants: its records differ); another packing, a grown list or
+    another record interval gets a program of its own."""
+    a, b = fresh(), fresh()
+    ra, rb = Runner(a, verbose=False), Runner(b, verbose=False)
+    assert rb._fn(10) is ra._fn(10)
+    sa, sb = ra.chunk(10), rb.chunk(10)
+    for k in sa:
+        np.testing.assert_array_equal(sa[k], sb[k])
+    fast = jaxgran.build_system("small", velocity_mm_s=4 * V_MM_S, overrides={"dtype": "float64"})
+    rf = Runner(fast, verbose=False)
+    assert rf._fn(10) is ra._fn(10)
+    assert not np.allclose(rf.chunk(10)["cover_x"], sa["cover_x"])
+    loose = S.build_batch([SPEC], [0], settle_packing=False, batched=False)
+    grown = fresh()
+    grown.builder = grown.builder.grown()
+    other_rate = S.build_batch([{**SPEC, "record_every": 2 * SPEC["record_every"]}], [0],
+                               batched=False)
+    for sysm in (loose, grown, other_rate):
+        assert Runner(sysm, verbose=False)._fn(10) is not ra._fn(10)
