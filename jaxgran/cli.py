@@ -184,7 +184,8 @@ def build_parser():
                     help="the target's cell (signals targets; default: the file's /systems/preset) "
                          "or the preset of --make-target (default small)")
     ca.add_argument("--velocities", default=None, metavar="V1,V2",
-                    help="cover velocities of --make-target / --quick in mm/s (default 4,12,24)")
+                    help="cover velocities of --make-target / --quick in mm/s (default 4,12,24; "
+                         "--quick: 12,24)")
     ca.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                     help="the target's cell: override a preset parameter that is not calibrated "
                          "(signals targets, --make-target), repeatable (CGS units)")
@@ -462,8 +463,8 @@ def _check_history_out(out, overwrite):
 
 
 # The signals-only --quick: truth, cell and budget (docs/calibration.md).
-QUICK_SIGNALS = dict(true={"K": 310500.0, "gamma": 121.24}, velocities=(4.0, 12.0, 24.0),
-                     duration=0.15, warmup=0.03, seed=7, iterations=6,
+QUICK_SIGNALS = dict(true={"K": 310500.0, "gamma": 121.24}, velocities=(12.0, 24.0),
+                     duration=0.15, warmup=0.03, seed=7, iterations=4,
                      fit=dict(replicas=2, measure_seconds=0.02, warmup_seconds=0.03,
                               probe_rounds=1, probe_evaluations=2))
 

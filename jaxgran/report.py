@@ -60,6 +60,7 @@ under ``"spectra"``) when ``profiles=True``.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 
@@ -79,6 +80,28 @@ VELOCITY_BIN = 0.5     # d
 BOTTOM_ZONE = 5.0      # d: "near the bottom" of claim 4
 
 
+# The analyses of a file as compiled programs, one per signal length and
+# cell: run op by op they compiled each primitive for each new shape,
+# 18.8 s for the six systems of `reproduce --quick` (2026-12-17, /tmp probe).
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _spectrum(x, dt, significance, fmin):
+    pk = A.characteristic_peak(x, dt, significance=significance, fmin=fmin)
+    soft = A.soft_peak_frequency(x, dt, fmin=fmin, whiten=True)
+    freqs, power = A.psd(x, dt)
+    return pk, soft, freqs, power, A.red_noise_background(freqs, power, dt, pk["r"])
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def _profile_core(y, vx, ok, d, y_max):
+    c_rho, rho = A.density_profile(y, d, y_max, bin_width=DENSITY_BIN, mask=ok)
+    c_v, vmean, vstd = A.velocity_profile(y, vx, d, y_max, bin_width=VELOCITY_BIN, mask=ok)
+    # The last snapshot alone: the instantaneous profile of Figs. 4-5.
+    _, vinst, _ = A.velocity_profile(y[-1:], vx[-1:], d, y_max, bin_width=VELOCITY_BIN,
+                                     mask=ok[-1:])
+    lay = A.layering_height(c_rho, rho, d, smooth=0.05, bin_width=DENSITY_BIN)
+    return c_rho, rho, c_v, vmean, vstd, vinst, lay
+
+
 def spectrum_stats(signal, dt, *, significance=0.99):
     """Peak test and soft peak of one signal [T] (numpy in, floats out), and
     the spectrum ``(freqs, power, background)`` they were read from."""
@@ -90,10 +113,7 @@ def spectrum_stats(signal, dt, *, significance=0.99):
     # nothing in float32.
     with jax.enable_x64(True):
         x = jnp.asarray(np.asarray(signal, np.float64))
-        pk = A.characteristic_peak(x, dt, significance=significance, fmin=fmin)
-        soft = A.soft_peak_frequency(x, dt, fmin=fmin, whiten=True)
-        freqs, power = A.psd(x, dt)
-        bg = A.red_noise_background(freqs, power, dt, pk["r"])
+        pk, soft, freqs, power, bg = _spectrum(x, float(dt), float(significance), fmin)
         pk = {k: np.asarray(v) for k, v in pk.items()}
         soft, freqs, power, bg = (np.asarray(a) for a in (soft, freqs, power, bg))
     m = float(pk["n_tested"])
@@ -110,26 +130,24 @@ def profile_arrays(pos, vel, mask_real, d, y_max) -> dict:
     """The profiles of frames ``pos``, ``vel`` [S, n, 2] (real slots
     ``mask_real`` [n]): density (bins of DENSITY_BIN d) and mean, spread and
     last-frame v_x (bins of VELOCITY_BIN d), numpy arrays."""
+    return _profile_and_layering(pos, vel, mask_real, d, y_max)[0]
+
+
+def _profile_and_layering(pos, vel, mask_real, d, y_max):
     y = pos[..., 1]
     vx = vel[..., 0]
     ok = np.isfinite(y) & mask_real[None, :]
-    c_rho, rho = A.density_profile(y, d, y_max, bin_width=DENSITY_BIN, mask=ok)
-    c_v, vmean, vstd = A.velocity_profile(y, vx, d, y_max, bin_width=VELOCITY_BIN, mask=ok)
-    # The last snapshot alone: the instantaneous profile of Figs. 4-5.
-    _, vinst, _ = A.velocity_profile(y[-1:], vx[-1:], d, y_max, bin_width=VELOCITY_BIN,
-                                     mask=ok[-1:])
+    c_rho, rho, c_v, vmean, vstd, vinst, lay = _profile_core(y, vx, ok, float(d), float(y_max))
     return dict(density_centres_d=np.asarray(c_rho), density=np.asarray(rho),
                 velocity_centres_d=np.asarray(c_v), vx_mean=np.asarray(vmean),
-                vx_std=np.asarray(vstd), vx_inst=np.asarray(vinst))
+                vx_std=np.asarray(vstd), vx_inst=np.asarray(vinst)), lay
 
 
 def _profiles(pos, vel, mask_real, d, y_max, v_cover, blade_top):
-    prof = profile_arrays(pos, vel, mask_real, d, y_max)
+    prof, lay = _profile_and_layering(pos, vel, mask_real, d, y_max)
     y = pos[..., 1]
     vx = vel[..., 0]
     ok = np.isfinite(y) & mask_real[None, :]
-    lay = A.layering_height(prof["density_centres_d"], prof["density"], d, smooth=0.05,
-                            bin_width=DENSITY_BIN)
     width = A.shear_band_width(prof["velocity_centres_d"], prof["vx_mean"], v_cover) \
         if v_cover > 0 else jnp.nan
     yd = y / d
