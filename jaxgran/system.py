@@ -32,7 +32,7 @@ import numpy as np
 
 from . import batching, cell
 from . import params as P
-from .driver import Runner
+from .driver import Runner, shared_program
 from .neighbors import MAX_REALLOCATIONS, NeighborBuilder, error_code, until_it_fits
 from .runtime import ensure_configured
 from .step import State, make_step
@@ -286,10 +286,16 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
     grown = {"builder": builder}
 
     def attempt():
-        cfg = config(grown["builder"])
-        fns = make_step(cfg, grown["builder"])
-        init_f = lambda p, s: fns["initial_forces"](p, fns["rebuild"](p, s))
-        state = jax.jit(jax.vmap(init_f) if batched else init_f)(params, state0)
+        b = grown["builder"]
+        cfg = config(b)
+
+        def make():
+            fns = make_step(cfg, b)
+            init_f = lambda p, s: fns["initial_forces"](p, fns["rebuild"](p, s))
+            return jax.jit(jax.vmap(init_f) if batched else init_f)
+        # One program for every system of this set-up (driver.shared_program).
+        init = shared_program(("initial_forces", cfg, b.program_key(), batched), make)
+        state = init(params, state0)
         return (cfg, state), error_code(state.nbr_error), True
 
     def grow(code):
