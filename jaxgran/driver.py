@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._jaxmd import partition
-from .batching import batch_sharding, over_batch, place
+from .batching import batch_mode, batch_sharding, over_batch, place
 from .cell import cell_top
 from . import params as P
 from .neighbors import (MAX_OVERLAP, MAX_REALLOCATIONS, WALL_LIST_OVERFLOW, error_code,
@@ -193,7 +193,10 @@ _programs: collections.OrderedDict = collections.OrderedDict()
 
 
 def shared_program(key, make):
-    """The program stored under ``key``, else ``make()`` stored under it."""
+    """The program stored under ``key``, else ``make()`` stored under it.
+    Stored programs hold their executables (and the first Runner's lists'
+    template) until :func:`clear_programs` or until PROGRAMS_KEPT newer
+    set-ups push them out."""
     f = _programs.pop(key, None)
     if f is None:
         f = make()
@@ -201,6 +204,11 @@ def shared_program(key, make):
     while len(_programs) > PROGRAMS_KEPT:
         _programs.popitem(last=False)
     return f
+
+
+def clear_programs():
+    """Forget the shared programs (their device memory is freed with them)."""
+    _programs.clear()
 
 
 class Runner:
@@ -234,8 +242,10 @@ class Runner:
         self.advance_fn, _ = make_advance(sysm.config, sysm.builder, remat=self.remat)
         self.records_multiple = self.advance_fn.records_multiple
         self._compiled = {}
-        # Everything the program is made of besides its arguments.
+        # Everything the program is made of besides its arguments (the batch
+        # mode and the backend are read when it is traced).
         self._key = (sysm.config, sysm.builder.program_key(), self.remat, sysm.batched,
+                     batch_mode() if sysm.batched else None, jax.default_backend(),
                      self.sharding)
 
     def _place(self, tree):

@@ -106,6 +106,7 @@ def spectrum_stats(signal, dt, *, significance=0.99):
     """Peak test and soft peak of one signal [T] (numpy in, floats out), and
     the spectrum ``(freqs, power, background)`` they were read from."""
     T = len(signal)
+    dt = float(dt)
     fmin = 2.0 / (T * dt)
     # float64 whatever the global setting: for long, finely sampled records
     # the AR(1) coefficient is within 1e-5 of 1 and cos(2 pi f dt) within
@@ -113,7 +114,7 @@ def spectrum_stats(signal, dt, *, significance=0.99):
     # nothing in float32.
     with jax.enable_x64(True):
         x = jnp.asarray(np.asarray(signal, np.float64))
-        pk, soft, freqs, power, bg = _spectrum(x, float(dt), float(significance), fmin)
+        pk, soft, freqs, power, bg = _spectrum(x, dt, float(significance), fmin)
         pk = {k: np.asarray(v) for k, v in pk.items()}
         soft, freqs, power, bg = (np.asarray(a) for a in (soft, freqs, power, bg))
     m = float(pk["n_tested"])

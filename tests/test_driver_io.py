@@ -577,11 +577,11 @@ def test_safety_checks_name_the_step_and_cause_and_keep_the_data(fault, needle, 
         assert np.array_equal(data["signals"][k], ref["signals"][k][:CHUNK]), k
 
 
-def test_runners_of_one_set_up_share_their_programs():
+def test_runners_of_one_set_up_share_their_programs(monkeypatch):
     """A second Runner of an equal system runs the first one's compiled
     program, and so does one at another velocity (parameters are arguments,
-    not constants: its records differ); another packing, a grown list or
-    another record interval gets a program of its own."""
+    not constants: its records differ); another packing, a grown list,
+    another record interval or another batch mode gets a program of its own."""
     a, b = fresh(), fresh()
     ra, rb = Runner(a, verbose=False), Runner(b, verbose=False)
     assert rb._fn(10) is ra._fn(10)
@@ -599,3 +599,8 @@ def test_runners_of_one_set_up_share_their_programs():
                                batched=False)
     for sysm in (loose, grown, other_rate):
         assert Runner(sysm, verbose=False)._fn(10) is not ra._fn(10)
+    pair = S.build_batch([SPEC, SPEC], [0, 0])
+    monkeypatch.setenv("JAXGRAN_BATCH", "map")
+    mapped = Runner(pair, verbose=False)._fn(10)
+    monkeypatch.setenv("JAXGRAN_BATCH", "vmap")
+    assert Runner(pair, verbose=False)._fn(10) is not mapped
