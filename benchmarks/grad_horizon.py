@@ -54,7 +54,7 @@ def main(argv=None):
             # vmapped below: the fixed cadence (on demand, vmap would rebuild
             # at every step).
             cfg = dataclasses.replace(sysm.config, rebuild_on_demand=False)
-            adv, _ = make_advance(cfg, sysm.builder, remat=remat)
+            adv, _ = make_advance(cfg, sysm.builder, remat=remat, reverse_mode=True)
             p0, s0 = sysm.params, sysm.state
 
             def f(theta, adv=adv):

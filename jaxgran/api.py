@@ -514,7 +514,7 @@ def window_mean_fn(system, n_records: int, *, signal: str = "cover_force_x",
         g = jax.grad(f)({"K": system.params.K, "gamma": system.params.gamma})
     """
     from .step import make_advance
-    advance, _ = make_advance(system.config, system.builder, remat=remat)
+    advance, _ = make_advance(system.config, system.builder, remat=remat, reverse_mode=True)
     state0 = system.state
     p0 = system.params
     batched = system.batched

@@ -186,7 +186,7 @@ def window_statistics(windows: Windows, n_records: int, observables=DEFAULT_OBSE
     """
     _check_names(observables, tuple(OBSERVABLES), "observable")
     sysm = windows.system
-    adv, _ = make_advance(sysm.config, sysm.builder, remat=remat)
+    adv, _ = make_advance(sysm.config, sysm.builder, remat=remat, reverse_mode=True)
     mult = adv.records_multiple
     if n_records < 1 or n_records % mult:
         raise P.ParameterError(f"n_records must be a positive multiple of {mult}, got {n_records}")

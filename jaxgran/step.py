@@ -633,7 +633,7 @@ def _gated(f, n_active, step_of):
     return body
 
 
-def make_advance(cfg: Config, builder, *, remat: bool = False):
+def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: bool = False):
     """``advance(params, state, n_records, n_active=None) -> (state,
     signals)`` (jit/vmap-able).
 
@@ -662,6 +662,17 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
 
     Either way the skin bound is checked at every record or rebuild
     (``check_skin``: ``state.disp_ratio``).
+
+    ``reverse_mode``: the steps of an on-demand record as a ``lax.scan`` of
+    steps with a conditional rebuild in each, which ``jax.grad`` can
+    differentiate. Otherwise (the default, for forward runs) they run as
+    while loops that carry the contact lists in place and
+    enter the rebuild's conditional once per rebuild: carrying the lists
+    through a conditional at every step copied them at every step (16 us a
+    step of 83, paper-720 on one core; docs/performance.md 4.5). The two
+    take the same steps with the same lists. ``remat`` implies it (it only
+    serves reverse mode). A fixed cadence has no per-step conditional and
+    one form for both.
     """
     fns = make_step(cfg, builder)
     rebuild, contact_lists, check = fns["rebuild"], fns["contact_lists"], fns["check_skin"]
@@ -708,10 +719,48 @@ def make_advance(cfg: Config, builder, *, remat: bool = False):
         if remat:
             record = jax.checkpoint(record)
 
+        def record_loops(p, c, n_steps):
+            """The first ``n_steps`` steps of a record (``rec`` or 0) as while
+            loops: a segment is a rebuild if one is due, one step, then the
+            steps up to the next rebuild or the record's end (the step after
+            a rebuild always runs, as in ``step``: a single drift past the
+            trigger cannot stall the loop)."""
+            s, lists = c
+            zeros = jnp.zeros((rec,), s.cover_fx.dtype)
+
+            def due(c):
+                return c[0].path + c[2][1] >= trigger
+
+            def one(c):
+                s, lists, ahead, k, fx, fy = c
+                s, _ = integrate(p, s, lists, ahead)
+                return (s, lists, look_ahead(p, s), k + 1, fx.at[k].set(s.cover_fx),
+                        fy.at[k].set(s.cover_fy))
+
+            def segment(c):
+                s, lists = jax.lax.cond(due(c), lambda s, _: contact_lists(p, rebuild(p, check(p, s))),
+                                        lambda s, lists: (s, lists), c[0], c[1])
+                c = one((s, lists) + c[2:])
+                return jax.lax.while_loop(lambda c: (c[3] < n_steps) & ~due(c), one, c)
+
+            s, lists, _, _, fx, fy = jax.lax.while_loop(
+                lambda c: c[3] < n_steps, segment, (s, lists, look_ahead(p, s), 0, zeros, zeros))
+            # A record that runs no step leaves the state as it was.
+            s = s.set(disp_ratio=jnp.where(n_steps > 0, check(p, s).disp_ratio, s.disp_ratio))
+            return (s, lists), window_signals(p, s, lists, fx, fy)
+
         def advance(p, s, n_records: int, n_active=None):
             c = contact_lists(p, s)
-            (s, _), obs = jax.lax.scan(_gated(lambda c: record(p, c), n_active,
-                                              lambda c: c[0].step), c, jnp.arange(n_records))
+            if reverse_mode or remat:
+                (s, _), obs = jax.lax.scan(_gated(lambda c: record(p, c), n_active,
+                                                  lambda c: c[0].step), c, jnp.arange(n_records))
+                return s, obs
+
+            def body(c, r):
+                active = True if n_active is None else r < n_active
+                c, out = record_loops(p, c, jnp.where(active, rec, 0))
+                return c, jax.tree.map(lambda a: jnp.where(active, a, jnp.zeros_like(a)), out)
+            (s, _), obs = jax.lax.scan(body, c, jnp.arange(n_records))
             return s, obs
         advance.records_multiple = 1
         return advance, fns

@@ -385,7 +385,7 @@ def merge_results(results, groups, specs, *, ragged: bool = False) -> dict:
     return merged
 
 
-def make_block_statistics(system, statistics, n_block: int):
+def make_block_statistics(system, statistics, n_block: int, *, reverse_mode: bool = False):
     """``(run, records_multiple)``: ``run(params, state, n_burn, n_meas) ->
     (state, per, health)`` for the batch of ``system``: each member re-shears ``n_burn`` records
     (discarded), then records ``n_meas`` and reduces them to ``per =
@@ -395,9 +395,10 @@ def make_block_statistics(system, statistics, n_block: int):
     ``nbr_error``, ``disp_ratio`` and ``overlap`` (largest overlap / d) of
     the measured records, for the driver's checks. ``n_burn`` and ``n_meas``
     are static (multiples of ``records_multiple``); the rest is traced, so
-    ``jax.grad`` of a function of ``per`` flows into the parameter leaves.
+    with ``reverse_mode=True`` (``step.make_advance``) ``jax.grad`` of a
+    function of ``per`` flows into the parameter leaves.
     """
-    adv, _ = make_advance(system.config, system.builder)
+    adv, _ = make_advance(system.config, system.builder, reverse_mode=reverse_mode)
     record_every = system.config.record_every
     d = jnp.asarray(np.array([sp["d"] for sp in system.specs]))
     names = tuple(statistics)

@@ -314,3 +314,48 @@ def test_on_demand_rebuild_checks_the_skin_first():
     s, _ = run(sysm.params, ahead, 1)
     assert float(s.disp_ratio) < 1.0 and float(s.path) < trigger
 
+
+
+def test_on_demand_while_loops_equal_the_differentiable_scan():
+    """The forward form of on-demand records (while loops that carry the
+    lists, make_advance's default) takes the same steps with the same lists
+    as the reverse-mode form (a scan with a conditional rebuild per step):
+    the same lists (bit-equal), and the trajectory, the positions of the
+    last rebuild and the signals to rounding, float64; a chunk that runs only
+    its first records (n_active) stops where the full one passed and gives
+    zeros after."""
+    import dataclasses
+    sysm, st = _dense_system(0)
+    cfg = dataclasses.replace(sysm.config, rebuild_on_demand=True)
+    fwd, fns = make_advance(cfg, sysm.builder)
+    rev, _ = make_advance(cfg, sysm.builder, reverse_mode=True)
+    st = jax.jit(fns["initial_forces"])(sysm.params, st)
+    run_f = jax.jit(lambda p, s, k: fwd(p, s, N_REC, k))
+    run_r = jax.jit(lambda p, s: rev(p, s, N_REC))
+    sf, of = run_f(sysm.params, st, N_REC)
+    sr, orr = run_r(sysm.params, st)
+    assert np.max(np.abs(np.asarray(sr.pos_ref - st.pos))) > 0     # it rebuilt
+    for f in ("nbr_idx", "bond", "step"):
+        np.testing.assert_array_equal(np.asarray(getattr(sf, f)), np.asarray(getattr(sr, f)))
+    d = sysm.spec["d"]
+    for f in ("pos", "pos_ref"):              # pos_ref: the positions at the last rebuild
+        np.testing.assert_allclose(np.asarray(getattr(sf, f)), np.asarray(getattr(sr, f)),
+                                   rtol=0, atol=1e-12 * d)
+    np.testing.assert_allclose(np.asarray(sf.path), np.asarray(sr.path), rtol=1e-12)
+    for key in ("cover_force_x", "cover_force_y", "kinetic_energy", "potential_energy",
+                "n_contacts", "n_bonds"):
+        np.testing.assert_allclose(np.asarray(of[key]), np.asarray(orr[key]), rtol=1e-9,
+                                   atol=1e-12 * float(np.max(np.abs(np.asarray(orr[key])))))
+    # Only the first 11 records, then the other 19 from there: the same
+    # records and the same final state as the uninterrupted run, bit for
+    # bit (one program for both lengths), and zeros after each chunk's end.
+    k = 11
+    sa, oa = run_f(sysm.params, st, k)
+    sb, ob = run_f(sysm.params, sa, N_REC - k)
+    assert int(sa.step) == int(st.step) + k * cfg.record_every
+    for f in ("pos", "vel", "omega", "hist", "bond", "wall_hist", "nbr_idx", "path"):
+        np.testing.assert_array_equal(np.asarray(getattr(sb, f)), np.asarray(getattr(sf, f)))
+    for key in ("cover_force_x", "kinetic_energy", "n_bonds"):
+        got = np.concatenate([np.asarray(oa[key])[:k], np.asarray(ob[key])[:N_REC - k]])
+        np.testing.assert_array_equal(got, np.asarray(of[key]))
+        assert not np.any(np.asarray(oa[key])[k:]) and not np.any(np.asarray(ob[key])[N_REC - k:])
