@@ -721,12 +721,14 @@ def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: boo
 
         def record_loops(p, c, n_steps):
             """The first ``n_steps`` steps of a record (``rec`` or 0) as while
-            loops: a segment is a rebuild if one is due, one step, then the
-            steps up to the next rebuild or the record's end (the step after
-            a rebuild always runs, as in ``step``: a single drift past the
-            trigger cannot stall the loop)."""
+            loops: the steps up to the first rebuild due or the record's
+            end; then, while steps are left, a rebuild (one is due: that is
+            why the steps stopped), one step (always, as in ``step``: a
+            single drift past the trigger cannot stall the loop) and the
+            steps up to the next rebuild due. No conditional is left."""
             s, lists = c
-            zeros = jnp.zeros((rec,), s.cover_fx.dtype)
+            # (Made from the state: under shard_map they must vary over the devices.)
+            zeros = jnp.full((rec,), s.step * 0, s.cover_fx.dtype)
 
             def due(c):
                 return c[0].path + c[2][1] >= trigger
@@ -737,14 +739,14 @@ def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: boo
                 return (s, lists, look_ahead(p, s), k + 1, fx.at[k].set(s.cover_fx),
                         fy.at[k].set(s.cover_fy))
 
-            def segment(c):
-                s, lists = jax.lax.cond(due(c), lambda s, _: contact_lists(p, rebuild(p, check(p, s))),
-                                        lambda s, lists: (s, lists), c[0], c[1])
-                c = one((s, lists) + c[2:])
+            def until_due(c):
                 return jax.lax.while_loop(lambda c: (c[3] < n_steps) & ~due(c), one, c)
 
-            s, lists, _, _, fx, fy = jax.lax.while_loop(
-                lambda c: c[3] < n_steps, segment, (s, lists, look_ahead(p, s), 0, zeros, zeros))
+            def rebuilt(c):
+                return until_due(one(contact_lists(p, rebuild(p, check(p, c[0]))) + c[2:]))
+
+            c = until_due((s, lists, look_ahead(p, s), 0, zeros, zeros))
+            s, lists, _, _, fx, fy = jax.lax.while_loop(lambda c: c[3] < n_steps, rebuilt, c)
             # A record that runs no step leaves the state as it was.
             s = s.set(disp_ratio=jnp.where(n_steps > 0, check(p, s).disp_ratio, s.disp_ratio))
             return (s, lists), window_signals(p, s, lists, fx, fy)
