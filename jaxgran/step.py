@@ -382,6 +382,41 @@ def make_step(cfg: Config, builder=None):
         s = s.set(bond=s.bond & (pairs.reach > 0))
         return s, Lists(pairs=pairs, walls=wall_list(p, s, idx))
 
+    # -- geometry --------------------------------------------------------------
+
+    def pair_geometry(p: Params, kin: Kinematics, pl: PairList):
+        """``(dx, dy, dist)`` from each disk to each listed partner, ``[n, m]``."""
+        j = pl.j
+        dx = cell.wrap_dx(kin.x[j] - kin.x[:, None], p.L)           # i -> j
+        dy = kin.y[j] - kin.y[:, None]
+        return dx, dy, _dist(dx * dx + dy * dy)
+
+    def wall_contact_geometry(p: Params, kin: Kinematics, wl: WallList, cover_x, cover_y):
+        """``(take, cov, dx, dy, dist)`` of the listed disks (or of every disk
+        in every slot) and their walls: ``take`` gathers a per-disk field
+        into the layout of the wall contacts, ``cov`` marks the cover's
+        slots, ``(dx, dy)`` points from the wall to the disk."""
+        dense = wl.i is None
+        take = (lambda a: a[:, None]) if dense else (lambda a: a[wl.ig])
+        cov = cover_walls[None, :] if dense else cover_walls[:, None]
+        dx, dy = cell.slot_vectors(take(kin.x), take(kin.y), p.L, p.h, cover_x, cover_y, nb,
+                                   axis=1 if dense else 0)
+        return take, cov, dx, dy, _dist(dx * dx + dy * dy)
+
+    def overlap_stats(xi, k_n, share):
+        """The normal energy, contact count and largest overlap of the
+        overlaps ``xi`` (``share``: 1/2 for pairs, each in two rows)."""
+        in_contact = xi > 0
+        return dict(pe=share * jnp.sum(contact.normal_energy(xi, k_n)),
+                    n_contacts=share * jnp.sum(in_contact),
+                    max_overlap=_max_all(jnp.where(in_contact, xi, 0.0)))
+
+    def merge_stats(pairs, walls, n_bonds):
+        """The pairs' and the walls' ``overlap_stats`` as one, with the bond count."""
+        return dict(pe=pairs["pe"] + walls["pe"],
+                    n_contacts=pairs["n_contacts"] + walls["n_contacts"], n_bonds=n_bonds,
+                    max_overlap=jnp.maximum(pairs["max_overlap"], walls["max_overlap"]))
+
     # -- contact forces --------------------------------------------------------
 
     def pair_forces(p: Params, s: State, kin: Kinematics, pl: PairList):
@@ -389,9 +424,7 @@ def make_step(cfg: Config, builder=None):
         and the capillary bond, then the reduction to per-disk forces (each
         pair is in both rows, so each disk sums its own side)."""
         j = pl.j
-        dx = cell.wrap_dx(kin.x[j] - kin.x[:, None], p.L)           # i -> j
-        dy = kin.y[j] - kin.y[:, None]
-        dist = _dist(dx * dx + dy * dy)
+        dx, dy, dist = pair_geometry(p, kin, pl)
         nx, ny = dx / dist, dy / dist
         ri = s.radius[:, None]
         spin = (kin.w[:, None] * ri + kin.w[j] * s.radius[j]) if rot else 0.0
@@ -410,10 +443,8 @@ def make_step(cfg: Config, builder=None):
         fx, fy = _materialise(s.step, (fr * nx - c.ft * ny, fr * ny + c.ft * nx))
         force = jnp.stack([_row_sum(fx), _row_sum(fy)], -1)
         torque = _row_sum(ri * c.ft) if rot else None
-        return force, torque, c.hist, bond, dict(
-            pe=0.5 * jnp.sum(contact.normal_energy(c.xi, pl.k_n)),
-            n_contacts=0.5 * jnp.sum(c.in_contact), n_bonds=0.5 * jnp.sum(bond),
-            max_overlap=_max_all(jnp.where(c.in_contact, c.xi, 0.0)))
+        return force, torque, c.hist, bond, dict(overlap_stats(c.xi, pl.k_n, 0.5),
+                                                 n_bonds=0.5 * jnp.sum(bond))
 
     def wall_forces(p: Params, s: State, kin: Kinematics, wl: WallList, cover_x, cover_y,
                     cover_vy, cover_vy_damp):
@@ -423,17 +454,8 @@ def make_step(cfg: Config, builder=None):
         wall and the contact law (a wall moves with the cover for the
         cover's slots)."""
         dense = wl.i is None
-        if dense:
-            take = lambda a: a[:, None]
-            cov = cover_walls[None, :]
-            hist = s.wall_hist
-        else:
-            take = lambda a: a[wl.ig]
-            cov = cover_walls[:, None]
-            hist = s.wall_hist[wl.ig, slots[:, None]]
-        dx, dy = cell.slot_vectors(take(kin.x), take(kin.y), p.L, p.h, cover_x, cover_y, nb,
-                                   axis=1 if dense else 0)
-        dist = _dist(dx * dx + dy * dy)
+        hist = s.wall_hist if dense else s.wall_hist[wl.ig, slots[:, None]]
+        take, cov, dx, dy, dist = wall_contact_geometry(p, kin, wl, cover_x, cover_y)
         nx, ny = -dx / dist, -dy / dist                 # disk -> wall
         wvx = jnp.where(cov, cover_vx_mid(p, s.step), 0.0)
         wvy, wvy_damp = jnp.where(cov, cover_vy, 0.0), jnp.where(cov, cover_vy_damp, 0.0)
@@ -447,7 +469,6 @@ def make_step(cfg: Config, builder=None):
         # As for the pairs: XLA would otherwise compute the wall law again in
         # each scatter's operand (3.5 us a step, docs/performance.md 4.3).
         fx, fy, k = _materialise(s.step, (fx, fy, k))
-        energy = contact.normal_energy(k.xi, wl.k_n)
         if dense:
             force = jnp.stack([_row_sum(fx), _row_sum(fy)], -1)
             torque = _row_sum(wl.r * k.ft) if rot else None
@@ -461,9 +482,7 @@ def make_step(cfg: Config, builder=None):
             wall_hist = s.wall_hist.at[target, jnp.repeat(slots, wl.i.shape[1])].set(
                 k.hist.reshape(-1), mode="drop")
         on_cover = -jnp.stack([jnp.sum(jnp.where(cov, fx, 0.0)), jnp.sum(jnp.where(cov, fy, 0.0))])
-        return force, torque, wall_hist, on_cover, dict(
-            pe=jnp.sum(energy), n_contacts=jnp.sum(k.in_contact),
-            max_overlap=_max_all(jnp.where(k.in_contact, k.xi, 0.0)))
+        return force, torque, wall_hist, on_cover, overlap_stats(k.xi, wl.k_n, 1.0)
 
     def forces(p: Params, s: State, vel, omega, cover_x, vel_damp=None, cover_vy_damp=None,
                lists=None):
@@ -489,9 +508,7 @@ def make_step(cfg: Config, builder=None):
         force = fp + fw + grav - p.drag * s.mass[:, None] * vel
         force = jnp.where(s.mask[:, None], force, 0.0)
         torque = jnp.where(s.mask, tp + tw, 0.0) if rot else jnp.zeros_like(s.omega)
-        aux = dict(pe=auxp["pe"] + auxw["pe"], n_contacts=auxp["n_contacts"] + auxw["n_contacts"],
-                   n_bonds=auxp["n_bonds"],
-                   max_overlap=jnp.maximum(auxp["max_overlap"], auxw["max_overlap"]))
+        aux = merge_stats(auxp, auxw, auxp["n_bonds"])
         s = s.set(force=force, torque=torque, hist=hist, bond=bond, wall_hist=wall_hist,
                   cover_fx=on_cover[0], cover_fy=on_cover[1])
         return s, aux
@@ -581,13 +598,20 @@ def make_step(cfg: Config, builder=None):
         s, aux = integrate(p, s)
         return s, observables(p, s, aux)
 
-    def observe(p: Params, s: State, lists=None):
-        """Observables of a state without advancing it: the force by-products
-        are recomputed at the same positions (the history updates discarded;
-        the bond update is idempotent at fixed positions). ``lists``: as
-        for ``forces``."""
-        _, aux = forces(p, s, s.vel, s.omega, s.cover_x, lists=lists)
-        return observables(p, s, aux)
+    def observe(p: Params, s: State, lists: Lists):
+        """Observables of a state that a step reached, without advancing it:
+        the overlaps at its positions (the geometry without the contact
+        law, docs/performance.md 4.5) and its bonds, which that
+        step's forces made at these positions (the bond update is
+        idempotent there). ``lists``: the contact lists of the last
+        rebuild."""
+        kin = Kinematics(x=s.pos[:, 0], y=s.pos[:, 1], vx=None, vy=None, vdx=None, vdy=None,
+                         w=None)
+        pl, wl = lists.pairs, lists.walls
+        pairs = overlap_stats(pl.reach - pair_geometry(p, kin, pl)[2], pl.k_n, 0.5)
+        wall_dist = wall_contact_geometry(p, kin, wl, s.cover_x, s.cover_y)[4]
+        walls = overlap_stats(wl.reach - wall_dist, wl.k_n, 1.0)
+        return observables(p, s, merge_stats(pairs, walls, 0.5 * jnp.sum(s.bond)))
 
     def rebuild(p: Params, s: State):
         box = jnp.stack([p.L, s.ybox]).astype(s.pos.dtype)

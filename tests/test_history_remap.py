@@ -359,3 +359,24 @@ def test_on_demand_while_loops_equal_the_differentiable_scan():
         got = np.concatenate([np.asarray(oa[key])[:k], np.asarray(ob[key])[:N_REC - k]])
         np.testing.assert_array_equal(got, np.asarray(of[key]))
         assert not np.any(np.asarray(oa[key])[k:]) and not np.any(np.asarray(ob[key])[N_REC - k:])
+
+
+def test_observe_equals_a_force_evaluation(dense):
+    """A record's observables come from the overlaps and the state's bonds
+    alone (step.observe): they equal the by-products of a full force
+    evaluation at the same state (energy, contacts, bonds, largest overlap),
+    after a run in which contacts came and went and bonds broke."""
+    sysm, fns, s, _ = dense
+    p = sysm.params
+    s2, lists = jax.jit(fns["contact_lists"])(p, s)
+    got = jax.jit(fns["observe"])(p, s2, lists)
+    _, aux = jax.jit(lambda p, s, l: fns["forces"](p, s, s.vel, s.omega, s.cover_x,
+                                                   lists=l))(p, s2, lists)
+    assert float(aux["n_bonds"]) > 0 and float(aux["n_contacts"]) > 0
+    assert float(got["n_bonds"]) == float(aux["n_bonds"])
+    assert float(got["n_contacts"]) == float(aux["n_contacts"])
+    assert float(got["max_overlap"]) == pytest.approx(float(aux["max_overlap"]), rel=1e-12)
+    grav = float(p.gravity) * (float(jnp.sum(jnp.where(s2.mask, s2.mass * s2.pos[:, 1], 0.0)))
+                               + float(p.cover_mass) * float(s2.cover_y))
+    assert float(aux["pe"]) > 0
+    assert float(got["potential_energy"]) - grav == pytest.approx(float(aux["pe"]), rel=1e-9)
