@@ -236,11 +236,11 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
     cap = capacity or int(s0.get("capacity", 0))
     builder = NeighborBuilder(rc, boxes, positions, cell_list=s0["cell_list"], capacity=cap)
 
-    # An automatic cadence rebuilds on demand where batches are mapped (a
-    # conditional per step costs nothing there; under vmap it would rebuild
-    # every step; on an accelerator it would also read the predicate back
-    # every step, so a single system keeps the fixed cadence there too):
-    # docs/model.md 1.6.
+    # An automatic cadence rebuilds on demand where batches are mapped (each
+    # member's while loops rebuild when it needs to; under vmap every member
+    # would compute every member's rebuilds; on an accelerator the loops
+    # would also read their predicate back every step, so a single system
+    # keeps the fixed cadence there too): docs/model.md 1.6.
     on_demand = P.automatic_cadence(specs) and batching.batch_mode() == "map"
 
     def config(builder):
