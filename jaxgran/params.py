@@ -152,8 +152,8 @@ class Config:
         bound would reach ``neighbors.REBUILD_AT`` of skin/2 (LAMMPS' ``neigh_modify
         every 1 check yes``) instead of every ``rebuild_every`` steps. Chosen
         by ``system.assemble`` for automatic cadences where batches are
-        mapped (CPU): under ``vmap`` every member would compute every
-        member's rebuilds.
+        mapped (CPU): under ``vmap`` the members' loops would run in
+        lockstep, every member computing every member's rebuilds.
     """
 
     n: int = dataclasses.static_field()

@@ -7,8 +7,9 @@ built of named stages:
    neighbour list and the disks within reach of each wall, with what stays
    fixed between rebuilds (partner, contact distance, k_n, c_n, k_t):
    ``PairList [n, m]``, ``WallList [n_wall, c]``;
-2. geometry (``pair_forces``, ``wall_forces``): unit vectors, overlaps and
-   relative velocities from the ``Kinematics`` of the disks;
+2. geometry (``pair_geometry``, ``wall_contact_geometry``; unit vectors
+   and relative velocities in ``pair_forces``, ``wall_forces``) from the
+   ``Kinematics`` of the disks;
 3. the contact law (``contact_law``), one for pairs and walls, and the
    capillary bond for pairs;
 4. reduction to per-disk forces (row sums for pairs, each pair being in
@@ -576,7 +577,8 @@ def make_step(cfg: Config, builder=None):
                      ov_max=jnp.maximum(s.ov_max, aux["max_overlap"])), aux
 
     def observables(p: Params, s: State, aux):
-        """Instantaneous observables of a state (aux: the forces' by-products)."""
+        """Instantaneous observables of a state (aux: the forces' by-products,
+        or ``observe``'s overlap statistics)."""
         dt = p.dt
         M = p.cover_mass
         mk = s.mask
@@ -667,9 +669,11 @@ def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: boo
     traced integer, a multiple of ``advance.records_multiple``; None: all)
     runs only the first ``n_active`` records: the state stops there and the
     signals after it are zeros, so one compiled length serves every shorter
-    chunk of a run (the driver's tail chunks and frame cuts). The
-    conditional is not batched (every member runs the same count), so it
-    stays a conditional under vmap. The neighbour list is rebuilt
+    chunk of a run (the driver's tail chunks and frame cuts). In the scan
+    forms a conditional per record skips them; it is not batched (every
+    member runs the same count), so it stays a conditional under vmap. In
+    the while loops of on-demand records a skipped record runs no step and
+    its outputs are zeroed. The neighbour list is rebuilt
 
     * on demand (``cfg.rebuild_on_demand``): before a step after which the
       path bound ``state.path`` would reach ``REBUILD_AT`` of skin/2 (the
@@ -689,12 +693,12 @@ def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: boo
 
     ``reverse_mode``: the steps of an on-demand record as a ``lax.scan`` of
     steps with a conditional rebuild in each, which ``jax.grad`` can
-    differentiate. Otherwise (the default, for forward runs) they run as
-    while loops that carry the contact lists in place and
-    enter the rebuild's conditional once per rebuild: carrying the lists
-    through a conditional at every step copied them at every step (16 us a
-    step of 83, paper-720 on one core; docs/performance.md 4.5). The two
-    take the same steps with the same lists. ``remat`` implies it (it only
+    differentiate. Otherwise (the default, for forward runs and
+    ``jax.jacfwd``) they run as while loops that carry the contact lists in
+    place and rebuild between the loops, with no rebuild conditional:
+    carrying the lists through a conditional at every step cost 16 us a
+    step of 83 (paper-720 on one core; docs/performance.md 4.5). The two take the same steps with the same
+    lists. ``remat`` implies it (it only
     serves reverse mode). A fixed cadence has no per-step conditional and
     one form for both.
     """
@@ -705,7 +709,8 @@ def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: boo
 
     # Only the cover forces are needed every step (window means); the
     # instantaneous observables are evaluated once, at the end of a window,
-    # by a force evaluation of their own. Keeping the last step's force
+    # from the overlaps there and the state's bonds (observe). Keeping the
+    # last step's force
     # by-products instead was slower: XLA drops the by-products' reductions
     # from the steps that discard them, and keeping them costs every step
     # (a driver chunk 98-101 against 106-110 us per step, one core,
@@ -749,7 +754,8 @@ def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: boo
             end; then, while steps are left, a rebuild (one is due: that is
             why the steps stopped), one step (always, as in ``step``: a
             single drift past the trigger cannot stall the loop) and the
-            steps up to the next rebuild due. No conditional is left."""
+            steps up to the next rebuild due. No rebuild conditional is
+            left."""
             s, lists = c
             # (Made from the state: under shard_map they must vary over the devices.)
             zeros = jnp.full((rec,), s.step * 0, s.cover_fx.dtype)
