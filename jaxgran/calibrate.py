@@ -175,7 +175,7 @@ def steady_windows(preset: str = "small", velocities_mm_s=(4.0, 12.0, 24.0), *, 
 
 
 def window_statistics(windows: Windows, n_records: int, observables=DEFAULT_OBSERVABLES, *,
-                      remat: bool = True):
+                      remat: bool = True, reverse_mode: bool = True):
     """``f(values) -> (stats, health)``, pure and differentiable.
 
     ``values``: ``{name: scalar}`` substituted into every member's parameters.
@@ -183,10 +183,13 @@ def window_statistics(windows: Windows, n_records: int, observables=DEFAULT_OBSE
     windows. ``health``: per-member neighbour error code, skin ratio
     (> 1: the list may have missed a pair), largest overlap / d.
     Every window runs ``n_records`` records from its stored state.
+    ``reverse_mode=False, remat=False``: the faster while-loop form of
+    ``step.make_advance``, for forward runs and ``jax.jacfwd`` (``jax.grad``
+    needs the default).
     """
     _check_names(observables, tuple(OBSERVABLES), "observable")
     sysm = windows.system
-    adv, _ = make_advance(sysm.config, sysm.builder, remat=remat, reverse_mode=True)
+    adv, _ = make_advance(sysm.config, sysm.builder, remat=remat, reverse_mode=reverse_mode)
     mult = adv.records_multiple
     if n_records < 1 or n_records % mult:
         raise P.ParameterError(f"n_records must be a positive multiple of {mult}, got {n_records}")
@@ -345,7 +348,8 @@ def make_target(preset: str = "small", velocities_mm_s=(4.0, 12.0, 24.0), *, tru
     win = steady_windows(preset, velocities_mm_s, overrides=ov, n_windows=n_windows,
                          warmup_records=warmup_records, spacing_records=spacing_records,
                          seed=seed, verbose=verbose, progress=progress)
-    make = lambda: jax.jit(window_statistics(win, n_records, observables))
+    make = lambda: jax.jit(window_statistics(win, n_records, observables, remat=False,
+                                             reverse_mode=False))
     f = make()
 
     def rebuild():
@@ -521,9 +525,12 @@ class _Evaluator:
         self._compile()
 
     def _compile(self):
-        stat = window_statistics(self.windows, self.target.n_records, self.target.observables)
+        # Gauss-Newton differentiates forward only: the while-loop form.
+        gn = self.method == "gauss-newton"
+        stat = window_statistics(self.windows, self.target.n_records, self.target.observables,
+                                 remat=not gn, reverse_mode=not gn)
         res = _residual_fn(stat, self.target, self.names)
-        if self.method == "gauss-newton":
+        if gn:
             # Forward mode: one tangent per parameter, no tape to store; the
             # residuals themselves come out as the aux of the same pass.
             def with_aux(t):
