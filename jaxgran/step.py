@@ -697,8 +697,8 @@ def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: boo
     ``jax.jacfwd``) they run as while loops that carry the contact lists in
     place and rebuild between the loops, with no rebuild conditional:
     carrying the lists through a conditional at every step cost 16 us a
-    step of 83 (paper-720 on one core; docs/performance.md 4.5). The two take the same steps with the same
-    lists. ``remat`` implies it (it only
+    step of 83 (paper-720 on one core; docs/performance.md 4.5). The two
+    take the same steps with the same lists. ``remat`` implies it (it only
     serves reverse mode). A fixed cadence has no per-step conditional and
     one form for both.
     """
@@ -710,11 +710,11 @@ def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: boo
     # Only the cover forces are needed every step (window means); the
     # instantaneous observables are evaluated once, at the end of a window,
     # from the overlaps there and the state's bonds (observe). Keeping the
-    # last step's force
-    # by-products instead was slower: XLA drops the by-products' reductions
-    # from the steps that discard them, and keeping them costs every step
-    # (a driver chunk 98-101 against 106-110 us per step, one core,
-    # benchmarks/profile_step.py, 2026-12-17; docs/performance.md 4.4).
+    # last step's force by-products instead was slower: XLA drops the
+    # by-products' reductions from the steps that discard them, and keeping
+    # them costs every step (a driver chunk 98-101 against 106-110 us per
+    # step, one core, benchmarks/profile_step.py, 2026-12-17;
+    # docs/performance.md 4.4).
     def window_signals(p, s, lists, fx, fy):
         out = observe(p, s, lists)
         out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
@@ -730,12 +730,20 @@ def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: boo
     if cfg.rebuild_on_demand:
         trigger = REBUILD_AT * 0.5 * cfg.skin
 
+        def due(s, ahead):
+            """A rebuild is due before the step whose drift ``ahead`` would
+            take the path bound to the trigger."""
+            return s.path + ahead[1] >= trigger
+
+        def renew(p, s):
+            """Rebuild now; the skin bound is checked before the rebuild
+            resets the path."""
+            return contact_lists(p, rebuild(p, check(p, s)))
+
         def step(p, c):
             s, lists = c
             ahead = look_ahead(p, s)
-            # The skin bound is checked before the rebuild resets the path.
-            s, lists = jax.lax.cond(s.path + ahead[1] >= trigger,
-                                    lambda s, _: contact_lists(p, rebuild(p, check(p, s))),
+            s, lists = jax.lax.cond(due(s, ahead), lambda s, _: renew(p, s),
                                     lambda s, lists: (s, lists), s, lists)
             s, _ = integrate(p, s, lists, ahead)
             return (s, lists), (s.cover_fx, s.cover_fy)
@@ -760,9 +768,6 @@ def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: boo
             # (Made from the state: under shard_map they must vary over the devices.)
             zeros = jnp.full((rec,), s.step * 0, s.cover_fx.dtype)
 
-            def due(c):
-                return c[0].path + c[2][1] >= trigger
-
             def one(c):
                 s, lists, ahead, k, fx, fy = c
                 s, _ = integrate(p, s, lists, ahead)
@@ -770,10 +775,11 @@ def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: boo
                         fy.at[k].set(s.cover_fy))
 
             def until_due(c):
-                return jax.lax.while_loop(lambda c: (c[3] < n_steps) & ~due(c), one, c)
+                return jax.lax.while_loop(lambda c: (c[3] < n_steps) & ~due(c[0], c[2]), one,
+                                          c)
 
             def rebuilt(c):
-                return until_due(one(contact_lists(p, rebuild(p, check(p, c[0]))) + c[2:]))
+                return until_due(one(renew(p, c[0]) + c[2:]))
 
             c = until_due((s, lists, look_ahead(p, s), 0, zeros, zeros))
             s, lists, _, _, fx, fy = jax.lax.while_loop(lambda c: c[3] < n_steps, rebuilt, c)

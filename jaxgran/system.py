@@ -239,9 +239,9 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
     # An automatic cadence rebuilds on demand where batches are mapped (each
     # member's while loops rebuild when it needs to; under vmap the loops
     # would run in lockstep, every member computing every member's
-    # rebuilds; on an accelerator the loops
-    # would also read their predicate back every step, so a single system
-    # keeps the fixed cadence there too): docs/model.md 1.6.
+    # rebuilds; on an accelerator the loops would also read their predicate
+    # back every step, so a single system keeps the fixed cadence there
+    # too): docs/model.md 1.6.
     on_demand = P.automatic_cadence(specs) and batching.batch_mode() == "map"
 
     def config(builder):

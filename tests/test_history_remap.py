@@ -315,7 +315,6 @@ def test_on_demand_rebuild_checks_the_skin_first():
     assert float(s.disp_ratio) < 1.0 and float(s.path) < trigger
 
 
-
 def test_on_demand_while_loops_equal_the_differentiable_scan():
     """The forward form of on-demand records (while loops that carry the
     lists, make_advance's default) takes the same steps with the same lists
