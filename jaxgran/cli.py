@@ -108,6 +108,9 @@ def build_parser():
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                     help="override a parameter of every system, repeatable (CGS units)")
     sw.add_argument("--seed", type=int, default=0, help="packing seed (default 0)")
+    sw.add_argument("--seeds", default=None, metavar="S1,S2",
+                    help="replicates: every (preset, velocity) once on each of these packing "
+                    "seeds (instead of --seed); the file's /systems table holds each system's seed")
     _add_run_args(sw, duration=None, chunk=2000)
     sw.add_argument("--stop-on-failure", action="store_true",
                     help="stop the whole sweep when one system fails a check")
@@ -295,9 +298,17 @@ def _cmd_sweep(args):
     from .sweep import run_sweep
     presets = _csv(args.presets, "presets")
     velocities = _csv(args.velocities, "velocities", float)
+    seeds = None
+    if args.seeds is not None:
+        from .params import ParameterError
+        if args.seed != 0:
+            raise ParameterError("give --seed or --seeds, not both")
+        seeds = _csv(args.seeds, "seeds", int)
+        from .sweep import replicate
+        replicate([], seeds)               # bad seeds fail before any settling
     _check_run_args(args)
     run_sweep(presets, velocities, duration=args.duration, warmup=args.warmup, out=args.out,
-              overrides=args.overrides, seed=args.seed, resume=args.resume,
+              overrides=args.overrides, seed=args.seed, seeds=seeds, resume=args.resume,
               overwrite=args.overwrite, chunk_steps=args.chunk_steps,
               keep_going=not args.stop_on_failure, cache=not args.no_cache,
               progress=not args.quiet, group=not args.pad, save=args.save_policy,

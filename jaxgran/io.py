@@ -59,6 +59,7 @@ import jax
 import numpy as np
 
 from ._version import __version__
+from . import params as P
 from .params import ParameterError
 
 
@@ -597,7 +598,7 @@ def read(path) -> dict:
             raise ParameterError(f"{path} is an HDF5 file but not a jaxgran result (no spec_json "
                                  "attribute; jaxgran run/sweep files have one)")
         out["attrs"] = dict(f.attrs)
-        out["specs"] = json.loads(f.attrs["spec_json"])
+        out["specs"] = [P.fill_defaults(sp) for sp in json.loads(f.attrs["spec_json"])]
         for grp in ("signals", "warmup", "snapshots", "final_state", "systems"):
             if grp in f:
                 out[grp] = {k: f[grp][k][()] for k in f[grp].keys()}

@@ -58,6 +58,11 @@ class Params:
       disk_mass: mass of a disk of diameter d; a disk of diameter d_i has
         mass disk_mass (d_i/d)^2 [g].
       cover_mass: mass of the cover; its weight is cover_mass * gravity [g].
+      cover_load: an extra downward force on the cover, beside its weight
+        (a normal load that is not its mass; negative pulls it up) [dyn].
+        The cover's vertical motion is M dv/dt = F_y - M g - cover_load, so
+        the bed carries M g + cover_load at rest: with it, inertia (M) and
+        load (M g + cover_load) are set apart.
       gravity: [cm/s^2].
       Y: "Young modulus" of Eq. (1): normal stiffness k_n = Y r_eff
         [g cm^-1 s^-2, i.e. dyn/cm per cm of r_eff].
@@ -85,6 +90,7 @@ class Params:
     d: Any
     disk_mass: Any
     cover_mass: Any
+    cover_load: Any
     gravity: Any
     Y: Any
     K: Any
@@ -106,6 +112,7 @@ PARAM_DOC = {
     "d": ("cm", "disk diameter", (0.0, None)),
     "disk_mass": ("g", "mass of one disk", (0.0, None)),
     "cover_mass": ("g", "cover mass (weight = cover_mass*gravity)", (0.0, None)),
+    "cover_load": ("dyn", "extra downward force on the cover (negative: upward)", (None, None)),
     "gravity": ("cm/s^2", "gravitational acceleration", (0.0, None)),
     "Y": ("g/(cm s^2)", "normal stiffness modulus, k_n = Y r_eff", (0.0, None)),
     "K": ("g/(cm s^2)", "capillary spring constant", (0.0, None)),
@@ -119,6 +126,10 @@ PARAM_DOC = {
     "gravity_x": ("cm/s^2", "horizontal body acceleration (0 in the paper)", (None, None)),
     "ramp_time": ("s", "start-up ramp of the cover velocity", (0.0, None)),
 }
+# Parameters added after files and packings were written with the others:
+# their value where a stored spec lacks them (``fill_defaults``); at these
+# values they are left out of the packing cache's key (system._settle_key).
+PARAM_DEFAULTS = {"cover_load": 0.0}
 # Strictly positive parameters (others may be zero).
 _POSITIVE = {"L", "d", "disk_mass", "cover_mass", "Y", "dt", "bond_rupture"}
 
@@ -187,7 +198,7 @@ CONFIG_DOC = {
 # Section III of the paper, read as in docs/model.md: diameter 0.2 mm,
 # mass 2.76e-3 g (as stated), cover 0.552 g = 200 disk masses.
 _PAPER_COMMON = dict(
-    blade_thickness=0.0, d=0.02, disk_mass=2.76e-3, cover_mass=0.552,
+    blade_thickness=0.0, d=0.02, disk_mass=2.76e-3, cover_mass=0.552, cover_load=0.0,
     gravity=981.0, mu=0.5, kt_ratio=2.0 / 7.0, bond_rupture=0.1,
     cover_velocity=0.02, drag=0.0, gravity_x=0.0,
     # An impulsive start at 120 mm/s squeezes disks against the cover blades
@@ -502,7 +513,7 @@ def finalize(spec: dict, *, allow_sparse: bool = False) -> dict:
     ``allow_sparse`` skips the check that N fills the cell (for unit tests
     with a handful of disks).
     """
-    spec = dict(spec)
+    spec = fill_defaults(dict(spec))
     if spec.get("dt") is None:
         _check_ranges(spec, skip=("dt",))
         spec["dt"] = auto_dt(spec)
@@ -566,9 +577,28 @@ def _check_ranges(spec: dict, skip=()) -> None:
             raise ParameterError(f"{name} must be < {hi} {unit}, got {v}")
 
 
+def fill_defaults(spec: dict) -> dict:
+    """``spec`` with the parameters of PARAM_DEFAULTS that it lacks (a spec
+    stored before they existed) set to their defaults, in place."""
+    for k, v in PARAM_DEFAULTS.items():
+        spec.setdefault(k, v)
+    return spec
+
+
+def cover_weight(spec: dict) -> float:
+    """What the bed carries of the cover at rest: its weight plus the extra
+    load, ``cover_mass * gravity + cover_load`` [dyn]."""
+    return spec["cover_mass"] * spec["gravity"] + spec.get("cover_load", 0.0)
+
+
 def validate(spec: dict, *, allow_sparse: bool = False) -> None:
     """Raise ParameterError naming the parameter and the allowed range."""
+    fill_defaults(spec)
     _check_ranges(spec)
+    if cover_weight(spec) < 0:
+        raise ParameterError(
+            f"cover_load must be >= -cover_mass*gravity = {-spec['cover_mass'] * spec['gravity']:.6g}"
+            f" dyn (the cover would lift off the bed), got {spec['cover_load']}")
     n = spec.get("N")
     if not isinstance(n, int) or n < 2:
         raise ParameterError(f"N must be an integer >= 2, got {n!r}")
@@ -625,7 +655,7 @@ def diagnostics(spec: dict) -> dict:
     # shared by L/d columns plus the weight of the column's disks (a vertical
     # force chain; oblique contacts carry less).
     n_col = spec["L"] / d
-    load = spec["cover_mass"] * g / n_col + spec["N"] / n_col * m * g
+    load = cover_weight(spec) / n_col + spec["N"] / n_col * m * g
     t_c = min(s["t_contact"] for s in sc.values())
     f_cap = spec["K"] * (r / 2.0) * d
     # A disk hit by a cover blade at the cover speed (undamped upper bound).
@@ -686,6 +716,7 @@ def format_diagnostics(spec: dict) -> tuple[str, list[str]]:
 def split(spec: dict) -> tuple[Params, Config]:
     """Flat spec -> (Params with Python floats, Config)."""
     dtype = spec["dtype"]
+    spec = fill_defaults(dict(spec))
     p = Params(**{k: float(spec[k]) for k in PARAM_DOC})
     c = Config(n=int(spec["N"]), n_blades=int(spec["n_blades"]),
                rotation=bool(spec["rotation"]), rebuild_every=rebuild_cadence([spec]),

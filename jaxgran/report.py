@@ -9,7 +9,7 @@ returns (and stores under ``/analysis``) a JSON-able dict::
 
 Per system (units in the key names or stated here):
 
-* identity: ``preset``, ``velocity_mm_s``, ``N``, ``L_cm``, ``h_cm``, ``d_cm``,
+* identity: ``preset``, ``velocity_mm_s``, ``seed`` (the packing), ``N``, ``L_cm``, ``h_cm``, ``d_cm``,
   ``stopped`` (reason, or null) and ``steady`` (the warm-up test);
 * record: ``n_records``, ``record_dt_s``, ``duration_s``, ``cover_travel_d``
   (v T / d), ``blade_passages`` (v T / blade spacing, spacing L / n_blades),
@@ -191,6 +191,9 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
                 rep_w = steady_report({k: v[b] for k, v in warm.items()})
                 steady_each[b] = rep_w["steady"]
                 judged_each[b] = (rep_w.get("judged_each") or [None])[0]
+    with h5py.File(path, "r") as f:
+        seeds = (np.atleast_1d(f["systems"]["seed"][()]).astype(int).tolist()
+                 if "systems" in f and "seed" in f["systems"] else [0] * B)
     out, prof_all, spec_all = [], [], []
     for b in range(B):
         sp = r.specs[b]
@@ -201,7 +204,8 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
         t = sig["time"][b][:n]
         rdt = float(sp["dt"] * sp["record_every"])
         T = n * rdt
-        row = dict(system=b, preset=sp.get("preset", ""), velocity_mm_s=10.0 * v, N=sp["N"],
+        row = dict(system=b, preset=sp.get("preset", ""), velocity_mm_s=10.0 * v,
+                   seed=int(seeds[b]), N=sp["N"],
                    L_cm=sp["L"], h_cm=sp["h"], d_cm=d, n_blades=sp["n_blades"],
                    stopped=(r.stopped.get(b) or {}).get("reason"),
                    steady=steady_each[b],

@@ -208,6 +208,14 @@ def cover_vx_mid(p: Params, step):
     return p.cover_velocity * jnp.where(during, incr, 1.0)
 
 
+def cover_accel(p: Params, cover_fy):
+    """The cover's vertical acceleration from the grains' force on it:
+    ``(F_y - M g - cover_load) / M``; its weight ``M g`` and the extra load
+    are separate parameters, so that inertia and load can be varied apart
+    (docs/model.md 1.5)."""
+    return (cover_fy - p.cover_load) / p.cover_mass - p.gravity
+
+
 def kahan_add(x, lo, dx):
     """Compensated x + dx: returns the new rounded sum and its rounding error."""
     y = dx - lo
@@ -524,7 +532,7 @@ def make_step(cfg: Config, builder=None):
         slots) and the cover's vertical velocity at t + dt/2."""
         half = 0.5 * p.dt
         vel = jnp.where(s.mask[:, None], s.vel + half * s.force / s.mass[:, None], 0.0)
-        cvy = s.cover_vy + half * (s.cover_fy / p.cover_mass - p.gravity - p.drag * s.cover_vy)
+        cvy = s.cover_vy + half * (cover_accel(p, s.cover_fy) - p.drag * s.cover_vy)
         return vel, cvy
 
     def path_increment(p: Params, s: State, vel, cvy):
@@ -553,7 +561,6 @@ def make_step(cfg: Config, builder=None):
         (vel, cvy), increment = look_ahead(p, s) if ahead is None else ahead
         path = s.path + increment
         omega = s.omega + half * s.torque / inertia(s) if rot else s.omega
-        M = p.cover_mass
         pos, pos_lo = kahan_add(s.pos, s.pos_lo, dt * vel)
         pos = pos.at[:, 0].set(wrap_periodic(pos[:, 0], p.L))
         pos = jnp.where(s.mask[:, None], pos, s.pos)
@@ -572,7 +579,7 @@ def make_step(cfg: Config, builder=None):
         vel = jnp.where(s.mask[:, None], vel, 0.0)
         if rot:
             omega = jnp.where(s.mask, omega + half * s.torque / inertia(s), 0.0)
-        cvy = (cvy + half * (s.cover_fy / M - p.gravity)) / (1.0 + half * p.drag)
+        cvy = (cvy + half * cover_accel(p, s.cover_fy)) / (1.0 + half * p.drag)
         return s.set(vel=vel, omega=omega, cover_vy=cvy,
                      ov_max=jnp.maximum(s.ov_max, aux["max_overlap"])), aux
 
@@ -588,7 +595,7 @@ def make_step(cfg: Config, builder=None):
         ke = ke + 0.5 * M * s.cover_vy ** 2
         # gravity_x is not included in the potential energy (x is periodic).
         pe = aux["pe"] + p.gravity * (jnp.sum(jnp.where(mk, s.mass * s.pos[:, 1], 0.0))
-                                      + M * s.cover_y)
+                                      + M * s.cover_y) + p.cover_load * s.cover_y
         return dict(cover_force_x=s.cover_fx, cover_force_y=s.cover_fy,
                     time=s.step.astype(dt.dtype) * dt, cover_height=s.cover_y,
                     cover_x=s.cover_x, cover_vy=s.cover_vy, kinetic_energy=ke,

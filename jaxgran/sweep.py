@@ -81,11 +81,27 @@ def grid_specs(presets, velocities_mm_s, overrides=()) -> list:
             for p, v in grid(presets, velocities_mm_s)]
 
 
-def build_sweep(presets, velocities_mm_s, *, overrides=(), seed: int = 0, cache: bool = True,
-                verbose: bool = True):
-    """The settled, padded batch of a sweep (one packing per preset and seed)."""
-    specs = grid_specs(presets, velocities_mm_s, overrides)
-    return S.build_batch(specs, [seed] * len(specs), cache=cache, verbose=verbose, batched=True)
+def replicate(specs, seeds) -> tuple[list, list]:
+    """Every spec once per packing seed of ``seeds`` (replicates: the
+    seeds innermost, so the packings of one grid point sit together);
+    returns ``(specs, seeds)``, one seed per system."""
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise P.ParameterError("seeds: give at least one packing seed")
+    if len(set(seeds)) != len(seeds):
+        raise P.ParameterError(f"seeds must differ (each is one packing), got {seeds}")
+    if any(s < 0 for s in seeds):
+        raise P.ParameterError(f"seeds must be >= 0, got {seeds}")
+    return [sp for sp in specs for _ in seeds], [s for _ in specs for s in seeds]
+
+
+def build_sweep(presets, velocities_mm_s, *, overrides=(), seed: int = 0, seeds=None,
+                cache: bool = True, verbose: bool = True):
+    """The settled, padded batch of a sweep (one packing per preset and
+    seed; ``seeds``: every grid point once per seed, :func:`replicate`)."""
+    specs, sds = replicate(grid_specs(presets, velocities_mm_s, overrides),
+                           [seed] if seeds is None else seeds)
+    return S.build_batch(specs, sds, cache=cache, verbose=verbose, batched=True)
 
 
 def size_groups(specs, durations=None) -> list[list[int]]:
@@ -130,12 +146,17 @@ def rate_durations(specs, *, duration: float, passages: float,
 
 
 def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, overrides=(),
-              seed: int = 0, resume: bool = False, overwrite: bool = False,
+              seed: int = 0, seeds=None, resume: bool = False, overwrite: bool = False,
               chunk_steps: int = 2000, keep_going: bool = True, cache: bool = True,
               progress: bool = True, verbose: bool = True, group: bool = True,
               save=None, passages: float | None = None,
               max_duration: float | None = None) -> api.Result:
     """Build and run a sweep; returns the :class:`jaxgran.api.Result`.
+
+    ``seeds`` (None: ``seed`` alone): replicates, every (preset, velocity)
+    once on each of these packings (:func:`replicate`: seeds innermost, so
+    system ``i * len(seeds) + k`` is grid point ``i`` on ``seeds[k]``); the
+    file's /systems table holds each system's seed.
 
     ``passages`` (None: every system records ``duration``): each system
     records the duration of :func:`rate_durations` (at least ``duration``,
@@ -154,7 +175,8 @@ def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, 
     grid as one batch padded to the largest N (one compilation instead of
     one per group). Measured on paper-720 + paper-1080: docs/performance.md,
     section 9.1."""
-    specs = grid_specs(presets, velocities_mm_s, overrides)
+    specs, sds = replicate(grid_specs(presets, velocities_mm_s, overrides),
+                           [seed] if seeds is None else seeds)
     durations = None
     if passages is not None:
         durations = rate_durations(specs, duration=duration, passages=passages,
@@ -162,14 +184,15 @@ def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, 
     elif max_duration is not None:
         raise P.ParameterError("max_duration applies with passages only")
     if verbose:
+        reps = "" if seeds is None else f" x {len(set(sds))} packings"
         print(f"sweep: {len(specs)} systems ({len(presets)} presets x {len(velocities_mm_s)} "
-              "velocities)", flush=True)
+              f"velocities{reps})", flush=True)
         if durations is not None:
             print("sweep: recorded durations by rate: " + ", ".join(
                 f"{10 * sp['cover_velocity']:g} mm/s {T:g} s" for sp, T in
                 dict(((sp["cover_velocity"], sp["N"]), (sp, T))
                      for sp, T in zip(specs, durations)).values()), flush=True)
-    return run_specs(specs, [seed] * len(specs), duration=duration, warmup=warmup, out=out,
+    return run_specs(specs, sds, duration=duration, warmup=warmup, out=out,
                      resume=resume, overwrite=overwrite, chunk_steps=chunk_steps,
                      keep_going=keep_going, cache=cache, progress=progress, verbose=verbose,
                      group=group, save=save, durations=durations)

@@ -97,7 +97,10 @@ def lattice_packing(spec: dict, seed: int) -> tuple[np.ndarray, float]:
 
 
 def _settle_key(spec: dict, seed: int) -> str:
-    key = {k: spec[k] for k in sorted(spec) if k not in _NOT_SETTLING}
+    # A parameter at the default it had before it existed is left out, so
+    # that packings cached before it stay valid.
+    key = {k: spec[k] for k in sorted(spec) if k not in _NOT_SETTLING
+           and not (k in P.PARAM_DEFAULTS and spec[k] == P.PARAM_DEFAULTS[k])}
     key["seed"] = seed
     key["packing_version"] = PACKING_VERSION
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -354,7 +357,7 @@ def settle(spec: dict, seed: int, *, max_time: float = 0.3, drag: float = 100.0,
     n_chunks = max(1, int(math.ceil(max_time / sspec["dt"] / steps_per_chunk)))
     m, g, d = spec["disk_mass"], spec["gravity"], spec["d"]
     tol = 1e-6 * m * g * d * spec["N"]
-    weight = spec["cover_mass"] * g
+    weight = P.cover_weight(spec)
     ke, imbalance, calm = float("nan"), float("nan"), 0
     for c in range(n_chunks):
         obs = runner.chunk(n_rec)

@@ -132,3 +132,52 @@ def test_energy_error_converges():
     b = _run("float64", 200, 4000)
     print(f"same time: 100 steps/contact {a['dev']:.3e}, 200 steps/contact {b['dev']:.3e}")
     assert b["dev"] < a["dev"] / 2.5
+
+
+def _run_load(dtype, *, mass_factor, load_over_weight, n_chunks):
+    """The system above with the cover's mass times ``mass_factor`` and an
+    extra load of ``load_over_weight`` of its preset weight M g; the
+    records and the energy relative to E0 with the load's term."""
+    sysm, st, run, init, _ = _system(dtype)
+    spec = sysm.spec
+    M, g = spec["cover_mass"], spec["gravity"]
+    t_c = P.contact_scales(spec)["wall"]["t_contact"]
+    dt_ = sysm.params.dt.dtype
+    p = sysm.params.set(dt=jnp.asarray(t_c / STEPS_PER_CONTACT, dt_),
+                        cover_mass=jnp.asarray(mass_factor * M, dt_),
+                        cover_load=jnp.asarray(load_over_weight * M * g, dt_))
+    s = init(p, st)
+    parts = []
+    for _ in range(n_chunks):
+        s, o = run(p, s)
+        parts.append({k: np.asarray(v, np.float64) for k, v in o.items()})
+    obs = {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
+    m = spec["disk_mass"]
+    vel = np.asarray(st.vel, np.float64)
+    pos = np.asarray(st.pos, np.float64)
+    y0 = float(st.cover_y)
+    E0 = (0.5 * m * np.sum(vel ** 2) + g * m * np.sum(pos[:N, 1])
+          + (mass_factor * M * g + load_over_weight * M * g) * y0)
+    E = obs["kinetic_energy"] + obs["potential_energy"]
+    return obs, y0, float(np.max(np.abs(E - E0)) / E0)
+
+
+def test_cover_load_sets_inertia_and_weight_apart():
+    """The extra vertical force on the cover (``cover_load``): before the
+    cover meets a disk it falls freely, y = y0 - a t^2 / 2 with a = g +
+    cover_load / M (velocity Verlet is exact at constant acceleration):
+    4 g for four times the weight on the same mass, g / 4 for four times
+    the mass with its weight kept by an upward load of -3 M g. Then it
+    lands, and the energy with the load's term (M g + cover_load) y_c is
+    conserved as without it."""
+    for mass_factor, load, accel in ((1.0, 3.0, 4.0), (4.0, -3.0, 0.25)):
+        obs, y0, dev = _run_load("float64", mass_factor=mass_factor, load_over_weight=load,
+                                 n_chunks=2)
+        g = 981.0
+        free = np.cumsum(obs["cover_force_y"] != 0.0) == 0     # records before any touch
+        assert free.sum() >= 5, free.sum()
+        t = obs["time"][free]
+        np.testing.assert_allclose(obs["cover_height"][free], y0 - 0.5 * accel * g * t ** 2,
+                                   rtol=1e-12, atol=0)
+        assert np.any(obs["cover_force_y"] > 0)                 # it lands on the bed
+        assert dev < 1e-6, (mass_factor, load, dev)
