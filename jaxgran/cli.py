@@ -135,6 +135,9 @@ def build_parser():
     an.add_argument("--significance", type=float, default=0.99,
                     help="confidence level of the peak test (default 0.99)")
     an.add_argument("--no-store", action="store_true", help="do not write /analysis into the file")
+    an.add_argument("--surrogates", type=int, default=None, metavar="N",
+                    help="phase-randomised surrogates per record that calibrate the slip "
+                    "verdicts (default 19: a 5 %% rank test; 0: the raw detector)")
 
     rp = sub.add_parser("reproduce", help="run the paper's sweep and draw Figures 2-6",
                         description="Runs the sweep of the paper (both boxes, both cohesion readings), "
@@ -355,6 +358,10 @@ def _cmd_analyze(args):
     from .report import analyze_file, format_table
     if not (0.0 < args.significance < 1.0):
         raise ParameterError(f"--significance must be in (0, 1), got {args.significance}")
+    from .slips import N_SURROGATES
+    n_sur = N_SURROGATES if args.surrogates is None else args.surrogates
+    if n_sur < 0:
+        raise ParameterError(f"--surrogates must be >= 0, got {n_sur}")
     from pathlib import Path
     if not Path(args.file).exists():
         raise FileNotFoundError(f"{args.file}: no such file")
@@ -374,7 +381,8 @@ def _cmd_analyze(args):
                   "(--no-store says so without this note)", file=sys.stderr)
             store = False
     try:
-        res = analyze_file(args.file, significance=args.significance, store=store)
+        res = analyze_file(args.file, significance=args.significance, store=store,
+                           surrogates=n_sur)
     finally:
         if lock is not None:
             lock.release()

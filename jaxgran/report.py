@@ -38,7 +38,10 @@ Per system (units in the key names or stated here):
   ``slip_fraction``, ``loading_rate_dyn_s``, ``noise_sigma_dyn``, and
   ``signal_kind``, what the record shows: "stick-slip" (regular, fast
   drops), "intermittent slips", "resonance" (a significant peak without
-  them) or "noise" (null when ``short``);
+  them) or "noise" (null when ``short``), calibrated against
+  phase-randomised surrogates of the record (``signal_kind_raw`` the
+  detector alone; ``slip_kind_rejected``, ``slip_rate_surrogate_hz``,
+  ``slip_rate_p``, ``asymmetry``, ``asymmetry_p``: :func:`jaxgran.slips.surrogate_test`);
 * profiles (pooled over the snapshots of the recorded phase, one per chunk):
   ``layering_height_d`` and ``n_layers`` (:func:`~jaxgran.analysis.layering_height`
   of the density of centres in bins of d/10, smoothed by 0.05 d),
@@ -72,7 +75,7 @@ import numpy as np
 from . import analysis as A
 from . import api
 from .params import ParameterError
-from .slips import kind_of as slip_kind_of, slip_statistics
+from .slips import N_SURROGATES, kind_of as slip_kind_of, slip_statistics, surrogate_test
 
 MIN_RECORDS = 64
 DENSITY_BIN = 0.1      # d
@@ -163,8 +166,11 @@ def _profiles(pos, vel, mask_real, d, y_max, v_cover, blade_top):
 
 
 def analyze_file(path, *, significance: float = 0.99, store: bool = True,
-                 profiles: bool = False) -> dict:
-    """Analyse every system of a jaxgran file; see the module docstring."""
+                 profiles: bool = False, surrogates: int = N_SURROGATES) -> dict:
+    """Analyse every system of a jaxgran file; see the module docstring.
+    ``surrogates``: phase-randomised surrogates per record that calibrate
+    the slip verdicts (:func:`jaxgran.slips.surrogate_test`; 0: the raw
+    detector alone, ``signal_kind_raw`` = ``signal_kind``)."""
     r = api.load(path)
     if not r.signals:
         raise ParameterError(f"{path} has no recorded signals (a run stopped before its first "
@@ -233,8 +239,14 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
                 st["periodic"] = hst["periodic"] = None
             row.update(st)
             row.update(slip_statistics(fx[:n], rdt))
-            row["signal_kind"] = (None if row["short"] else
-                                  slip_kind_of(row, periodic=row["periodic"]))
+            periodic = None if row["short"] else row["periodic"]
+            if surrogates and n >= 8:
+                row.update(surrogate_test(fx[:n], rdt, periodic=periodic, n=surrogates,
+                                          seed=b, stats=row))
+            else:
+                row["signal_kind_raw"] = row["signal_kind"] = slip_kind_of(row, periodic=periodic)
+            if row["short"]:
+                row["signal_kind"] = row["signal_kind_raw"] = None
             row.update(height_periodic=hst["periodic"],
                        height_peak_frequency_hz=hst["peak_frequency_hz"],
                        height_peak_ratio=hst["peak_ratio"])

@@ -55,6 +55,42 @@ Kinds (:func:`kind_of`):
 * otherwise (few events, as many rises, or regular ones that fall as
   slowly as they rise) ``"resonance"`` if the spectrum has a significant
   peak, else ``"noise"``.
+
+Calibrated against surrogates (:func:`surrogate_test`, issue 29): the
+detector's threshold scales with the increments' spread, so its event
+count and its slip kinds are functions of the spectrum as well as of
+slips. Each record is therefore compared with ``n`` surrogates of itself
+that keep its periodogram but randomise the Fourier phases
+(:func:`phase_surrogates`; the surrogate test of Theiler et al., Physica
+D 58, 77, 1992). A surrogate is a stationary, Gaussian, time-symmetric
+process with the record's spectrum: whatever the surrogates earn, the
+record's spectrum alone earns. (The amplitude-adjusted IAAFT surrogates
+of Schreiber & Schmitz, Phys. Rev. Lett. 77, 635, 1996, keep the values'
+distribution too, but on a near-periodic record such as a sawtooth they
+converge to shifted copies of the record itself, stick-slip included:
+measured on the test's sawtooth, 1 surrogate of 19 at any number of
+iterations; they are no null for this test.) So
+
+* ``slip_rate_surrogate_hz`` (their median rate) is the rate of events
+  that the record's spectrum makes by itself, and ``slip_rate_p`` the
+  one-sided rank p-value of the record's rate among them (``(1 + #{surr
+  >= record}) / (n + 1)``);
+* ``asymmetry`` = (slip events - rise events) / (their sum); its test
+  statistic is the excess of slip events over rise events, with the rank
+  p-value ``asymmetry_p``: stick-slip is time-asymmetric, surrogates are
+  not;
+* a slip kind (stick-slip, intermittent slips) stands only where the
+  record's excess beats every surrogate's (the rank test at the level
+  ``1 / (n + 1)``, 0.05 with the default 19); otherwise the surrogates
+  earn the evidence it rests on, the verdict is the spectral one
+  (resonance or noise) and ``slip_kind_rejected`` says so. Surrogates may
+  earn a slip kind themselves (``surrogate_slip_kinds``): a near-periodic
+  record's surrogates are random periodic waveforms, and some of those
+  have a fast drop; what decides is whether the record is more asymmetric
+  than all of them. The spectral
+  verdict is not tested this way: the surrogates keep the spectrum, so they
+  would earn any spectral verdict the record earns; its null is the AR(1)
+  red noise of :func:`jaxgran.analysis.characteristic_peak`.
 """
 
 from __future__ import annotations
@@ -164,6 +200,77 @@ def slip_statistics(force, dt: float, *, z: float = Z_SLIP) -> dict:
         out.update(slip_interval_s=nan, slip_interval_cv=nan, slip_fraction=nan,
                    loading_rate_dyn_s=nan)
     return out
+
+
+def phase_surrogates(force, n: int, *, seed: int = 0):
+    """``[n, T]`` phase-randomised surrogates of ``force [T]`` (module
+    docstring): the line through the record's end points removed, the phase of every
+    Fourier component but the mean (and the Nyquist one, which stays real)
+    drawn uniformly at random, the amplitudes kept, the trend added back.
+    Each is a stationary Gaussian, time-symmetric process with exactly the
+    record's periodogram."""
+    f = np.asarray(force, np.float64)
+    T = len(f)
+    # The line through the end points: the rest starts and ends at 0, so
+    # its periodic continuation has no jump, whose broadband power the
+    # surrogates would otherwise spread over the whole record.
+    trend = f[0] + (f[-1] - f[0]) * np.arange(T) / max(T - 1, 1)
+    spec = np.fft.rfft(f - trend)
+    rng = np.random.default_rng(seed)
+    phase = np.exp(2j * np.pi * rng.random((n, len(spec))))
+    phase[:, 0] = 1.0
+    if T % 2 == 0:
+        phase[:, -1] = np.sign(rng.random((n,)) - 0.5)
+    return np.fft.irfft(spec[None, :] * phase, n=T, axis=-1) + trend[None, :]
+
+
+def _asymmetry(n_slip, n_rise):
+    tot = n_slip + n_rise
+    return (n_slip - n_rise) / tot if tot else 0.0
+
+
+def _excess(stats):
+    return stats["slip_events"] - stats["rise_events"]
+
+
+N_SURROGATES = 19
+
+
+def surrogate_test(force, dt: float, *, periodic, n: int = N_SURROGATES, seed: int = 0,
+                   z: float = Z_SLIP, stats: dict | None = None) -> dict:
+    """The detector calibrated against ``n`` IAAFT surrogates of its own
+    record (module docstring): ``signal_kind`` (the calibrated verdict),
+    ``signal_kind_raw`` (:func:`kind_of` alone), ``slip_kind_rejected``,
+    ``slip_rate_surrogate_hz``, ``slip_rate_p``, ``asymmetry``,
+    ``asymmetry_p``, ``surrogate_slip_kinds`` (how many surrogates earn a
+    slip kind), ``n_surrogates``. ``stats``: the record's
+    :func:`slip_statistics`, if already computed."""
+    f = np.asarray(force, np.float64)
+    st = slip_statistics(f, dt, z=z) if stats is None else stats
+    raw = kind_of(st, periodic=periodic)
+    T = len(f) * dt
+    rates, excess, slip_kinds = [], [], 0
+    for sg in phase_surrogates(f, n, seed=seed):
+        ss = slip_statistics(sg, dt, z=z)
+        rates.append(ss["slip_events"] / T)
+        excess.append(_excess(ss))
+        slip_kinds += kind_of(ss, periodic=False) in KINDS[:2]
+    rates, excess = np.array(rates), np.array(excess)
+    rate0 = st["slip_events"] / T
+    p_rate = (1 + int(np.sum(rates >= rate0))) / (n + 1)
+    p_asym = (1 + int(np.sum(excess >= _excess(st)))) / (n + 1)
+    alpha = 1.0 / (n + 1)
+    kind = raw
+    rejected = False
+    if raw in KINDS[:2] and not p_asym <= alpha:
+        rejected = True
+        kind = None if periodic is None else ("resonance" if periodic else "noise")
+    return dict(signal_kind=kind, signal_kind_raw=raw, slip_kind_rejected=rejected,
+                slip_rate_surrogate_hz=float(np.median(rates)) if n else float("nan"),
+                slip_rate_p=p_rate,
+                asymmetry=float(_asymmetry(st["slip_events"], st["rise_events"])),
+                asymmetry_p=p_asym,
+                surrogate_slip_kinds=int(slip_kinds), n_surrogates=int(n))
 
 
 def kind_of(stats: dict, *, periodic) -> str | None:

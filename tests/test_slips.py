@@ -133,3 +133,66 @@ def test_slips_at_random_times_are_intermittent():
     assert abs(st["slip_events"] - 25) <= 1
     assert st["slip_interval_cv"] > 0.5
     assert SL.kind_of(st, periodic=False) == "intermittent slips"
+
+
+# -- the detector calibrated against phase-randomised surrogates -----------
+
+def _ar2(rng, n, f0, r):
+    """A narrow-band Gaussian resonance: AR(2) with poles r exp(+-2 pi i f0)
+    (f0 in cycles per record)."""
+    a1, a2 = 2 * r * np.cos(2 * np.pi * f0), -r * r
+    e = rng.standard_normal(n + 500)
+    x = np.zeros(n + 500)
+    for i in range(2, n + 500):
+        x[i] = a1 * x[i - 1] + a2 * x[i - 2] + e[i]
+    return x[500:]
+
+
+def test_phase_surrogates_keep_the_periodogram_and_the_end_line():
+    f = sawtooth(0.02, 30.0, noise=0.3, seed=4)
+    sg = SL.phase_surrogates(f, 5, seed=1)
+    line = f[0] + (f[-1] - f[0]) * np.arange(T) / (T - 1)
+    amp = np.abs(np.fft.rfft(f - line))
+    for s in sg:
+        np.testing.assert_allclose(np.abs(np.fft.rfft(s - line)), amp, rtol=1e-9, atol=1e-9 * amp.max())
+        assert not np.allclose(s, f)                       # the phases did change
+    np.testing.assert_allclose(sg.mean(1), f.mean(), rtol=1e-12)
+
+
+def test_calibrated_detector_keeps_the_slips_it_should():
+    """Stick-slip and slips at random times are more asymmetric than every
+    surrogate of themselves: the verdicts stand, for 10 of 10 noise seeds,
+    and the surrogates' own slip rate is far below the record's."""
+    for seed in range(10):
+        f = sawtooth(0.02, 30.0, noise=0.3, seed=seed)
+        out = SL.surrogate_test(f, DT, periodic=True, seed=seed)
+        assert out["signal_kind"] == "stick-slip" and not out["slip_kind_rejected"], out
+        assert out["asymmetry_p"] == out["slip_rate_p"] == 1 / 20
+        assert out["slip_rate_surrogate_hz"] < 25.0              # the record: 50 Hz
+    rng = np.random.default_rng(5)
+    inc = 0.05 + 0.05 * rng.standard_normal(T)
+    jumps = rng.random(T) < 0.01
+    inc[jumps] -= rng.exponential(5.0, jumps.sum())
+    out = SL.surrogate_test(np.cumsum(inc), DT, periodic=False)
+    assert out["signal_kind"] == "intermittent slips", out
+
+
+@pytest.mark.parametrize("kind", ["resonance", "slow resonance", "random walk"])
+def test_the_slip_rate_test_has_its_size_on_linear_noise(kind):
+    """Over 100 records of a linear Gaussian process (no slips: what the
+    surrogates are), the rank test of the slip-event rate rejects at the 5 %
+    level in at most 10 % of them (the 1.1 % binomial tail at a true 5 %),
+    and no slip kind survives the calibration in more than 5. Surrogates
+    made with a least-squares trend instead of the end-point line failed
+    this on the slow resonance (20 of 100, measured)."""
+    n_rec, rejected, slips = 400, 0, 0
+    for seed in range(100):
+        rng = np.random.default_rng(seed)
+        x = {"resonance": lambda: _ar2(rng, n_rec, 0.05, 0.97),
+             "slow resonance": lambda: _ar2(rng, n_rec, 0.01, 0.995),
+             "random walk": lambda: np.cumsum(rng.standard_normal(n_rec))}[kind]()
+        out = SL.surrogate_test(x, DT, periodic=False, seed=seed)
+        rejected += out["slip_rate_p"] <= 0.05
+        slips += out["signal_kind"] in SL.KINDS[:2]
+    assert rejected <= 10, rejected
+    assert slips <= 5, slips
