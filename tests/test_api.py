@@ -148,8 +148,29 @@ def test_slip_events_study_quick(sweep_run, tmp_path):
         assert row["rise_events"] == want["rise_events"]
         np.testing.assert_allclose(row["slip_rate_over_blade"],
                                    want["slip_rate_hz"] / rows[b]["blade_frequency_hz"])
-        assert row["signal_kind"] == (None if rows[b]["short"] else
-                                      slips.kind_of(want, periodic=rows[b]["periodic"]))
+        assert row["signal_kind"] == rows[b]["signal_kind"]
+        assert rows[b]["signal_kind_raw"] == (None if rows[b]["short"] else
+                                              slips.kind_of(want, periodic=rows[b]["periodic"]))
+
+
+def test_rate_scan_study(sweep_run, tmp_path):
+    """experiments/rate_scan.py on a sweep file: rows with each system's
+    seed and calibrated verdict, the per-rate summary, figures and JSON."""
+    import importlib.util
+    import json
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location(
+        "rate_scan", Path(__file__).resolve().parents[1] / "experiments" / "rate_scan.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = sweep_run[1]
+    mod.main([str(tmp_path), res.path, "--surrogates", "3"])
+    out = json.loads((tmp_path / "rate_scan.json").read_text())
+    assert [r["seed"] for r in out["rows"]] == [0, 0]
+    assert [s["velocity_mm_s"] for s in out["summary"]] == [8.0, 120.0]
+    assert all(s["n"] == 1 for s in out["summary"])
+    for name in ("fig_rate_scan.png", "fig_rate_spectra.png", "fig_rate_scan.h5"):
+        assert (tmp_path / name).stat().st_size > 1000
 
 
 # --- the warm-up advice: the default is not the user's choice ---------------
