@@ -49,43 +49,6 @@ import numpy as np
 import jaxgran as jg
 from jaxgran import peaks as PK
 from jaxgran import rate_law as RL
-from jaxgran.report import analyze_file
-
-KEEP = ("system", "preset", "velocity_mm_s", "seed", "N", "d_cm", "duration_s", "n_records",
-        "blade_passages", "cover_travel_d", "short", "periodic", "peak_frequency_hz",
-        "peak_ratio", "peak_threshold", "peak_significance_p", "mu_eff", "force_mean_dyn",
-        "signal_kind", "signal_kind_raw", "slip_kind_rejected", "slip_events", "rise_events",
-        "slip_rate_hz", "slip_rate_surrogate_hz", "slip_rate_p", "asymmetry", "asymmetry_p",
-        "height_periodic", "height_peak_frequency_hz", "grain_frequency_hz",
-        "blade_frequency_hz", "stopped")
-
-
-def analyse(paths, *, surrogates: int):
-    rows, spectra = [], []
-    for path in paths:
-        res = analyze_file(path, store=False, surrogates=surrogates)
-        r = jg.load(path)
-        for row in res["systems"]:
-            b, n = row["system"], row["n_records"]
-            keep = {k: row.get(k) for k in KEEP}
-            keep["file"] = str(path)
-            fx = -np.asarray(r.one(b).signals["cover_force_x"][:n], np.float64)
-            nan = float("nan")
-            keep.update(centroid_hz=nan, fwhm_hz=nan, q=nan, q_lower=nan, prominence=nan,
-                        resolution_hz=nan, resolved=None)
-            if n >= 64:
-                dt = row["record_dt_s"]
-                if row.get("periodic"):
-                    pk = PK.describe_peak(fx, dt, row["peak_frequency_hz"])
-                    keep.update({k: pk[k] for k in ("centroid_hz", "fwhm_hz", "q", "q_lower",
-                                                    "prominence", "resolution_hz",
-                                                    "resolved")})
-                f, s = PK.multitaper_psd(fx, dt)
-                spectra.append((keep["preset"], keep["velocity_mm_s"], f,
-                                s / PK.local_background(f, s)))
-            rows.append(keep)
-    return rows, spectra
-
 
 def fits_of(rows, summary):
     out = {}
@@ -224,20 +187,6 @@ def table(summary, fits):
     return "\n".join(lines)
 
 
-def _safe(x):
-    if isinstance(x, dict):
-        return {k: _safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_safe(v) for v in x]
-    if isinstance(x, (float, np.floating)):
-        return None if not math.isfinite(float(x)) else float(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out_dir")
@@ -256,13 +205,13 @@ def main(argv=None):
         files = [str(q)]
     if not files:
         raise SystemExit("rate_scan: give sweep files, or --quick")
-    rows, spectra = analyse(files, surrogates=a.surrogates)
+    rows, spectra = RL.peak_rows(files, surrogates=a.surrogates)
     summary = RL.rate_summary(rows)
     fits = fits_of(rows, summary)
     pngs = [figure(summary, rows, fits, out), spectra_figure(spectra, summary, out)]
     res = dict(files=files, surrogates=a.surrogates, rows=rows, summary=summary, fits=fits,
                analysis_wall_s=time.time() - t0)
-    (out / "rate_scan.json").write_text(json.dumps(_safe(res), indent=1, allow_nan=False))
+    (out / "rate_scan.json").write_text(json.dumps(RL.json_safe(res), indent=1, allow_nan=False))
     print(table(summary, fits))
     for p in pngs + [out / "rate_scan.json"]:
         print(f"wrote {p}")

@@ -39,6 +39,53 @@ import math
 
 import numpy as np
 
+# The numbers of analyze_file's rows that the studies keep.
+KEEP = ("system", "preset", "velocity_mm_s", "seed", "N", "d_cm", "duration_s", "n_records",
+        "blade_passages", "cover_travel_d", "short", "periodic", "peak_frequency_hz",
+        "peak_ratio", "peak_threshold", "peak_significance_p", "mu_eff", "force_mean_dyn",
+        "signal_kind", "signal_kind_raw", "slip_kind_rejected", "slip_events", "rise_events",
+        "slip_rate_hz", "slip_rate_surrogate_hz", "slip_rate_p", "asymmetry", "asymmetry_p",
+        "height_periodic", "height_peak_frequency_hz", "grain_frequency_hz",
+        "blade_frequency_hz", "stopped", "layering_height_d", "shear_band_width_d")
+
+
+def peak_rows(paths, *, surrogates: int = 19):
+    """Every system of the files ``paths``: its row of
+    :func:`jaxgran.report.analyze_file` (the KEEP numbers, ``file``) with
+    its significant peak described (:func:`jaxgran.peaks.describe_peak`:
+    ``centroid_hz``, ``fwhm_hz``, ``q``, ``q_lower``, ``prominence``,
+    ``resolution_hz``, ``resolved``; NaN where not periodic); and the
+    spectra ``(preset, velocity_mm_s, freqs, S / local background)`` of the
+    records of 64 samples or more."""
+    from . import api
+    from . import peaks as PK
+    from .report import analyze_file
+    rows, spectra = [], []
+    for path in paths:
+        res = analyze_file(path, store=False, surrogates=surrogates)
+        r = api.load(path)
+        for row in res["systems"]:
+            b, n = row["system"], row["n_records"]
+            keep = {k: row.get(k) for k in KEEP}
+            keep["file"] = str(path)
+            nan = float("nan")
+            keep.update(centroid_hz=nan, fwhm_hz=nan, q=nan, q_lower=nan, prominence=nan,
+                        resolution_hz=nan, resolved=None)
+            if n >= 64:
+                fx = -np.asarray(r.one(b).signals["cover_force_x"][:n], np.float64)
+                dt = row["record_dt_s"]
+                if row.get("periodic"):
+                    pk = PK.describe_peak(fx, dt, row["peak_frequency_hz"])
+                    keep.update({k: pk[k] for k in ("centroid_hz", "fwhm_hz", "q", "q_lower",
+                                                    "prominence", "resolution_hz",
+                                                    "resolved")})
+                f, s = PK.multitaper_psd(fx, dt)
+                spectra.append((keep["preset"], keep["velocity_mm_s"], f,
+                                s / PK.local_background(f, s)))
+            rows.append(keep)
+    return rows, spectra
+
+
 LAWS = {
     "linear": ("lambda_d",),
     "constant": ("f_s_hz",),
@@ -155,6 +202,22 @@ def fit_law(name: str, v_mm_s, f_hz, d_mm: float, *, packing=None, n_boot: int =
                 out["v_c_boot"] = [float(np.percentile(b[:, -1], 16)),
                                    float(np.percentile(b[:, -1], 84))]
     return out
+
+
+def json_safe(x):
+    """``x`` with numpy scalars as Python numbers and non-finite floats as
+    None (strict JSON)."""
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return None if not math.isfinite(float(x)) else float(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
 
 
 def rate_summary(rows) -> list[dict]:

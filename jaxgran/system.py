@@ -40,8 +40,13 @@ from .step import State, make_step
 PACKING_VERSION = 5
 SETTLE_DT_FACTOR = 3.0
 # Parameters that do not change the settled packing.
+# cover_load: a packing is settled under the cover's weight alone, and an
+# extra load acts from the run's first step on, as a weight put on a
+# settled bed: a cover dropped with several times its weight onto the
+# loose lattice overlaps disks by more than 25 % of d (the small cell at 4
+# M g, measured), and the variants of one seed then share one packing.
 _NOT_SETTLING = {"cover_velocity", "drag", "dt", "record_every", "rebuild_every",
-                 "capacity", "cell_list", "ramp_time"}
+                 "capacity", "cell_list", "ramp_time", "cover_load"}
 
 
 def _dtype(name):
@@ -340,6 +345,7 @@ def settle(spec: dict, seed: int, *, max_time: float = 0.3, drag: float = 100.0,
     sspec = dict(spec)
     sspec["cover_velocity"] = 0.0
     sspec["drag"] = drag
+    sspec["cover_load"] = 0.0        # the packing is settled under the weight alone
     # Settling only has to reach a static equilibrium, which does not depend
     # on dt: use 3x the run's step; the warm-up then relaxes the packing at
     # the run's dt.
@@ -357,7 +363,7 @@ def settle(spec: dict, seed: int, *, max_time: float = 0.3, drag: float = 100.0,
     n_chunks = max(1, int(math.ceil(max_time / sspec["dt"] / steps_per_chunk)))
     m, g, d = spec["disk_mass"], spec["gravity"], spec["d"]
     tol = 1e-6 * m * g * d * spec["N"]
-    weight = P.cover_weight(spec)
+    weight = P.cover_weight(sspec)
     ke, imbalance, calm = float("nan"), float("nan"), 0
     for c in range(n_chunks):
         obs = runner.chunk(n_rec)
