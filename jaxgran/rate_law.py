@@ -49,6 +49,33 @@ KEEP = ("system", "preset", "velocity_mm_s", "seed", "N", "d_cm", "duration_s", 
         "blade_frequency_hz", "stopped", "layering_height_d", "shear_band_width_d")
 
 
+PEAK_FIELDS = ("centroid_hz", "fwhm_hz", "q", "q_lower", "prominence", "resolution_hz",
+               "resolved")
+
+
+def describe(fx, dt: float, periodic: bool, frequency_hz: float) -> dict:
+    """The PEAK_FIELDS of a record's significant peak
+    (:func:`jaxgran.peaks.describe_peak` at the peak test's frequency); NaN
+    where it has none."""
+    from . import peaks as PK
+    if periodic and len(fx) >= 64:
+        pk = PK.describe_peak(fx, dt, frequency_hz)
+        return {k: pk[k] for k in PEAK_FIELDS}
+    return dict({k: float("nan") for k in PEAK_FIELDS}, resolved=None)
+
+
+def record_peak(fx, dt: float, *, significance: float = 0.99) -> dict:
+    """One record ``fx [T]`` alone (no file): the red-noise peak test of
+    :func:`jaxgran.report.spectrum_stats` (``periodic``,
+    ``peak_frequency_hz``, ``peak_ratio``, ``peak_threshold``) and its peak
+    described (:func:`describe`)."""
+    from .report import spectrum_stats
+    st, _ = spectrum_stats(np.asarray(fx, np.float64), dt, significance=significance)
+    out = {k: st[k] for k in ("periodic", "peak_frequency_hz", "peak_ratio", "peak_threshold")}
+    out.update(describe(fx, dt, out["periodic"], out["peak_frequency_hz"]))
+    return out
+
+
 def peak_rows(paths, *, surrogates: int = 19):
     """Every system of the files ``paths``: its row of
     :func:`jaxgran.report.analyze_file` (the KEEP numbers, ``file``) with
@@ -68,17 +95,11 @@ def peak_rows(paths, *, surrogates: int = 19):
             b, n = row["system"], row["n_records"]
             keep = {k: row.get(k) for k in KEEP}
             keep["file"] = str(path)
-            nan = float("nan")
-            keep.update(centroid_hz=nan, fwhm_hz=nan, q=nan, q_lower=nan, prominence=nan,
-                        resolution_hz=nan, resolved=None)
+            fx = -np.asarray(r.one(b).signals["cover_force_x"][:n], np.float64)
+            dt = row["record_dt_s"]
+            keep.update(describe(fx, dt, bool(row.get("periodic")),
+                                 row.get("peak_frequency_hz", float("nan"))))
             if n >= 64:
-                fx = -np.asarray(r.one(b).signals["cover_force_x"][:n], np.float64)
-                dt = row["record_dt_s"]
-                if row.get("periodic"):
-                    pk = PK.describe_peak(fx, dt, row["peak_frequency_hz"])
-                    keep.update({k: pk[k] for k in ("centroid_hz", "fwhm_hz", "q", "q_lower",
-                                                    "prominence", "resolution_hz",
-                                                    "resolved")})
                 f, s = PK.multitaper_psd(fx, dt)
                 spectra.append((keep["preset"], keep["velocity_mm_s"], f,
                                 s / PK.local_background(f, s)))
