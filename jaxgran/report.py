@@ -147,7 +147,13 @@ def _profile_and_layering(pos, vel, mask_real, d, y_max):
                 vx_std=np.asarray(vstd), vx_inst=np.asarray(vinst)), lay
 
 
-def _profiles(pos, vel, mask_real, d, y_max, v_cover, blade_top):
+def structure(pos, vel, mask_real, d, y_max, v_cover, blade_top):
+    """The structure numbers of frames ``pos``, ``vel`` [S, n, 2] (real
+    slots ``mask_real``; heights up to ``y_max``; the cover at
+    ``v_cover``, its blades' tips at ``blade_top``), as analyze_file reports
+    them: ``(numbers, profiles)``, numbers ``layering_height_d``,
+    ``n_layers``, ``shear_band_width_d``, ``backward_fraction_bottom``,
+    ``backward_fraction_bulk``; profiles those of :func:`profile_arrays`."""
     prof, lay = _profile_and_layering(pos, vel, mask_real, d, y_max)
     y = pos[..., 1]
     vx = vel[..., 0]
@@ -259,7 +265,7 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
                 mask_real = np.arange(p_b.shape[1]) < sp["N"]
                 y_max = float(np.nanmax(p_b[..., 1])) + d
                 cover_y = float(np.nanmean(sig["cover_height"][b][:n])) if n else y_max
-                stats, prof = _profiles(p_b, v_b, mask_real, d, y_max, v, cover_y - sp["h"])
+                stats, prof = structure(p_b, v_b, mask_real, d, y_max, v, cover_y - sp["h"])
                 row.update(stats)
                 row["n_snapshots"] = int(len(p_b))
                 prof_all.append(prof)

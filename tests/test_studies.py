@@ -38,3 +38,17 @@ def test_controls_quick(tmp_path):
         with h5py.File(tmp_path / f"variant_{name}.h5") as f:
             fy[name] = np.nanmean(f["signals"]["cover_force_y"][()])
     assert fy["load4"] > 1.5 * fy["base"]
+
+
+def test_equal_strain_quick(tmp_path):
+    """experiments/equal_strain.py --quick: frames grouped by the cover's
+    travel; every window's numbers come from frames inside it, one row per
+    packing."""
+    mod = _load("equal_strain")
+    res = mod.main([str(tmp_path), "--quick"])
+    assert {r["seed"] for r in res["rows"]} == {0, 1}
+    assert all(r["n_frames"] >= 2 for r in res["rows"])
+    np.testing.assert_allclose(mod.travel_of([0.005, 0.02], 1.0, 0.01), [0.00125, 0.015])
+    assert (tmp_path / "fig_equal_strain.png").stat().st_size > 1000
+    for s in res["summary"]:
+        assert s["n"] == 2 and s["window_d"][1] <= 0.2
