@@ -21,10 +21,15 @@ in d (:func:`jaxgran.rate_law.rate_summary`); per preset the laws of
 :mod:`jaxgran.rate_law` fitted over all significant (rate, packing)
 points. Writes to OUT_DIR:
 
-* ``rate_scan.json``: the systems' rows, the per-rate summaries, the fits;
-* ``fig_rate_scan.png`` (+ ``.h5`` with the plotted arrays): f against v
-  (each packing, the means with their s.e., the fitted crossover, v / d)
-  and v / f in d against v, one row per preset;
+* ``rate_scan.json``: the systems' rows, the per-rate summaries and the
+  fits under both rules of the peak test (``rules``: the candidate is the
+  largest ordinate, the report's default, or the largest ratio to the
+  background; :func:`jaxgran.analysis.characteristic_peak`), the default's
+  also at the top level;
+* ``fig_rate_scan.png``, ``fig_rate_scan_ratio.png`` (+ ``.h5`` with the
+  plotted arrays): f against v (each packing, the means with their s.e.,
+  the fitted broken and crossover laws, v / d) and v / f in d against v,
+  one row per preset, one figure per rule;
 * ``fig_rate_spectra.png``: per preset, the multitaper spectra over their
   local background, averaged over the packings of each rate;
 * the tables on stdout.
@@ -69,7 +74,7 @@ def fits_of(rows, summary):
     return out
 
 
-def figure(summary, rows, fits, out: Path):
+def figure(summary, rows, fits, out: Path, rule: str = "ordinate"):
     import h5py
     import matplotlib.pyplot as plt
     presets = sorted({s["preset"] for s in summary})
@@ -93,18 +98,21 @@ def figure(summary, rows, fits, out: Path):
                     label="mean over packings, s.e.")
         vv = np.geomspace(v_all.min() * 0.8, v_all.max() * 1.2, 200)
         ax.plot(vv, vv / d_mm, ":", color="C2", label="v / d")
-        cx = fits.get(preset, {}).get("crossover")
-        if cx and np.all(np.isfinite(cx["params"])):
-            lam, fs = cx["params"]
-            ax.plot(vv, RL.law("crossover", vv, d_mm, cx["params"]), "-", color="C3",
-                    label=f"crossover: lambda = {lam:.3g} d, f_s = {fs:.3g} Hz")
-            arrays[f"{preset}/crossover_hz"] = RL.law("crossover", vv, d_mm, cx["params"])
+        for name, col, ls in (("broken", "C3", "-"), ("crossover", "C1", "--")):
+            fit = fits.get(preset, {}).get(name)
+            if fit and np.all(np.isfinite(fit["params"])):
+                lam, fs = fit["params"]
+                ax.plot(vv, RL.law(name, vv, d_mm, fit["params"]), ls, color=col,
+                        label=f"{name}: lambda = {lam:.3g} d, f_s = {fs:.3g} Hz "
+                              f"(delta AIC {fit['delta_aic']:.3g})")
+                arrays[f"{preset}/{name}_hz"] = RL.law(name, vv, d_mm, fit["params"])
         for s in ss:
             ax.annotate(f"{s['n_periodic']}/{s['n']}", (s["velocity_mm_s"], 0.02),
                         xycoords=("data", "axes fraction"), fontsize=7, ha="center", color="C0")
         ax.set_xscale("log"); ax.set_yscale("log")
         ax.set_xlabel("cover velocity v [mm/s]"); ax.set_ylabel("peak centroid f [Hz]")
-        ax.set_title(f"{preset}: significant packings / all at the bottom")
+        ax.set_title(f"{preset}, candidate: largest {rule}; significant / packings at the "
+                     "bottom", fontsize=9)
         ax.legend(fontsize=7)
         lam_p = vp / (fp * d_mm)
         bx.plot(vp, lam_p, ".", color="0.6")
@@ -119,10 +127,11 @@ def figure(summary, rows, fits, out: Path):
                        f"{preset}/f_se_hz": fe, f"{preset}/period_d": lam_p,
                        f"{preset}/v_line_mm_s": vv})
     fig.tight_layout()
-    png = out / "fig_rate_scan.png"
+    stem = "fig_rate_scan" + ("" if rule == "ordinate" else f"_{rule}")
+    png = out / f"{stem}.png"
     fig.savefig(png, dpi=120)
     plt.close(fig)
-    with h5py.File(out / "fig_rate_scan.h5", "w") as h:
+    with h5py.File(out / f"{stem}.h5", "w") as h:
         for k, a in arrays.items():
             h[k] = np.asarray(a, np.float64)
             h[k].attrs["unit"] = ("mm/s" if "v_" in k else "d" if "period" in k else "Hz")
@@ -206,13 +215,21 @@ def main(argv=None):
     if not files:
         raise SystemExit("rate_scan: give sweep files, or --quick")
     rows, spectra = RL.peak_rows(files, surrogates=a.surrogates)
-    summary = RL.rate_summary(rows)
-    fits = fits_of(rows, summary)
-    pngs = [figure(summary, rows, fits, out), spectra_figure(spectra, summary, out)]
-    res = dict(files=files, surrogates=a.surrogates, rows=rows, summary=summary, fits=fits,
-               analysis_wall_s=time.time() - t0)
+    res = dict(files=files, surrogates=a.surrogates, rows=rows, rules={})
+    pngs = []
+    for rule in RL.RULES:
+        rr = RL.by_rule(rows, rule)
+        summary = RL.rate_summary(rr)
+        fits = fits_of(rr, summary)
+        res["rules"][rule] = dict(summary=summary, fits=fits)
+        pngs.append(figure(summary, rr, fits, out, rule))
+        print(f"## peak test: the candidate is the largest {rule}\n")
+        print(table(summary, fits) + "\n")
+        if rule == "ordinate":
+            res.update(summary=summary, fits=fits)
+            pngs.append(spectra_figure(spectra, summary, out))
+    res["analysis_wall_s"] = time.time() - t0
     (out / "rate_scan.json").write_text(json.dumps(RL.json_safe(res), indent=1, allow_nan=False))
-    print(table(summary, fits))
     for p in pngs + [out / "rate_scan.json"]:
         print(f"wrote {p}")
 

@@ -206,13 +206,16 @@ def _tested_mask(freqs, n, fmin):
 
 
 def characteristic_peak(signal, dt, *, significance=0.99, fmin=None,
-                        window="hann", detrend="linear"):
+                        window="hann", detrend="linear", candidate="ordinate"):
     """Is there a characteristic frequency above red noise?  (1-D signal [T].)
 
     1. freqs, P = psd(signal, dt) (Hann window, linear detrend by default);
     2. r = ar1_coefficient(signal); S = red_noise_background(freqs, P, dt, r);
     3. among the tested ordinates (f > 0, f >= fmin, not the Nyquist bin of an
-       even T; M of them) take k* = argmax P_k (the largest spectral peak);
+       even T; M of them) take k* = argmax P_k (the largest spectral peak;
+       ``candidate="ratio"``: k* = argmax P_k / S_k, the ordinate that stands
+       highest above the background, which the same Sidak threshold tests
+       exactly, since every ratio is Exp(1) under the null);
     4. ratio = P_k* / S_k*; threshold = peak_threshold(significance, M), i.e.
        -ln(1 - significance^(1/M)) (chi^2_2 with a Sidak correction);
     5. periodic = ratio > threshold.
@@ -223,14 +226,19 @@ def characteristic_peak(signal, dt, *, significance=0.99, fmin=None,
 
     Caveats: the background's total variance includes any periodic component,
     and r is estimated from the whole signal, so a strong peak raises the
-    background (conservative).  The peak is the largest ordinate, not the
-    largest ratio.
+    background (conservative).  With the default candidate the peak is the
+    largest ordinate, not the largest ratio: a peak above a weaker
+    background can lose to low-frequency red power that is not
+    significant (docs/reproduction.md 0.1 runs both).
     """
+    if candidate not in ("ordinate", "ratio"):
+        raise ValueError(f"candidate must be 'ordinate' or 'ratio', not {candidate!r}")
     freqs, power = psd(signal, dt, window=window, detrend=detrend)
     r = ar1_coefficient(signal, detrend=detrend)
     bg = red_noise_background(freqs, power, dt, r)
     valid = _tested_mask(freqs, jnp.shape(signal)[-1], fmin)
-    k = jnp.argmax(jnp.where(valid, power, -jnp.inf), axis=-1)
+    score = power if candidate == "ordinate" else power / bg
+    k = jnp.argmax(jnp.where(valid, score, -jnp.inf), axis=-1)
     pk = jnp.take_along_axis(power, k[..., None], axis=-1)[..., 0]
     bk = jnp.take_along_axis(bg, k[..., None], axis=-1)[..., 0]
     m = jnp.sum(valid)

@@ -49,6 +49,9 @@ KEEP = ("system", "preset", "velocity_mm_s", "seed", "N", "d_cm", "duration_s", 
         "blade_frequency_hz", "stopped", "layering_height_d", "shear_band_width_d")
 
 
+# The two rules of the peak test (analysis.characteristic_peak's
+# candidate) and the suffix of their keys in peak_rows' rows.
+RULES = {"ordinate": "", "ratio": "_by_ratio"}
 PEAK_FIELDS = ("centroid_hz", "fwhm_hz", "q", "q_lower", "prominence", "resolution_hz",
                "resolved")
 
@@ -64,13 +67,15 @@ def describe(fx, dt: float, periodic: bool, frequency_hz: float) -> dict:
     return dict({k: float("nan") for k in PEAK_FIELDS}, resolved=None)
 
 
-def record_peak(fx, dt: float, *, significance: float = 0.99) -> dict:
+def record_peak(fx, dt: float, *, significance: float = 0.99,
+                candidate: str = "ordinate") -> dict:
     """One record ``fx [T]`` alone (no file): the red-noise peak test of
     :func:`jaxgran.report.spectrum_stats` (``periodic``,
-    ``peak_frequency_hz``, ``peak_ratio``, ``peak_threshold``) and its peak
-    described (:func:`describe`)."""
+    ``peak_frequency_hz``, ``peak_ratio``, ``peak_threshold``; ``candidate``:
+    which ordinate it tests) and its peak described (:func:`describe`)."""
     from .report import spectrum_stats
-    st, _ = spectrum_stats(np.asarray(fx, np.float64), dt, significance=significance)
+    st, _ = spectrum_stats(np.asarray(fx, np.float64), dt, significance=significance,
+                           candidate=candidate)
     out = {k: st[k] for k in ("periodic", "peak_frequency_hz", "peak_ratio", "peak_threshold")}
     out.update(describe(fx, dt, out["periodic"], out["peak_frequency_hz"]))
     return out
@@ -81,9 +86,12 @@ def peak_rows(paths, *, surrogates: int = 19):
     :func:`jaxgran.report.analyze_file` (the KEEP numbers, ``file``) with
     its significant peak described (:func:`jaxgran.peaks.describe_peak`:
     ``centroid_hz``, ``fwhm_hz``, ``q``, ``q_lower``, ``prominence``,
-    ``resolution_hz``, ``resolved``; NaN where not periodic); and the
-    spectra ``(preset, velocity_mm_s, freqs, S / local background)`` of the
-    records of 64 samples or more."""
+    ``resolution_hz``, ``resolved``; NaN where not periodic); the same by
+    the other rule of the peak test, which tests the ordinate of the
+    largest ratio to the background (:func:`record_peak` with
+    ``candidate="ratio"``), under the keys with the suffix ``_by_ratio``
+    (RULES); and the spectra ``(preset, velocity_mm_s, freqs, S / local
+    background)`` of the records of 64 samples or more."""
     from . import api
     from . import peaks as PK
     from .report import analyze_file
@@ -99,6 +107,11 @@ def peak_rows(paths, *, surrogates: int = 19):
             dt = row["record_dt_s"]
             keep.update(describe(fx, dt, bool(row.get("periodic")),
                                  row.get("peak_frequency_hz", float("nan"))))
+            if n >= 8:
+                alt = record_peak(fx, dt, candidate="ratio")
+                if row.get("short"):
+                    alt["periodic"] = None
+                keep.update({k + RULES["ratio"]: v for k, v in alt.items()})
             if n >= 64:
                 f, s = PK.multitaper_psd(fx, dt)
                 spectra.append((keep["preset"], keep["velocity_mm_s"], f,
@@ -239,6 +252,16 @@ def json_safe(x):
     if isinstance(x, np.bool_):
         return bool(x)
     return x
+
+
+def by_rule(rows, rule: str = "ordinate") -> list[dict]:
+    """``rows`` of :func:`peak_rows` with the peak keys of ``rule`` (RULES)
+    under their plain names."""
+    sfx = RULES[rule]
+    if not sfx:
+        return list(rows)
+    keys = ("periodic", "peak_frequency_hz", "peak_ratio", "peak_threshold") + PEAK_FIELDS
+    return [dict(r, **{k: r.get(k + sfx) for k in keys}) for r in rows]
 
 
 def rate_summary(rows) -> list[dict]:

@@ -86,9 +86,9 @@ BOTTOM_ZONE = 5.0      # d: "near the bottom" of claim 4
 # The analyses of a file as compiled programs, one per signal length and
 # cell: run op by op they compiled each primitive for each new shape,
 # 18.8 s for the six systems of `reproduce --quick` (2026-12-17, /tmp probe).
-@functools.partial(jax.jit, static_argnums=(1, 2, 3))
-def _spectrum(x, dt, significance, fmin):
-    pk = A.characteristic_peak(x, dt, significance=significance, fmin=fmin)
+@functools.partial(jax.jit, static_argnums=(1, 2, 3, 4))
+def _spectrum(x, dt, significance, fmin, candidate="ordinate"):
+    pk = A.characteristic_peak(x, dt, significance=significance, fmin=fmin, candidate=candidate)
     soft = A.soft_peak_frequency(x, dt, fmin=fmin, whiten=True)
     freqs, power = A.psd(x, dt)
     return pk, soft, freqs, power, A.red_noise_background(freqs, power, dt, pk["r"])
@@ -105,9 +105,11 @@ def _profile_core(y, vx, ok, d, y_max):
     return c_rho, rho, c_v, vmean, vstd, vinst, lay
 
 
-def spectrum_stats(signal, dt, *, significance=0.99):
+def spectrum_stats(signal, dt, *, significance=0.99, candidate="ordinate"):
     """Peak test and soft peak of one signal [T] (numpy in, floats out), and
-    the spectrum ``(freqs, power, background)`` they were read from."""
+    the spectrum ``(freqs, power, background)`` they were read from.
+    ``candidate``: which ordinate is tested
+    (:func:`jaxgran.analysis.characteristic_peak`)."""
     T = len(signal)
     dt = float(dt)
     fmin = 2.0 / (T * dt)
@@ -117,7 +119,7 @@ def spectrum_stats(signal, dt, *, significance=0.99):
     # nothing in float32.
     with jax.enable_x64(True):
         x = jnp.asarray(np.asarray(signal, np.float64))
-        pk, soft, freqs, power, bg = _spectrum(x, dt, float(significance), fmin)
+        pk, soft, freqs, power, bg = _spectrum(x, dt, float(significance), fmin, candidate)
         pk = {k: np.asarray(v) for k, v in pk.items()}
         soft, freqs, power, bg = (np.asarray(a) for a in (soft, freqs, power, bg))
     m = float(pk["n_tested"])

@@ -96,6 +96,30 @@ def test_characteristic_peak_100_trials():
     assert np.all(np.asarray(sig["ratio"]) > 0)
 
 
+def test_ratio_candidate_keeps_its_size_and_finds_a_peak_above_a_weak_background():
+    """candidate="ratio" tests the ordinate that stands highest above the
+    AR(1) background with the same Sidak threshold: on 200 strongly red
+    AR(1) records it rejects at 99 % in at most 6 (an expected 2; 6 is the
+    binomial 0.5 % tail); a weak sinusoid high in the spectrum, where the
+    red background is low, is found in >= 95 of 100 records by it and in
+    none by the largest-ordinate rule, whose candidate stays in the red
+    power at low frequency."""
+    noise = jnp.asarray(ar1(11, 0.95, shape=(200,)))
+    ratio = jax.jit(jax.vmap(lambda s: A.characteristic_peak(s, DT, fmin=2.0,
+                                                             candidate="ratio")))
+    assert int(jnp.sum(ratio(noise)["periodic"])) <= 6
+    f0 = 301.7
+    sig = noise[:100] + sine(f0, amp=0.4)[None]
+    by_ratio = ratio(sig)
+    by_ordinate = jax.jit(jax.vmap(lambda s: A.characteristic_peak(s, DT, fmin=2.0)))(sig)
+    assert int(jnp.sum(by_ratio["periodic"])) >= 95
+    assert np.all(np.abs(np.asarray(by_ratio["frequency"])[np.asarray(by_ratio["periodic"])]
+                         - f0) <= DF)
+    assert int(jnp.sum(by_ordinate["periodic"])) == 0
+    with pytest.raises(ValueError, match="candidate"):
+        A.characteristic_peak(noise[0], DT, candidate="largest")
+
+
 def test_soft_peak_frequency_and_gradient():
     noise = jnp.asarray(ar1(7, 0.5)) * 0.1
 
