@@ -21,15 +21,22 @@ sweep --passages 2 --duration 0.36``, warm-up 0.04 s), as one sweep each
   weight with it).
 
 The base is the rate scan's sweep of the same preset, rates and packings
-(``--base``; it ran with the same protocol), or a run of its own. Every
-variant settles its packings anew (each changes what the packing is
-settled with: the cover's mass and load press on it too), so the packings
-of one seed differ between variants, and the comparison is between means
-over packings, not pairs. Per variant and rate: the
+(``--base``; it ran with the same protocol), or a run of its own. All
+variants but ``load4`` settle their packings anew (each changes what the
+packing is settled with; a positive load is put on the settled bed,
+``jaxgran.system.settling_load``), so the packings of one seed differ
+between variants, and the comparison is between means over packings, not
+pairs (for ``load4`` this overstates the error a little). Only the
+records whose peak is significant enter a mean: the means are
+conditional on significance, and a variant that makes the peak weaker
+than the 99 % test can see reports fewer packings, not a lower
+frequency. Per variant and rate: the
 significant peaks' mean log frequency over the packings and its s.e.;
 the ratio to the base and the exponent ``d ln f / d ln F`` with their
 errors; the stiffness and gravity exponents also as slopes over all their
-levels. Writes ``controls.json``, ``fig_controls.png`` and the tables.
+levels (weighted by the inverse squared s.e. of each mean, the error
+scaled by the Birge ratio where it exceeds 1). Writes ``controls.json``,
+``fig_controls.png`` and the tables.
 ``--quick``: the small cell, one variant, tiny durations (the tests).
 """
 
@@ -164,9 +171,15 @@ def main(argv=None):
                 cov = np.linalg.inv(X.T @ (w[:, None] * X))
                 beta = cov @ X.T @ (w * y)
                 chi2 = float(np.sum(w * (y - X @ beta) ** 2))
+                dof = len(pts) - 2
+                # The weights come from 2-4 packings each: where the points
+                # scatter more than they say, the error is scaled up by the
+                # Birge ratio sqrt(chi2 / dof).
+                birge = math.sqrt(chi2 / dof) if dof > 0 else float("nan")
+                se = math.sqrt(cov[1, 1]) * (max(1.0, birge) if dof > 0 else 1.0)
                 slopes[f"{what} at {v:g} mm/s"] = dict(
-                    exponent=float(beta[1]), se=float(math.sqrt(cov[1, 1])), n_levels=len(pts),
-                    factors=[s["factor"] for s in pts], chi2=chi2, dof=len(pts) - 2)
+                    exponent=float(beta[1]), se=float(se), n_levels=len(pts),
+                    factors=[s["factor"] for s in pts], chi2=chi2, dof=dof, birge=birge)
     res = dict(preset=preset, rates=rates, seeds=seeds, files={k: str(p) for k, p in files.items()},
                wall_s=walls, summary=summary, slopes=slopes, rows=rows,
                date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))

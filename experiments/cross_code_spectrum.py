@@ -18,8 +18,9 @@ the force as window means of 20 steps in both (LAMMPS: ``fix ave/time 1 20
 :func:`jaxgran.report.spectrum_stats` (periodic or not), the peak on a
 multitaper spectrum (:func:`jaxgran.peaks.describe_peak`), mu_eff. Per
 code and rate: how many packings have a significant peak, its mean
-centroid and s.e., and the difference of the two codes' mean log
-frequency with its z. Writes ``cross_code.json``, ``fig_cross_code.png``
+centroid and s.e.; and, paired by packing where both codes have a
+significant peak, the difference of their log frequencies with its z
+(mean over s.e. of the paired differences). Writes ``cross_code.json``, ``fig_cross_code.png``
 (the mean multitaper spectra over their local background, both codes,
 each rate) and the table. ``--quick``: two packings, 30 mm/s, 20 ms.
 """
@@ -81,10 +82,10 @@ def main(argv=None):
                                ("lammps", [l["fx"] for l in Ls], [l["fy"] for l in Ls])):
             for s, fx, fy in zip(seeds, fxs, fys):
                 f = -np.asarray(fx, np.float64)
-                f = f[np.isfinite(f)]
-                row = dict(code=code, velocity_mm_s=v, seed=s, n_records=len(f),
-                           duration_s=len(f) * dt,
-                           mu_eff=float(jg.api.effective_friction(-f, np.asarray(fy)[:len(f)])),
+                n = jg.api.valid_prefix(f)          # a stopped run's records end in NaN
+                f = f[:n]
+                row = dict(code=code, velocity_mm_s=v, seed=s, n_records=n, duration_s=n * dt,
+                           mu_eff=float(jg.api.effective_friction(-f, np.asarray(fy)[:n])),
                            **RL.record_peak(f, dt))
                 rows.append(row)
                 if len(f) >= 64:
@@ -107,10 +108,19 @@ def main(argv=None):
                              q_median=float(np.median([r["q"] for r in rs if r["periodic"]]))
                              if len(fc) else float("nan"))
         j, l_ = per["jaxgran"], per["lammps"]
-        z = ((math.log(j["geo_mean_hz"]) - math.log(l_["geo_mean_hz"]))
-             / math.hypot(j["se_log"], l_["se_log"])
-             if j["n_periodic"] > 1 and l_["n_periodic"] > 1 else float("nan"))
-        summary.append(dict(velocity_mm_s=v, jaxgran=j, lammps=l_, z_log_frequency=z,
+        # Paired by packing: both codes start from the same one, so the
+        # difference of log frequencies is taken seed by seed where both
+        # are significant.
+        by = {(r["code"], r["seed"]): r for r in rows if r["velocity_mm_s"] == v}
+        diff = np.array([math.log(by[("jaxgran", sd)]["centroid_hz"])
+                         - math.log(by[("lammps", sd)]["centroid_hz"]) for sd in seeds
+                         if by[("jaxgran", sd)]["periodic"] and by[("lammps", sd)]["periodic"]
+                         and np.isfinite(by[("jaxgran", sd)]["centroid_hz"])
+                         and np.isfinite(by[("lammps", sd)]["centroid_hz"])])
+        z = (float(diff.mean() / (diff.std(ddof=1) / math.sqrt(len(diff))))
+             if len(diff) > 1 and diff.std(ddof=1) > 0 else float("nan"))
+        summary.append(dict(velocity_mm_s=v, jaxgran=j, lammps=l_, n_pairs=int(len(diff)),
+                            log_ratio_paired=[float(x) for x in diff], z_log_frequency=z,
                             ratio=j["geo_mean_hz"] / l_["geo_mean_hz"]
                             if l_["n_periodic"] and j["n_periodic"] else float("nan")))
     res = dict(rates=rates, seeds=seeds, warmup_s=warmup, wall_s=walls, rows=rows,
@@ -118,10 +128,10 @@ def main(argv=None):
                + " ".join(sys.argv[1:] if argv is None else argv),
                date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
     (out / "cross_code.json").write_text(json.dumps(RL.json_safe(res), indent=1, allow_nan=False))
-    _figure(spectra, summary, out)
+    _figure(spectra, summary, out, 10.0 * make_spec("paper-720")["d"])
     g = lambda x: "-" if x is None or not np.isfinite(x) else f"{x:.4g}"
     print("| v (mm/s) | code | significant / packings | centroids (Hz) | geometric mean (Hz) "
-          "| median Q | mu_eff | z (log f) |")
+          "| median Q | mu_eff | paired z (log f) |")
     print("| ---: | --- | ---: | --- | ---: | ---: | ---: | ---: |")
     for s in summary:
         for code in ("jaxgran", "lammps"):
@@ -134,7 +144,7 @@ def main(argv=None):
     return res
 
 
-def _figure(spectra, summary, out):
+def _figure(spectra, summary, out, d_mm):
     import matplotlib.pyplot as plt
     rates = [s["velocity_mm_s"] for s in summary]
     fig, axes = plt.subplots(1, len(rates), figsize=(6 * len(rates), 4), squeeze=False)
@@ -146,7 +156,7 @@ def _figure(spectra, summary, out):
             n = min(len(f) for f, _ in ss)
             ax.plot(ss[0][0][1:n], np.mean([s[1:n] for _, s in ss], axis=0), color=col,
                     label=f"{code} ({len(ss)} packings)", lw=0.8)
-        ax.axvline(v / 0.2, ls=":", color="C2", label="v / d")
+        ax.axvline(v / d_mm, ls=":", color="C2", label="v / d")
         ax.set_xscale("log"); ax.set_yscale("log")
         ax.set_xlabel("f [Hz]"); ax.set_ylabel("multitaper S / local background")
         ax.set_title(f"box 1, K = 0, {v:g} mm/s: mean over packings")

@@ -8,17 +8,22 @@ profiles compared at the same cover travel, over packings (issue 29).
 In the reproduction's sweeps every rate ran the same time, so the cover
 travelled 0.36 d at 0.2 mm/s and 219 d at 120 mm/s: claim 3's "rate" was
 confounded with strain. Here every rate starts from its settled packings
-at rest (no warm-up: the start-up ramp of ramp_time is part of the
-record) and runs until the cover has travelled ``--travel`` d, saving a
-frame every 1 % of that travel (positions, velocities). The frames are
-then grouped by the cover's travel into the windows ``--windows`` (in d),
+at rest (no warm-up) and runs through the start-up ramp (``ramp_time``,
+in which the cover accelerates to v and travels v t_r / 2: 3 d at 120
+mm/s, 0.005 d at 0.2 mm/s) and then until the cover has travelled
+``--travel`` d more at its full speed, saving a frame every 1 % of that
+travel (positions, velocities). Travel is counted from the end of the
+ramp, and the frames of the ramp are left out, so that every window is
+sheared at the rate it is labelled with. The frames are then grouped by
+that travel into the windows ``--windows`` (in d, each window
+``[lo, hi)``, the last one closed),
 and each window's structure is measured as ``jaxgran analyze`` measures a
 record's (:func:`jaxgran.report.structure`: layering height, shear-band
 width, backward fractions; the mean v_x / v profile). Per rate and
 window: the mean and s.e. over the packings. Writes ``equal_strain.json``,
 ``fig_equal_strain.png`` (the numbers against travel, one line per rate;
 the mean velocity profiles of the last window) and the table.
-``--quick``: the small cell, two rates, 0.2 d (the tests).
+``--quick``: the small cell at 120 mm/s with a 0.5 ms ramp, 0.2 d (the tests).
 """
 
 from __future__ import annotations
@@ -53,6 +58,18 @@ def travel_of(t, v, ramp):
     return v * np.where(t < ramp, 0.5 * t * t / ramp, t - 0.5 * ramp)
 
 
+def after_ramp(t, v, ramp):
+    """The travel since the end of the ramp (negative during it)."""
+    return travel_of(t, v, ramp) - 0.5 * v * ramp
+
+
+def in_window(x, lo, hi, last=False):
+    """Travel ``x`` in ``[lo, hi)`` (``[lo, hi]`` for the last window, with
+    a rounding margin of 1e-9 d)."""
+    x = np.asarray(x)
+    return (x >= lo - 1e-9) & ((x <= hi + 1e-9) if last else (x < hi - 1e-9))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out_dir")
@@ -70,33 +87,33 @@ def main(argv=None):
     travel, edges = a.travel, [float(x) for x in a.windows.split(",")]
     if a.quick:
         preset, rates, seeds, travel, edges = "small", [120.0], [0, 1], 0.2, [0.0, 0.1, 0.2]
+    extra = ["ramp_time=0.0005"] if a.quick else []
     rows, profiles, walls = [], {}, {}
     for v in rates:
-        spec = S.make_spec(preset, [f"cover_velocity={v / 10.0!r}"])
+        spec = S.make_spec(preset, [f"cover_velocity={v / 10.0!r}"] + extra)
         d = spec["d"]
-        # The run's time for the travel, the ramp included.
+        # The ramp, then the travel at full speed.
         ramp = spec["ramp_time"]
         vc = v / 10.0
-        T = travel * d / vc + (0.5 * ramp if travel * d > 0.5 * vc * ramp else 0.0)
-        if travel * d <= 0.5 * vc * ramp:
-            T = math.sqrt(2.0 * ramp * travel * d / vc)
+        T = ramp + travel * d / vc
         path = out / f"v{v:g}.h5"
         t0 = time.perf_counter()
         res = SW.run_specs([spec] * len(seeds), seeds, duration=T, warmup=0.0, out=str(path),
                            overwrite=True, chunk_steps=2000, progress=False, verbose=False,
-                           save=jg.Save(every=T / 100.0, fields=("pos", "vel")))
+                           save=jg.Save(every=travel * d / vc / 100.0, fields=("pos", "vel")))
         walls[f"{v:g}"] = time.perf_counter() - t0
         snaps = res.snapshots
         cover_y = np.asarray(res.signals["cover_height"], np.float64)
         for k, seed in enumerate(seeds):
             tt = np.asarray(snaps["time"][k], np.float64)
-            x = travel_of(tt, vc, ramp) / d
+            x = np.where(tt >= ramp * (1 - 1e-9), after_ramp(tt, vc, ramp) / d, -np.inf)
             pos, vel = np.asarray(snaps["pos"][k]), np.asarray(snaps["vel"][k])
             mask = np.arange(pos.shape[1]) < spec["N"]
             y_max = float(np.nanmax(pos[..., 1])) + d
             blade_top = float(np.nanmean(cover_y[k])) - spec["h"]
-            for lo, hi in zip(edges[:-1], edges[1:]):
-                sel = (x >= lo) & (x <= hi + 1e-9) & np.isfinite(pos[:, :, 1]).all(1)
+            for j, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+                last = j == len(edges) - 2
+                sel = in_window(x, lo, hi, last) & np.isfinite(pos[:, :, 1]).all(1)
                 if sel.sum() < 2:
                     continue
                 nums, prof = structure(pos[sel], vel[sel], mask, d, y_max, vc, blade_top)

@@ -149,9 +149,13 @@ def spectra_figure(spectra, summary, out: Path):
         vs = sorted({v for p, v, *_ in spectra if p == preset})
         for j, v in enumerate(vs):
             ss = [(f, s) for p, vv, f, s in spectra if p == preset and vv == v]
-            n = min(len(f) for f, _ in ss)
-            f = ss[0][0][:n]
-            mean = np.mean([s[:n] for _, s in ss], axis=0)
+            # Records of one rate share a frequency grid unless one stopped
+            # early: average those of the commonest length only.
+            lens = [len(f) for f, _ in ss]
+            n = max(set(lens), key=lens.count)
+            ss = [(f, s) for f, s in ss if len(f) == n]
+            f = ss[0][0]
+            mean = np.mean([s for _, s in ss], axis=0)
             ax.plot(f[1:], mean[1:] * 10.0 ** j, lw=0.7, color=f"C{j % 10}")
             ax.text(f[-1] * 1.05, 10.0 ** j, f"{v:g}", fontsize=7)
             row = [s for s in summary if s["preset"] == preset and s["velocity_mm_s"] == v]
@@ -170,7 +174,8 @@ def spectra_figure(spectra, summary, out: Path):
 
 def table(summary, fits):
     lines = ["| preset | v (mm/s) | significant / packings | f centroid (Hz), mean +- s.e. | "
-             "v/f (d), mean +- s.e. | median Q | verdicts (calibrated) |",
+             "v/f (d), mean +- s.e. | median Q (resolved) | verdicts (calibrated; the default "
+             "rule's spectral verdict) |",
              "| --- | ---: | ---: | ---: | ---: | ---: | --- |"]
     g = lambda x: "-" if x is None or not np.isfinite(x) else f"{x:.4g}"
     for s in sorted(summary, key=lambda s: (s["preset"], s["velocity_mm_s"])):

@@ -107,7 +107,7 @@ def build_parser():
                     help="comma-separated cover velocities in mm/s (default 0.2,1,2,4,8,16,30,60,120)")
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                     help="override a parameter of every system, repeatable (CGS units)")
-    sw.add_argument("--seed", type=int, default=0, help="packing seed (default 0)")
+    sw.add_argument("--seed", type=int, default=None, help="packing seed (default 0)")
     sw.add_argument("--seeds", default=None, metavar="S1,S2",
                     help="replicates: every (preset, velocity) once on each of these packing "
                     "seeds (instead of --seed); the file's /systems table holds each system's seed")
@@ -304,14 +304,14 @@ def _cmd_sweep(args):
     seeds = None
     if args.seeds is not None:
         from .params import ParameterError
-        if args.seed != 0:
+        if args.seed is not None:
             raise ParameterError("give --seed or --seeds, not both")
         seeds = _csv(args.seeds, "seeds", int)
         from .sweep import replicate
         replicate([], seeds)               # bad seeds fail before any settling
     _check_run_args(args)
     run_sweep(presets, velocities, duration=args.duration, warmup=args.warmup, out=args.out,
-              overrides=args.overrides, seed=args.seed, seeds=seeds, resume=args.resume,
+              overrides=args.overrides, seed=args.seed or 0, seeds=seeds, resume=args.resume,
               overwrite=args.overwrite, chunk_steps=args.chunk_steps,
               keep_going=not args.stop_on_failure, cache=not args.no_cache,
               progress=not args.quiet, group=not args.pad, save=args.save_policy,

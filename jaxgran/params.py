@@ -677,7 +677,7 @@ def diagnostics(spec: dict) -> dict:
         bond_force=f_cap,
         bond_to_weight=f_cap / (m * g),
         cohesive_overlap=f_cap / kn_pair / d,
-        cover_weight_over_disk=spec["cover_mass"] / m,
+        cover_weight_over_disk=cover_weight(spec) / (m * g),
     )
 
 

@@ -21,20 +21,26 @@ Definitions (the choices, named):
   time-bandwidth ``NW`` (``NW = 4``: K = 7, each estimate with about 2K = 14
   degrees of freedom). Its frequency resolution is the full bandwidth
   ``2 W = 2 NW / (T dt)``: a line narrower than that is seen as that wide.
-* **Local background** ``b(f)``: the median of the spectrum over the
-  octave on either side, ``[f / 2, 2 f]`` (a running median in log f,
+* **Local background** ``b(f)``: the median of the spectrum over two
+  octaves on either side, ``[f / 4, 4 f]`` (a running median in log f,
   robust against the peak itself while it fills less than half of that
-  window).
+  window). The median of chi^2_2K / 2K ordinates lies at 0.953 of their
+  mean (K = 7), so prominences read about 5 % high against a flat
+  spectrum.
 * **The peak**: the largest ``S / b`` within ``2 W`` of a given frequency
-  (the peak test's, so that both describe one feature); its **prominence**
-  ``S / b`` there; its **band** the contiguous frequencies around it where
-  the excess ``S - b`` stays above half the excess at the top, with the
-  crossings interpolated linearly: the band's width is the **FWHM** above
-  the background; its **centroid** ``sum f (S - b) / sum (S - b)`` over the
-  band; its **quality factor** ``Q = centroid / FWHM``. ``resolved`` is
-  False when the FWHM is within 1.5 times the resolution ``2 W``: then the
-  width is the tapers', the line may be narrower, and Q is a lower bound
-  set by the record's length.
+  (the peak test's, so that both describe one feature); its
+  **prominence** ``S / b`` there. Around it, over four resolution widths
+  either side (or down to a third of its frequency, whichever is nearer),
+  the spectrum is fitted by Whittle's likelihood (each ordinate ``M
+  chi^2_2K / 2K``) with ``b + A line_shape(f; fc, gamma, W)``: a
+  Lorentzian of half-width gamma at fc seen through the tapers' window,
+  taken as a box of half-width W. Its **FWHM** is 2 gamma, the line's own
+  width with the tapers' broadening taken out; its **quality factor** ``Q
+  = fc / FWHM``; its **centroid** ``sum f (S - b) / sum (S - b)`` over
+  ``|f - fc| <= gamma + W``. A fit whose centre leaves the window is no
+  peak (NaN). ``resolved`` is False when the FWHM is within 1.5 times the
+  resolution ``2 W``: the line may then be narrower than the fit can
+  tell, and only ``q_lower = fc / max(FWHM, 1.5 res)`` is a bound.
 """
 
 from __future__ import annotations
@@ -50,7 +56,9 @@ RESOLVED_FACTOR = 1.5
 def multitaper_psd(signal, dt: float, *, nw: float = NW):
     """``(freqs [F], psd [F])``, the one-sided multitaper spectral density of
     ``signal [T]`` (module docstring), Parseval-normalised: ``sum(psd) df``
-    is the variance of the detrended signal."""
+    is the mean over the tapers of ``sum_t h_t^2 x_t^2`` of the detrended
+    signal (unit-energy tapers: a taper-weighted mean square, the variance
+    for a stationary signal)."""
     from scipy.signal.windows import dpss
     x = np.asarray(signal, np.float64)
     T = len(x)
@@ -148,8 +156,9 @@ def spectrum_peak(freqs, psd, frequency_hz: float, *, resolution_hz: float, k_ta
     is."""
     res = resolution_hz
     nan = float("nan")
-    out = dict(centroid_hz=nan, top_hz=nan, fwhm_hz=nan, q=nan, prominence=nan,
-               band_hz=(nan, nan), resolution_hz=res, resolved=False, nw=nw)
+    out = dict(centroid_hz=nan, fit_center_hz=nan, top_hz=nan, fwhm_hz=nan, q=nan,
+               q_lower=nan, prominence=nan, band_hz=(nan, nan), resolution_hz=res,
+               resolved=False, nw=nw)
     if not math.isfinite(frequency_hz):
         return out
     bg = local_background(freqs, psd)
@@ -160,11 +169,14 @@ def spectrum_peak(freqs, psd, frequency_hz: float, *, resolution_hz: float, k_ta
     top = int(near[np.argmax(ratio[near])])
     # The fit's window: four resolution widths either side, or down to a
     # third of the top frequency, whichever is narrower on the low side.
-    lo_f = max(freqs[1], freqs[top] - max(4.0 * res, 0.0), freqs[top] / 3.0)
-    hi_f = freqs[top] + 4.0 * res + (freqs[top] - lo_f)
+    lo_f = max(freqs[1], freqs[top] - 4.0 * res, freqs[top] / 3.0)
+    hi_f = freqs[top] + (freqs[top] - lo_f)
     win = (freqs >= lo_f) & (freqs <= hi_f)
     fc, g, A = _fit_line(freqs[win], psd[win], bg[win], float(freqs[top]), 0.5 * res,
                          k_tapers)
+    if not lo_f <= fc <= hi_f:
+        out.update(top_hz=float(freqs[top]), prominence=float(ratio[top]))
+        return out
     inside = win & (np.abs(freqs - fc) <= g + 0.5 * res)
     w = np.clip(psd - bg, 0.0, None)
     centroid = (float(np.sum(freqs[inside] * w[inside]) / np.sum(w[inside]))

@@ -268,10 +268,12 @@ def rate_summary(rows) -> list[dict]:
     """Per (preset, velocity): the packings, how many have a significant
     peak (``n_periodic`` of ``n``), the peak's mean centroid over them with
     its standard deviation and standard error, the spatial period v / f in
-    d (mean, s.e.), the median Q and prominence, and the calibrated
-    verdicts of the records. ``rows``: dicts with ``preset``,
+    d (mean, s.e.), the median Q of the resolved peaks (``n_resolved`` of
+    them) and the median ``q_lower`` of all, the median prominence, and the
+    calibrated verdicts of the records. ``rows``: dicts with ``preset``,
     ``velocity_mm_s``, ``seed``, ``d_cm``, ``periodic``, ``centroid_hz``,
-    ``q``, ``prominence``, ``signal_kind``, ``short``."""
+    ``q``, ``q_lower``, ``resolved``, ``prominence``, ``signal_kind``,
+    ``short``."""
     groups: dict[tuple, list] = {}
     for r in rows:
         groups.setdefault((r["preset"], float(r["velocity_mm_s"])), []).append(r)
@@ -294,7 +296,10 @@ def rate_summary(rows) -> list[dict]:
             centroid_se_hz=float(fc.std(ddof=1) / math.sqrt(m)) if m > 1 else float("nan"),
             period_d_mean=float(lam.mean()) if m else float("nan"),
             period_d_se=float(lam.std(ddof=1) / math.sqrt(m)) if m > 1 else float("nan"),
-            q_median=float(np.median([r["q"] for r in per])) if m else float("nan"),
+            n_resolved=sum(bool(r.get("resolved")) for r in per),
+            q_median=float(np.median([r["q"] for r in per if r.get("resolved")]))
+            if any(r.get("resolved") for r in per) else float("nan"),
+            q_lower_median=float(np.median([r["q_lower"] for r in per])) if m else float("nan"),
             prominence_median=float(np.median([r["prominence"] for r in per])) if m else
             float("nan"),
             kinds=kinds))

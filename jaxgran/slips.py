@@ -62,9 +62,9 @@ count and its slip kinds are functions of the spectrum as well as of
 slips. Each record is therefore compared with ``n`` surrogates of itself
 that keep its periodogram but randomise the Fourier phases
 (:func:`phase_surrogates`; the surrogate test of Theiler et al., Physica
-D 58, 77, 1992). A surrogate is a stationary, Gaussian, time-symmetric
-process with the record's spectrum: whatever the surrogates earn, the
-record's spectrum alone earns. (The amplitude-adjusted IAAFT surrogates
+D 58, 77, 1992). A surrogate is a time-symmetric process with the record's
+spectrum: whatever the surrogates earn, the record's spectrum alone
+earns. (The amplitude-adjusted IAAFT surrogates
 of Schreiber & Schmitz, Phys. Rev. Lett. 77, 635, 1996, keep the values'
 distribution too, but on a near-periodic record such as a sawtooth they
 converge to shifted copies of the record itself, stick-slip included:
@@ -206,9 +206,11 @@ def phase_surrogates(force, n: int, *, seed: int = 0):
     """``[n, T]`` phase-randomised surrogates of ``force [T]`` (module
     docstring): the line through the record's end points removed, the phase of every
     Fourier component but the mean (and the Nyquist one, which stays real)
-    drawn uniformly at random, the amplitudes kept, the trend added back.
-    Each is a stationary Gaussian, time-symmetric process with exactly the
-    record's periodogram."""
+    drawn uniformly at random, the amplitudes kept, the line added back.
+    Each keeps exactly the periodogram of the record less its end-point
+    line; it is a realisation of a time-symmetric process (Gaussian in the
+    limit of many incommensurate components; a near-periodic record's
+    surrogates are random periodic waveforms)."""
     f = np.asarray(force, np.float64)
     T = len(f)
     # The line through the end points: the rest starts and ends at 0, so
@@ -220,7 +222,7 @@ def phase_surrogates(force, n: int, *, seed: int = 0):
     phase = np.exp(2j * np.pi * rng.random((n, len(spec))))
     phase[:, 0] = 1.0
     if T % 2 == 0:
-        phase[:, -1] = np.sign(rng.random((n,)) - 0.5)
+        phase[:, -1] = rng.choice([-1.0, 1.0], size=n)
     return np.fft.irfft(spec[None, :] * phase, n=T, axis=-1) + trend[None, :]
 
 
@@ -238,7 +240,7 @@ N_SURROGATES = 19
 
 def surrogate_test(force, dt: float, *, periodic, n: int = N_SURROGATES, seed: int = 0,
                    z: float = Z_SLIP, stats: dict | None = None) -> dict:
-    """The detector calibrated against ``n`` IAAFT surrogates of its own
+    """The detector calibrated against ``n`` phase-randomised surrogates of its own
     record (module docstring): ``signal_kind`` (the calibrated verdict),
     ``signal_kind_raw`` (:func:`kind_of` alone), ``slip_kind_rejected``,
     ``slip_rate_surrogate_hz``, ``slip_rate_p``, ``asymmetry``,

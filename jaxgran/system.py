@@ -40,13 +40,23 @@ from .step import State, make_step
 PACKING_VERSION = 5
 SETTLE_DT_FACTOR = 3.0
 # Parameters that do not change the settled packing.
-# cover_load: a packing is settled under the cover's weight alone, and an
-# extra load acts from the run's first step on, as a weight put on a
-# settled bed: a cover dropped with several times its weight onto the
-# loose lattice overlaps disks by more than 25 % of d (the small cell at 4
-# M g, measured), and the variants of one seed then share one packing.
+# cover_load is not among them: a packing is settled under at most the
+# cover's weight, min(cover_load, 0) (settling_load), and an extra load
+# acts from the run's first step on, as a weight put on a settled bed: a
+# cover dropped with several times its weight onto the loose lattice
+# overlaps disks by more than 25 % of d (the small cell at 4 M g,
+# measured), and a positive load's variants share the packings of the
+# unloaded run. A negative load (a heavier cover with its weight kept)
+# settles with it, so that the bed is never settled under more than the
+# run's own load.
 _NOT_SETTLING = {"cover_velocity", "drag", "dt", "record_every", "rebuild_every",
-                 "capacity", "cell_list", "ramp_time", "cover_load"}
+                 "capacity", "cell_list", "ramp_time"}
+
+
+def settling_load(spec: dict) -> float:
+    """The extra cover load a packing of ``spec`` is settled under:
+    ``min(cover_load, 0)`` (see _NOT_SETTLING)."""
+    return min(float(spec.get("cover_load", 0.0)), 0.0)
 
 
 def _dtype(name):
@@ -104,6 +114,7 @@ def lattice_packing(spec: dict, seed: int) -> tuple[np.ndarray, float]:
 def _settle_key(spec: dict, seed: int) -> str:
     # A parameter at the default it had before it existed is left out, so
     # that packings cached before it stay valid.
+    spec = dict(spec, cover_load=settling_load(spec))
     key = {k: spec[k] for k in sorted(spec) if k not in _NOT_SETTLING
            and not (k in P.PARAM_DEFAULTS and spec[k] == P.PARAM_DEFAULTS[k])}
     key["seed"] = seed
@@ -345,7 +356,7 @@ def settle(spec: dict, seed: int, *, max_time: float = 0.3, drag: float = 100.0,
     sspec = dict(spec)
     sspec["cover_velocity"] = 0.0
     sspec["drag"] = drag
-    sspec["cover_load"] = 0.0        # the packing is settled under the weight alone
+    sspec["cover_load"] = settling_load(spec)     # at most the weight (_NOT_SETTLING)
     # Settling only has to reach a static equilibrium, which does not depend
     # on dt: use 3x the run's step; the warm-up then relaxes the packing at
     # the run's dt.

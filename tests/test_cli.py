@@ -73,7 +73,7 @@ BAD = {
                          ["K must be >= 0"]),
     "sweep: repeated seeds": (["sweep", "--seeds", "0,1,0", "--duration", "0.1", "--out", "x.h5"],
                               ["seeds must differ", "[0, 1, 0]"]),
-    "sweep: --seed and --seeds": (["sweep", "--seed", "2", "--seeds", "0,1", "--duration", "0.1",
+    "sweep: --seed and --seeds": (["sweep", "--seed", "0", "--seeds", "1,2", "--duration", "0.1",
                                    "--out", "x.h5"], ["give --seed or --seeds, not both"]),
     "sweep: non-integer seeds": (["sweep", "--seeds", "0,1.5", "--duration", "0.1",
                                   "--out", "x.h5"], ["--seeds", "'0,1.5'"]),

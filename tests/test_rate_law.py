@@ -40,6 +40,10 @@ def test_the_crossover_is_recovered_and_preferred():
     lin = RL.fit_law("linear", v, f, D_MM)
     assert abs(lin["params"][0] - 1.2) < 3 * lin["se"][0]
     assert RL.fit_law("constant", v, f, D_MM)["aic"] > lin["aic"] + 10
+    # A crossover nests the line (f_s -> infinity): on linear data it may
+    # fit a little better, by less than a likelihood-ratio chi^2_1 of 6
+    # (p 1.4 %) beyond its extra parameter's penalty of 2.
+    assert RL.fit_law("crossover", v, f, D_MM)["aic"] > lin["aic"] - 4
 
 
 def test_the_crossover_error_bars_cover_their_truths():
@@ -61,11 +65,12 @@ def test_the_crossover_error_bars_cover_their_truths():
 
 def test_rate_summary_counts_and_means():
     rows = [dict(preset="p", velocity_mm_s=4.0, seed=s, d_cm=0.02, periodic=s < 3,
-                 centroid_hz=10.0 + s, q=3.0, prominence=5.0, signal_kind="resonance",
-                 short=False) for s in range(4)]
+                 centroid_hz=10.0 + s, q=3.0 + s, q_lower=2.0, resolved=s != 1, prominence=5.0,
+                 signal_kind="resonance", short=False) for s in range(4)]
     (r,) = RL.rate_summary(rows)
     assert r["n"] == 4 and r["n_periodic"] == 3
     np.testing.assert_allclose(r["centroid_mean_hz"], 11.0)
     np.testing.assert_allclose(r["centroid_se_hz"], 1.0 / np.sqrt(3))
     np.testing.assert_allclose(r["period_d_mean"], np.mean([4.0 / (f * 0.2) for f in (10, 11, 12)]))
     assert r["kinds"] == {"resonance": 4}
+    assert r["n_resolved"] == 2 and r["q_median"] == 4.0        # seeds 0 and 2: Q 3 and 5

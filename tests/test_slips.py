@@ -180,12 +180,13 @@ def test_calibrated_detector_keeps_the_slips_it_should():
 @pytest.mark.parametrize("kind", ["resonance", "slow resonance", "random walk"])
 def test_the_slip_rate_test_has_its_size_on_linear_noise(kind):
     """Over 100 records of a linear Gaussian process (no slips: what the
-    surrogates are), the rank test of the slip-event rate rejects at the 5 %
-    level in at most 10 % of them (the 1.1 % binomial tail at a true 5 %),
-    and no slip kind survives the calibration in more than 5. Surrogates
+    surrogates are), the rank tests of the slip-event rate and of the
+    excess of slip over rise events each reject at the 5 % level in at
+    most 10 % of them (the 1.1 % binomial tail at a true 5 %), and no slip
+    kind survives the calibration in more than 5. Surrogates
     made with a least-squares trend instead of the end-point line failed
     this on the slow resonance (20 of 100, measured)."""
-    n_rec, rejected, slips = 400, 0, 0
+    n_rec, rejected, slips, asym = 400, 0, 0, 0
     for seed in range(100):
         rng = np.random.default_rng(seed)
         x = {"resonance": lambda: _ar2(rng, n_rec, 0.05, 0.97),
@@ -193,6 +194,8 @@ def test_the_slip_rate_test_has_its_size_on_linear_noise(kind):
              "random walk": lambda: np.cumsum(rng.standard_normal(n_rec))}[kind]()
         out = SL.surrogate_test(x, DT, periodic=False, seed=seed)
         rejected += out["slip_rate_p"] <= 0.05
+        asym += out["asymmetry_p"] <= 0.05
         slips += out["signal_kind"] in SL.KINDS[:2]
     assert rejected <= 10, rejected
+    assert asym <= 10, asym                 # the test that gates the slip verdicts
     assert slips <= 5, slips

@@ -49,6 +49,10 @@ def test_equal_strain_quick(tmp_path):
     assert {r["seed"] for r in res["rows"]} == {0, 1}
     assert all(r["n_frames"] >= 2 for r in res["rows"])
     np.testing.assert_allclose(mod.travel_of([0.005, 0.02], 1.0, 0.01), [0.00125, 0.015])
+    # travel counted from the end of the ramp; windows [lo, hi), the last closed
+    np.testing.assert_allclose(mod.after_ramp([0.01, 0.02], 1.0, 0.01), [0.0, 0.01])
+    assert mod.in_window([0.0, 0.1, 0.2], 0.0, 0.1).tolist() == [True, False, False]
+    assert mod.in_window([0.1, 0.2], 0.1, 0.2, last=True).tolist() == [True, True]
     assert (tmp_path / "fig_equal_strain.png").stat().st_size > 1000
     for s in res["summary"]:
         assert s["n"] == 2 and s["window_d"][1] <= 0.2

@@ -32,6 +32,9 @@ def constants(spec: dict) -> dict:
         raise ValueError("rotation must be off for the LAMMPS deck (fix nve, omega = 0)")
     if spec.get("blade_thickness", 0.0) != 0.0:
         raise ValueError("blade_thickness must be 0 for the LAMMPS deck")
+    if spec.get("cover_load", 0.0) != 0.0:
+        raise ValueError("cover_load must be 0 for the LAMMPS deck (its cover feels its weight "
+                         f"only), got {spec['cover_load']}")
     r = d / 2
     r_pair = r / 2                       # r_eff of two equal disks
     return dict(kn=Y * r_pair, kt=spec["kt_ratio"] * Y * r_pair, gn=gamma / r_pair,
