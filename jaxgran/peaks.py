@@ -37,8 +37,9 @@ Definitions (the choices, named):
   taken as a box of half-width W. Its **FWHM** is 2 gamma, the line's own
   width with the tapers' broadening taken out; its **quality factor** ``Q
   = fc / FWHM``; its **centroid** ``sum f (S - b) / sum (S - b)`` over
-  ``|f - fc| <= gamma + W``. A fit whose centre leaves the window is no
-  peak (NaN). ``resolved`` is False when the FWHM is within 1.5 times the
+  ``|f - fc| <= gamma + W``. Where the fit's centre leaves the window no
+  line fits: the centroid is then taken over ``|f - f_top| <= 2 W`` and
+  the width, Q and fit are NaN. ``resolved`` is False when the FWHM is within 1.5 times the
   resolution ``2 W``: the line may then be narrower than the fit can
   tell, and only ``q_lower = fc / max(FWHM, 1.5 res)`` is a bound.
 """
@@ -174,11 +175,15 @@ def spectrum_peak(freqs, psd, frequency_hz: float, *, resolution_hz: float, k_ta
     win = (freqs >= lo_f) & (freqs <= hi_f)
     fc, g, A = _fit_line(freqs[win], psd[win], bg[win], float(freqs[top]), 0.5 * res,
                          k_tapers)
+    w = np.clip(psd - bg, 0.0, None)
     if not lo_f <= fc <= hi_f:
-        out.update(top_hz=float(freqs[top]), prominence=float(ratio[top]))
+        # No line fits: the centroid over the top's resolution band alone.
+        band = np.abs(freqs - freqs[top]) <= res
+        out.update(top_hz=float(freqs[top]), prominence=float(ratio[top]),
+                   centroid_hz=float(np.sum(freqs[band] * w[band]) / np.sum(w[band]))
+                   if np.sum(w[band]) > 0 else float(freqs[top]))
         return out
     inside = win & (np.abs(freqs - fc) <= g + 0.5 * res)
-    w = np.clip(psd - bg, 0.0, None)
     centroid = (float(np.sum(freqs[inside] * w[inside]) / np.sum(w[inside]))
                 if inside.any() and np.sum(w[inside]) > 0 else fc)
     fwhm = 2.0 * g
