@@ -56,3 +56,39 @@ def test_equal_strain_quick(tmp_path):
     assert (tmp_path / "fig_equal_strain.png").stat().st_size > 1000
     for s in res["summary"]:
         assert s["n"] == 2 and s["window_d"][1] <= 0.2
+
+
+def _scan(preset, lam, lam_se, fs, fs_se, means):
+    """A rate_scan.json as experiments/rate_scan.py writes it, cut to what
+    experiments/box_size.py reads."""
+    fit = dict(names=["lambda_d", "f_s_hz"], params=[lam, fs], se=[lam_se, fs_se],
+               v_c_mm_s=lam * 0.2 * fs, v_c_boot=[1.0, 2.0])
+    summary = [dict(preset=preset, velocity_mm_s=v, n_periodic=n, centroid_mean_hz=m,
+                    centroid_se_hz=se) for v, (n, m, se) in means.items()]
+    rule = dict(summary=summary, fits={preset: dict(broken=fit)})
+    return dict(rules=dict(ordinate=rule))
+
+
+def test_box_size_compares_laws_and_rates(tmp_path):
+    """experiments/box_size.py: the differences of the two boxes' law
+    parameters with their quadrature errors, and the per-rate ratios with
+    the delta-method s.e., only where both boxes have a peak."""
+    a = _scan("paper-720-spring", 1.1, 0.03, 70.0, 3.0,
+              {8.0: (2, 40.0, 2.0), 16.0: (3, 72.0, 1.8), 30.0: (0, None, None)})
+    b = _scan("paper-1080-spring", 1.0, 0.04, 74.0, 4.0,
+              {8.0: (1, 36.0, None), 16.0: (2, 80.0, 4.0), 30.0: (3, 75.0, 1.0)})
+    for name, scan in (("a", a), ("b", b)):
+        (tmp_path / f"{name}.json").write_text(json.dumps(scan))
+    res = _load("box_size").main([str(tmp_path / "out"), str(tmp_path / "a.json"),
+                                  str(tmp_path / "b.json")])["rules"]["ordinate"]
+    lam, fs, vc = res["params"]
+    assert np.isclose(lam["diff"], 0.1) and np.isclose(lam["diff_se"], 0.05)
+    assert np.isclose(lam["z"], 2.0) and np.isclose(fs["z"], -0.8)
+    assert vc["name"] == "v_c_mm_s" and "z" not in vc
+    assert [r["velocity_mm_s"] for r in res["rates"]] == [8.0, 16.0]
+    r8, r16 = res["rates"]
+    assert np.isclose(r8["ratio"], 40 / 36) and np.isnan(r8["ratio_se"])
+    assert np.isclose(r16["ratio"], 0.9)
+    assert np.isclose(r16["ratio_se"], 0.9 * np.hypot(1.8 / 72, 4 / 80))
+    assert np.isclose(res["blade_ratio"], 1.5)  # L of box 2 over box 1
+    assert (tmp_path / "out" / "box_size.json").exists()
