@@ -2,7 +2,7 @@
 replicates (issue 29).
 
     python experiments/controls.py OUT_DIR [--base SCAN_H5] [--rates 4,16,60]
-        [--seeds 0,1,2,3] [--variants K0,K10,mass4,load4,Y0.25,Y4,Y16,g0.5,g2]
+        [--seeds 0,1,2] [--variants K0,K10,mass4,load4,Y0.25,Y4,Y16,g0.5,g2]
         [--preset paper-720-spring] [--quick]
 
 Each variant reruns box 1 of the default reading at the given rates on the
@@ -103,7 +103,7 @@ def main(argv=None):
     ap.add_argument("--base", default=None, help="the rate scan's sweep file (same protocol)")
     ap.add_argument("--preset", default="paper-720-spring")
     ap.add_argument("--rates", default="4,16,60")
-    ap.add_argument("--seeds", default="0,1,2,3")
+    ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--variants", default="K0,K10,mass4,load4,Y0.25,Y4,Y16,g0.5,g2")
     ap.add_argument("--surrogates", type=int, default=19)
     ap.add_argument("--quick", action="store_true")
