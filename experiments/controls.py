@@ -34,7 +34,8 @@ frequency. Per variant and rate: the
 significant peaks' mean log frequency over the packings and its s.e.;
 the ratio to the base and the exponent ``d ln f / d ln F`` with their
 errors; the stiffness and gravity exponents also as slopes over all their
-levels (weighted by the inverse squared s.e. of each mean, the error
+levels with two significant records or more (stopped records are counted,
+not averaged) (weighted by the inverse squared s.e. of each mean, the error
 scaled by the Birge ratio where it exceeds 1). Writes ``controls.json``,
 ``fig_controls.png`` and the tables.
 ``--quick``: the small cell, one variant, tiny durations (the tests).
@@ -86,7 +87,10 @@ def run_variant(path: Path, preset, rates, seeds, overrides, *, duration, warmup
 
 
 def log_mean(rows):
-    f = np.array([r["centroid_hz"] for r in rows if r.get("periodic")
+    """The mean log centroid over the significant records that ran their
+    whole duration: a stopped record is shorter and ended in a failure, so
+    it is counted (``stopped``), not averaged."""
+    f = np.array([r["centroid_hz"] for r in rows if r.get("periodic") and not r.get("stopped")
                   and np.isfinite(r["centroid_hz"])])
     m = len(f)
     if not m:
@@ -163,7 +167,10 @@ def main(argv=None):
             pts = [s for s in summary if math.isclose(s["velocity_mm_s"], v)
                    and (s["varied"] == what or s["variant"] == "base") and s["n_periodic"] >= 2
                    and np.isfinite(s["se_log"])]
-            if len(pts) >= 3:
+            # Two levels give an exponent without a check of the line
+            # (dof 0); where the base has fewer than two significant records
+            # (60 mm/s) the variants' own levels still give one.
+            if len(pts) >= 2:
                 x = np.log([s["factor"] for s in pts])
                 y = np.array([s["mean_log"] for s in pts])
                 w = 1.0 / np.array([s["se_log"] for s in pts]) ** 2
