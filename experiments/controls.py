@@ -34,8 +34,8 @@ frequency. Per variant and rate: the
 significant peaks' mean log frequency over the packings and its s.e.;
 the ratio to the base and the exponent ``d ln f / d ln F`` with their
 errors; the stiffness and gravity exponents also as slopes over all their
-levels with two significant records or more (stopped records are counted,
-not averaged) (weighted by the inverse squared s.e. of each mean, the error
+levels with two significant records or more, stopped records counted but
+not averaged (weighted by the inverse squared s.e. of each mean, the error
 scaled by the Birge ratio where it exceeds 1). Writes ``controls.json``,
 ``fig_controls.png`` and the tables.
 ``--quick``: the small cell, one variant, tiny durations (the tests).
@@ -88,17 +88,10 @@ def run_variant(path: Path, preset, rates, seeds, overrides, *, duration, warmup
 
 def log_mean(rows):
     """The mean log centroid over the significant records that ran their
-    whole duration: a stopped record is shorter and ended in a failure, so
-    it is counted (``stopped``), not averaged."""
-    f = np.array([r["centroid_hz"] for r in rows if r.get("periodic") and not r.get("stopped")
-                  and np.isfinite(r["centroid_hz"])])
-    m = len(f)
-    if not m:
-        return dict(n_periodic=0, mean_log=float("nan"), se_log=float("nan"), f_hz=[])
-    lf = np.log(f)
-    return dict(n_periodic=m, mean_log=float(lf.mean()),
-                se_log=float(lf.std(ddof=1) / math.sqrt(m)) if m > 1 else float("nan"),
-                f_hz=[float(x) for x in f], geo_mean_hz=float(np.exp(lf.mean())))
+    whole duration (:func:`jaxgran.rate_law.log_centroids`): a stopped
+    record is shorter and ended in a failure, so it is counted
+    (``stopped``), not averaged."""
+    return RL.log_centroids([r for r in rows if not r.get("stopped")])
 
 
 def main(argv=None):

@@ -96,27 +96,21 @@ def main(argv=None):
         per = {}
         for code in ("jaxgran", "lammps"):
             rs = [r for r in rows if r["code"] == code and r["velocity_mm_s"] == v]
-            fc = np.array([r["centroid_hz"] for r in rs if r["periodic"]
-                           and np.isfinite(r["centroid_hz"])])
-            lf = np.log(fc) if len(fc) else np.zeros(0)
-            per[code] = dict(n=len(rs), n_periodic=int(len(fc)),
-                             centroid_hz=[float(x) for x in fc],
-                             geo_mean_hz=float(np.exp(lf.mean())) if len(fc) else float("nan"),
-                             se_log=float(lf.std(ddof=1) / math.sqrt(len(lf))) if len(lf) > 1
-                             else float("nan"),
+            lm = RL.log_centroids(rs)
+            per[code] = dict(n=len(rs), n_periodic=lm["n_periodic"], centroid_hz=lm["f_hz"],
+                             geo_mean_hz=lm.get("geo_mean_hz", float("nan")),
+                             se_log=lm["se_log"],
                              mu_eff_mean=float(np.mean([r["mu_eff"] for r in rs])),
                              q_median=float(np.median([r["q"] for r in rs if r["periodic"]]))
-                             if len(fc) else float("nan"))
+                             if lm["n_periodic"] else float("nan"))
         j, l_ = per["jaxgran"], per["lammps"]
         # Paired by packing: both codes start from the same one, so the
         # difference of log frequencies is taken seed by seed where both
         # are significant.
         by = {(r["code"], r["seed"]): r for r in rows if r["velocity_mm_s"] == v}
-        diff = np.array([math.log(by[("jaxgran", sd)]["centroid_hz"])
-                         - math.log(by[("lammps", sd)]["centroid_hz"]) for sd in seeds
-                         if by[("jaxgran", sd)]["periodic"] and by[("lammps", sd)]["periodic"]
-                         and np.isfinite(by[("jaxgran", sd)]["centroid_hz"])
-                         and np.isfinite(by[("lammps", sd)]["centroid_hz"])])
+        pairs = [(by[("jaxgran", sd)], by[("lammps", sd)]) for sd in seeds]
+        diff = np.array([math.log(a["centroid_hz"]) - math.log(b["centroid_hz"])
+                         for a, b in pairs if RL.has_peak(a) and RL.has_peak(b)])
         z = (float(diff.mean() / (diff.std(ddof=1) / math.sqrt(len(diff))))
              if len(diff) > 1 and diff.std(ddof=1) > 0 else float("nan"))
         summary.append(dict(velocity_mm_s=v, jaxgran=j, lammps=l_, n_pairs=int(len(diff)),

@@ -264,6 +264,27 @@ def by_rule(rows, rule: str = "ordinate") -> list[dict]:
     return [dict(r, **{k: r.get(k + sfx) for k in keys}) for r in rows]
 
 
+def has_peak(row) -> bool:
+    """A record whose peak test passed and whose centroid was measured."""
+    c = row.get("centroid_hz")
+    return bool(row.get("periodic")) and c is not None and bool(np.isfinite(c))
+
+
+def log_centroids(rows) -> dict:
+    """The centroids of the records of ``rows`` that have a peak
+    (:func:`has_peak`) on a log scale: ``n_periodic``, ``f_hz``,
+    ``mean_log`` and its standard error ``se_log`` over the records (NaN
+    below two), ``geo_mean_hz`` (absent when there are none)."""
+    f = np.array([r["centroid_hz"] for r in rows if has_peak(r)], np.float64)
+    m = len(f)
+    if not m:
+        return dict(n_periodic=0, mean_log=float("nan"), se_log=float("nan"), f_hz=[])
+    lf = np.log(f)
+    return dict(n_periodic=m, mean_log=float(lf.mean()),
+                se_log=float(lf.std(ddof=1) / math.sqrt(m)) if m > 1 else float("nan"),
+                f_hz=[float(x) for x in f], geo_mean_hz=float(np.exp(lf.mean())))
+
+
 def rate_summary(rows) -> list[dict]:
     """Per (preset, velocity): the packings, how many have a significant
     peak (``n_periodic`` of ``n``), the peak's mean centroid over them with
@@ -280,7 +301,7 @@ def rate_summary(rows) -> list[dict]:
     out = []
     for (preset, v), rs in groups.items():
         d_mm = 10.0 * rs[0]["d_cm"]
-        per = [r for r in rs if r.get("periodic") and np.isfinite(r.get("centroid_hz", np.nan))]
+        per = [r for r in rs if has_peak(r)]
         fc = np.array([r["centroid_hz"] for r in per])
         lam = v / (fc * d_mm) if len(fc) else np.zeros(0)
         m = len(fc)
