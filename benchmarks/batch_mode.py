@@ -2,7 +2,7 @@
 
     python benchmarks/batch_mode.py [--quick] [--out DIR] [--reps 3] [--batch 16]
 
-``jaxgran.batching`` runs a batch either as one vmapped program
+``jaxgran.engine.batching`` runs a batch either as one vmapped program
 (``JAXGRAN_BATCH=vmap``) or as the members one after another, each an
 unbatched program (``lax.map``, ``JAXGRAN_BATCH=map``), in both cases split
 over the CPU devices. This times both on the same batches, each repetition

@@ -57,8 +57,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks.lammps.make_inputs import DECK, DISKS_DECK, write_inputs, write_inputs_disks  # noqa: E402
-from jaxgran.driver import Runner  # noqa: E402
-from jaxgran.system import assemble, make_spec, settled_packing  # noqa: E402
+from jaxgran.engine.runner import Runner  # noqa: E402
+from jaxgran.engine.system import assemble, make_spec  # noqa: E402
+from jaxgran.engine.packing import settled_packing
 
 COHESIONLESS = [("K", 0.0)]
 VELOCITY = 0.8          # cm/s (8 mm/s) for the single-system cases

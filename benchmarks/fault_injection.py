@@ -5,7 +5,7 @@ Every resumed file must equal the uninterrupted one exactly (np.array_equal):
 signals, warm-up, snapshots, final state, and the attributes a run writes at
 its end. Two kinds of kill:
 
-* a fault point of the test hook in jaxgran/io.py (``JAXGRAN_FAULT``): inside
+* a fault point of the test hook in jaxgran/io/hdf5.py (``JAXGRAN_FAULT``): inside
   an HDF5 append, between a checkpoint's temporary file and its rename, after
   the rename, inside the final write;
 * SIGKILL from outside at a random wall-clock time of the run.
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgran.system import make_spec
+from jaxgran.engine.system import make_spec
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -30,10 +30,10 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-import jaxgran.calibrate as C  # noqa: E402
+import jaxgran.calibration.oracle as C  # noqa: E402
 import jaxgran.cli as cli  # noqa: E402
-import jaxgran.params as P  # noqa: E402
-from jaxgran.step import make_advance  # noqa: E402
+import jaxgran.model.params as P  # noqa: E402
+from jaxgran.model.step import make_advance  # noqa: E402
 
 
 def main(argv=None):

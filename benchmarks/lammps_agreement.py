@@ -37,8 +37,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks.compare_lammps import COHESIONLESS, DECKS, deck_spec, run_lammps  # noqa: E402
-from jaxgran.analysis import density_profile  # noqa: E402
-from jaxgran.system import make_spec, settled_packing  # noqa: E402
+from jaxgran.analysis.spectra import density_profile  # noqa: E402
+from jaxgran.engine.system import make_spec  # noqa: E402
+from jaxgran.engine.packing import settled_packing
 
 SNAP_EVERY = 2000
 
@@ -127,7 +128,7 @@ def main(argv=None):
     y_max = float(max(np.nanmax(J["cy"]), max(np.max(l["cy"]) + starts[0]["cover_y"] for l in Ls)))
 
     def per_code(fx, fy, cy, ys):
-        mu = [jg.api.effective_friction(a_, b_) for a_, b_ in zip(fx, fy)]
+        mu = [jg.effective_friction(a_, b_) for a_, b_ in zip(fx, fy)]
         prof = []
         for y in ys:
             c, rho = density_profile(y, d, y_max, bin_width=1.0)

@@ -30,7 +30,7 @@ import json, resource, sys, time
 sys.path.insert(0, {root!r})
 import jaxgran as jg
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-from jaxgran.system import assemble
+from jaxgran.engine.system import assemble
 from benchmarks.compare_lammps import wide_spec_and_start
 mode, value, out = {mode!r}, {value!r}, {out!r}
 if mode == "n":

@@ -31,7 +31,7 @@ def run(dtype, a, seeds):
     wall = time.perf_counter() - t0
     s = res.signals
     fx, fy = np.asarray(s["cover_force_x"], float), np.asarray(s["cover_force_y"], float)
-    return dict(mu_eff=jg.api.effective_friction(fx, fy, axis=1),
+    return dict(mu_eff=jg.effective_friction(fx, fy, axis=1),
                 cover_height_d=np.asarray(s["cover_height"], float).mean(1) / batch.spec["d"],
                 n_contacts=np.asarray(s["n_contacts"], float).mean(1), wall_s=wall)
 

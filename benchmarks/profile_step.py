@@ -29,8 +29,8 @@ import jaxgran as jg
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxgran.driver import Runner
-from jaxgran.step import make_step
+from jaxgran.engine.runner import Runner
+from jaxgran.model.step import make_step
 
 ITERS = 500
 
@@ -60,7 +60,7 @@ def main(argv=None):
         from pathlib import Path
         sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
         from benchmarks.compare_lammps import wide_spec_and_start
-        from jaxgran.system import assemble
+        from jaxgran.engine.system import assemble
         spec, start = wide_spec_and_start(a.wide)
         system = assemble([spec], [0], [start], batched=False)
         a.preset = f"wide-{a.wide}"

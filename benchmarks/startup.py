@@ -37,7 +37,7 @@ def timed_run(env, out):
 def chunks_and_compiles(n_chunks=5):
     import jaxgran as jg
     import jax
-    from jaxgran.driver import Runner
+    from jaxgran.engine.runner import Runner
 
     compiles = []
 

@@ -23,7 +23,7 @@ import jaxgran as jg
 jg.configure()  # before jax loads: XLA's log level, devices, compilation cache
 import jax  # noqa: E402
 import numpy as np
-from jaxgran.driver import Runner
+from jaxgran.engine.runner import Runner
 
 
 def bench(system, steps, repeat):

@@ -84,11 +84,12 @@ def benchmark_rate(cfg, chunk_steps=2000, repeat=2, window=None):
     from there to t1, in chunks of ``chunk_steps`` -- the stretch of the run
     that the sweep's difference of two durations times (the rebuild
     frequency, and stopped members, change along a run)."""
-    from jaxgran import sweep as SW     # first: it quiets jaxlib's cache-load log
-    from jaxgran import system as S
-    from jaxgran.driver import Runner
+    from jaxgran.engine import sweep as SW     # first: it quiets jaxlib's cache-load log
+    from jaxgran.engine import packing
+    from jaxgran.engine import system as S
+    from jaxgran.engine.runner import Runner
     import jax
-    from jaxgran.params import DEFAULT_PRESETS
+    from jaxgran.model.params import DEFAULT_PRESETS
     opts = dict(zip(cfg[0::2], cfg[1::2]))
     presets = opts.get("--presets", ",".join(DEFAULT_PRESETS)).split(",")
     vels = [float(v) for v in opts["--velocities"].split(",")]
@@ -97,7 +98,7 @@ def benchmark_rate(cfg, chunk_steps=2000, repeat=2, window=None):
     groups = [list(range(len(specs)))] if "--pad" in cfg else SW.size_groups(specs)
     total_t, total_ps = 0.0, 0.0
     for g in groups:
-        system = S.build_batch([specs[i] for i in g], [0] * len(g), verbose=False, batched=True)
+        system = packing.build_from_specs([specs[i] for i in g], [0] * len(g), verbose=False, batched=True)
         # keep_going: a member that fails (a rescaled preset with cohesion at
         # 60 mm/s can) is stopped and refilled, as in the sweep.
         runner = Runner(system, verbose=False, keep_going=True)

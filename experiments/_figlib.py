@@ -1,6 +1,6 @@
 """The command line of the figure scripts (not a figure itself).
 
-The figures themselves are jaxgran/figures.py's (``jaxgran reproduce`` draws
+The figures themselves are jaxgran/viz/figures.py's (``jaxgran reproduce`` draws
 them too); each experiments/fig*.py is ``python experiments/<script>.py
 SWEEP.h5 OUT_DIR``, which writes a PNG and an HDF5 file with exactly the
 arrays it plots (units in the dataset attributes).

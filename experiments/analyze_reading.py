@@ -5,8 +5,8 @@
 SWEEP_H5 is the full-mode sweep of one reading (``jaxgran sweep --presets
 paper-720-FAM,paper-1080-FAM --velocities 0.2,1,2,4,8,16,30,60,120 --warmup
 0.04 --duration 0.36 --chunk-steps 2000``). Writes to OUT_DIR:
-``analysis.json`` (:func:`jaxgran.report.analyze_file`, with the profiles),
-``claims.json`` (:func:`jaxgran.report.claim_numbers`) and
+``analysis.json`` (:func:`jaxgran.analysis.report.analyze_file`, with the profiles),
+``claims.json`` (:func:`jaxgran.analysis.report.claim_numbers`) and
 ``sweep_summary.json`` (stops, the largest overlap of each system over its
 records in units of its d, and the sweep's wall time if given).
 """
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 import jaxgran as jg
-from jaxgran.report import analyze_file, claim_numbers
+from jaxgran.analysis.report import analyze_file, claim_numbers
 
 
 def main(argv=None):

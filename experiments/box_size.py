@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgran import params as P
-from jaxgran import rate_law as RL
+from jaxgran.model import params as P
+from jaxgran.analysis import rate_law as RL
 
 
 def _finite(x):

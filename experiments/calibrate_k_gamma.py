@@ -34,9 +34,9 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-import jaxgran.calibrate as C  # noqa: E402
+import jaxgran.calibration.oracle as C  # noqa: E402
 import jaxgran.cli as cli  # noqa: E402
-import jaxgran.params as P  # noqa: E402
+import jaxgran.model.params as P  # noqa: E402
 
 STARTS = {"2K_2g": (2.0, 2.0), "K/2_g/2": (0.5, 0.5), "2K_g/2": (2.0, 0.5), "K/2_2g": (0.5, 2.0)}
 VELOCITIES = (4.0, 12.0, 24.0)

@@ -26,9 +26,10 @@ STARTS = [(2.0, 2.0), (0.5, 0.5), (2.0, 0.5), (0.5, 2.0)]
 def make_truth(out: Path, *, duration, warmup, velocities, seed=7, repeats=1):
     """The truth: one ordinary run of every velocity x ``repeats`` packing
     seeds (seed, seed + 1, ...: none of them a calibrator's), stripped."""
-    from jaxgran import measured
-    from jaxgran import system as Sy
-    from jaxgran.api import run
+    from jaxgran.calibration import targets as measured
+    from jaxgran.engine import packing
+    from jaxgran.engine import system as Sy
+    from jaxgran.engine.api import run
     full, stripped = out / "signals_truth.h5", out / "signals_target.h5"
     if not stripped.exists():
         specs = [Sy.make_spec("small", [(k, v) for k, v in TRUE.items()] +
@@ -36,7 +37,7 @@ def make_truth(out: Path, *, duration, warmup, velocities, seed=7, repeats=1):
                  for _ in range(repeats)]
         seeds = [seed + j for _ in velocities for j in range(repeats)]
         t0 = time.time()
-        run(Sy.build_batch(specs, seeds), duration=duration, warmup=warmup,
+        run(packing.build_from_specs(specs, seeds), duration=duration, warmup=warmup,
             out=str(full), overwrite=True, progress=False, verbose=False)
         print(f"truth: {time.time() - t0:.1f} s", flush=True)
         measured.strip_to_signals(full, stripped)
@@ -69,8 +70,8 @@ def main(argv=None):
                     help="print OUT/signals_recovery.json as the markdown table of "
                          "docs/calibration.md (with OUT/profile/profile_TAG.json where present)")
     a = ap.parse_args(argv)
-    from jaxgran import fit_signals as F
-    from jaxgran import measured
+    from jaxgran.calibration import signals as F
+    from jaxgran.calibration import targets as measured
     out = Path(a.out)
     if a.reanalyze:
         return reanalyze(out, F)
@@ -192,7 +193,7 @@ def reanalyze(out: Path, F):
     import numpy as np
     path = out / "signals_recovery.json"
     d = json.loads(path.read_text())
-    from jaxgran import measured
+    from jaxgran.calibration import targets as measured
     t = measured.read_target(str(out / "signals_target.h5"))
     ts = t.record_seconds()
     dt_rec = 20 * 4.240314776518928e-06

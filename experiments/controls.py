@@ -24,7 +24,7 @@ The base is the rate scan's sweep of the same preset, rates and packings
 (``--base``; it ran with the same protocol), or a run of its own. All
 variants but ``load4`` settle their packings anew (each changes what the
 packing is settled with; a positive load is put on the settled bed,
-``jaxgran.system.settling_load``), so the packings of one seed differ
+``jaxgran.engine.packing.settling_load``), so the packings of one seed differ
 between variants, and the comparison is between means over packings, not
 pairs (for ``load4`` this overstates the error a little). Only the
 records whose peak is significant enter a mean: the means are
@@ -55,9 +55,9 @@ matplotlib.use("Agg")
 import numpy as np
 
 import jaxgran as jg
-from jaxgran import io as jio
-from jaxgran import params as P
-from jaxgran import rate_law as RL
+from jaxgran.io import hdf5 as jio
+from jaxgran.model import params as P
+from jaxgran.analysis import rate_law as RL
 
 
 def variant_overrides(preset: str) -> dict:
@@ -88,7 +88,7 @@ def run_variant(path: Path, preset, rates, seeds, overrides, *, duration, warmup
 
 def log_mean(rows):
     """The mean log centroid over the significant records that ran their
-    whole duration (:func:`jaxgran.rate_law.log_centroids`): a stopped
+    whole duration (:func:`jaxgran.analysis.rate_law.log_centroids`): a stopped
     record is shorter and ended in a failure, so it is counted
     (``stopped``), not averaged."""
     return RL.log_centroids([r for r in rows if not r.get("stopped")])

@@ -9,7 +9,7 @@ amplitude of order 1e-3 d). The cover height is recorded every record for
 ``duration`` seconds. From its ringdown:
 
 * the mode frequency: the largest peak of the PSD of h(t) - <h>
-  (jaxgran.analysis.psd), refined by a parabola through the log power of the
+  (jaxgran.analysis.spectra.psd), refined by a parabola through the log power of the
   peak bin and its neighbours;
 * the damping ratio zeta: the slope of the log of the envelope |h + i H(h)|
   (H the Hilbert transform, by FFT) against time, -zeta omega, fitted over
@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 import jaxgran as jg
-from jaxgran import analysis as A
+from jaxgran.analysis import spectra as A
 
 
 def envelope(x):

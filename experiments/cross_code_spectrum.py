@@ -15,8 +15,8 @@ tangential springs (LAMMPS cannot be given jaxgran's), through
 passages at least (durations by rate: 0.72 s at 8 mm/s, 0.36 s at 30),
 the force as window means of 20 steps in both (LAMMPS: ``fix ave/time 1 20
 20``). Each record is analysed the same way: the red-noise peak test of
-:func:`jaxgran.report.spectrum_stats` (periodic or not), the peak on a
-multitaper spectrum (:func:`jaxgran.peaks.describe_peak`), mu_eff. Per
+:func:`jaxgran.analysis.report.spectrum_stats` (periodic or not), the peak on a
+multitaper spectrum (:func:`jaxgran.analysis.peaks.describe_peak`), mu_eff. Per
 code and rate: how many packings have a significant peak, its mean
 centroid and s.e.; and, paired by packing where both codes have a
 significant peak, the difference of their log frequencies with its z
@@ -43,10 +43,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import jaxgran as jg  # noqa: E402
 from benchmarks.compare_lammps import COHESIONLESS  # noqa: E402
 from benchmarks.lammps_agreement import run_jaxgran, run_lammps_seed  # noqa: E402
-from jaxgran import peaks as PK  # noqa: E402
-from jaxgran import rate_law as RL  # noqa: E402
-from jaxgran.sweep import rate_durations  # noqa: E402
-from jaxgran.system import make_spec, settled_packing  # noqa: E402
+from jaxgran.analysis import peaks as PK  # noqa: E402
+from jaxgran.analysis import rate_law as RL  # noqa: E402
+from jaxgran.engine.sweep import rate_durations  # noqa: E402
+from jaxgran.engine.system import make_spec  # noqa: E402
+from jaxgran.engine.packing import settled_packing
+from jaxgran.io.result import valid_prefix
 
 
 def main(argv=None):
@@ -82,10 +84,10 @@ def main(argv=None):
                                ("lammps", [l["fx"] for l in Ls], [l["fy"] for l in Ls])):
             for s, fx, fy in zip(seeds, fxs, fys):
                 f = -np.asarray(fx, np.float64)
-                n = jg.api.valid_prefix(f)          # a stopped run's records end in NaN
+                n = valid_prefix(f)          # a stopped run's records end in NaN
                 f = f[:n]
                 row = dict(code=code, velocity_mm_s=v, seed=s, n_records=n, duration_s=n * dt,
-                           mu_eff=float(jg.api.effective_friction(-f, np.asarray(fy)[:n])),
+                           mu_eff=float(jg.effective_friction(-f, np.asarray(fy)[:n])),
                            **RL.record_peak(f, dt))
                 rows.append(row)
                 if len(f) >= 64:

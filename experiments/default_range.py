@@ -2,7 +2,7 @@
 
     python experiments/default_range.py OUT_DIR [--quick] [--duration S] [--presets A,B]
 
-Runs ``jaxgran.sweep.run_sweep`` on the default presets
+Runs ``jaxgran.engine.sweep.run_sweep`` on the default presets
 (``params.DEFAULT_PRESETS``, reading C3 of docs/model.md) at the paper's
 rates, 0.2, 1, 2, 4, 8, 16, 30, 60 and 120 mm/s, the sweep's own settings
 (one batch per box, 10 ms warm-up covering the start-up ramp), for
@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgran import params as P
-from jaxgran import sweep as SW
-from jaxgran.api import effective_friction
+from jaxgran.model import params as P
+from jaxgran.engine import sweep as SW
+from jaxgran.analysis.sigstats import effective_friction
 
 PAPER_RATES = (0.2, 1, 2, 4, 8, 16, 30, 60, 120)
 

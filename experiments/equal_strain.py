@@ -18,7 +18,7 @@ sheared at the rate it is labelled with. The frames are then grouped by
 that travel into the windows ``--windows`` (in d, each window
 ``[lo, hi)``, the last one closed),
 and each window's structure is measured as ``jaxgran analyze`` measures a
-record's (:func:`jaxgran.report.structure`: layering height, shear-band
+record's (:func:`jaxgran.analysis.report.structure`: layering height, shear-band
 width, backward fractions; the mean v_x / v profile). Per rate and
 window: the mean and s.e. over the packings. Writes ``equal_strain.json``,
 ``fig_equal_strain.png`` (the numbers against travel, one line per rate;
@@ -41,10 +41,10 @@ matplotlib.use("Agg")
 import numpy as np
 
 import jaxgran as jg
-from jaxgran import rate_law as RL
-from jaxgran import system as S
-from jaxgran import sweep as SW
-from jaxgran.report import structure
+from jaxgran.analysis import rate_law as RL
+from jaxgran.engine import system as S
+from jaxgran.engine import sweep as SW
+from jaxgran.analysis.report import structure
 
 NUMBERS = ("layering_height_d", "n_layers", "shear_band_width_d", "backward_fraction_bottom",
            "backward_fraction_bulk")

@@ -2,7 +2,7 @@
 
     python experiments/fig6_frequencies.py SWEEP.h5 OUT_DIR
 
-The figure is ``jaxgran.figures.fig6_frequencies``;
+The figure is ``jaxgran.viz.figures.fig6_frequencies``;
 its docstring says what it shows.
 """
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _figlib as F  # noqa: E402
-from jaxgran.figures import fig6_frequencies as make  # noqa: E402
+from jaxgran.viz.figures import fig6_frequencies as make  # noqa: E402
 
 if __name__ == "__main__":
     F.main(make)

@@ -53,7 +53,7 @@ Variants (``--variants``, components joined by '+' combine):
 * ``half_step``: the normal dashpot on the half-step velocity v_{n+1/2} (and
   the cover's half-step vy), as LAMMPS's velocity Verlet evaluates it
   (difference (b)). jaxgran has no switch for it: this script runs a copy of
-  jaxgran/step.py with the two lines of the predicted velocity replaced
+  jaxgran/model/step.py with the two lines of the predicted velocity replaced
   (``step_module``); jaxgran itself is not changed.
 * ``blade``: blade_thickness = 2 x 1e-4 d = 4e-6 cm, the width of the
   deck's blade blocks (make_inputs.EPS; capsules instead of square-ended
@@ -113,11 +113,12 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxgran import params as P  # noqa: E402
-from jaxgran import step as jstep  # noqa: E402
-from jaxgran.driver import Runner  # noqa: E402
-from jaxgran.step import make_step  # noqa: E402
-from jaxgran.system import assemble, make_spec, settled_packing  # noqa: E402
+from jaxgran.model import params as P  # noqa: E402
+from jaxgran.model import step as jstep  # noqa: E402
+from jaxgran.engine.runner import Runner  # noqa: E402
+from jaxgran.model.step import make_step  # noqa: E402
+from jaxgran.engine.system import assemble, make_spec  # noqa: E402
+from jaxgran.engine.packing import settled_packing
 
 PRESET = "small"
 MU_TRUE = 0.3
@@ -176,7 +177,7 @@ def vtag(v: float) -> str:
 
 
 # ---------------------------------------------------------------------------
-# Modified steps: copies of jaxgran/step.py with a few lines changed
+# Modified steps: copies of jaxgran/model/step.py with a few lines changed
 # ---------------------------------------------------------------------------
 
 _PREDICTED = ("vel_damp = jnp.where(s.mask[:, None], 2.0 * vel - s.vel, 0.0)",
@@ -195,7 +196,7 @@ _MODULES = {}
 
 
 def step_module(half_step: bool, wrap_reset: bool):
-    """jaxgran.step, or a copy of its source with
+    """jaxgran.model.step, or a copy of its source with
 
     * ``half_step``: the normal dashpot on the half-step velocities ``vel``
       (v_{n+1/2}) and ``cvy`` instead of the predicted 2 v_{n+1/2} - v_n
@@ -225,7 +226,7 @@ def step_module(half_step: bool, wrap_reset: bool):
         subs += [(_WRAP, _WRAP_NEW), (_SET, _SET_NEW)]
     for old, new in subs:
         if src.count(old) != 1:
-            raise RuntimeError(f"jaxgran/step.py changed: {old!r} found {src.count(old)} times")
+            raise RuntimeError(f"jaxgran/model/step.py changed: {old!r} found {src.count(old)} times")
         src = src.replace(old, new)
     name = f"jaxgran._step_variant_{int(half_step)}{int(wrap_reset)}"
     spec = importlib.util.spec_from_loader(name, loader=None)
@@ -393,7 +394,7 @@ def run_batch(members, n_warm: int, n_main: int, n_check: int, label: str, log, 
 
 def per_run(fx, fy, h) -> dict:
     return dict(fx=float(np.mean(fx)), fy=float(np.mean(fy)), h=float(np.mean(h)),
-                mu_eff=float(jaxgran.api.effective_friction(fx, fy)), sd_fx=float(np.std(fx, ddof=1)),
+                mu_eff=float(jaxgran.effective_friction(fx, fy)), sd_fx=float(np.std(fx, ddof=1)),
                 sd_fy=float(np.std(fy, ddof=1)), sd_h=float(np.std(h, ddof=1)))
 
 

@@ -14,7 +14,7 @@ target is what jaxgran at the true parameters should reproduce up to the
 differences listed in docs/performance.md, "Physics agreement".
 
 Writes, per cover velocity V (mm/s), ``DIR/lammps_v{V}.csv`` in the format of
-jaxgran.measured.read_csv (CGS; ``time, cover_force_x, cover_force_y,
+jaxgran.calibration.targets.read_csv (CGS; ``time, cover_force_x, cover_force_y,
 cover_height, cover_x``), one row per record_every (20) steps, the warm-up
 left out and time counted from the start of the shear:
 
@@ -53,8 +53,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 from benchmarks.compare_lammps import run_lammps  # noqa: E402  (imports jaxgran first)
 from benchmarks.lammps.make_inputs import DECK, constants, write_inputs  # noqa: E402
-from jaxgran import params as P  # noqa: E402
-from jaxgran.system import make_spec, settled_packing  # noqa: E402
+from jaxgran.model import params as P  # noqa: E402
+from jaxgran.engine.system import make_spec  # noqa: E402
+from jaxgran.engine.packing import settled_packing
 
 PRESET = "small"
 GAMMA_FACTOR = 1.5

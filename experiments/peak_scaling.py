@@ -23,7 +23,7 @@ A mass on a spring rings at sqrt(k / M): if the peak is the cover's mode on
 the bed, it moves by 1/sqrt(F) with the cover mass (if the bed's stiffness
 does not depend on the load) and by sqrt(F) with the contact stiffness. A
 frequency set by the driving (blade passage v n_blades / L, v / d) does not
-move in either. Each sweep is analysed with jaxgran.report.analyze_file (the
+move in either. Each sweep is analysed with jaxgran.analysis.report.analyze_file (the
 same test of significance as the reproduction report); OUT_DIR gets one
 HDF5 file per variant, ``peak_scaling.json`` (per system and variant: the
 periodic verdict, the peak of -F_x, the strongest peak of the spectrum
@@ -41,10 +41,10 @@ import time
 from pathlib import Path
 
 import jaxgran as jg
-from jaxgran import params as P
-from jaxgran import system as S
-from jaxgran import sweep as SW
-from jaxgran.report import analyze_file
+from jaxgran.model import params as P
+from jaxgran.engine import system as S
+from jaxgran.engine import sweep as SW
+from jaxgran.analysis.report import analyze_file
 
 PRESETS = ("paper-720-spring", "paper-1080-spring")
 FIELDS = ("periodic", "peak_frequency_hz", "soft_peak_hz", "height_periodic",

@@ -11,7 +11,7 @@ and seed (None where that run is not periodic) and the ratios to the same
 seed's base; and over all systems and seeds, the range, the median and the
 count above 1 of the ratios per variant, and the range of the base peak
 between seeds of the same system (largest over smallest); the same for
-the rate of slip events (:mod:`jaxgran.slips`) where the runs have it.
+the rate of slip events (:mod:`jaxgran.analysis.slips`) where the runs have it.
 Prints the table.
 """
 

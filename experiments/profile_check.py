@@ -31,8 +31,8 @@ def main(argv=None):
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     import numpy as np
-    from jaxgran import fit_signals as F
-    from jaxgran import measured
+    from jaxgran.calibration import signals as F
+    from jaxgran.calibration import targets as measured
     t0 = time.time()
     target = measured.read_target(a.target.split(",") if "," in a.target else a.target)
     if a.window:

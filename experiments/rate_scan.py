@@ -11,20 +11,20 @@ e.g. box 1 of docs/reproduction.md section 0.1::
         --velocities 1,1.5,2,3,4,6,8,11,16,30,60,120 --seeds 0,1,2,3 \\
         --warmup 0.04 --duration 0.36 --passages 2 --chunk-steps 2000 --out scan_box1.h5
 
-For every system: :func:`jaxgran.report.analyze_file` (the peak test, the
+For every system: :func:`jaxgran.analysis.report.analyze_file` (the peak test, the
 slip detector calibrated against phase-randomised surrogates), then the
 significant peak described on a multitaper spectrum
-(:func:`jaxgran.peaks.describe_peak`: centroid, FWHM, Q, prominence
+(:func:`jaxgran.analysis.peaks.describe_peak`: centroid, FWHM, Q, prominence
 against the local background). Per preset and rate: the peak's mean over
 the packings where it is significant, its s.e., the spatial period v / f
-in d (:func:`jaxgran.rate_law.rate_summary`); per preset the laws of
-:mod:`jaxgran.rate_law` fitted over all significant (rate, packing)
+in d (:func:`jaxgran.analysis.rate_law.rate_summary`); per preset the laws of
+:mod:`jaxgran.analysis.rate_law` fitted over all significant (rate, packing)
 points. Writes to OUT_DIR:
 
 * ``rate_scan.json``: the systems' rows, the per-rate summaries and the
   fits under both rules of the peak test (``rules``: the candidate is the
   largest ordinate, the report's default, or the largest ratio to the
-  background; :func:`jaxgran.analysis.characteristic_peak`), the default's
+  background; :func:`jaxgran.analysis.spectra.characteristic_peak`), the default's
   also at the top level;
 * ``fig_rate_scan.png``, ``fig_rate_scan_ratio.png`` (+ ``.h5`` with the
   plotted arrays): f against v (each packing, the means with their s.e.,
@@ -52,8 +52,8 @@ matplotlib.use("Agg")
 import numpy as np
 
 import jaxgran as jg
-from jaxgran import peaks as PK
-from jaxgran import rate_law as RL
+from jaxgran.analysis import peaks as PK
+from jaxgran.analysis import rate_law as RL
 
 def fits_of(rows, summary):
     out = {}

@@ -6,8 +6,8 @@ SWEEP_H5: a sweep file (docs/reproduction.md runs the default reading's,
 ``jaxgran sweep --presets paper-720-spring,paper-1080-spring --velocities
 0.2,1,2,4,8,16,30,60,120 --warmup 0.04 --duration 0.36 --chunk-steps
 2000``). For every system it finds the slip events of -F_x
-(:mod:`jaxgran.slips`), takes the spectral verdict of
-:func:`jaxgran.report.analyze_file`, and writes to OUT_DIR:
+(:mod:`jaxgran.analysis.slips`), takes the spectral verdict of
+:func:`jaxgran.analysis.report.analyze_file`, and writes to OUT_DIR:
 
 * ``slips.json``: per system the slip numbers, the kind of the record, and
   the slip rate against the cell's kinematic frequencies (blade passage v
@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 import jaxgran as jg
-from jaxgran import slips as SL
-from jaxgran.report import analyze_file
+from jaxgran.analysis import slips as SL
+from jaxgran.analysis.report import analyze_file
 
 COLUMNS = ("preset", "velocity_mm_s", "signal_kind", "slip_events", "rise_events", "slip_rate_hz",
            "slip_interval_cv", "slip_fraction", "slip_size_over_mean", "periodic",

@@ -39,8 +39,9 @@ matplotlib.use("Agg")                   # writes a file only
 import matplotlib.pyplot as plt  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
-from jaxgran import params as P  # noqa: E402
-from jaxgran import system as S  # noqa: E402
+from jaxgran.model import params as P  # noqa: E402
+from jaxgran.engine import system as S  # noqa: E402
+from jaxgran.engine import packing
 
 STIFFER = 10.0
 
@@ -64,7 +65,7 @@ def main(out_dir, quick=False):
         for preset, v in CASES:
             specs.append(S.make_spec(preset, ov + [f"cover_velocity={v / 10.0!r}"]))
             names.append(vname)
-    system = S.build_batch(specs, [0] * len(specs), verbose=not quick)
+    system = packing.build_from_specs(specs, [0] * len(specs), verbose=not quick)
     res = jg.run(system, duration=dur, warmup=warm, out=h5, overwrite=True, chunk_steps=4000,
                  progress=not quick, keep_going=True)
     rows = []

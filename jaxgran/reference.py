@@ -49,11 +49,12 @@ def _public(mod):
 
 
 def modules(package: str = "jaxgran") -> list[str]:
-    """The public modules of ``package``, sorted (private ``_x`` ones and
+    """The public modules of ``package`` and of its folders (each layer's
+    package, then its modules), sorted (private ``_x`` ones and
     ``__main__`` left out)."""
     pkg = importlib.import_module(package)
-    return sorted(f"{package}.{m.name}" for m in pkgutil.iter_modules(pkg.__path__)
-                  if not m.name.startswith("_"))
+    return sorted(m.name for m in pkgutil.walk_packages(pkg.__path__, prefix=f"{package}.")
+                  if not any(part.startswith("_") for part in m.name.split(".")))
 
 
 def render(package: str = "jaxgran") -> str:

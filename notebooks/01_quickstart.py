@@ -33,7 +33,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import jaxgran as jg
-from jaxgran import plot as jp
+from jaxgran.viz import plot as jp
 
 if FULL:
     preset, velocity, warmup, duration, every = jg.params.DEFAULT_PRESET, 8.0, 0.02, 0.1, 0.005
@@ -65,7 +65,7 @@ result = jg.run(system, duration=duration, warmup=warmup, save=save, out=out / "
 # %%
 print(f"system left at step {int(system.state.step)}, result.system at step "
       f"{int(result.system.state.step)}")
-print("mu_eff =", jg.api.effective_friction(result.signals["cover_force_x"],
+print("mu_eff =", jg.effective_friction(result.signals["cover_force_x"],
                                             result.signals["cover_force_y"]))
 
 # %% [markdown]

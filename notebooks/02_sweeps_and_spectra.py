@@ -36,8 +36,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 
 import jaxgran as jg
-from jaxgran import plot as jp
-from jaxgran.report import analyze_file, format_table
+from jaxgran.viz import plot as jp
+from jaxgran.analysis.report import analyze_file, format_table
 
 if FULL:
     presets = list(jg.params.DEFAULT_PRESETS)

@@ -47,8 +47,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import jaxgran as jg
-from jaxgran import fit_signals as F, measured
-from jaxgran import system as Sy
+from jaxgran.calibration import signals as F
+from jaxgran.calibration import targets as measured
+from jaxgran.engine import system as Sy
 
 true = {"K": 310500.0, "gamma": 121.24}
 if FULL:

@@ -26,7 +26,7 @@ import pytest  # noqa: E402
 @pytest.fixture
 def no_build(monkeypatch):
     """Bad input must be refused before anything is settled or run."""
-    import jaxgran.system as S
+    import jaxgran.engine.system as S
 
     def fail(*a, **k):
         raise AssertionError("bad input reached build_batch (settling/running)")

@@ -1,4 +1,4 @@
-"""jaxgran.analysis: spectra (PSD, red noise, peak test) and snapshot profiles."""
+"""jaxgran.analysis.spectra: spectra (PSD, red noise, peak test) and snapshot profiles."""
 import math
 
 import jax
@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgran import analysis as A
+from jaxgran.analysis import spectra as A
 
 DT = 1e-3          # s
 T = 2048
@@ -255,7 +255,7 @@ def test_velocity_profile_and_shear_band_width():
 # ---------------------------------------------------------------------------
 
 def test_linear_fit_exact_line_and_standard_errors():
-    from jaxgran.report import linear_fit
+    from jaxgran.analysis.report import linear_fit
     x = np.array([8.0, 16, 30, 60, 120])
     f = linear_fit(x, 0.25 * x + 1.5)
     assert f["slope"] == pytest.approx(0.25, rel=1e-14)
@@ -276,7 +276,7 @@ def test_linear_fit_exact_line_and_standard_errors():
 
 
 def test_frequency_fits_select_periodic_systems_in_range():
-    from jaxgran.report import frequency_fits
+    from jaxgran.analysis.report import frequency_fits
 
     def row(v, f, per, stopped=None):
         return dict(preset="p", velocity_mm_s=v, peak_frequency_hz=f, periodic=per,
@@ -292,7 +292,7 @@ def test_frequency_fits_select_periodic_systems_in_range():
 
 
 # ---------------------------------------------------------------------------
-# Steadiness of the warm-up (driver.steady_report)
+# Steadiness of the warm-up (analysis.steady.steady_report)
 # ---------------------------------------------------------------------------
 
 def _ar1(rng, n, r, sigma=1.0):
@@ -305,7 +305,7 @@ def _ar1(rng, n, r, sigma=1.0):
 
 
 def test_steady_report_accepts_correlated_stationary_noise_and_rejects_a_drift():
-    from jaxgran.driver import steady_report
+    from jaxgran.analysis.steady import steady_report
     rng = np.random.default_rng(1)
     n, r = 4000, 0.95
     accepted = 0

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 import jaxgran
-import jaxgran.api as api
+import jaxgran.engine.api as api
 import jaxgran.cli as cli
-from jaxgran import sweep as SW
-from jaxgran import system as S
-from jaxgran.params import ParameterError
+from jaxgran.engine import sweep as SW
+from jaxgran.engine import system as S
+from jaxgran.model.params import ParameterError
 
 SPEC = S.make_spec("small")
 REC_T = SPEC["record_every"] * SPEC["dt"]
@@ -103,8 +103,8 @@ def _signals(fx, fy, T=8):
 
 def test_effective_friction_is_positive_when_the_grains_resist():
     # cover_force_x < 0 resists the cover's +x motion (docs/output.md)
-    assert api.effective_friction([-3.0, -1.0], [4.0, 4.0]) == pytest.approx(0.5)
-    np.testing.assert_allclose(api.effective_friction([[-2.0, -2.0], [1.0, 1.0]],
+    assert jaxgran.effective_friction([-3.0, -1.0], [4.0, 4.0]) == pytest.approx(0.5)
+    np.testing.assert_allclose(jaxgran.effective_friction([[-2.0, -2.0], [1.0, 1.0]],
                                                       [[2.0, 2.0], [4.0, 4.0]], axis=1),
                                [1.0, -0.25])
 
@@ -116,10 +116,10 @@ def test_summary_prints_mu_eff_positive():
 
 
 def test_analysis_mu_eff_is_positive_and_the_summary_one(sweep_run):
-    from jaxgran import report
+    from jaxgran.analysis import report
     res = sweep_run[1]
     rows = report.analyze_file(res.path, store=False)["systems"]
-    want = api.effective_friction(res.signals["cover_force_x"], res.signals["cover_force_y"])
+    want = jaxgran.effective_friction(res.signals["cover_force_x"], res.signals["cover_force_y"])
     assert np.all(want > 0)
     np.testing.assert_allclose([r["mu_eff"] for r in rows], want, rtol=1e-12)
     out = io.StringIO()
@@ -132,7 +132,8 @@ def test_slip_events_study_quick(sweep_run, tmp_path):
     carry the slip numbers of each record, and the study reports them."""
     import importlib.util
     from pathlib import Path
-    from jaxgran import report, slips
+    from jaxgran.analysis import report
+    from jaxgran.analysis import slips
     spec = importlib.util.spec_from_file_location(
         "slip_events", Path(__file__).resolve().parents[1] / "experiments" / "slip_events.py")
     mod = importlib.util.module_from_spec(spec)
@@ -248,7 +249,7 @@ def test_result_index_is_one_system(sweep_run, which):
 
 def test_result_index_keeps_a_stopped_system_reason(sweep_run):
     res = sweep_run[1]
-    r = api.Result(signals=res.signals, warmup=res.warmup, steady=res.steady, path=res.path,
+    r = jaxgran.Result(signals=res.signals, warmup=res.warmup, steady=res.steady, path=res.path,
                    specs=res.specs, final_state=res.final_state, trajectory=res.trajectory,
                    stopped={1: dict(reason="overlap", step=3, time=0.1)})
     assert r[1].stopped == {0: dict(reason="overlap", step=3, time=0.1)}

@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 import jaxgran
-import jaxgran.system as S
-from jaxgran import neighbors as NB
-from jaxgran.driver import Runner
-from jaxgran.step import make_step
+import jaxgran.engine.system as S
+from jaxgran.model import neighbors as NB
+from jaxgran.engine.runner import Runner
+from jaxgran.model.step import make_step
+from jaxgran.engine import packing
 
 V = 0.8                      # cm/s (8 mm/s)
 BASE = [("dtype", "float64"), ("cover_velocity", V)]
@@ -40,7 +41,7 @@ def _cat(parts, axis):
 @pytest.fixture(scope="module")
 def batch():
     specs = _specs()
-    system = S.build_batch(specs, [0, 0])
+    system = packing.build_from_specs(specs, [0, 0])
     assert system.batched and system.size == 2
     state0 = system.state
     runner = Runner(system, verbose=False)
@@ -52,7 +53,7 @@ def batch():
 def singles(batch):
     out = []
     for sp in batch["specs"]:
-        system = S.build_batch([sp], [0], batched=False)
+        system = packing.build_from_specs([sp], [0], batched=False)
         assert not system.batched
         runner = Runner(system, verbose=False)
         sig = _cat([runner.chunk(CHUNK) for _ in range(N_CHUNKS)], axis=0)
@@ -198,7 +199,7 @@ def _fd(f, v0, name, rel=1e-6):
 
 @pytest.fixture(scope="module")
 def grad_system():
-    return S.build_batch([_specs()[0]], [0], batched=False)
+    return packing.build_from_specs([_specs()[0]], [0], batched=False)
 
 
 @pytest.fixture(scope="module")
@@ -232,7 +233,7 @@ def test_grad_remat_agrees(grads):
 
 def test_grad_batched_jit(batch):
     """vmap + grad + jit compose; the batched gradient matches finite differences."""
-    system = S.build_batch(batch["specs"], [0, 0])
+    system = packing.build_from_specs(batch["specs"], [0, 0])
     p = system.params
     v0 = {"K": float(p.K[0]), "gamma": float(p.gamma[0])}
     f = jaxgran.window_mean_fn(system, GRAD_RECORDS, remat=True)

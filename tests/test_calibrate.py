@@ -12,9 +12,9 @@ import jax
 import numpy as np
 import pytest
 
-import jaxgran.calibrate as C
+import jaxgran.calibration.oracle as C
 import jaxgran.cli as cli
-import jaxgran.params as P
+import jaxgran.model.params as P
 
 VELOCITIES = (4.0, 12.0, 24.0)
 

@@ -14,8 +14,8 @@ import sys
 import pytest
 
 import jaxgran.cli as cli
-import jaxgran.system as S
-from jaxgran import params as P
+import jaxgran.engine.system as S
+from jaxgran.model import params as P
 from cli_helpers import cli_status, one_line
 
 
@@ -148,7 +148,7 @@ def test_sweep_options_are_checked_before_building(no_build):
     """The checks the command line cannot reach (one dt per sweep: every
     preset shares it; --resume without an output): refused by
     sweep.run_specs before anything is settled."""
-    from jaxgran import sweep as SW
+    from jaxgran.engine import sweep as SW
     a = S.make_spec("small")
     b = S.make_spec("small", [("dt", 0.5 * a["dt"])])
     with pytest.raises(P.ParameterError, match="dt must be the same for every system"):
@@ -337,7 +337,7 @@ def test_reading_commands_refuse_bad_files_in_one_line(command, which, needle, t
 
 
 def test_truncated_checkpoint_is_one_parameter_error(tmp_path):
-    import jaxgran.io as jio
+    import jaxgran.io.hdf5 as jio
     ckpt = _bad_files(tmp_path)[3]
     with pytest.raises(P.ParameterError, match="checkpoint cannot be read") as e:
         jio.load_checkpoint(ckpt)
@@ -391,7 +391,7 @@ def test_sigterm_stops_cleanly_and_resume_completes(tmp_path, capsys):
     so, se = p.communicate(timeout=240)
     assert p.returncode == 128 + signal.SIGTERM, (so, se)
     assert "SIGTERM received" in se and "--resume" in se and "Traceback" not in se
-    import jaxgran.io as jio
+    import jaxgran.io.hdf5 as jio
     st, meta = jio.load_checkpoint(ckpt)
     n_done = meta["done"]["signals"]
     assert 0 < n_done < meta["n_main"]

@@ -27,10 +27,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import jaxgran.system as S
-from jaxgran import cell, contact
-from jaxgran import params as P
-from jaxgran.step import make_step
+import jaxgran.engine.system as S
+from jaxgran.model import cell
+from jaxgran.model import contact
+from jaxgran.model import params as P
+from jaxgran.model.step import make_step
+from jaxgran.engine import packing
 
 N_BLOCKS = 80            # runner length: N_BLOCKS * rebuild_every steps
 
@@ -570,9 +572,9 @@ def test_auto_dt_and_validate_follow_gamma():
 def test_strong_damping_settles_and_shears(tmp_path, monkeypatch):
     """gamma = 1.5x the preset exploded while settling (3x dt above the
     lattice limit): it now settles and shears on the small cell."""
-    from jaxgran.api import run
+    from jaxgran.engine.api import run
     monkeypatch.setenv("JAXGRAN_CACHE", str(tmp_path))
     spec = S.make_spec("small", [("gamma", 181.86), ("cover_velocity", 2.4)])
-    res = run(S.build_batch([spec], [3], batched=False), duration=0.004, warmup=0.002,
+    res = run(packing.build_from_specs([spec], [3], batched=False), duration=0.004, warmup=0.002,
               progress=False, verbose=False)
     assert np.all(np.isfinite(res.signals["cover_force_x"]))

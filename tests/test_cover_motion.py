@@ -2,9 +2,9 @@
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran import params as P
-from jaxgran import system as S
-from jaxgran.step import cover_motion
+from jaxgran.model import params as P
+from jaxgran.engine import system as S
+from jaxgran.model.step import cover_motion
 
 
 def _params(**ov):
@@ -41,7 +41,7 @@ def test_no_ramp_is_v_t():
 def test_compensated_drift_float32():
     """A disk moving ~1 ulp per step (0.2 mm/s class) keeps its speed in float32."""
     import jax
-    from jaxgran.step import kahan_add, wrap_periodic
+    from jaxgran.model.step import kahan_add, wrap_periodic
     L = jnp.float32(0.8)
     dx = jnp.float32(0.002 * 4.24e-6)        # 0.02 mm/s, ~0.15 ulp at x = 0.62
     x0 = jnp.float32(0.62)
@@ -64,7 +64,7 @@ def test_cover_position_matches_exact_motion_float64():
     import jaxgran as jg
     s = jg.build_system("small", overrides=[("dtype", "float64"), ("ramp_time", 0.002),
                                             ("cover_velocity", 12.0)])
-    from jaxgran.driver import Runner
+    from jaxgran.engine.runner import Runner
     r = Runner(s, verbose=False)
     sig = r.chunk(40)
     steps = np.round(sig["time"] / s.spec["dt"]).astype(np.int64)

@@ -2,7 +2,7 @@
 processes of one CPU device each run one sharded batch with ``jaxgran.run``
 (no output file), and the signals equal those of one process sharding the
 same batch over two local devices. Gloo carries the host gathers
-(driver.to_host)."""
+(io.host.to_host)."""
 
 import json
 import os
@@ -13,7 +13,7 @@ import sys
 import numpy as np
 
 import jaxgran
-from jaxgran.driver import Runner
+from jaxgran.engine.runner import Runner
 
 N_REC = 20
 
@@ -24,8 +24,8 @@ import jax
 jax.config.update("jax_cpu_collectives_implementation", "gloo")
 jax.distributed.initialize(coordinator_address=sys.argv[1], num_processes=2,
                            process_id=int(sys.argv[2]))
-from jaxgran.driver import Runner
-s = jaxgran.sweep.build_sweep(["small"], [8, 120], verbose=False)
+from jaxgran.engine.runner import Runner
+s = jaxgran.engine.sweep.build_sweep(["small"], [8, 120], verbose=False)
 assert Runner(s, verbose=False).n_devices == 2 and jax.local_device_count() == 1
 n = int(sys.argv[3])
 rec = s.config.record_every
@@ -46,7 +46,7 @@ def _free_port():
 def test_two_processes_equal_one():
     # The reference first: it also settles the packings into the test cache,
     # so the two workers only read it.
-    system = jaxgran.sweep.build_sweep(["small"], [8, 120], verbose=False)
+    system = jaxgran.engine.sweep.build_sweep(["small"], [8, 120], verbose=False)
     ref = Runner(system, verbose=False).chunk(N_REC)
     assert np.all(np.isfinite(ref["cover_force_x"])) and np.ptp(ref["cover_force_x"]) > 0
     addr = f"localhost:{_free_port()}"

@@ -16,13 +16,15 @@ import pytest
 
 import jaxgran
 import jaxgran.cli as cli
-import jaxgran.io as jio
-import jaxgran.system as S
-from jaxgran import neighbors as NB
-from jaxgran import params as P
-from jaxgran.driver import Runner, SimulationError
-from jaxgran.step import OBS_INST, OBS_MEAN, State
+import jaxgran.io.hdf5 as jio
+import jaxgran.engine.system as S
+from jaxgran.model import neighbors as NB
+from jaxgran.model import params as P
+from jaxgran.model.health import MAX_DISP_RATIO
+from jaxgran.engine.runner import Runner, SimulationError
+from jaxgran.model.step import OBS_INST, OBS_MEAN, State
 from cli_helpers import one_line
+from jaxgran.engine import packing
 
 V_MM_S = 8.0
 SPEC = S.make_spec("small", [("dtype", "float64"), ("cover_velocity", V_MM_S / 10.0)])
@@ -333,7 +335,7 @@ def test_batched_run_layout(tmp_path):
     """A batch adds a leading system axis; padded slots are NaN in snapshots."""
     specs = [SPEC, S.make_spec("small", [("dtype", "float64"), ("cover_velocity", 0.4),
                                          ("N", 160), ("L", 0.32), ("h", 0.03)])]
-    system = S.build_batch(specs, [0, 0])
+    system = packing.build_from_specs(specs, [0, 0])
     path = tmp_path / "batch.h5"
     jaxgran.run(system, out=path, duration=(CHUNK - 0.5) * REC_T, chunk_steps=CHUNK * REC,
                 progress=False, verbose=False, save=SAVE)
@@ -417,7 +419,7 @@ def _contacts(state):
 
 def test_assemble_with_tiny_capacity_keeps_contacts():
     """A saved packing assembled with capacity 3 loses no bond or history."""
-    pk = S.settled_packing(SPEC, 0, verbose=False)
+    pk = packing.settled_packing(SPEC, 0, verbose=False)
     full = S.assemble([SPEC], [0], [pk], batched=False)
     tiny = S.assemble([SPEC], [0], [pk], batched=False, capacity=3)
     assert tiny.builder.capacity > 3
@@ -439,7 +441,7 @@ def test_overflow_recovery(capsys):
     equals a run whose list (brute force, wide) never overflowed.
     """
     spec = S.make_spec("small", [("dtype", "float64"), ("skin", 0.8 * 0.02)])
-    pos, cy = S.lattice_packing(spec, 0)
+    pos, cy = packing.lattice_packing(spec, 0)
     rc = P.list_cutoff(spec)
     pairs = NB.brute_force_pairs(pos, spec["L"], rc, np.ones(len(pos), bool))
     occ = int(np.bincount([i for i, _ in pairs]).max())
@@ -527,7 +529,7 @@ def test_automatic_cadence_falls_back_on_a_skin_violation(monkeypatch, capsys):
         run.chunk(20)
     assert sysm.config.rebuild_every == 10
     assert "cadence -> " in capsys.readouterr().err
-    assert float(sysm.state.disp_ratio) <= NB.MAX_DISP_RATIO
+    assert float(sysm.state.disp_ratio) <= MAX_DISP_RATIO
     fixed = jaxgran.build_system("small", velocity_mm_s=120.0,
                                  overrides={"dtype": "float64", "rebuild_every": 20})
     with pytest.raises(SimulationError, match="skin bound violated"):
@@ -592,14 +594,14 @@ def test_runners_of_one_set_up_share_their_programs(monkeypatch):
     rf = Runner(fast, verbose=False)
     assert rf._fn(10) is ra._fn(10)
     assert not np.allclose(rf.chunk(10)["cover_x"], sa["cover_x"])
-    loose = S.build_batch([SPEC], [0], settle_packing=False, batched=False)
+    loose = packing.build_from_specs([SPEC], [0], settle_packing=False, batched=False)
     grown = fresh()
     grown.builder = grown.builder.grown()
-    other_rate = S.build_batch([{**SPEC, "record_every": 2 * SPEC["record_every"]}], [0],
+    other_rate = packing.build_from_specs([{**SPEC, "record_every": 2 * SPEC["record_every"]}], [0],
                                batched=False)
     for sysm in (loose, grown, other_rate):
         assert Runner(sysm, verbose=False)._fn(10) is not ra._fn(10)
-    pair = S.build_batch([SPEC, SPEC], [0, 0])
+    pair = packing.build_from_specs([SPEC, SPEC], [0, 0])
     monkeypatch.setenv("JAXGRAN_BATCH", "map")
     mapped = Runner(pair, verbose=False)._fn(10)
     monkeypatch.setenv("JAXGRAN_BATCH", "vmap")

@@ -31,9 +31,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import jaxgran.system as S
-from jaxgran import params as P
-from jaxgran.step import make_advance
+import jaxgran.engine.system as S
+from jaxgran.model import params as P
+from jaxgran.model.step import make_advance
+from jaxgran.engine import packing
 
 N = 40
 N_STEPS = 10_000
@@ -53,7 +54,7 @@ def _system(dtype):
           ("cover_velocity", 0.0), ("record_every", RECORD), ("rebuild_every", 10),
           ("cell_list", 0)]
     spec = S.make_spec("small", ov, allow_sparse=True)
-    pos, cover_y = S.lattice_packing(spec, 0)
+    pos, cover_y = packing.lattice_packing(spec, 0)
     d = spec["d"]
     # the cover blades' tips start 0.02 d above the top disk (lattice: 0.2 d)
     cover_y -= 0.18 * d

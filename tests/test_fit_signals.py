@@ -1,4 +1,4 @@
-"""Calibration from signals alone (jaxgran.fit_signals): the response-surface
+"""Calibration from signals alone (jaxgran.calibration.signals): the response-surface
 algebra against exact linear models, a target that holds nothing but
 signals gives the same result as the full run file, and the signals-only
 ``jaxgran calibrate --quick --json``."""
@@ -9,8 +9,10 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxgran import cli, measured
-from jaxgran import fit_signals as F
+from jaxgran import cli
+from jaxgran.calibration import targets as measured
+from jaxgran.calibration import signals as F
+from jaxgran.engine import packing
 
 
 def test_regression_recovers_an_exact_linear_model():
@@ -50,12 +52,12 @@ def test_surface_minimum_and_fisher_uncertainty_are_exact():
 @pytest.fixture(scope="module")
 def run_file(tmp_path_factory):
     """A short sweep of the small cell at two velocities, and its stripped copy."""
-    from jaxgran import system as Sy
-    from jaxgran.api import run
+    from jaxgran.engine import system as Sy
+    from jaxgran.engine.api import run
     d = tmp_path_factory.mktemp("signals")
     specs = [Sy.make_spec("small", [("K", 310500.0), ("cover_velocity", v / 10)]) for v in (12, 24)]
     full = d / "full.h5"
-    run(Sy.build_batch(specs, [7, 7]), duration=0.04, warmup=0.01, out=str(full),
+    run(packing.build_from_specs(specs, [7, 7]), duration=0.04, warmup=0.01, out=str(full),
         progress=False, verbose=False)
     stripped = d / "stripped.h5"
     measured.strip_to_signals(full, stripped)

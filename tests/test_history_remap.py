@@ -8,9 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import jaxgran.system as S
-from jaxgran import neighbors
-from jaxgran.step import make_advance
+import jaxgran.engine.system as S
+from jaxgran.model import neighbors
+from jaxgran.model.step import make_advance
 
 
 def _by_partner(idx, values, n):

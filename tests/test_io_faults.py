@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 
 import jaxgran
-import jaxgran.io as jio
-import jaxgran.system as S
-from jaxgran.driver import Runner, SimulationError
-from jaxgran.step import OBS_INST, OBS_MEAN
+import jaxgran.io.hdf5 as jio
+import jaxgran.engine.system as S
+from jaxgran.engine.runner import Runner, SimulationError
+from jaxgran.model.step import OBS_INST, OBS_MEAN
 from cli_helpers import cli_status, one_line, unwritable_folder, writable_again
 
 SPEC = S.make_spec("small", [])
@@ -63,7 +63,7 @@ def test_lock_of_another_process_and_its_stale_file(tmp_path, capsys, no_build):
     path = tmp_path / "run.h5"
     _writer(path).close()
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, jaxgran.io as jio; lk = jio.OutputLock(sys.argv[1]); "
+        [sys.executable, "-c", "import sys, jaxgran.io.hdf5 as jio; lk = jio.OutputLock(sys.argv[1]); "
          "print('held', flush=True); sys.stdin.read()", str(path)],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
@@ -193,8 +193,8 @@ _LIMITED = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.
 _APPENDER = textwrap.dedent("""
     import json, resource, signal, sys, types
     import numpy as np
-    import jaxgran.io as jio
-    import jaxgran.system as S
+    import jaxgran.io.hdf5 as jio
+    import jaxgran.engine.system as S
     spec = S.make_spec("small", [])
     path, limit, names = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
     w = jio.H5Writer(path, [spec], [0], batched=False)
@@ -270,7 +270,7 @@ def test_creation_on_a_full_disk_leaves_no_file(tmp_path):
     """The new file is built in memory and written in one go: a limit below
     its size fails in a plain write, with one line and no half-made file."""
     path = tmp_path / "run.h5"
-    code = ("import json, resource, signal, sys; import jaxgran.io as jio, jaxgran.system as S; "
+    code = ("import json, resource, signal, sys; import jaxgran.io.hdf5 as jio, jaxgran.engine.system as S; "
             "signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
             "resource.setrlimit(resource.RLIMIT_FSIZE, (5003, resource.RLIM_INFINITY)); "
             "jio.H5Writer(sys.argv[1], [S.make_spec('small', [])], [0], batched=False)")
@@ -278,7 +278,7 @@ def test_creation_on_a_full_disk_leaves_no_file(tmp_path):
                        timeout=120)
     assert r.returncode == 1
     last = r.stderr.strip().splitlines()[-1]
-    assert last.startswith("jaxgran.io.OutputWriteError: cannot write ") and "full" in last, r.stderr
+    assert last.startswith("jaxgran.io.hdf5.OutputWriteError: cannot write ") and "full" in last, r.stderr
     assert "--overwrite" in last and "HDF5" not in r.stderr
     assert list(tmp_path.iterdir()) == []
 

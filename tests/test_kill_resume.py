@@ -2,7 +2,7 @@
 checkpoint writes and at a wall-clock time, then resumed: the file equals the
 uninterrupted run's exactly (issue 15).
 
-The kill points inside writes come from the test hook of jaxgran/io.py
+The kill points inside writes come from the test hook of jaxgran/io/hdf5.py
 (``JAXGRAN_FAULT``); the driving code is benchmarks/fault_injection.py (its
 --quick chain), whose long version draws many random kills.
 """
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-import jaxgran.io as jio
+import jaxgran.io.hdf5 as jio
 
 _spec = importlib.util.spec_from_file_location(
     "fault_injection", Path(__file__).resolve().parents[1] / "benchmarks" / "fault_injection.py")

@@ -10,8 +10,9 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks.lammps.make_inputs import constants, write_inputs  # noqa: E402
-from jaxgran import params as P  # noqa: E402
-from jaxgran.system import lattice_packing, make_spec  # noqa: E402
+from jaxgran.model import params as P  # noqa: E402
+from jaxgran.engine.packing import lattice_packing  # noqa: E402
+from jaxgran.engine.system import make_spec
 
 
 @pytest.fixture(scope="module")

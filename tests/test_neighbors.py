@@ -4,10 +4,10 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran import neighbors as NB
+from jaxgran.model import neighbors as NB
 import pytest
 
-from jaxgran._jaxmd import partition
+from jaxgran.model._jaxmd import partition
 
 
 def _lattice():
@@ -87,7 +87,7 @@ def test_until_it_fits_grows_only_a_finite_overflow():
     """The one grow-and-retry loop: grows while the code is a growable
     overflow and the results are finite, hands anything else back, and
     gives up after MAX_REALLOCATIONS growths."""
-    from jaxgran.neighbors import GROWABLE, MAX_REALLOCATIONS, until_it_fits
+    from jaxgran.model.neighbors import GROWABLE, MAX_REALLOCATIONS, until_it_fits
     over = int(partition.PEC.NEIGHBOR_LIST_OVERFLOW)
     grown = []
     codes = iter([over, over, 0])

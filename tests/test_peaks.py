@@ -1,11 +1,11 @@
-"""jaxgran.peaks: the multitaper spectrum and a peak's centre, width and Q,
+"""jaxgran.analysis.peaks: the multitaper spectrum and a peak's centre, width and Q,
 on processes whose spectra are known exactly."""
 import math
 
 import numpy as np
 from scipy.signal import lfilter
 
-from jaxgran import peaks as PK
+from jaxgran.analysis import peaks as PK
 
 DT = 1e-4
 T = 2 ** 15

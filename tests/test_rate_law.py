@@ -1,8 +1,8 @@
-"""jaxgran.rate_law: the laws f(v) fitted over packings, on data drawn from
+"""jaxgran.analysis.rate_law: the laws f(v) fitted over packings, on data drawn from
 known laws; the error bars' coverage over many truths."""
 import numpy as np
 
-from jaxgran import rate_law as RL
+from jaxgran.analysis import rate_law as RL
 
 D_MM = 0.2
 RATES = np.array([1, 1.5, 2, 3, 4, 6, 8, 11, 16, 30, 60, 120.0])

@@ -16,4 +16,4 @@ def test_every_public_module_is_in_it():
     text = reference.render()
     for name in reference.modules():
         assert f"## `{name}`" in text
-    assert "jaxgran.step" in reference.modules() and "jaxgran._version" not in reference.modules()
+    assert "jaxgran.model.step" in reference.modules() and "jaxgran._version" not in reference.modules()

@@ -17,8 +17,8 @@ keys = ("jax_num_cpu_devices", "jax_compilation_cache_dir", "jax_enable_x64",
         "jax_persistent_cache_min_compile_time_secs")
 before = {k: getattr(jax.config, k) for k in keys}
 env = dict(os.environ)
-import jaxgran, jaxgran.runtime as R
-import jaxgran.cli, jaxgran.plot, jaxgran.export, jaxgran.fit_signals   # every module
+import jaxgran, jaxgran.engine.runtime as R
+import jaxgran.cli, jaxgran.viz.plot, jaxgran.io.export, jaxgran.calibration.signals   # every module
 after = {k: getattr(jax.config, k) for k in keys}
 assert before == after, (before, after)
 assert dict(os.environ) == env, set(os.environ.items()) ^ set(env.items())

@@ -18,9 +18,11 @@ import pytest  # noqa: E402
 
 import jaxgran  # noqa: E402
 import jaxgran.cli as cli  # noqa: E402
-from jaxgran import plot, save as SV, system as S  # noqa: E402
-from jaxgran.export import to_vtk  # noqa: E402
-from jaxgran.params import ParameterError  # noqa: E402
+from jaxgran.viz import plot  # noqa: E402
+from jaxgran.io import save as SV
+from jaxgran.engine import system as S
+from jaxgran.io.export import to_vtk  # noqa: E402
+from jaxgran.model.params import ParameterError  # noqa: E402
 from cli_helpers import cli_status, one_line, unwritable_folder, writable_again  # noqa: E402
 
 SPEC = S.make_spec("small", [("cover_velocity", 0.8)])
@@ -65,7 +67,7 @@ def test_chunk_length_changes_no_record_count(runs, monkeypatch):
     recorded records): the phases are not rounded up to whole chunks (they
     were to 14 and 35), each tail runs in the one compiled chunk program,
     and every record and frame equals the run in chunks of 10."""
-    from jaxgran import driver
+    from jaxgran.engine import runner as driver
     lengths, system, fn = set(), fresh(), driver.Runner._fn
     monkeypatch.setattr(driver.Runner, "_fn", lambda self, n: lengths.add(n) or fn(self, n))
     c = jaxgran.run(system, chunk_steps=7 * REC, **RUN)
@@ -292,7 +294,7 @@ def test_reading_commands_refuse_an_output_they_cannot_write(runs, tmp_path, cap
 
 
 def test_system_out_of_range_is_one_line():
-    from jaxgran.api import Result
+    from jaxgran.io.result import Result
     r = Result(signals={"time": np.zeros((2, 3))}, warmup={}, steady={}, path=None,
                specs=[{}, {}])
     with pytest.raises(ParameterError, match="system 5 out of range: this result holds 2"):
@@ -305,8 +307,8 @@ def test_frames_closer_than_a_chunk_checkpoint_once_per_chunk_and_resume_exactly
     written once per 10 records. Killed inside the third recorded piece, the
     run resumes from the checkpoint and ends with the frames and signals of
     the uninterrupted run (the fixture's run in chunks of 10 and 5)."""
-    import jaxgran.io as jio
-    from jaxgran.driver import Runner
+    import jaxgran.io.hdf5 as jio
+    from jaxgran.engine.runner import Runner
     save = jaxgran.Save(every=5 * REC_T, fields=SV.FIELDS)
     kw = dict(RUN, save=save, chunk_steps=10 * REC)
     ref = jaxgran.run(fresh(), **kw)

@@ -1,12 +1,13 @@
-"""Signal statistics (jaxgran.sigstats) against exact results, and the
-signal-target readers (jaxgran.measured): CSV, run files, bad targets."""
+"""Signal statistics (jaxgran.analysis.sigstats) against exact results, and the
+signal-target readers (jaxgran.calibration.targets): CSV, run files, bad targets."""
 
 import numpy as np
 import pytest
 
-from jaxgran import cli, measured
-from jaxgran import sigstats as G
-from jaxgran.params import ParameterError
+from jaxgran import cli
+from jaxgran.calibration import targets as measured
+from jaxgran.analysis import sigstats as G
+from jaxgran.model.params import ParameterError
 
 
 def _signals(T=512, dt=1e-4, f0=1000.0, seed=0):

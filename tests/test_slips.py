@@ -1,8 +1,8 @@
-"""jaxgran.slips: slip events on records whose drops are known exactly."""
+"""jaxgran.analysis.slips: slip events on records whose drops are known exactly."""
 import numpy as np
 import pytest
 
-from jaxgran import slips as SL
+from jaxgran.analysis import slips as SL
 
 DT = 1e-4          # s per record
 T = 4000

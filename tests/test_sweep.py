@@ -18,12 +18,12 @@ import pytest
 
 import jaxgran
 import jaxgran.cli as cli
-import jaxgran.io as jio
-from jaxgran import sweep as SW
-from jaxgran.report import read_analysis
-from jaxgran.driver import Runner
+import jaxgran.io.hdf5 as jio
+from jaxgran.engine import sweep as SW
+from jaxgran.analysis.report import read_analysis
+from jaxgran.engine.runner import Runner
 
-SPEC = jaxgran.system.make_spec("small")
+SPEC = jaxgran.engine.system.make_spec("small")
 REC_T = SPEC["record_every"] * SPEC["dt"]
 ARGS = ["--presets", "small", "--duration", f"{29.5 * REC_T!r}", "--warmup", f"{9.5 * REC_T!r}",
         "--chunk-steps", str(10 * SPEC["record_every"]), "--save-every", f"{10 * REC_T!r}", "--quiet"]
@@ -153,8 +153,8 @@ def test_sharded_sweep_equals_unsharded(sweeps, tmp_path):
     # And the state really lives on both devices.
     code = (
         "import jax, jaxgran\n"
-        "from jaxgran.driver import Runner\n"
-        "s = jaxgran.sweep.build_sweep(['small'], [8, 120], verbose=False)\n"
+        "from jaxgran.engine.runner import Runner\n"
+        "s = jaxgran.engine.sweep.build_sweep(['small'], [8, 120], verbose=False)\n"
         "r = Runner(s, verbose=False)\n"
         "r.chunk(r.records_multiple)\n"
         "print(len(s.state.pos.sharding.device_set), r.n_devices)\n")
@@ -169,7 +169,7 @@ def test_vmapped_batch_equals_mapped(mode, monkeypatch):
     """The batch as one vmapped program (JAXGRAN_BATCH=vmap, the
     accelerators' default) gives, in float64, the signals and state of the
     members run one after another (lax.map, the CPU default:
-    jaxgran.batching); float32 differs by round-off (1e-6 seen)."""
+    jaxgran.engine.batching); float32 differs by round-off (1e-6 seen)."""
     out = {}
     for m in ("map", mode):
         monkeypatch.setenv("JAXGRAN_BATCH", m)
@@ -250,13 +250,13 @@ def test_analyze_does_not_store_into_a_file_it_must_not_write(how, sweeps, tmp_p
 def test_grid_order_and_checks():
     assert SW.grid(["small", "paper-720"], [1, 2]) == [
         ("small", 1.0), ("small", 2.0), ("paper-720", 1.0), ("paper-720", 2.0)]
-    with pytest.raises(jaxgran.params.ParameterError, match="unknown preset"):
+    with pytest.raises(jaxgran.model.params.ParameterError, match="unknown preset"):
         SW.grid(["nope"], [1])
 
 
 def test_reproduce_quick(tmp_path):
     """The whole chain as CI runs it: sweep, analysis, every figure."""
-    from jaxgran import reproduce as R
+    from jaxgran.viz import reproduce as R
     out = tmp_path / "repro"
     assert cli.main(["reproduce", "--quick", "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "reproduce.json").read_text())

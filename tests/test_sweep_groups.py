@@ -12,11 +12,12 @@ import numpy as np
 import pytest
 
 import jaxgran
-import jaxgran.io as jio
-from jaxgran import api
-from jaxgran import sweep as SW
-from jaxgran import system as S
-from jaxgran.driver import Runner
+import jaxgran.io.hdf5 as jio
+from jaxgran.engine import api
+from jaxgran.engine import sweep as SW
+from jaxgran.engine import packing
+from jaxgran.engine import system as S
+from jaxgran.engine.runner import Runner
 
 SPEC = S.make_spec("small")
 REC_T = SPEC["record_every"] * SPEC["dt"]
@@ -127,8 +128,8 @@ _LIMITED_SWEEP = """
 import pickle, resource, signal, sys
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), resource.RLIM_INFINITY))
-from jaxgran import sweep as SW
-from jaxgran.io import OutputWriteError
+from jaxgran.engine import sweep as SW
+from jaxgran.io.hdf5 import OutputWriteError
 specs, seeds, kw = pickle.load(open(sys.argv[2], "rb"))
 try:
     SW.run_specs(specs, seeds, out=sys.argv[3], **kw)
@@ -195,7 +196,7 @@ def test_durations_by_rate_run_as_their_own_batches(runs, tmp_path):
     """Two systems whose rates ask for D and 2 D: each records its own
     duration, in its own batch, merged with the shorter one NaN at the end,
     and each equals the same system of a sweep at a common duration."""
-    from jaxgran import report
+    from jaxgran.analysis import report
     _, grouped, _ = runs
     D = KW["duration"]
     specs = SPECS[1:]
@@ -209,7 +210,7 @@ def test_durations_by_rate_run_as_their_own_batches(runs, tmp_path):
                        out=tmp_path / "rates.h5", **kw)
     fx = res.signals["cover_force_x"]
     n_short = grouped.signals["time"].shape[1]
-    mult = Runner(S.build_batch(specs[:1], [0], batched=True), verbose=False).records_multiple
+    mult = Runner(packing.build_from_specs(specs[:1], [0], batched=True), verbose=False).records_multiple
     n_long = SW.plan_run(specs[0], mult, duration=2 * D, warmup=KW["warmup"],
                          chunk_steps=KW["chunk_steps"]).n_main
     assert fx.shape[1] == n_long > n_short

@@ -1,21 +1,22 @@
-"""In-graph statistics of a batch (jaxgran.sweep.make_block_statistics):
+"""In-graph statistics of a batch (jaxgran.engine.sweep.make_block_statistics):
 the block statistics that one jitted, vmapped function returns equal those
 computed on the host from the driver's recorded signals of the same run."""
 
 import numpy as np
 import pytest
 
-from jaxgran import sigstats
-from jaxgran import system as Sy
-from jaxgran.driver import Runner
-from jaxgran.sweep import make_block_statistics
+from jaxgran.analysis import sigstats
+from jaxgran.engine import system as Sy
+from jaxgran.engine.runner import Runner
+from jaxgran.engine.sweep import make_block_statistics
+from jaxgran.engine import packing
 
 NAMES = ("force_x_mean", "height_mean", "force_y_std", "band_x_300_1000", "peak_hz")
 
 
 def test_in_graph_statistics_equal_the_host_statistics_of_the_recorded_signals():
     specs = [Sy.make_spec("small", [("cover_velocity", v / 10.0)]) for v in (12.0, 24.0)]
-    sysm = Sy.build_batch(specs, [7, 7])
+    sysm = packing.build_from_specs(specs, [7, 7])
     n_block = 16
     run, mult = make_block_statistics(sysm, NAMES, n_block)
     n = -(-3 * n_block // mult) * mult

@@ -24,11 +24,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import jaxgran.system as S
-from jaxgran import cell
-from jaxgran.driver import Runner
-from jaxgran.neighbors import MAX_OVERLAP, WALL_LIST_OVERFLOW
-from jaxgran.step import make_advance, make_step
+import jaxgran.engine.system as S
+from jaxgran.model import cell
+from jaxgran.engine.runner import Runner
+from jaxgran.model.health import MAX_OVERLAP
+from jaxgran.model.neighbors import WALL_LIST_OVERFLOW
+from jaxgran.model.step import make_advance, make_step
+from jaxgran.engine import packing
 
 
 def _one_disk(extra=()):
@@ -156,8 +158,9 @@ def test_wall_geometry_is_the_nearest_blade_by_brute_force():
 @pytest.fixture(scope="module")
 def sheared():
     """A small float64 cell sheared for 0.03 s at 12 mm/s, and its systems."""
-    sysm = S.build_system("small", overrides=[("dtype", "float64"), ("K", 0.0),
-                                              ("cover_velocity", 1.2)])
+    sysm = packing.build_from_specs([S.make_spec("small", [("dtype", "float64"), ("K", 0.0),
+                                                           ("cover_velocity", 1.2)])], [0],
+                                    batched=False)
     run = Runner(sysm, verbose=False)
     for _ in range(4):
         run.chunk(run.records_multiple * 20)

@@ -1,4 +1,4 @@
-"""The persistent XLA compilation cache (jaxgran/runtime.py): a corrupt or
+"""The persistent XLA compilation cache (jaxgran/engine/runtime.py): a corrupt or
 foreign entry costs a recompile, not a crash or a wrong result, and is
 replaced; the cache folder is keyed by jaxlib version and the host's CPU
 features.
@@ -19,7 +19,7 @@ import numpy as np
 from jax._src.compilation_cache import decompress_executable
 
 import jaxgran
-import jaxgran.io as jio
+import jaxgran.io.hdf5 as jio
 
 REPO = Path(__file__).resolve().parents[1]
 # One short recorded chunk of the small preset (K=0, as in
@@ -40,7 +40,7 @@ def _run(cache, out):
 
 
 def _entries(cache):
-    return sorted((Path(cache) / jaxgran.runtime.host_key()).glob("*-cache"))
+    return sorted((Path(cache) / jaxgran.engine.runtime.host_key()).glob("*-cache"))
 
 
 def _same(a, b):
@@ -57,7 +57,7 @@ def _stamp(entry):
 def _stamped(entries, *, all_of_them=True):
     """Every entry a readable executable with the digest jaxgran wrote beside
     it. ``all_of_them=False``: an entry may be missing -- JAX writes only
-    programs that took 0.5 s or more to compile (jaxgran.runtime), and a
+    programs that took 0.5 s or more to compile (jaxgran.engine.runtime), and a
     recompile near that threshold can fall below it -- but one at least is
     there."""
     present = [p for p in entries if all_of_them or p.exists()]
@@ -98,8 +98,8 @@ def test_corrupt_and_foreign_entries_cost_a_recompile_and_are_replaced(tmp_path)
 
 
 def test_cache_folder_is_keyed_by_host():
-    key = jaxgran.runtime.host_key()
-    jaxgran.runtime.ensure_configured()
+    key = jaxgran.engine.runtime.host_key()
+    jaxgran.engine.runtime.ensure_configured()
     import jax
     import jaxlib
     assert key.startswith(f"jaxlib-{jaxlib.__version__}-")

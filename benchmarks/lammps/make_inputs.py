@@ -5,8 +5,8 @@ and the -var arguments of ``in.shear``.
     args = write_inputs(spec, packing, workdir, n_warm=..., n_run=..., ...)
     subprocess.run(["lmp", "-in", DECK, *args], cwd=workdir)
 
-``spec`` is a jaxgran spec (``jaxgran.system.make_spec``) and ``packing`` the
-settled packing jaxgran starts from (``jaxgran.system.settled_packing``): the
+``spec`` is a jaxgran spec (``jaxgran.engine.system.make_spec``) and ``packing`` the
+settled packing jaxgran starts from (``jaxgran.engine.packing.settled_packing``): the
 two codes start from the same disk positions and cover height. The contact
 constants are converted as in the header of ``in.shear``.
 """

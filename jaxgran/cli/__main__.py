@@ -1,0 +1,5 @@
+import sys
+
+from jaxgran.cli import main
+
+sys.exit(main())

@@ -1,0 +1,342 @@
+"""Python API for scripts and notebooks.
+
+    import jaxgran as jg
+    system = jg.build_system("paper-720", velocity_mm_s=8, seed=0)
+    result = jg.run(system, duration=0.05, warmup=0.02, out="run.h5")
+    result.signals["cover_force_x"]          # numpy, [T]
+    jg.load("run.h5").signals["time"]
+
+``run`` prints the diagnostics, runs the warm-up (recorded under /warmup),
+judges steadiness, then records ``duration`` seconds under /signals, in
+chunks, with checkpoints (``resume=True`` continues a killed run and gives
+exactly the signals of an uninterrupted one).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses as _dc
+import json
+import math
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgran.io import hdf5 as jio
+from jaxgran.model import params as P
+from jaxgran.engine import system as S
+from jaxgran.io.save import Save
+from jaxgran.engine.batching import over_batch
+from jaxgran.engine.runner import Runner, plan_run, restore_state
+from jaxgran.analysis.steady import steady_report
+from jaxgran.io.host import to_host
+from jaxgran.io.result import Result, load, valid_prefix
+from jaxgran.analysis.sigstats import effective_friction
+from jaxgran.engine import packing
+
+
+def build_system(preset: str = P.DEFAULT_PRESET, *, velocity_mm_s: float | None = None,
+                 seed: int = 0, overrides=None, cache: bool = True, verbose: bool = False):
+    """A settled system from a preset; ``overrides``: a dict ``{name: value}``,
+    NAME=VALUE strings or (name, value) pairs (params.override_items)."""
+    ov = P.override_items(overrides)
+    if velocity_mm_s is not None:
+        ov.append(("cover_velocity", float(velocity_mm_s) / 10.0))
+    spec = S.make_spec(preset, ov)
+    return packing.build_from_specs([spec], [seed], cache=cache, verbose=verbose, batched=False)
+
+
+def build_batch(presets, velocities_mm_s, *, seeds=None, overrides=None, cache=True,
+                verbose=False):
+    """A padded batch of the pairs ``(presets[i], velocities_mm_s[i])``, one
+    system each, with packing seed ``seeds[i]`` (default 0): the lists are
+    pairs, of equal lengths (``jaxgran.engine.sweep.build_sweep`` takes every
+    preset x velocity). ``overrides`` apply to every system, in the forms
+    ``build_system`` takes."""
+    presets, velocities_mm_s = list(presets), list(velocities_mm_s)
+    if len(presets) != len(velocities_mm_s):
+        raise P.ParameterError(
+            f"build_batch pairs presets[i] with velocities_mm_s[i], got {len(presets)} presets "
+            f"and {len(velocities_mm_s)} velocities; give equal lengths, or use "
+            "jaxgran.engine.sweep.build_sweep for every preset x velocity")
+    seeds = [0] * len(presets) if seeds is None else list(seeds)
+    if len(seeds) != len(presets):
+        raise P.ParameterError(f"build_batch: {len(seeds)} seeds for {len(presets)} systems; "
+                               "give one seed per (preset, velocity) pair, or none (all 0)")
+    if not presets:
+        raise P.ParameterError("build_batch needs at least one (preset, velocity) pair")
+    ov = P.override_items(overrides)
+    specs = [S.make_spec(pr, ov + [("cover_velocity", float(v) / 10.0)])
+             for pr, v in zip(presets, velocities_mm_s)]
+    return packing.build_from_specs(specs, seeds, cache=cache, verbose=verbose)
+
+
+def print_diagnostics(specs, file=None):
+    """Per system of ``specs``, a header line (preset, velocity) and the block of
+    ``params.format_diagnostics`` with its warnings, to ``file`` (stdout)."""
+    # sys.stdout looked up at call time (a default bound at import would
+    # ignore redirect_stdout / captured output).
+    file = sys.stdout if file is None else file
+    for b, sp in enumerate(specs):
+        txt, warns = P.format_diagnostics(sp)
+        head = f"diagnostics [{sp.get('preset', '?')}, v = {10 * sp['cover_velocity']:g} mm/s"
+        head += f", system {b}]" if len(specs) > 1 else "]"
+        print(head, file=file)
+        print(txt, file=file)
+        for w in warns:
+            print(f"  WARNING: {w}", file=file)
+    file.flush()
+
+
+def _state_host(system):
+    return {k: to_host(v) for k, v in system.state.__dict__.items()}
+
+
+def complete_result(out, n_main: int, *, verbose: bool = True) -> Result:
+    """The Result of a complete file that ``--resume`` has nothing to add
+    to, once it holds the ``n_main`` records asked for (run and sweep)."""
+    done = load(out)
+    n_have = np.asarray(done.signals["time"]).shape[-1]
+    if n_have != n_main:
+        raise P.ParameterError(f"--resume: {out} is complete with {n_have} records, but "
+                               f"--duration asks for {n_main}")
+    if verbose:
+        print(f"nothing to resume: {out} is complete", flush=True)
+    return done
+
+
+def check_run_options(*, duration, warmup, chunk_steps, specs=None, out=None, resume=False,
+                      flags: bool = False):
+    """The one check of a run's options (``run``, ``run_sweep``, and the
+    command line before any settling): its times and chunking, one dt for
+    every system of a batch or sweep (``specs``), and an output to resume
+    (``resume`` needs ``out``); ``flags``: name them as command-line
+    options."""
+    name = (lambda n: "--" + n.replace("_", "-")) if flags else (lambda n: n)
+    if not (duration > 0 and math.isfinite(duration)):
+        raise P.ParameterError(f"{name('duration')} must be > 0 s and finite, got {duration}")
+    if not warmup >= 0:
+        raise P.ParameterError(f"{name('warmup')} must be >= 0 s, got {warmup}")
+    if chunk_steps < 1:
+        raise P.ParameterError(f"{name('chunk_steps')} must be >= 1, got {chunk_steps}")
+    dts = sorted({sp["dt"] for sp in specs or ()})
+    if len(dts) > 1:
+        raise P.ParameterError(f"dt must be the same for every system of a batch or sweep (got "
+                               f"{dts}); set it with --set dt=...")
+    if resume and out is None:
+        raise P.ParameterError("--resume needs --out")
+
+
+def run(system, *, duration: float, warmup: float = 0.0, save: Save | None = None, out=None,
+        resume: bool = False, overwrite: bool = False, chunk_steps: int = 10000,
+        progress: bool = True, verbose: bool = True, remat: bool = False,
+        keep_going: bool = False, warmup_is_default: bool = False) -> Result:
+    """Warm up, then record ``duration`` seconds of simulated time.
+
+    ``save`` (``jaxgran.Save``, default ``Save()``): which disk fields to
+    save and how often; the frames are ``Result.trajectory`` and the file's
+    /snapshots. ``chunk_steps`` is a performance setting: the chunks are cut
+    at the frames, so it changes neither when frames are taken nor what
+    they hold, and a record is the same whatever the chunk, except where a
+    chunk is redone or stopped as a whole (a ``keep_going`` stop, a faster
+    rebuild cadence after a skin violation). The warm-up and the duration
+    are rounded up to whole records, not chunks (``driver.plan_run``).
+
+    ``system`` is not changed: the run advances a copy, returned as
+    ``Result.system``.
+
+    ``keep_going`` (batches): a system that fails a check (NaN, overlap above
+    25% of d, skin bound, cover out of the cell) is stopped and the others go
+    on; its records from the failing chunk on are NaN, and the reason is in
+    ``Result.stopped`` and the file's ``stopped_json`` attribute.  Without
+    it the first failure stops the run (SimulationError).
+
+    ``warmup_is_default`` (for front ends such as ``jaxgran run``): the
+    warm-up is the front end's default, not the user's choice; the summary
+    says so when it is too short to judge steadiness.
+    """
+    # The writer holds the output's lock (io.OutputLock): released however
+    # the run ends, so a failed run in a notebook does not block the next.
+    with contextlib.ExitStack() as stack:
+        return _run(system, stack, duration=duration, warmup=warmup, save=save, out=out,
+                    resume=resume, overwrite=overwrite, chunk_steps=chunk_steps,
+                    progress=progress, verbose=verbose, remat=remat, keep_going=keep_going,
+                    warmup_is_default=warmup_is_default)
+
+
+def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk_steps,
+         progress, verbose, remat, keep_going, warmup_is_default):
+    save = Save() if save is None else save
+    if not isinstance(save, Save):
+        raise P.ParameterError(f"save must be a jaxgran.Save, got {type(save).__name__}")
+    # The run advances a copy: the caller's system stays as it was (its
+    # arrays are immutable; the copy's attributes are rebound as it runs).
+    system = _dc.replace(system)
+    specs = system.specs
+    check_run_options(duration=duration, warmup=warmup, chunk_steps=chunk_steps, specs=specs,
+                      out=out, resume=resume)
+    if verbose:
+        print_diagnostics(specs)
+        ramp = max(sp.get("ramp_time", 0.0) for sp in specs)
+        if ramp > warmup:
+            print(f"  WARNING: the cover's start-up ramp ({ramp:g} s) is longer than the "
+                  f"warm-up ({warmup:g} s): the recorded signals begin before the cover "
+                  "reaches its velocity", flush=True)
+    runner = Runner(system, remat=remat, verbose=verbose, keep_going=keep_going)
+    if verbose and runner.n_devices > 1:
+        print(f"batch of {system.size} sharded over {runner.n_devices} devices "
+              f"({jax.devices()[0].platform})", flush=True)
+    plan = plan_run(specs[0], runner.records_multiple, duration=duration, warmup=warmup,
+                    chunk_steps=chunk_steps, save=save)
+    writer = ckpt = None
+    done = {"warmup": 0, "signals": 0}
+    if out is not None:
+        out = Path(out)
+        ckpt = jio.checkpoint_path(out)
+        writer = stack.enter_context(jio.H5Writer(out, specs, system.seeds, batched=system.batched,
+                                                  overwrite=overwrite, resume=resume))
+        if resume and not ckpt.exists():
+            if jio.is_complete(out):
+                return complete_result(out, plan.n_main, verbose=verbose)
+            raise FileNotFoundError(
+                f"--resume: no checkpoint {ckpt}: the run stopped before its first chunk was "
+                "checkpointed, so there is nothing to continue; rerun the same command with "
+                "--overwrite")
+        if resume:
+            done = runner.resume(plan, save, writer, ckpt)
+            if verbose:
+                print(f"resuming {out}: warm-up {done['warmup']}/{plan.n_warm}, "
+                      f"signals {done['signals']}/{plan.n_main} records", flush=True)
+    collected = runner.record(plan, save, done=done, writer=writer, checkpoint=ckpt,
+                              progress=progress)
+
+    def cat(parts):
+        if not parts:
+            return {}
+        ax = 1 if system.batched else 0
+        return {k: np.concatenate([p[k] for p in parts], axis=ax) for k in parts[0]}
+    sig = cat(collected["signals"])
+    warm = cat(collected["warmup"])
+    traj = jio.stack_frames(collected["frames"], batched=system.batched)
+    if resume:
+        # Only this process's chunks are in memory: the rest is in the file.
+        data = jio.read(out)
+        sig = data.get("signals", sig)
+        warm = data.get("warmup", warm)
+        traj = data.get("snapshots", traj)
+    steady = steady_report(warm)
+    final = _state_host(system)
+    if writer is not None:
+        writer.finish(final, {"steady_json": json.dumps(steady),
+                              "stopped_json": json.dumps(runner.stopped_json())})
+        ckpt.unlink(missing_ok=True)
+    if verbose:
+        summary(sig, steady, specs, batched=system.batched, stopped=runner.stopped,
+                warmup=warmup, warmup_is_default=warmup_is_default)
+    return Result(signals=sig, warmup=warm, steady=steady, path=str(out) if out else None,
+                  specs=specs, final_state=final, trajectory=traj, stopped=dict(runner.stopped),
+                  system=system)
+
+
+def summary(sig, steady, specs, *, batched=False, file=None, stopped=None, warmup=None,
+            warmup_is_default=False):
+    """The closing lines of a run. ``warmup`` (s) and ``warmup_is_default``
+    (the front end's default, not a value the user gave) word the advice
+    when the warm-up is too short to judge."""
+    file = sys.stdout if file is None else file
+    fx = np.atleast_2d(sig["cover_force_x"])
+    fy = np.atleast_2d(sig["cover_force_y"])
+    hy = np.atleast_2d(sig["cover_height"])
+    nb = np.atleast_2d(sig["n_bonds"])
+    nc = np.atleast_2d(sig["n_contacts"])
+    t = np.atleast_2d(sig["time"])
+    print("summary", file=file)
+    for b, sp in enumerate(specs):
+        d = sp["d"]
+        # A system's own records: a stopped one, or a shorter one of a sweep
+        # with durations by rate, ends in NaN.
+        k = max(valid_prefix(fx[b]), 1)
+        x, y, h = fx[b, :k], fy[b, :k], hy[b, :k]
+        print(f"  [{sp.get('preset', '?')}, v = {10 * sp['cover_velocity']:g} mm/s] "
+              f"t = {t[b, 0]:.4g}..{t[b, k - 1]:.4g} s ({k} records): "
+              f"<F_x> = {x.mean():.4g} +- {x.std():.3g} dyn, <F_y> = {y.mean():.4g} dyn, "
+              f"mu_eff = {effective_friction(x, y):.3f}, "
+              f"cover at {h.mean() / d:.3f} d, contacts {nc[b, :k].mean():.0f}, "
+              f"bonds {nb[b, :k].mean():.0f}",
+              file=file)
+        if stopped and b in stopped:
+            print(f"    STOPPED at t = {stopped[b]['time']:.6g} s: {stopped[b]['reason']}", file=file)
+    if "steady" in steady:
+        print(f"  warm-up steady: {steady['steady']}"
+              + (f" ({steady.get('reason')})" if steady.get("reason") else
+                 f" (|d<F_x>| = {np.round(steady['force_change'], 4).tolist()} dyn vs 3 s.e. "
+                 f"{np.round(3 * np.array(steady['force_stderr']), 4).tolist()})"), file=file)
+        if not all(steady.get("judged_each", [True])):
+            n_eff = np.round(steady.get("effective_samples", []), 1).tolist()
+            print(f"    not judged where a warm-up window holds < 5 effective samples "
+                  f"(effective samples {n_eff}): {_warmup_advice(warmup, warmup_is_default)}",
+                  file=file)
+    file.flush()
+
+
+def _warmup_advice(warmup, is_default):
+    # Advice to "lengthen --warmup" reads as if the user had chosen the
+    # value; with the default the user has chosen nothing yet.
+    w = "" if warmup is None else f" ({warmup:g} s)"
+    how = "--warmup SECONDS (jaxgran run/sweep) or warmup=SECONDS (jaxgran.run)"
+    if is_default:
+        return f"the default warm-up{w} is short for judging steadiness; set a longer one with {how}"
+    return f"the warm-up{w} is too short to judge steadiness; lengthen it with {how}"
+
+
+def load_system(path):
+    """The system as a complete run or sweep file left it, to run on: built
+    from the file's parameters and packing seeds (the packings come from the
+    cache, or are settled again), with the file's /final_state put in."""
+    data = jio.read(path)
+    if "final_state" not in data:
+        raise P.ParameterError(f"{path} has no final state (the run did not complete): "
+                               "continue it with --resume instead")
+    if len({sp["N"] for sp in data["specs"]}) > 1:
+        # A grouped sweep's merged final state pads each group to the largest
+        # N with parked-slot values that no single batch of all of them has.
+        raise P.ParameterError(f"{path}: a sweep of several disk counts; load_system takes a run "
+                               "or a sweep of one disk count (run the groups as separate sweeps)")
+    seeds = [int(s) for s in np.atleast_1d(data["systems"]["seed"])]
+    batched = bool(data["attrs"].get("batched", len(data["specs"]) > 1))
+    system = packing.build_from_specs(data["specs"], seeds, batched=batched)
+    restore_state(system, data["final_state"])
+    return system
+
+
+def window_mean_fn(system, n_records: int, *, signal: str = "cover_force_x",
+                   remat: bool = True):
+    """A differentiable scalar of the trajectory: ``f(values) -> mean signal``.
+
+    ``values`` is a dict ``{name: scalar}`` (e.g. K and gamma) substituted
+    into the system's parameters; the function advances the system's current
+    state by ``n_records`` records and returns the mean of ``signal`` over
+    them (over the batch too, for a batched system). With ``remat=True``
+    every rebuild block is wrapped in ``jax.checkpoint``, so the memory of the
+    backward pass grows with the number of blocks, not of steps.
+
+        f = window_mean_fn(system, 10)
+        g = jax.grad(f)({"K": system.params.K, "gamma": system.params.gamma})
+    """
+    from jaxgran.model.step import make_advance
+    advance, _ = make_advance(system.config, system.builder, remat=remat, reverse_mode=True)
+    state0 = system.state
+    p0 = system.params
+    batched = system.batched
+
+    def f(values):
+        p = P.substitute(p0, values)
+        run = (lambda p, s: advance(p, s, n_records))
+        if batched:
+            run = over_batch(run)
+        _, sig = run(p, state0)
+        return jnp.mean(sig[signal])
+    return f

@@ -1,0 +1,37 @@
+"""The health of a run: the bounds every record is checked against and the
+checks themselves (host side).
+
+* ``MAX_OVERLAP``: the largest overlap, as a fraction of d, beyond which the
+  linear contact law no longer describes disks (a jam or an explosion);
+* ``MAX_DISP_RATIO``: the largest displacement between rebuilds,
+  2 max|dr| / skin, for which the neighbour list is certain to hold every
+  pair within the cutoff.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+MAX_OVERLAP = 0.25
+
+
+MAX_DISP_RATIO = 1.0
+
+
+def overlap_too_large(overlap_d):
+    """Host check: an overlap (in units of d; any shape) above MAX_OVERLAP.
+    NaN is not flagged here (finiteness is checked on its own)."""
+    return np.asarray(overlap_d, np.float64) > MAX_OVERLAP
+
+
+def skin_violated(disp_ratio):
+    """Host check: a displacement between rebuilds, 2 max|dr| / skin, above
+    MAX_DISP_RATIO (the list may have missed a pair)."""
+    return np.asarray(disp_ratio, np.float64) > MAX_DISP_RATIO
+
+
+def healthy(overlap_d, disp_ratio):
+    """Both finite and within both bounds (elementwise, broadcast)."""
+    ov, dr = np.asarray(overlap_d, np.float64), np.asarray(disp_ratio, np.float64)
+    return (np.isfinite(ov) & np.isfinite(dr) & ~overlap_too_large(ov) & ~skin_violated(dr))

@@ -1,0 +1,858 @@
+"""One time step: contact forces, integration, observables.
+
+``make_step(config, builder)`` returns pure functions of ``(params, state)``,
+built of named stages:
+
+1. contact lists (``contact_lists``, at each rebuild): the pairs of the
+   neighbour list and the disks within reach of each wall, with what stays
+   fixed between rebuilds (partner, contact distance, k_n, c_n, k_t):
+   ``PairList [n, m]``, ``WallList [n_wall, c]``;
+2. geometry (``pair_geometry``, ``wall_contact_geometry``; unit vectors
+   and relative velocities in ``pair_forces``, ``wall_forces``) from the
+   ``Kinematics`` of the disks;
+3. the contact law (``contact_law``), one for pairs and walls, and the
+   capillary bond for pairs;
+4. reduction to per-disk forces (row sums for pairs, each pair being in
+   both rows; scatter for the listed walls);
+5. integration (``integrate``) and observables (``observables``).
+
+* ``forces(params, state) -> (state', aux)``: contact forces at the current
+  positions, with the per-contact state (tangential elongations, bond flags)
+  advanced by one step.
+* ``step(params, state) -> (state', obs)``: one velocity-Verlet step
+  (half kick, drift, forces, half kick) with the cover driven in x and free
+  in y.
+* ``rebuild(params, state) -> state'``: rebuild the neighbour list and remap
+  the per-contact state to the new slots.
+* ``contact_lists(params, state) -> (state', Lists)``: stage 1.
+
+``State`` shapes, for ``n`` disk slots, ``m`` neighbour slots and
+``w = cell.n_walls = 4`` wall slots:
+
+    pos [n, 2], vel [n, 2], omega [n], force [n, 2], torque [n],
+    radius [n], mass [n], mask [n] (real disk), nbr_idx [n, m] (n = empty),
+    pos_ref [n, 2], hist [n, m], bond [n, m], wall_hist [n, w],
+    cover_y, cover_vy, cover_fx, cover_fy, step, ybox, nbr_error,
+    disp_ratio (largest 2 |dr| / skin seen between rebuilds),
+    pos_lo [n, 2], cover_x, cover_x_lo, cover_y_lo,
+    path (sum over the steps since the last rebuild of dt * max_i |v_i|: a
+    bound on every disk's path, hence on its displacement, used for the skin
+    check), ov_max (largest overlap seen at any step since the driver reset it),
+    cover_x_ref, cover_y_ref (the cover's position at the last rebuild: with
+    pos_ref, what the wall lists are made from).
+
+Positions and the cover position (x and height) are advanced with
+compensated (Kahan) summation: ``pos`` is the rounded position used by the
+forces, ``pos_lo`` the running rounding error. In float32 a slow disk (0.2
+mm/s moves 8.5e-8 cm per step, about one float32 ulp at x ~ 0.5 cm) would
+otherwise stall or move at the wrong speed; with the compensation its
+displacement is exact to float32 rounding of the *total*, not of each step.
+The cover height needs it as much: at 0.2 mm/s its vertical speed is of
+order 3e-3 cm/s, a step of 1e-8 cm against an ulp of 3e-8 cm at 0.43 cm, and
+without the compensation the height stood still between 211 of 353
+consecutive records of paper-720-spring (it moved in jumps).
+
+Velocity Verlet with velocity-dependent forces: the tangential increments
+use the half-step velocities (``xi_t += v_{n+1/2} dt`` is then exactly the
+tangential displacement over the step, as in LAMMPS). The normal dashpot uses
+the predicted full-step velocity ``v_n + dt a_n`` (``2 v_{n+1/2} - v_n``):
+with the half-step velocity (LAMMPS) the damping lags by dt/2, a first-order
+error that shifts the damping ratio by ``c dt / 4`` -- for the paper's
+heavily damped pair contacts (e ~ 0.01) the restitution coefficient is then
+off by ~50% at 50 steps per contact; with the prediction the error is second
+order (tests/test_contact_laws.py).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxgran.model._jaxmd import dataclasses
+
+from jaxgran.model import cell
+from jaxgran.model import contact
+from jaxgran.model.neighbors import REBUILD_AT, WALL_LIST_OVERFLOW, max_displacement, remap
+from jaxgran.model.params import Config, Params
+
+
+@dataclasses.dataclass
+class State:
+    """The state of one system, a pytree (the fields and their shapes are in
+    the module docstring); ``state.set(field=value)`` returns a copy."""
+    pos: Any
+    vel: Any
+    omega: Any
+    force: Any
+    torque: Any
+    radius: Any
+    mass: Any
+    mask: Any
+    nbr_idx: Any
+    pos_ref: Any
+    hist: Any
+    bond: Any
+    wall_hist: Any
+    cover_y: Any
+    cover_vy: Any
+    cover_fx: Any
+    cover_fy: Any
+    step: Any
+    ybox: Any
+    nbr_error: Any
+    disp_ratio: Any
+    pos_lo: Any
+    cover_x: Any
+    cover_x_lo: Any
+    path: Any
+    ov_max: Any
+    cover_y_lo: Any
+    cover_x_ref: Any
+    cover_y_ref: Any
+
+
+def state_from_arrays(arrays: dict) -> State:
+    """A State from stored arrays (a checkpoint, a file's final state, an
+    oracle target); a field that files written before it existed lack is
+    filled: ``cover_y_lo`` (the cover height's rounding error) with 0, the
+    cover's position at the last rebuild with its present one."""
+    a = {k: jnp.asarray(v) for k, v in arrays.items()}
+    a.setdefault("cover_y_lo", jnp.zeros_like(a["cover_y"]))
+    # (A cover position after the last rebuild lists the walls validly too:
+    # step.make_advance.)
+    a.setdefault("cover_x_ref", a["cover_x"])
+    a.setdefault("cover_y_ref", a["cover_y"])
+    return State(**a)
+
+
+OBS_MEAN = ("cover_force_x", "cover_force_y")
+OBS_INST = ("time", "cover_height", "cover_x", "cover_vy", "kinetic_energy",
+            "potential_energy", "n_contacts", "n_bonds", "max_overlap")
+
+
+def _dist(r2):
+    """|r| from r^2, finite with a zero gradient at r2 = 0 (an empty slot
+    points a disk at itself): sqrt(max(r2, tiny))."""
+    return jnp.sqrt(jnp.maximum(r2, jnp.finfo(r2.dtype).tiny))
+
+
+def _max_all(x):
+    """Largest entry of a 2-d array, row maxima first. XLA's CPU backend
+    rewrites a whole-array reduction into a reduce-window that took 14.7 us
+    a step for the [720, 8] overlaps (profiler trace); the barrier keeps
+    the row maxima (a vectorised minor-axis reduction) from being merged
+    back into it, so only 720 values go through the reduce-window."""
+    return jnp.max(jax.lax.optimization_barrier(jnp.max(x, axis=-1)), axis=-1)
+
+
+def _materialise(key, tree):
+    """``tree``, computed into buffers of its own: XLA does not fuse across a
+    conditional. (``optimization_barrier`` would say it, but XLA's CPU
+    compiler removes barriers before fusion.) ``key``: the step count,
+    never the integer minimum in a run, which the compiler cannot know.
+    The fusions it undoes are XLA:CPU's; on an accelerator a conditional
+    of one system reads its predicate back every step, so there ``tree``
+    is returned as it is (decided when the step is traced)."""
+    if jax.default_backend() != "cpu":
+        return tree
+    never = jnp.iinfo(key.dtype).min
+    return jax.lax.cond(key != never, lambda t: t, lambda t: jax.tree.map(jnp.zeros_like, t),
+                        tree)
+
+
+def _row_sum(x):
+    """Sum over the minor axis as explicit column adds: on XLA's CPU backend
+    they fuse into the producer, where ``jnp.sum(x, -1)`` over 8 slots
+    became a separate reduce-window kernel (docs/performance.md 4.1)."""
+    out = x[..., 0]
+    for k in range(1, x.shape[-1]):
+        out = out + x[..., k]
+    return out
+
+
+def _ramp_path(p: Params, t):
+    """Unwrapped cover displacement divided by cover_velocity at time t:
+    t^2 / (2 t_r) during the start-up ramp, t - t_r / 2 after it (t_r = 0:
+    t)."""
+    tr = p.ramp_time
+    ramp = tr > 0
+    trs = jnp.where(ramp, tr, 1.0)
+    return jnp.where(ramp & (t < tr), 0.5 * t * t / trs, t - jnp.where(ramp, 0.5 * tr, 0.0))
+
+
+def cover_motion(p: Params, step):
+    """Imposed horizontal cover motion at ``t = step * dt``: ``(x mod L, v_x)``.
+
+    The cover moves at exactly ``cover_velocity`` after a start-up ramp of
+    ``ramp_time`` seconds during which its velocity rises linearly from 0
+    (``ramp_time = 0``: an impulsive start). The closed form; the state
+    carries the position itself (compensated sum of :func:`cover_vx_mid`
+    increments, see ``integrate``), which tests compare with this.
+    """
+    t = step.astype(p.dt.dtype) * p.dt
+    tr = p.ramp_time
+    ramp = tr > 0
+    vx = jnp.where(ramp, jnp.clip(t / jnp.where(ramp, tr, 1.0), 0.0, 1.0), 1.0)
+    return jnp.mod(p.cover_velocity * _ramp_path(p, t), p.L), p.cover_velocity * vx
+
+
+def cover_vx_mid(p: Params, step):
+    """Mean cover velocity over the step that ends at ``step``: its exact
+    displacement over the step (ramp included) divided by dt. After the ramp
+    it is cover_velocity exactly (no cancellation of large times)."""
+    dt = p.dt
+    t1 = step.astype(dt.dtype) * dt
+    t0 = t1 - dt
+    during = (p.ramp_time > 0) & (t0 < p.ramp_time)
+    incr = (_ramp_path(p, t1) - _ramp_path(p, jnp.maximum(t0, 0.0))) / dt
+    return p.cover_velocity * jnp.where(during, incr, 1.0)
+
+
+def cover_accel(p: Params, cover_fy):
+    """The cover's vertical acceleration from the grains' force on it:
+    ``(F_y - M g - cover_load) / M``; its weight ``M g`` and the extra load
+    are separate parameters, so that inertia and load can be varied apart
+    (docs/model.md 1.5)."""
+    return (cover_fy - p.cover_load) / p.cover_mass - p.gravity
+
+
+def kahan_add(x, lo, dx):
+    """Compensated x + dx: returns the new rounded sum and its rounding error."""
+    y = dx - lo
+    t = x + y
+    return t, (t - x) - y
+
+
+def wrap_periodic(x, L):
+    """x in [-L, 2L) -> [0, L); exact (Sterbenz) for x within one period."""
+    return jnp.where(x >= L, x - L, jnp.where(x < 0, x + L, x))
+
+
+class Kinematics(NamedTuple):
+    """What the forces see of the disks at one evaluation, ``[n]`` each:
+    positions, the velocities that drive the tangential springs (``vx,
+    vy``), the ones the normal dashpot sees (``vdx, vdy``, step.py's
+    docstring) and the spin ``w`` (None without rotation)."""
+    x: Any
+    y: Any
+    vx: Any
+    vy: Any
+    vdx: Any
+    vdy: Any
+    w: Any
+
+
+class PairList(NamedTuple):
+    """The neighbour list's pairs with what stays fixed between rebuilds,
+    ``[n, m]`` each (built by ``contact_lists``).
+
+    ``j`` is the partner; an empty slot, or a slot of a padded disk, points
+    the disk at itself and has ``reach = 0``, so it never touches, never
+    bonds and gives no force: the kernel needs no validity masks.
+    """
+    j: Any          # partner index (the disk itself on an empty slot)
+    reach: Any      # r_i + r_j, the centre distance of first contact; 0: empty
+    k_n: Any        # normal stiffness Y r_eff
+    c_n: Any        # normal damping coefficient gamma m_eff / r_eff
+    k_t: Any        # tangential stiffness kt_ratio Y r_eff
+    r_eff: Any      # harmonic mean radius (the capillary force K r_eff |r|)
+    d_min: Any      # 2 min(r_i, r_j) (the rupture gap is bond_rupture d_min)
+
+
+class WallList(NamedTuple):
+    """Per wall slot, the disks within reach of it ``[n_wall, c]`` and their
+    fixed coefficients (a wall is a partner of infinite radius and mass:
+    r_eff = r_i, m_eff = m_i). ``i`` is the disk (n: empty, dropped by the
+    scatters), ``ig`` the index the gathers use (0 on an empty entry, whose
+    ``reach`` is 0)."""
+    i: Any
+    ig: Any
+    reach: Any      # r_i + t/2 (t: the slot's thickness, 0 for plates)
+    k_n: Any
+    c_n: Any
+    k_t: Any
+    r: Any          # r_i (lever arm of the torque)
+
+
+class Lists(NamedTuple):
+    pairs: PairList
+    walls: WallList
+
+
+class Contact(NamedTuple):
+    """What the contact law gives for each contact: the normal force ``fn``
+    (> 0 repulsive; the force on the disk is ``-fn n``), the tangential force
+    ``ft`` (on the disk, along ``s = (-n_y, n_x)``), the new tangential
+    elongation ``hist``, the overlap ``xi`` and ``in_contact``."""
+    fn: Any
+    ft: Any
+    hist: Any
+    xi: Any
+    in_contact: Any
+
+
+def contact_law(p: Params, *, xi, nx, ny, dvx, dvy, dvx_damp, dvy_damp, spin, hist,
+                k_n, c_n, k_t) -> Contact:
+    """The contact law of docs/model.md 1.1-1.2, for disk-disk and disk-wall
+    contacts alike (elementwise; any common shape).
+
+    ``xi``: overlap (reach - distance; <= 0 out of contact and on empty
+    slots); ``n = (nx, ny)``: unit vector from the disk to its partner;
+    ``dv``: the disk's velocity relative to its partner (drives the
+    tangential spring, Eq. 3), ``dv_damp``: the one the normal dashpot sees
+    (step.py's docstring); ``spin``: the contact points' extra tangential
+    speed from rotation (0 without); ``hist``: the tangential elongation
+    before the step; ``k_n, c_n, k_t``: the pair's coefficients. Normal
+    force: ``contact.normal_force``; tangential spring with its Coulomb cap:
+    ``contact.tangential_history``.
+    """
+    in_contact = xi > 0
+    fn = contact.normal_force(xi, dvx_damp * nx + dvy_damp * ny, k_n, c_n)
+    vt = -dvx * ny + dvy * nx + spin
+    hist, ft = contact.tangential_history(hist, vt, p.dt, in_contact, fn, k_t, p.mu)
+    return Contact(fn=fn, ft=ft, hist=hist, xi=xi, in_contact=in_contact)
+
+
+def make_step(cfg: Config, builder=None):
+    """The step's pure functions for ``cfg`` (the module docstring's stages): a dict of
+    ``step``, ``integrate``, ``observe``, ``forces``, ``rebuild``,
+    ``contact_lists``, ``check_skin``, ``initial_forces``, ``look_ahead``.
+    ``builder``: the neighbour-list builder (``rebuild`` needs it)."""
+    nb = cfg.n_blades
+    n = cfg.n
+    rot = cfg.rotation
+    cover_walls = cell.is_cover_wall(nb)
+    n_wall = cell.n_walls(nb)
+    slots = jnp.arange(n_wall)
+
+    # -- contact lists (at each rebuild) --------------------------------------
+
+    def pair_list(p: Params, s: State) -> PairList:
+        """The pairs of ``s.nbr_idx`` with their coefficients."""
+        idx = s.nbr_idx
+        self_ = jnp.arange(n, dtype=idx.dtype)[:, None]
+        valid = (idx < n) & s.mask[:, None]
+        j = jnp.where(valid, idx, self_)
+        valid = valid & s.mask[j]
+        j = jnp.where(valid, j, self_)
+        ri, rj = s.radius[:, None], s.radius[j]
+        r_eff = contact.effective(ri, rj)
+        k_n, c_n = contact.normal_coefficients(r_eff, contact.effective(s.mass[:, None], s.mass[j]),
+                                               p.Y, p.gamma)
+        return PairList(j=j, reach=jnp.where(valid, ri + rj, 0.0), k_n=k_n, c_n=c_n,
+                        k_t=p.kt_ratio * k_n, r_eff=r_eff, d_min=2.0 * jnp.minimum(ri, rj))
+
+    def wall_candidates(p: Params, s: State, pos, cover_x, cover_y):
+        """Per wall slot, the disks within reach of that wall (centre closer
+        than r + t/2 + skin): ``idx [n_wall, c]`` (n = empty), the mask
+        ``near [n, n_wall]`` and whether a slot had more than c. Only these
+        disks can touch the wall before the next rebuild: each disk and the
+        cover move less than skin/2 in between (the path bound). ``c`` is
+        ``cfg.wall_capacity`` (0: every disk in every slot)."""
+        dx, dy, hw = cell.wall_geometry(pos, p.L, p.h, p.blade_thickness, cover_x, cover_y, nb)
+        reach = s.radius[:, None] + hw[None, :] + cfg.skin
+        near = s.mask[:, None] & (dx * dx + dy * dy < reach * reach)
+        if not cfg.wall_capacity:
+            return None, near, jnp.zeros((), bool)
+        c = cfg.wall_capacity
+        idx = jnp.stack([jnp.nonzero(near[:, k], size=c, fill_value=n)[0]
+                         for k in range(n_wall)]).astype(jnp.int32)
+        return idx, near, jnp.any(jnp.sum(near, axis=0) > c)
+
+    def wall_list(p: Params, s: State, idx) -> WallList:
+        """The wall candidates ``idx [n_wall, c]`` with their coefficients;
+        ``idx`` None: every disk in every slot, ``[n, n_wall]``."""
+        hw = cell.slot_half_widths(p.blade_thickness, s.pos.dtype)
+        if idx is None:
+            ig, take, hw = None, lambda a: a[:, None], hw[None, :]
+            ok = take(s.mask)
+        else:
+            ig = jnp.where(idx < n, idx, 0)
+            take, hw = lambda a: a[ig], hw[:, None]
+            ok = (idx < n) & take(s.mask)
+        r = take(s.radius)
+        k_n, c_n = contact.normal_coefficients(r, take(s.mass), p.Y, p.gamma)
+        return WallList(i=idx, ig=ig, reach=jnp.where(ok, r + hw, 0.0), k_n=k_n, c_n=c_n,
+                        k_t=p.kt_ratio * k_n, r=r)
+
+    def contact_lists(p: Params, s: State):
+        """The lists for the steps up to the next rebuild, and the state with
+        the wall history of every disk out of a wall's reach set to 0 (it is
+        out of contact) and WALL_LIST_OVERFLOW flagged if a slot overflowed."""
+        # From the positions of the last rebuild (pos_ref and the cover's
+        # then): the list a rebuild made is made again at the start of each
+        # advance, and a run cut into chunks stays bit-equal.
+        idx, near, over = wall_candidates(p, s, s.pos_ref, s.cover_x_ref, s.cover_y_ref)
+        flag = jnp.where(over, WALL_LIST_OVERFLOW, 0).astype(s.nbr_error.dtype)
+        s = s.set(wall_hist=jnp.where(near, s.wall_hist, 0.0), nbr_error=s.nbr_error | flag)
+        pairs = pair_list(p, s)
+        # An empty slot cannot bond (reach 0); clear any flag left in one, which
+        # the kernel would otherwise carry along (it has no validity mask).
+        s = s.set(bond=s.bond & (pairs.reach > 0))
+        return s, Lists(pairs=pairs, walls=wall_list(p, s, idx))
+
+    # -- geometry --------------------------------------------------------------
+
+    def pair_geometry(p: Params, kin: Kinematics, pl: PairList):
+        """``(dx, dy, dist)`` from each disk to each listed partner, ``[n, m]``."""
+        j = pl.j
+        dx = cell.wrap_dx(kin.x[j] - kin.x[:, None], p.L)           # i -> j
+        dy = kin.y[j] - kin.y[:, None]
+        return dx, dy, _dist(dx * dx + dy * dy)
+
+    def wall_contact_geometry(p: Params, kin: Kinematics, wl: WallList, cover_x, cover_y):
+        """``(take, cov, dx, dy, dist)`` of the listed disks (or of every disk
+        in every slot) and their walls: ``take`` gathers a per-disk field
+        into the layout of the wall contacts, ``cov`` marks the cover's
+        slots, ``(dx, dy)`` points from the wall to the disk."""
+        dense = wl.i is None
+        take = (lambda a: a[:, None]) if dense else (lambda a: a[wl.ig])
+        cov = cover_walls[None, :] if dense else cover_walls[:, None]
+        dx, dy = cell.slot_vectors(take(kin.x), take(kin.y), p.L, p.h, cover_x, cover_y, nb,
+                                   axis=1 if dense else 0)
+        return take, cov, dx, dy, _dist(dx * dx + dy * dy)
+
+    def overlap_stats(xi, k_n, share):
+        """The normal energy, contact count and largest overlap of the
+        overlaps ``xi`` (``share``: 1/2 for pairs, each in two rows)."""
+        in_contact = xi > 0
+        return dict(pe=share * jnp.sum(contact.normal_energy(xi, k_n)),
+                    n_contacts=share * jnp.sum(in_contact),
+                    max_overlap=_max_all(jnp.where(in_contact, xi, 0.0)))
+
+    def merge_stats(pairs, walls, n_bonds):
+        """The pairs' and the walls' ``overlap_stats`` as one, with the bond count."""
+        return dict(pe=pairs["pe"] + walls["pe"],
+                    n_contacts=pairs["n_contacts"] + walls["n_contacts"], n_bonds=n_bonds,
+                    max_overlap=jnp.maximum(pairs["max_overlap"], walls["max_overlap"]))
+
+    # -- contact forces --------------------------------------------------------
+
+    def pair_forces(p: Params, s: State, kin: Kinematics, pl: PairList):
+        """Pairs: geometry of every slot of the dense list, the contact law
+        and the capillary bond, then the reduction to per-disk forces (each
+        pair is in both rows, so each disk sums its own side)."""
+        j = pl.j
+        dx, dy, dist = pair_geometry(p, kin, pl)
+        nx, ny = dx / dist, dy / dist
+        ri = s.radius[:, None]
+        spin = (kin.w[:, None] * ri + kin.w[j] * s.radius[j]) if rot else 0.0
+        c = contact_law(p, xi=pl.reach - dist, nx=nx, ny=ny,
+                        dvx=kin.vx[:, None] - kin.vx[j], dvy=kin.vy[:, None] - kin.vy[j],
+                        dvx_damp=kin.vdx[:, None] - kin.vdx[j],
+                        dvy_damp=kin.vdy[:, None] - kin.vdy[j],
+                        spin=spin, hist=s.hist, k_n=pl.k_n, c_n=pl.c_n, k_t=pl.k_t)
+        bond, fcap = contact.capillary_bond(s.bond, dist, pl.reach, pl.d_min, pl.r_eff, p.K,
+                                            p.bond_rupture)
+        fr = fcap - c.fn                                            # along n, on i
+        # Each contact's force in buffers of its own before the row sums:
+        # otherwise XLA's CPU backend fuses the contact law and the bond
+        # into the reduction, which then cost 8 us a step more (paper-720,
+        # one core, docs/performance.md 4.3).
+        fx, fy = _materialise(s.step, (fr * nx - c.ft * ny, fr * ny + c.ft * nx))
+        force = jnp.stack([_row_sum(fx), _row_sum(fy)], -1)
+        torque = _row_sum(ri * c.ft) if rot else None
+        return force, torque, c.hist, bond, dict(overlap_stats(c.xi, pl.k_n, 0.5),
+                                                 n_bonds=0.5 * jnp.sum(bond))
+
+    def wall_forces(p: Params, s: State, kin: Kinematics, wl: WallList, cover_x, cover_y,
+                    cover_vy, cover_vy_damp):
+        """Walls: the disks listed for each wall slot (``[n_wall, c]``,
+        gathered, the forces scattered back) or every disk in every slot
+        (``[n, n_wall]``, summed over the slots), their geometry with that
+        wall and the contact law (a wall moves with the cover for the
+        cover's slots)."""
+        dense = wl.i is None
+        hist = s.wall_hist if dense else s.wall_hist[wl.ig, slots[:, None]]
+        take, cov, dx, dy, dist = wall_contact_geometry(p, kin, wl, cover_x, cover_y)
+        nx, ny = -dx / dist, -dy / dist                 # disk -> wall
+        wvx = jnp.where(cov, cover_vx_mid(p, s.step), 0.0)
+        wvy, wvy_damp = jnp.where(cov, cover_vy, 0.0), jnp.where(cov, cover_vy_damp, 0.0)
+        k = contact_law(p, xi=wl.reach - dist, nx=nx, ny=ny,
+                        dvx=take(kin.vx) - wvx, dvy=take(kin.vy) - wvy,
+                        dvx_damp=take(kin.vdx) - wvx, dvy_damp=take(kin.vdy) - wvy_damp,
+                        spin=take(kin.w) * wl.r if rot else 0.0, hist=hist,
+                        k_n=wl.k_n, c_n=wl.c_n, k_t=wl.k_t)
+        fx = -k.fn * nx - k.ft * ny                     # on the disk
+        fy = -k.fn * ny + k.ft * nx
+        # As for the pairs: XLA would otherwise compute the wall law again in
+        # each scatter's operand (3.5 us a step, docs/performance.md 4.3).
+        fx, fy, k = _materialise(s.step, (fx, fy, k))
+        if dense:
+            force = jnp.stack([_row_sum(fx), _row_sum(fy)], -1)
+            torque = _row_sum(wl.r * k.ft) if rot else None
+            wall_hist = k.hist
+        else:
+            target = wl.i.reshape(-1)
+            force = jnp.zeros_like(s.pos).at[target].add(
+                jnp.stack([fx, fy], axis=-1).reshape(-1, 2), mode="drop")
+            torque = (jnp.zeros_like(s.radius).at[target].add((wl.r * k.ft).reshape(-1),
+                                                               mode="drop") if rot else None)
+            wall_hist = s.wall_hist.at[target, jnp.repeat(slots, wl.i.shape[1])].set(
+                k.hist.reshape(-1), mode="drop")
+        on_cover = -jnp.stack([jnp.sum(jnp.where(cov, fx, 0.0)), jnp.sum(jnp.where(cov, fy, 0.0))])
+        return force, torque, wall_hist, on_cover, overlap_stats(k.xi, wl.k_n, 1.0)
+
+    def forces(p: Params, s: State, vel, omega, cover_x, vel_damp=None, cover_vy_damp=None,
+               lists=None):
+        """``vel``, ``omega``, ``s.cover_vy`` drive the tangential increments;
+        ``vel_damp``, ``cover_vy_damp`` (default: the same) the normal dashpot.
+        ``lists``: the contact lists of the last rebuild (``contact_lists``);
+        None: built at these positions."""
+        vel_damp = vel if vel_damp is None else vel_damp
+        cover_vy_damp = s.cover_vy if cover_vy_damp is None else cover_vy_damp
+        if lists is None:
+            lists = Lists(pairs=pair_list(p, s),
+                          walls=wall_list(p, s, wall_candidates(p, s, s.pos, cover_x, s.cover_y)[0]))
+        # Materialised as contiguous [n] arrays before the gathers: otherwise
+        # XLA's CPU backend fuses the kicks that produce them into every
+        # gather, each then costing 15 us instead of 4 (profiler trace).
+        kin = _materialise(s.step, Kinematics(
+            x=s.pos[:, 0], y=s.pos[:, 1], vx=vel[:, 0], vy=vel[:, 1],
+            vdx=vel_damp[:, 0], vdy=vel_damp[:, 1], w=omega if rot else None))
+        fp, tp, hist, bond, auxp = pair_forces(p, s, kin, lists.pairs)
+        fw, tw, wall_hist, on_cover, auxw = wall_forces(p, s, kin, lists.walls, cover_x,
+                                                        s.cover_y, s.cover_vy, cover_vy_damp)
+        grav = jnp.stack([s.mass * p.gravity_x, -s.mass * p.gravity], axis=-1)
+        force = fp + fw + grav - p.drag * s.mass[:, None] * vel
+        force = jnp.where(s.mask[:, None], force, 0.0)
+        torque = jnp.where(s.mask, tp + tw, 0.0) if rot else jnp.zeros_like(s.omega)
+        aux = merge_stats(auxp, auxw, auxp["n_bonds"])
+        s = s.set(force=force, torque=torque, hist=hist, bond=bond, wall_hist=wall_hist,
+                  cover_fx=on_cover[0], cover_fy=on_cover[1])
+        return s, aux
+
+    # -- integration and observables ------------------------------------------
+
+    def inertia(s):
+        return 0.5 * s.mass * s.radius ** 2
+
+    def half_kick(p: Params, s: State):
+        """The first half kick of a step: the disks' velocities (0 on padded
+        slots) and the cover's vertical velocity at t + dt/2."""
+        half = 0.5 * p.dt
+        vel = jnp.where(s.mask[:, None], s.vel + half * s.force / s.mass[:, None], 0.0)
+        cvy = s.cover_vy + half * (cover_accel(p, s.cover_fy) - p.drag * s.cover_vy)
+        return vel, cvy
+
+    def path_increment(p: Params, s: State, vel, cvy):
+        """What the coming drift adds to the path bound: dt times the largest
+        speed of a disk or of the cover (the wall candidates hold while the
+        cover, too, moves less than skin/2)."""
+        vmax = jnp.sqrt(jnp.max(jnp.where(s.mask, jnp.sum(vel * vel, -1), 0.0)))
+        vmax = jnp.maximum(vmax, jnp.sqrt(cover_vx_mid(p, s.step + 1) ** 2 + cvy * cvy))
+        return p.dt * vmax
+
+    def look_ahead(p: Params, s: State):
+        """``(kick, increment)``: the next step's first half kick and what
+        its drift adds to the path bound. On-demand rebuilds decide with them
+        (make_advance) and hand them to ``integrate``: a rebuild changes
+        neither the velocities nor the forces they are made of."""
+        kick = half_kick(p, s)
+        return kick, path_increment(p, s, *kick)
+
+    def integrate(p: Params, s: State, lists=None, ahead=None):
+        """One velocity-Verlet step; returns the new state and the force aux.
+        ``lists``: as for ``forces``; ``ahead``: ``look_ahead(p, s)`` if
+        already computed."""
+        dt = p.dt
+        half = 0.5 * dt
+        m = s.mass[:, None]
+        (vel, cvy), increment = look_ahead(p, s) if ahead is None else ahead
+        path = s.path + increment
+        omega = s.omega + half * s.torque / inertia(s) if rot else s.omega
+        pos, pos_lo = kahan_add(s.pos, s.pos_lo, dt * vel)
+        pos = pos.at[:, 0].set(wrap_periodic(pos[:, 0], p.L))
+        pos = jnp.where(s.mask[:, None], pos, s.pos)
+        pos_lo = jnp.where(s.mask[:, None], pos_lo, 0.0)
+        cy, cy_lo = kahan_add(s.cover_y, s.cover_y_lo, dt * cvy)
+        stp = s.step + 1
+        cx, cx_lo = kahan_add(s.cover_x, s.cover_x_lo, cover_vx_mid(p, stp) * dt)
+        cx = wrap_periodic(cx, p.L)
+        # Predicted full-step velocities v_n + dt a_n for the normal dashpot.
+        vel_damp = jnp.where(s.mask[:, None], 2.0 * vel - s.vel, 0.0)
+        cvy_damp = 2.0 * cvy - s.cover_vy
+        s = s.set(pos=pos, pos_lo=pos_lo, cover_y=cy, cover_y_lo=cy_lo, cover_vy=cvy, step=stp,
+                  cover_x=cx, cover_x_lo=cx_lo, path=path)
+        s, aux = forces(p, s, vel, omega, cx, vel_damp, cvy_damp, lists)
+        vel = vel + half * s.force / m
+        vel = jnp.where(s.mask[:, None], vel, 0.0)
+        if rot:
+            omega = jnp.where(s.mask, omega + half * s.torque / inertia(s), 0.0)
+        cvy = (cvy + half * cover_accel(p, s.cover_fy)) / (1.0 + half * p.drag)
+        return s.set(vel=vel, omega=omega, cover_vy=cvy,
+                     ov_max=jnp.maximum(s.ov_max, aux["max_overlap"])), aux
+
+    def observables(p: Params, s: State, aux):
+        """Instantaneous observables of a state (aux: the forces' by-products,
+        or ``observe``'s overlap statistics)."""
+        dt = p.dt
+        M = p.cover_mass
+        mk = s.mask
+        ke = 0.5 * jnp.sum(jnp.where(mk, s.mass * jnp.sum(s.vel * s.vel, -1), 0.0))
+        if rot:
+            ke = ke + 0.5 * jnp.sum(jnp.where(mk, inertia(s) * s.omega ** 2, 0.0))
+        ke = ke + 0.5 * M * s.cover_vy ** 2
+        # gravity_x is not included in the potential energy (x is periodic).
+        pe = aux["pe"] + p.gravity * (jnp.sum(jnp.where(mk, s.mass * s.pos[:, 1], 0.0))
+                                      + M * s.cover_y) + p.cover_load * s.cover_y
+        return dict(cover_force_x=s.cover_fx, cover_force_y=s.cover_fy,
+                    time=s.step.astype(dt.dtype) * dt, cover_height=s.cover_y,
+                    cover_x=s.cover_x, cover_vy=s.cover_vy, kinetic_energy=ke,
+                    potential_energy=pe, n_contacts=aux["n_contacts"].astype(dt.dtype),
+                    n_bonds=aux["n_bonds"].astype(dt.dtype), max_overlap=aux["max_overlap"])
+
+    def step(p: Params, s: State):
+        """One step and all its observables (``obs``: see OBS_MEAN, OBS_INST)."""
+        s, aux = integrate(p, s)
+        return s, observables(p, s, aux)
+
+    def observe(p: Params, s: State, lists: Lists):
+        """Observables of a state that a step reached, without advancing it:
+        the overlaps at its positions (the geometry without the contact
+        law, docs/performance.md 4.5) and its bonds, which that
+        step's forces made at these positions (the bond update is
+        idempotent there). ``lists``: the contact lists of the last
+        rebuild."""
+        kin = Kinematics(x=s.pos[:, 0], y=s.pos[:, 1], vx=None, vy=None, vdx=None, vdy=None,
+                         w=None)
+        pl, wl = lists.pairs, lists.walls
+        pairs = overlap_stats(pl.reach - pair_geometry(p, kin, pl)[2], pl.k_n, 0.5)
+        wall_dist = wall_contact_geometry(p, kin, wl, s.cover_x, s.cover_y)[4]
+        walls = overlap_stats(wl.reach - wall_dist, wl.k_n, 1.0)
+        return observables(p, s, merge_stats(pairs, walls, 0.5 * jnp.sum(s.bond)))
+
+    def rebuild(p: Params, s: State):
+        box = jnp.stack([p.L, s.ybox]).astype(s.pos.dtype)
+        idx, err = builder.build(s.pos, box)
+        hist = remap(s.hist, s.nbr_idx, idx, n)
+        bond = remap(s.bond, s.nbr_idx, idx, n)
+        return s.set(nbr_idx=idx, pos_ref=s.pos, cover_x_ref=s.cover_x, cover_y_ref=s.cover_y,
+                     hist=hist, bond=bond, path=jnp.zeros_like(s.path),
+                     nbr_error=s.nbr_error | err.astype(s.nbr_error.dtype))
+
+    def check_skin(p: Params, s: State):
+        # The end-of-block displacement can miss a disk that went out and
+        # came back within the block; the path bound cannot.
+        disp = jnp.maximum(max_displacement(s.pos, s.pos_ref, p.L, s.mask), s.path)
+        return s.set(disp_ratio=jnp.maximum(s.disp_ratio, 2.0 * disp / cfg.skin))
+
+    def initial_forces(p: Params, s: State):
+        """Forces at t for a fresh state, without advancing any history."""
+        s2, _ = forces(p, s, s.vel, s.omega, s.cover_x)
+        return s.set(force=s2.force, torque=s2.torque, cover_fx=s2.cover_fx, cover_fy=s2.cover_fy)
+
+    return dict(step=step, integrate=integrate, observe=observe, forces=forces,
+                rebuild=rebuild, contact_lists=contact_lists, check_skin=check_skin,
+                initial_forces=initial_forces, look_ahead=look_ahead)
+
+
+def _gated(f, n_active, step_of):
+    """A scan body ``(c, k) -> f(c)`` that leaves the carry as it is, with
+    zero outputs, from index ``k = n_active`` on (a traced count; None:
+    always ``f``). One compiled program then runs any shorter count.
+    ``step_of(c)``: the carry's step count, which the zeros are made from
+    (under shard_map they must vary over the devices as f's outputs do)."""
+    if n_active is None:
+        return lambda c, k: f(c)
+
+    def skip(c, out):
+        zero = step_of(c) * 0
+        return c, jax.tree.map(lambda a: jnp.full(a.shape, zero, a.dtype), out)
+
+    def body(c, k):
+        out = jax.eval_shape(f, c)[1]
+        return jax.lax.cond(k < n_active, f, lambda c: skip(c, out), c)
+    return body
+
+
+def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: bool = False):
+    """``advance(params, state, n_records, n_active=None) -> (state,
+    signals)`` (jit/vmap-able).
+
+    Runs ``n_records * record_every`` steps. ``signals`` holds one entry per
+    record: window means of the cover forces, instantaneous values of the
+    rest (see OBS_MEAN, OBS_INST). ``n_records`` is static. ``n_active`` (a
+    traced integer, a multiple of ``advance.records_multiple``; None: all)
+    runs only the first ``n_active`` records: the state stops there and the
+    signals after it are zeros, so one compiled length serves every shorter
+    chunk of a run (the driver's tail chunks and frame cuts). In the scan
+    forms a conditional per record skips them; it is not batched (every
+    member runs the same count), so it stays a conditional under vmap. In
+    the while loops of on-demand records a skipped record runs no step and
+    its outputs are zeroed. The neighbour list is rebuilt
+
+    * on demand (``cfg.rebuild_on_demand``): before a step after which the
+      path bound ``state.path`` would reach ``REBUILD_AT`` of skin/2 (the
+      coming drift is known from the half kick: a fast disk or a falling
+      cover cannot overshoot the trigger in one step). The pairs'
+      coefficients come from ``state.nbr_idx`` and the wall candidates from
+      the positions of the last rebuild (``pos_ref``, ``cover_x_ref``,
+      ``cover_y_ref``) at the start of each call, so a chunked run and an
+      uninterrupted one take the same steps with the same lists, bit for
+      bit;
+    * or every ``rebuild_every`` steps, at step counts that are multiples of
+      it (what a vmapped batch needs: under vmap a conditional runs both
+      branches).
+
+    Either way the skin bound is checked at every record or rebuild
+    (``check_skin``: ``state.disp_ratio``).
+
+    ``reverse_mode``: the steps of an on-demand record as a ``lax.scan`` of
+    steps with a conditional rebuild in each, which ``jax.grad`` can
+    differentiate. Otherwise (the default, for forward runs and
+    ``jax.jacfwd``) they run as while loops that carry the contact lists in
+    place and rebuild between the loops, with no rebuild conditional:
+    carrying the lists through a conditional at every step cost 16 us a
+    step of 83 (paper-720 on one core; docs/performance.md 4.5). The two
+    take the same steps with the same lists. ``remat`` implies it (it only
+    serves reverse mode). A fixed cadence has no per-step conditional and
+    one form for both.
+    """
+    fns = make_step(cfg, builder)
+    rebuild, contact_lists, check = fns["rebuild"], fns["contact_lists"], fns["check_skin"]
+    integrate, observe, look_ahead = fns["integrate"], fns["observe"], fns["look_ahead"]
+    rb, rec = cfg.rebuild_every, cfg.record_every
+
+    # Only the cover forces are needed every step (window means); the
+    # instantaneous observables are evaluated once, at the end of a window,
+    # from the overlaps there and the state's bonds (observe). Keeping the
+    # last step's force by-products instead was slower: XLA drops the
+    # by-products' reductions from the steps that discard them, and keeping
+    # them costs every step (a driver chunk 98-101 against 106-110 us per
+    # step, one core, benchmarks/profile_step.py, 2026-12-17;
+    # docs/performance.md 4.4).
+    def window_signals(p, s, lists, fx, fy):
+        out = observe(p, s, lists)
+        out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
+        return out
+
+    def run_steps(p, s, k, lists):
+        def body(s, _):
+            s, _ = integrate(p, s, lists)
+            return s, (s.cover_fx, s.cover_fy)
+        s, (fx, fy) = jax.lax.scan(body, s, None, length=k)
+        return s, window_signals(p, s, lists, fx, fy)
+
+    if cfg.rebuild_on_demand:
+        trigger = REBUILD_AT * 0.5 * cfg.skin
+
+        def due(s, ahead):
+            """A rebuild is due before the step whose drift ``ahead`` would
+            take the path bound to the trigger."""
+            return s.path + ahead[1] >= trigger
+
+        def renew(p, s):
+            """Rebuild now; the skin bound is checked before the rebuild
+            resets the path."""
+            return contact_lists(p, rebuild(p, check(p, s)))
+
+        def step(p, c):
+            s, lists = c
+            ahead = look_ahead(p, s)
+            s, lists = jax.lax.cond(due(s, ahead), lambda s, _: renew(p, s),
+                                    lambda s, lists: (s, lists), s, lists)
+            s, _ = integrate(p, s, lists, ahead)
+            return (s, lists), (s.cover_fx, s.cover_fy)
+
+        def record(p, c):
+            c, (fx, fy) = jax.lax.scan(lambda c, _: step(p, c), c, None, length=rec)
+            s, lists = c
+            return (check(p, s), lists), window_signals(p, s, lists, fx, fy)
+
+        if remat:
+            record = jax.checkpoint(record)
+
+        def record_loops(p, c, n_steps):
+            """The first ``n_steps`` steps of a record (``rec`` or 0) as while
+            loops: the steps up to the first rebuild due or the record's
+            end; then, while steps are left, a rebuild (one is due: that is
+            why the steps stopped), one step (always, as in ``step``: a
+            single drift past the trigger cannot stall the loop) and the
+            steps up to the next rebuild due. No rebuild conditional is
+            left."""
+            s, lists = c
+            # (Made from the state: under shard_map they must vary over the devices.)
+            zeros = jnp.full((rec,), s.step * 0, s.cover_fx.dtype)
+
+            def one(c):
+                s, lists, ahead, k, fx, fy = c
+                s, _ = integrate(p, s, lists, ahead)
+                return (s, lists, look_ahead(p, s), k + 1, fx.at[k].set(s.cover_fx),
+                        fy.at[k].set(s.cover_fy))
+
+            def until_due(c):
+                return jax.lax.while_loop(lambda c: (c[3] < n_steps) & ~due(c[0], c[2]), one,
+                                          c)
+
+            def rebuilt(c):
+                return until_due(one(renew(p, c[0]) + c[2:]))
+
+            c = until_due((s, lists, look_ahead(p, s), 0, zeros, zeros))
+            s, lists, _, _, fx, fy = jax.lax.while_loop(lambda c: c[3] < n_steps, rebuilt, c)
+            # A record that runs no step leaves the state as it was.
+            s = s.set(disp_ratio=jnp.where(n_steps > 0, check(p, s).disp_ratio, s.disp_ratio))
+            return (s, lists), window_signals(p, s, lists, fx, fy)
+
+        def advance(p, s, n_records: int, n_active=None):
+            c = contact_lists(p, s)
+            if reverse_mode or remat:
+                (s, _), obs = jax.lax.scan(_gated(lambda c: record(p, c), n_active,
+                                                  lambda c: c[0].step), c, jnp.arange(n_records))
+                return s, obs
+
+            def body(c, r):
+                active = True if n_active is None else r < n_active
+                c, out = record_loops(p, c, jnp.where(active, rec, 0))
+                return c, jax.tree.map(lambda a: jnp.where(active, a, jnp.zeros_like(a)), out)
+            (s, _), obs = jax.lax.scan(body, c, jnp.arange(n_records))
+            return s, obs
+        advance.records_multiple = 1
+        return advance, fns
+
+    if rec <= rb:
+        per_block = rb // rec
+
+        def block(p, s):
+            s, lists = contact_lists(p, rebuild(p, s))
+
+            def one(s, _):
+                return run_steps(p, s, rec, lists)
+            s, obs = jax.lax.scan(one, s, None, length=per_block)
+            return check(p, s), obs
+
+        if remat:
+            block = jax.checkpoint(block)
+
+        def advance(p, s, n_records: int, n_active=None):
+            if n_records % per_block:
+                raise ValueError(f"n_records={n_records} must be a multiple of "
+                                 f"rebuild_every/record_every={per_block}")
+            s, obs = jax.lax.scan(
+                _gated(lambda s: block(p, s), None if n_active is None else n_active // per_block,
+                       lambda s: s.step), s, jnp.arange(n_records // per_block))
+            return s, {k: v.reshape((-1,) + v.shape[2:]) for k, v in obs.items()}
+        advance.records_multiple = per_block
+    else:
+        per_rec = rec // rb
+
+        def block(p, s):
+            s, lists = contact_lists(p, rebuild(p, s))
+            s, obs = run_steps(p, s, rb, lists)
+            return check(p, s), obs
+
+        if remat:
+            block = jax.checkpoint(block)
+
+        def record(p, s):
+            s, obs = jax.lax.scan(lambda s, _: block(p, s), s, None, length=per_rec)
+            out = {k: obs[k].mean(0) for k in OBS_MEAN}
+            out.update({k: obs[k][-1] for k in OBS_INST})
+            return s, out
+
+        def advance(p, s, n_records: int, n_active=None):
+            return jax.lax.scan(_gated(lambda s: record(p, s), n_active, lambda s: s.step), s,
+                                jnp.arange(n_records))
+        advance.records_multiple = 1
+    return advance, fns
