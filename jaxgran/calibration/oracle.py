@@ -65,6 +65,7 @@ from jaxgran.model.health import overlap_too_large, skin_violated
 from jaxgran.model.neighbors import GROWABLE, NeighborBuilder, error_code, until_it_fits
 from jaxgran.model.step import make_advance, state_from_arrays
 from jaxgran.engine import packing
+from jaxgran.calibration.history import CalibrationError, read_history, write_history
 
 __all__ = ["OBSERVABLES", "DEFAULT_OBSERVABLES", "CALIBRATABLE", "CalibrationError", "Target",
            "Windows", "steady_windows", "window_statistics", "make_target",
@@ -83,10 +84,6 @@ OBSERVABLES = {
 DEFAULT_OBSERVABLES = ("force_x_mean", "force_x_std", "force_y_mean", "temperature_y")
 # Parameters the calibrator may fit (all strictly positive: fitted in log space).
 CALIBRATABLE = ("K", "gamma", "mu", "kt_ratio", "Y", "cover_mass")
-
-
-class CalibrationError(RuntimeError):
-    """A calibration went wrong (a window exploded, overflowed for good, NaN)."""
 
 
 @_dc.dataclass
@@ -746,25 +743,16 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
 
 def save_history(path, result: CalibrationResult, target: Target):
     """A calibration's history arrays and its result (JSON), with the target's
-    source, observables and velocities, to an HDF5 file."""
-    import h5py
-    with h5py.File(path, "w") as f:
-        g = f.create_group("history")
-        for k, v in result.history.items():
-            g[k] = v
-        f.attrs["result_json"] = json.dumps(result.as_json(), default=float)
-        f.attrs["target"] = target.source
-        f.attrs["observables"] = json.dumps(list(target.observables))
-        f.attrs["velocities_cm_s"] = np.asarray(target.velocities)
+    source, observables and velocities, to an HDF5 file (history.write_history)."""
+    write_history(path, result.history, result.as_json(), target=target.source,
+                  observables=json.dumps(list(target.observables)),
+                  velocities_cm_s=np.asarray(target.velocities))
 
 
 def load_history(path) -> dict:
     """What ``save_history`` wrote: the history arrays and ``result`` (the result's dict)."""
-    import h5py
-    with h5py.File(path, "r") as f:
-        out = {k: f["history"][k][()] for k in f["history"]}
-        out["result"] = json.loads(f.attrs["result_json"])
-    return out
+    history, result, _ = read_history(path)
+    return {**history, "result": result}
 
 
 # ---------------------------------------------------------------------------

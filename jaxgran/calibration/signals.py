@@ -50,7 +50,6 @@ point-major, ``b = (p R + r) M + m``.
 from __future__ import annotations
 
 import dataclasses as _dc
-import json
 import math
 import time
 
@@ -60,7 +59,7 @@ import numpy as np
 
 from jaxgran.model import params as P
 from jaxgran.engine import system as S
-from jaxgran.calibration.oracle import CalibrationError
+from jaxgran.calibration.history import CalibrationError, read_history, write_history
 from jaxgran.engine.batching import batch_sharding, place
 from jaxgran.io.progress import Progress
 from jaxgran.engine.runner import grow_capacity
@@ -902,14 +901,11 @@ def load_history(path, **missing):
     the rows of its final surface (``missing`` fills keys an older history
     lacks; ``target_repeats`` defaults to 1) and the profile check's final
     ``(t, held, probed log estimate)`` or None."""
-    from jaxgran.io.hdf5 import open_hdf5
-    with open_hdf5(path) as f:
-        h = f["history"]
-        info = json.loads(f.attrs["result_json"])
-        rows = {k: (h[k][()] if k in h else missing[k]) for k in ROW_KEYS}
-        rows["target_repeats"] = int(h["target_repeats"][()]) if "target_repeats" in h else 1
-        probe = ((h["probe_t_final"][()], h["probe_held"][()], h["probe_points"][0, 0])
-                 if "probe_held" in h else None)
+    h, info, _ = read_history(path)
+    rows = {k: (h[k] if k in h else missing[k]) for k in ROW_KEYS}
+    rows["target_repeats"] = int(h["target_repeats"]) if "target_repeats" in h else 1
+    probe = ((h["probe_t_final"], h["probe_held"], h["probe_points"][0, 0])
+             if "probe_held" in h else None)
     return info, rows, probe
 
 
@@ -943,10 +939,6 @@ def reanalyze(path, **missing) -> dict:
 
 
 def save_history(path, result: FitResult):
-    """The iterations of a signals-only fit and its result to an HDF5 file."""
-    import h5py
-    with h5py.File(path, "w") as f:
-        g = f.create_group("history")
-        for k, v in result.history.items():
-            g[k] = np.asarray(v)
-        f.attrs["result_json"] = json.dumps(result.as_json(), default=float)
+    """The iterations of a signals-only fit and its result to an HDF5 file
+    (history.write_history)."""
+    write_history(path, result.history, result.as_json())

@@ -787,7 +787,7 @@ def main(argv=None):
         print(f"\njaxgran: {e}", file=sys.stderr)
         return 128 + int(e.signum)
     except RuntimeError as e:
-        from jaxgran.calibration.oracle import CalibrationError
+        from jaxgran.calibration.history import CalibrationError
         if not isinstance(e, CalibrationError):
             raise
         print(f"\njaxgran: calibration stopped: {e}", file=sys.stderr)
