@@ -130,12 +130,14 @@ def golden(tmp: Path) -> dict:
     tgt = M.read_target(str(tmp / "signals.h5"))
     _flat("fit/target", {k: getattr(tgt, k) for k in ("mean", "sd", "velocities")
                          if hasattr(tgt, k)}, out)
-    kw = dict(preset="small", names=("K", "gamma"), init={"K": 2 * truth["K"],
-                                                          "gamma": 0.5 * truth["gamma"]},
-              overrides=[("dtype", "float64")], method="surrogate", iterations=2, true=truth, progress=False, replicas=2,
-              measure_seconds=0.02, warmup_seconds=0.03, probe_rounds=0)
-    fit_config = getattr(Fs, "FitConfig", None)
-    res = Fs.fit(tgt, **kw) if fit_config is None else Fs.fit(tgt, config=fit_config(**kw))
+    problem = dict(preset="small", names=("K", "gamma"), init={"K": 2 * truth["K"],
+                                                               "gamma": 0.5 * truth["gamma"]},
+                   overrides=[("dtype", "float64")], true=truth, progress=False)
+    how = dict(method="surrogate", iterations=2, replicas=2, measure_seconds=0.02,
+               warmup_seconds=0.03, probe_rounds=0)
+    fit_config = getattr(Fs, "FitConfig", None)     # the 26 keywords became a FitConfig
+    res = (Fs.fit(tgt, **problem, **how) if fit_config is None
+           else Fs.fit(tgt, **problem, config=fit_config(**how)))
     out["fit/recovered"] = np.array([res.recovered[k] for k in ("K", "gamma")])
     _flat("fit/history", getattr(res, "history", {}), out)
     print(f"fit: {time.time() - t0:.1f} s", flush=True)

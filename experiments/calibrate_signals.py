@@ -96,8 +96,9 @@ def main(argv=None):
             tag = f"{method}_K{fK:g}_g{fg:g}"
             if tag in done:
                 continue
-            res = F.fit(target, preset="small", init=init, method=method, replicas=a.replicas,
-                        iterations=4 if a.quick else a.iterations, true=TRUE,
+            res = F.fit(target, preset="small", init=init, true=TRUE,
+                        config=F.FitConfig(method=method, replicas=a.replicas,
+                                           iterations=4 if a.quick else a.iterations),
                         progress=sys.stderr.isatty())
             F.save_history(out / f"history_signals_{tag}.h5", res)
             info = res.as_json()

@@ -42,8 +42,9 @@ def main(argv=None):
     fin = F.final_estimate(rows, names)
     before = {k: fin[k] for k in ("uncertainty", "interval", "identifiable")}
     fin, log = F.profile_check(target, fin, preset=a.preset, names=names, lo=rows["lo"],
-                               hi=rows["hi"], overrides=a.overrides, rounds=a.rounds,
-                               statistics=tuple(info["statistics"]))
+                               hi=rows["hi"], overrides=a.overrides,
+                               config=F.FitConfig(probe_rounds=a.rounds,
+                                                  statistics=tuple(info["statistics"])))
     out = dict(command="python experiments/profile_check.py " + " ".join(
                    argv if argv is not None else __import__("sys").argv[1:]),
                history=a.history, params=names, estimate=fin["recovered"],

@@ -20,7 +20,7 @@
 # and stripped of everything else (`measured.strip_to_signals`); a CSV file
 # per velocity works the same way (docs/calibration.md, section 6).
 #
-# The calibrator (`fit_signals.fit`) needs no gradient of the long-time
+# The calibrator (`jaxgran.calibration.signals.fit`) needs no gradient of the long-time
 # statistics: a population of systems around the current point, run as one
 # batch, gives a local response surface of the stationary statistics, and a
 # damped Gauss-Newton step moves the point. It reports an uncertainty and
@@ -83,7 +83,7 @@ ax.set_xlabel("t (s)"); ax.set_ylabel("-F_x (dyn)"); ax.legend()
 # %%
 init = {"K": 2.0 * true["K"], "gamma": 0.5 * true["gamma"]}
 res = F.fit(target, preset="small", names=("K", "gamma"), init=init, true=true,
-            progress=False, **fit_kw)
+            config=F.FitConfig(**fit_kw), progress=False)
 for k in res.names:
     lo, hi = res.interval[k]
     print(f"{k}: {res.recovered[k]:.4g} (true {true[k]:.4g}), sd(log) {res.uncertainty[k]:.3f}, "

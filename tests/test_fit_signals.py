@@ -78,8 +78,9 @@ def test_stripped_file_holds_only_signals_and_gives_the_same_fit(run_file):
     tf, ts = measured.read_target(str(full)), measured.read_target(str(stripped))
     assert ts.preset == "small"
     kw = dict(preset="small", names=("K", "gamma"), init={"K": 6.21e5, "gamma": 60.62},
-              iterations=2, replicas=1, measure_seconds=0.02, warmup_seconds=0.0,
-              burn_seconds=0.0, probe_rounds=1, probe_evaluations=2, probe_burn_seconds=0.0,
+              config=F.FitConfig(iterations=2, replicas=1, measure_seconds=0.02,
+                                 warmup_seconds=0.0, burn_seconds=0.0, probe_rounds=1,
+                                 probe_evaluations=2, probe_burn_seconds=0.0),
               progress=False)
     rf, rs = F.fit(tf, **kw), F.fit(ts, **kw)
     assert rf.recovered == rs.recovered and rf.uncertainty == rs.uncertainty
@@ -93,9 +94,11 @@ def test_eki_runs_and_its_profile_check_gets_its_own_population(run_file):
     settles a surrogate-shaped population (2n+1 points) at the estimate."""
     _, stripped = run_file
     res = F.fit(measured.read_target(str(stripped)), preset="small", names=("K", "gamma"),
-                init={"K": 6.21e5, "gamma": 60.62}, method="eki", ensemble=4, iterations=2,
-                replicas=1, measure_seconds=0.02, warmup_seconds=0.0, burn_seconds=0.0,
-                probe_rounds=1, probe_evaluations=2, probe_burn_seconds=0.0, progress=False)
+                init={"K": 6.21e5, "gamma": 60.62},
+                config=F.FitConfig(method="eki", ensemble=4, iterations=2, replicas=1,
+                                   measure_seconds=0.02, warmup_seconds=0.0, burn_seconds=0.0,
+                                   probe_rounds=1, probe_evaluations=2, probe_burn_seconds=0.0),
+                progress=False)
     assert res.history["probe_points"].shape == (1, 5, 2)
     assert np.all(np.isfinite(res.history["probe_response"]))
     assert all(np.isfinite(v) and v > 0 for v in res.recovered.values())

@@ -615,25 +615,26 @@ def _design(center, delta):
     return np.array(pts)
 
 
-def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
-        overrides=(), method: str = "surrogate", iterations: int = 10,
-        statistics=DEFAULT_STATISTICS, replicas: int = 3, ensemble: int = 8,
-        delta: float = 0.15, max_step: float = 0.5, damping: float = 0.1,
-        block_seconds: float = 0.01, burn_seconds: float = 0.01,
-        measure_seconds: float = 0.03, warmup_seconds: float = 0.05,
-        bounds: float = 8.0, seed: int = 0, reprepare_at: int | None = -1,
-        probe_rounds: int = 3, probe_evaluations: int = 3, probe_burn_seconds: float = 0.03,
-        true: dict | None = None, progress: bool = True, verbose: bool = False) -> FitResult:
-    """Fit ``names`` to the signal statistics of ``target``; see the module docstring.
+@_dc.dataclass(frozen=True)
+class FitConfig:
+    """How a signals fit searches and measures; :func:`fit`'s own arguments
+    say what is fitted (the target, the cell, the parameters and their
+    starting values). Checked when made.
 
-    ``init``: starting values; ``bounds``: the search stays within a factor
-    ``bounds`` of them. ``method``: "surrogate" (centre and axis points,
-    ``replicas`` members each) or "eki" (``ensemble`` points, one member
-    each). The estimate is the minimum of the response surface fitted to
-    every member of the last half of the iterations.
+    ``method``: "surrogate" (centre and axis points ``delta`` apart in log
+    space, ``replicas`` members each; a damped step of at most ``max_step``
+    to the response surface's minimum, ``damping`` its Levenberg term) or
+    "eki" (``ensemble`` points, one member each, spread over ``replicas``
+    packings). ``iterations`` (>= 2); the estimate is the minimum of the
+    response surface fitted to every member of the last half of them.
+    ``statistics`` (:mod:`jaxgran.analysis.sigstats` names) over blocks of
+    ``block_seconds``; every evaluation re-shears ``burn_seconds`` and
+    measures ``measure_seconds``, the packings first sheared
+    ``warmup_seconds``. ``bounds``: the search stays within this factor of
+    the starting values. ``seed``: the EKI draws and the bootstrap.
 
-    ``reprepare_at``: at that iteration (default -1: a third of the way)
-    the packings are settled anew at the current centre (:meth:`Population.
+    ``reprepare_at``: at that iteration (-1: a third of the way) the
+    packings are settled anew at the current centre (:meth:`Population.
     reprepare`), so that the measured half of the fit runs on packings
     prepared like the target's; None: never.
 
@@ -642,40 +643,83 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
     estimate and the edges of its intervals, the first after
     ``probe_burn_seconds`` of re-shear.
     """
-    if method not in ("surrogate", "eki"):
-        raise P.ParameterError(f"method must be surrogate or eki, got {method!r}")
+    method: str = "surrogate"
+    iterations: int = 10
+    statistics: tuple = DEFAULT_STATISTICS
+    replicas: int = 3
+    ensemble: int = 8
+    delta: float = 0.15
+    max_step: float = 0.5
+    damping: float = 0.1
+    block_seconds: float = 0.01
+    burn_seconds: float = 0.01
+    measure_seconds: float = 0.03
+    warmup_seconds: float = 0.05
+    bounds: float = 8.0
+    seed: int = 0
+    reprepare_at: int | None = -1
+    probe_rounds: int = 3
+    probe_evaluations: int = 3
+    probe_burn_seconds: float = 0.03
+
+    def __post_init__(self):
+        object.__setattr__(self, "statistics", tuple(self.statistics))
+        if self.method not in ("surrogate", "eki"):
+            raise P.ParameterError(f"method must be surrogate or eki, got {self.method!r}")
+        if self.iterations < 2:
+            raise P.ParameterError(f"iterations must be >= 2, got {self.iterations}")
+        if self.probe_rounds < 0 or (self.probe_rounds and self.probe_evaluations < 1):
+            raise P.ParameterError("probe_rounds must be >= 0 and probe_evaluations >= 1, got "
+                                   f"{self.probe_rounds} and {self.probe_evaluations}")
+        try:
+            check_names(self.statistics)
+        except ValueError as e:
+            raise P.ParameterError(str(e)) from None
+
+    def replace(self, **changes) -> "FitConfig":
+        """A copy with ``changes`` (checked again)."""
+        return _dc.replace(self, **changes)
+
+
+def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
+        overrides=(), config: FitConfig = FitConfig(), true: dict | None = None,
+        progress: bool = True, verbose: bool = False) -> FitResult:
+    """Fit ``names`` to the signal statistics of ``target`` from ``init``
+    (starting values, each > 0: fitted in log space), the members built
+    from ``preset`` with ``overrides``; ``config`` (:class:`FitConfig`):
+    how it searches and measures. ``true``: known values, reported against.
+    See the module docstring.
+    """
+    if not isinstance(config, FitConfig):
+        raise P.ParameterError(f"config must be a FitConfig, got {type(config).__name__}")
     bad = [n for n in names if n not in FITTABLE]
     if bad:
         raise P.ParameterError(f"parameter {bad[0]!r} cannot be fitted from signals; allowed: "
                                f"{', '.join(FITTABLE)}")
     if set(init) != set(names):
         raise P.ParameterError(f"init must give exactly {', '.join(names)}")
-    if iterations < 2:
-        raise P.ParameterError(f"iterations must be >= 2, got {iterations}")
-    if probe_rounds < 0 or (probe_rounds and probe_evaluations < 1):
-        raise P.ParameterError("probe_rounds must be >= 0 and probe_evaluations >= 1, got "
-                               f"{probe_rounds} and {probe_evaluations}")
-    try:
-        check_names(statistics)
-    except ValueError as e:
-        raise P.ParameterError(str(e)) from None
     for k, v in init.items():
         if not v > 0:
             raise P.ParameterError(f"init: {k} must be > 0 (fitted in log space), got {v}")
+    c = config
+    method, iterations, statistics, replicas = c.method, c.iterations, c.statistics, c.replicas
+    block_seconds, burn_seconds = c.block_seconds, c.burn_seconds
+    measure_seconds, warmup_seconds = c.measure_seconds, c.warmup_seconds
+    seed, reprepare_at, probe_rounds = c.seed, c.reprepare_at, c.probe_rounds
     t_start = time.time()
     if reprepare_at == -1:
         reprepare_at = iterations // 3
     n = len(names)
     theta0 = np.log(np.array([float(init[k]) for k in names]))
-    lo, hi = theta0 - math.log(bounds), theta0 + math.log(bounds)
+    lo, hi = theta0 - math.log(c.bounds), theta0 + math.log(c.bounds)
     ts, n_rep = target.record_seconds(), target.repeats()
     tmean, tse, _ = target.statistics(statistics, block_seconds)
     y, yse = _vec(tmean, statistics), _vec(tse, statistics)
     rng = np.random.default_rng(seed)
     if method == "surrogate":
-        points, M = _design(theta0, delta), replicas
+        points, M = _design(theta0, c.delta), replicas
     else:
-        points, M = theta0 + 0.3 * rng.standard_normal((ensemble, n)), 1
+        points, M = theta0 + 0.3 * rng.standard_normal((c.ensemble, n)), 1
         points[0] = theta0
     points = np.clip(points, lo, hi)
     # EKI: one member per point, the points spread over `replicas` packings.
@@ -706,8 +750,8 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         th = np.repeat(pop.points, M, axis=0)
         sid = np.array([m + M * pop.point_seeds[p] for p in range(pop.P) for m in range(M)])
         good = np.repeat(okp, M)
-        a, J, c, _ = regression_jacobian(th[good], G[good])
-        res = G[good] - (a + (th[good] - c) @ J.T)
+        a, J, c0, _ = regression_jacobian(th[good], G[good])
+        res = G[good] - (a + (th[good] - c0) @ J.T)
         rows_th.append(th[good])
         rows_g.append(G[good])
         rows_bse.append(E[good])
@@ -715,13 +759,14 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         sig = _sigma(res, sid[good], E[good], yse, ts, member_s, repeats=n_rep)
         loss = float(np.mean(((a - y) / sig) ** 2))
         if method == "surrogate":
-            center = pop.points[0] if okp[0] else c
-            new_center = surface_minimum(a, J, c, y, sig, lo, hi, damping=damping, anchor=center)
+            center = pop.points[0] if okp[0] else c0
+            new_center = surface_minimum(a, J, c0, y, sig, lo, hi, damping=config.damping,
+                                         anchor=center)
             step = new_center - center
             norm = np.linalg.norm(step)
-            if norm > max_step:
-                new_center = center + step * (max_step / norm)
-            points = np.clip(_design(new_center, delta), lo, hi)
+            if norm > config.max_step:
+                new_center = center + step * (config.max_step / norm)
+            points = np.clip(_design(new_center, config.delta), lo, hi)
         else:
             # EKI with perturbed observations, whitened so the noise is I.
             ok_idx = np.flatnonzero(okp)
@@ -768,10 +813,7 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         fin, plog = profile_check(
             target, fin, preset=preset, names=names, lo=lo, hi=hi,
             population=pop if method == "surrogate" else None, overrides=overrides,
-            statistics=statistics, replicas=replicas, block_seconds=block_seconds,
-            burn_seconds=burn_seconds, measure_seconds=measure_seconds,
-            warmup_seconds=warmup_seconds, rounds=probe_rounds, evaluations=probe_evaluations,
-            probe_burn_seconds=probe_burn_seconds, on_round=on_round, verbose=verbose)
+            config=config, on_round=on_round, verbose=verbose)
         hist.update(plog)
         bar.update(iterations + probe_rounds, "done")
     bar.close()
@@ -791,16 +833,20 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
 
 def profile_check(target: SignalTarget, fin: dict, *, preset: str, names, lo, hi,
                   population: "Population | None" = None, overrides=(),
-                  statistics=DEFAULT_STATISTICS, replicas: int = 3, block_seconds: float = 0.01,
-                  burn_seconds: float = 0.01, measure_seconds: float = 0.03,
-                  warmup_seconds: float = 0.05, rounds: int = 3, evaluations: int = 3,
-                  probe_burn_seconds: float = 0.03, on_round=None, verbose: bool = False):
+                  config: FitConfig = FitConfig(), on_round=None, verbose: bool = False):
     """:func:`probe_profile` at the estimate of ``fin``
-    (:func:`final_estimate`), then :func:`apply_profile`. ``population``:
-    a surrogate population (``2n+1`` points) to continue; None: one is
-    settled at the estimate (as :meth:`Population.reprepare` does) and
-    sheared for ``warmup_seconds`` first. Returns ``(fin, log)``, ``log``
-    the ``probe_*`` arrays that the history stores."""
+    (:func:`final_estimate`), then :func:`apply_profile`, with the
+    statistics, measurement and ``probe_*`` settings of ``config``.
+    ``population``: a surrogate population (``2n+1`` points) to continue;
+    None: one is settled at the estimate (as :meth:`Population.reprepare`
+    does) and sheared for ``config.warmup_seconds`` first. Returns ``(fin,
+    log)``, ``log`` the ``probe_*`` arrays that the history stores."""
+    c = config
+    statistics, replicas, block_seconds = c.statistics, c.replicas, c.block_seconds
+    burn_seconds, measure_seconds, warmup_seconds = (c.burn_seconds, c.measure_seconds,
+                                                     c.warmup_seconds)
+    rounds, evaluations, probe_burn_seconds = (c.probe_rounds, c.probe_evaluations,
+                                               c.probe_burn_seconds)
     est = np.asarray(fin["log_estimate"], np.float64)
     values = {k: math.exp(est[i]) for i, k in enumerate(names)}
     pop = population

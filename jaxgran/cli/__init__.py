@@ -565,7 +565,8 @@ def _cmd_calibrate_signals(args):
             raise P.ParameterError(f"--window must be T0,T1 in s, got {args.window}")
         target = target.window(*win)
     res = F.fit(target, preset=preset, names=names, init=init, overrides=overrides,
-                method=method, iterations=its, true=true, progress=not args.quiet, **fit_kw)
+                config=F.FitConfig(method=method, iterations=its, **fit_kw), true=true,
+                progress=not args.quiet)
     if out:
         F.save_history(out, res)
     info = res.as_json()
