@@ -61,7 +61,7 @@ from jaxgran.engine import system as S
 from jaxgran.engine.batching import over_batch
 from jaxgran.io.progress import Progress
 from jaxgran.engine.runner import Runner, grow_capacity, pad_slots
-from jaxgran.model.health import overlap_too_large, skin_violated
+from jaxgran.model.health import NON_FINITE, OVERLAP, SKIN, problems
 from jaxgran.model.neighbors import GROWABLE, NeighborBuilder, error_code, until_it_fits
 from jaxgran.model.step import make_advance, state_from_arrays
 from jaxgran.engine import packing
@@ -235,15 +235,18 @@ def check_health(health, values) -> int:
                                "(an exploding packing)")
     disp = float(np.max(np.asarray(health["disp_ratio"])))
     ov = float(np.max(np.asarray(health["overlap"])))
-    if not (math.isfinite(disp) and math.isfinite(ov)):
+    problem = problems(ov, disp)[()]
+    if problem == NON_FINITE:
         raise CalibrationError(f"NaN in a window at {where}: the parameters left the range where "
                                "the contact law is stable")
-    if skin_violated(disp) and not code:
-        raise CalibrationError(f"a disk moved more than skin/2 between rebuilds in a window at "
-                               f"{where} (2 max|dr| / skin = {disp:.3g}): raise skin")
-    if overlap_too_large(ov):
+    if problem == OVERLAP:
         raise CalibrationError(f"overlap of {ov:.3g} d in a window at {where}: contacts too soft "
                                "for these parameters")
+    # A skin ratio after a growable overflow is the overflowed list's: the
+    # windows run again on a larger one.
+    if problem == SKIN and not code:
+        raise CalibrationError(f"a disk moved more than skin/2 between rebuilds in a window at "
+                               f"{where} (2 max|dr| / skin = {disp:.3g}): raise skin")
     return code
 
 

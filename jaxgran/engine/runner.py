@@ -35,7 +35,8 @@ from jaxgran.io.progress import Progress
 from jaxgran.engine.batching import batch_mode, batch_sharding, over_batch, place
 from jaxgran.model.cell import cell_top
 from jaxgran.model import params as P
-from jaxgran.model.health import MAX_OVERLAP, overlap_too_large, skin_violated
+from jaxgran.model.health import (MAX_OVERLAP, OVERLAP, SKIN, overlap_too_large, problems,
+                                  skin_violated)
 from jaxgran.model.neighbors import MAX_REALLOCATIONS, WALL_LIST_OVERFLOW, error_code, until_it_fits
 from jaxgran.model.step import make_advance
 
@@ -528,6 +529,9 @@ class Runner:
         bad_top = as2(sig["cover_height"]) > top[:, None]
         ov = np.atleast_1d(to_host(state.ov_max))
         ratio = np.atleast_1d(to_host(state.disp_ratio)).reshape(B, -1).max(-1)
+        # Between records: the state's own bounds (a NaN there is in the
+        # signals too, and named by them).
+        state_problems = problems(np.nan_to_num(ov / dmax), np.nan_to_num(ratio))
         t_of = lambda step: step * float(sysm.specs[0]["dt"])
         out = {}
         for b in range(B):
@@ -551,13 +555,14 @@ class Runner:
                         out[b] = (step, msg)
             if b in out:
                 continue
-            if overlap_too_large(ov[b] / dmax):
+            problem = state_problems[b]
+            if problem == OVERLAP:
                 out[b] = (int(steps0[b]), (
                     f"overlap of {ov[b] / dmax:.2f} d{which} during the chunk starting at step "
                     f"{int(steps0[b])} (seen between records); likely cause: contacts too soft for "
                     "the load or the impact speed (see the diagnostics). Data written before this "
                     "chunk are kept."))
-            elif skin_violated(ratio[b]):
+            elif problem == SKIN:
                 cure = ("a disk moved that far within one step (lower dt or raise skin: "
                         "--set dt=... / --set skin=...)" if self.system.config.rebuild_on_demand
                         else "rebuilds too rare for these speeds (lower rebuild_every or raise "

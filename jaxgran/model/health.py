@@ -32,6 +32,21 @@ def skin_violated(disp_ratio):
 
 
 def healthy(overlap_d, disp_ratio):
-    """Both finite and within both bounds (elementwise, broadcast)."""
+    """Both finite and within both bounds (elementwise, broadcast): no
+    :func:`problems`."""
+    return problems(overlap_d, disp_ratio) == ""
+
+
+NON_FINITE, OVERLAP, SKIN = "non-finite", "overlap", "skin"
+
+
+def problems(overlap_d, disp_ratio) -> np.ndarray:
+    """The one health check of a state (runs, windows, calibration members):
+    elementwise (broadcast), the first bound broken -- NON_FINITE (NaN or
+    inf in either), OVERLAP (above MAX_OVERLAP) or SKIN (above
+    MAX_DISP_RATIO) -- or "" where healthy. An object array of those names."""
     ov, dr = np.asarray(overlap_d, np.float64), np.asarray(disp_ratio, np.float64)
-    return (np.isfinite(ov) & np.isfinite(dr) & ~overlap_too_large(ov) & ~skin_violated(dr))
+    with np.errstate(invalid="ignore"):
+        out = np.where(skin_violated(dr), SKIN, "")
+        out = np.where(overlap_too_large(ov), OVERLAP, out)
+    return np.where(np.isfinite(ov) & np.isfinite(dr), out, NON_FINITE).astype(object)
