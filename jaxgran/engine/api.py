@@ -41,7 +41,12 @@ from jaxgran.engine import packing
 def build_system(preset: str = P.DEFAULT_PRESET, *, velocity_mm_s: float | None = None,
                  seed: int = 0, overrides=None, cache: bool = True, verbose: bool = False):
     """A settled system from a preset; ``overrides``: a dict ``{name: value}``,
-    NAME=VALUE strings or (name, value) pairs (params.override_items)."""
+    NAME=VALUE strings or (name, value) pairs (params.override_items).
+
+    A float64 system (``overrides={"dtype": "float64"}``) turns on
+    ``jax_enable_x64`` for the whole process, as JAX has no per-array
+    switch: float32 systems built after it still compute in float32, but
+    new jnp arrays of Python floats default to float64."""
     ov = P.override_items(overrides)
     if velocity_mm_s is not None:
         ov.append(("cover_velocity", float(velocity_mm_s) / 10.0))

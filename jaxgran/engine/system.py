@@ -28,6 +28,8 @@ from jaxgran.model.step import State, make_step
 
 
 def _dtype(name):
+    # Process-wide, not scoped: JAX's x64 switch is a global flag (said at
+    # api.build_system and docs/api.md).
     if name == "float64" and not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
     return jnp.float64 if name == "float64" else jnp.float32
