@@ -98,7 +98,7 @@ def main(argv=None):
     windows = C.windows_from_target(target)
     t = time.time()
     sens = sensitivities(target, windows)
-    res_fn = C._residual_fn(C.window_statistics(windows, target.n_records, target.observables),
+    res_fn = C.residual_fn(C.window_statistics(windows, target.n_records, target.observables),
                             target, ("K", "gamma"))
     J = np.asarray(jax.jit(jax.jacfwd(lambda t: res_fn(t)[0]))(
         jnp.log(jnp.asarray([true["K"], true["gamma"]]))))

@@ -438,7 +438,11 @@ class CalibrationResult:
         return out
 
 
-def _residual_fn(stat_fn, target: Target, names):
+def residual_fn(stat_fn, target: Target, names):
+    """``residuals(theta) -> (r, health)``: the scaled residuals ``r [R O]``
+    of ``stat_fn`` (a :func:`window_statistics` function) against
+    ``target``, at log parameters ``theta [len(names)]``; pure and
+    differentiable (the calibrators' Jacobian and experiments' maps)."""
     tgt = {k: jnp.asarray(v) for k, v in target.stats.items()}
     scale = {k: jnp.asarray(v) for k, v in target.scales().items()}
 
@@ -510,7 +514,7 @@ def _grow_until_fits(windows: Windows, call, rebuild, values):
 def _loss_fn(windows: Windows, target: Target, names):
     """Jitted ``theta -> (loss, health)`` (loss: mean squared residual)."""
     stat = window_statistics(windows, target.n_records, target.observables)
-    res = _residual_fn(stat, target, tuple(names))
+    res = residual_fn(stat, target, tuple(names))
 
     def loss(theta):
         r, health = res(theta)
@@ -531,7 +535,7 @@ class _Evaluator:
         gn = self.method == "gauss-newton"
         stat = window_statistics(self.windows, self.target.n_records, self.target.observables,
                                  remat=not gn, reverse_mode=not gn)
-        res = _residual_fn(stat, self.target, self.names)
+        res = residual_fn(stat, self.target, self.names)
         if gn:
             # Forward mode: one tangent per parameter, no tape to store; the
             # residuals themselves come out as the aux of the same pass.
