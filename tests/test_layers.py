@@ -105,3 +105,39 @@ def test_subpackages_import_nothing():
             continue
         tree = ast.parse(p.read_text())
         assert all(isinstance(n, ast.Expr) for n in tree.body), f"{p} does more than document"
+
+
+def _scripts():
+    top = ROOT.parent
+    return sorted(p for d in ("experiments", "benchmarks", "notebooks") for p in (top / d).rglob("*.py"))
+
+
+def test_scripts_use_only_public_names_and_no_exec():
+    """experiments/, benchmarks/ and notebooks/ use the package as a user
+    would: no private name of a jaxgran module (imported or reached as an
+    attribute of one), no exec or eval of source."""
+    bad = []
+    for p in _scripts():
+        tree = ast.parse(p.read_text())
+        aliases = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                aliases |= {(a.asname or a.name).split(".")[0] for a in node.names
+                            if a.name.startswith("jaxgran")}
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("jaxgran"):
+                for a in node.names:
+                    if a.name.startswith("_"):
+                        bad.append(f"{p.name}:{node.lineno} imports {a.name}")
+                    aliases.add(a.asname or a.name)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and node.attr.startswith("_") \
+                    and not node.attr.startswith("__"):
+                base = node.value
+                while isinstance(base, ast.Attribute):
+                    base = base.value
+                if isinstance(base, ast.Name) and base.id in aliases:
+                    bad.append(f"{p.name}:{node.lineno} uses {ast.unparse(node)}")
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) \
+                    and node.func.id in ("exec", "eval"):
+                bad.append(f"{p.name}:{node.lineno} calls {node.func.id}")
+    assert not bad, "\n".join(bad)
