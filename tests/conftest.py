@@ -25,9 +25,10 @@ import pytest  # noqa: E402
 
 @pytest.fixture
 def no_build(monkeypatch):
-    """Bad input must be refused before anything is settled or run."""
-    import jaxgran.engine.system as S
+    """Bad input must be refused before anything is settled or run: every
+    front end builds its systems with packing.build_from_specs."""
+    import jaxgran.engine.packing as packing
 
     def fail(*a, **k):
-        raise AssertionError("bad input reached build_batch (settling/running)")
-    monkeypatch.setattr(S, "build_batch", fail)
+        raise AssertionError("bad input reached build_from_specs (settling/running)")
+    monkeypatch.setattr(packing, "build_from_specs", fail)

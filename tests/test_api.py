@@ -14,6 +14,7 @@ import pytest
 import jaxgran
 import jaxgran.engine.api as api
 import jaxgran.cli as cli
+from jaxgran.engine import packing
 from jaxgran.engine import sweep as SW
 from jaxgran.engine import system as S
 from jaxgran.model.params import ParameterError
@@ -26,13 +27,13 @@ RUN = dict(duration=29.5 * REC_T, warmup=9.5 * REC_T, chunk_steps=10 * SPEC["rec
 
 @pytest.fixture
 def no_build(monkeypatch):
-    """S.build_batch replaced by a recorder: the specs and seeds it was given."""
+    """packing.build_from_specs replaced by a recorder: the specs and seeds it was given."""
     calls = []
 
     def record(specs, seeds, **kw):
         calls.append(dict(specs=specs, seeds=list(seeds), **kw))
         return calls[-1]
-    monkeypatch.setattr(S, "build_batch", record)
+    monkeypatch.setattr(packing, "build_from_specs", record)
     return calls
 
 

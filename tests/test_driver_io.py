@@ -258,7 +258,7 @@ def test_existing_results_not_overwritten(reference, tmp_path, monkeypatch, caps
     # The CLI refuses before building anything: exit 2, one line.
     def no_build(*a, **k):
         raise AssertionError("the CLI built a system before refusing to overwrite")
-    monkeypatch.setattr(S, "build_batch", no_build)
+    monkeypatch.setattr(packing, "build_from_specs", no_build)
     rc = cli.main(["run", "--preset", "small", "--set", "dtype=float64", "--out", str(path)])
     line = one_line(capsys.readouterr().err)
     assert rc == 2

@@ -154,7 +154,7 @@ def test_sharded_sweep_equals_unsharded(sweeps, tmp_path):
     code = (
         "import jax, jaxgran\n"
         "from jaxgran.engine.runner import Runner\n"
-        "s = jaxgran.engine.sweep.build_sweep(['small'], [8, 120], verbose=False)\n"
+        "s = jaxgran.build_sweep(['small'], [8, 120], verbose=False)\n"
         "r = Runner(s, verbose=False)\n"
         "r.chunk(r.records_multiple)\n"
         "print(len(s.state.pos.sharding.device_set), r.n_devices)\n")
