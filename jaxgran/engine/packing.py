@@ -189,6 +189,8 @@ def build_from_specs(specs: list, seeds: list, *, settle_packing: bool = True,
     common disk count; ``batched=False`` for one spec: an unbatched system).
     What api.build_system / build_batch, the sweeps and the calibrators build
     with, from flat specs (``system.make_spec``) rather than presets."""
+    for sd in seeds:
+        P.check_seed(sd)
     # The process-wide defaults (devices, compilation cache) before the first
     # JAX computation of the process, unless the user configured them.
     ensure_configured()

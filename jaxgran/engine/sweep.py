@@ -93,8 +93,8 @@ def replicate(specs, seeds) -> tuple[list, list]:
         raise P.ParameterError("seeds: give at least one packing seed")
     if len(set(seeds)) != len(seeds):
         raise P.ParameterError(f"seeds must differ (each is one packing), got {seeds}")
-    if any(s < 0 for s in seeds):
-        raise P.ParameterError(f"seeds must be >= 0, got {seeds}")
+    for s in seeds:
+        P.check_seed(s, "seeds")
     return [sp for sp in specs for _ in seeds], [s for _ in specs for s in seeds]
 
 

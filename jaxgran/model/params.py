@@ -20,12 +20,14 @@ from __future__ import annotations
 
 import dataclasses as _dc
 import math
+import numbers
+import os
 from typing import Any
 
 import jax.numpy as jnp
 from jaxgran.model._jaxmd import dataclasses
 
-from jaxgran.model.cell import wall_capacity as _wall_bound
+from jaxgran.model.cell import n_walls, wall_capacity as _wall_bound
 from jaxgran.model.health import MAX_OVERLAP
 
 __all__ = [
@@ -43,6 +45,14 @@ def check_velocity(v_mm_s, option: str = "--velocity"):
     front end's velocities)."""
     if not v_mm_s >= 0:
         raise ParameterError(f"{option} must be >= 0 mm/s, got {v_mm_s}")
+
+
+def check_seed(seed, option: str = "seed"):
+    """A packing seed: an integer >= 0 (numpy's SeedSequence takes no
+    other). The one check of every front end's seeds (``option`` names
+    the argument in the message)."""
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise ParameterError(f"{option} must be >= 0 (an integer packing seed), got {seed!r}")
 
 
 @dataclasses.dataclass
@@ -638,12 +648,57 @@ def validate(spec: dict, *, allow_sparse: bool = False) -> None:
             f"got {spec['dt']}: a close-packed disk has {MAX_CONTACTS} damped contacts, and the "
             "explicit step would explode on their collective mode (leave dt unset to get a "
             "stable one)")
+    step = blade_step(spec)
+    if step > MAX_OVERLAP:
+        v_max = MAX_OVERLAP * d / spec["dt"]
+        raise ParameterError(
+            f"cover_velocity must be <= {v_max:.4g} cm/s (--velocity <= {10 * v_max:.4g} mm/s) "
+            f"for dt = {spec['dt']:.4g} s and d = {d:.4g} cm, got {spec['cover_velocity']:.4g} "
+            f"cm/s: a blade would move {step:.3g} d in one time step, past the overlap of "
+            f"{MAX_OVERLAP} d at which a run stops (a smaller dt allows a faster cover)")
+    need, have = memory_estimate(spec), machine_memory()
+    if have is not None and need > have:
+        per_disk = need / spec["N"]
+        raise ParameterError(
+            f"N={spec['N']} needs at least {need / 2**30:.4g} GiB for the state and neighbour "
+            f"list of its run (estimated {per_disk:.0f} bytes per disk), more than this "
+            f"machine's memory ({have / 2**30:.4g} GiB); N must be <= {int(have // per_disk)}")
     rb = rebuild_cadence([spec])
     if rb % spec["record_every"] and spec["record_every"] % rb:
         raise ParameterError(
             "record_every must divide rebuild_every or be a multiple of it; got "
             f"record_every={spec['record_every']}, rebuild_every={rb}"
             + (" (automatic)" if not spec["rebuild_every"] else ""))
+
+
+def blade_step(spec: dict) -> float:
+    """How far a blade moves in one time step at the cover's velocity, in
+    units of d: the overlap it can make with a disk at rest in one step
+    (validate refuses more than the run's overlap bound, MAX_OVERLAP)."""
+    return spec["cover_velocity"] * spec["dt"] / spec["d"]
+
+
+def memory_estimate(spec: dict) -> int:
+    """A lower bound on the memory a run of ``spec`` holds [bytes]: its
+    state and neighbour list (step.State) twice, as a compiled chunk's input
+    and its result (the runner does not donate the input). Per disk: 18 + m
+    floats (positions, velocities, forces, ..., the wall and m contact
+    histories), m int32 neighbour indices and m + 1 flags, with m the
+    neighbour capacity: ``capacity``, else MAX_CONTACTS (the contacts of a
+    close-packed disk; the list allocates more)."""
+    m = int(spec.get("capacity") or 0) or MAX_CONTACTS
+    f = 8 if spec.get("dtype") == "float64" else 4
+    per_disk = (14 + n_walls(int(spec["n_blades"])) + m) * f + 4 * m + m + 1
+    return 2 * per_disk * int(spec["N"])
+
+
+def machine_memory() -> int | None:
+    """This machine's physical memory [bytes], or None where the system
+    does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
 
 
 def diagnostics(spec: dict) -> dict:
