@@ -89,9 +89,14 @@ def golden(tmp: Path) -> dict:
     specs = [S.make_spec("small", base), S.make_spec("small", base + [("N", 160), ("L", 0.32),
                                                                       ("h", 0.03)])]
     rec = specs[0]["dt"] * specs[0]["record_every"]
-    res = sweep.run_specs(specs, [0, 1], out=tmp / "sweep.h5", duration=19.5 * rec,
-                          warmup=9.5 * rec, chunk_steps=10 * specs[0]["record_every"],
-                          save=jg.Save(every=10 * rec), progress=False, verbose=False)
+    run_kw = dict(out=tmp / "sweep.h5", duration=19.5 * rec, warmup=9.5 * rec,
+                  chunk_steps=10 * specs[0]["record_every"], save=jg.Save(every=10 * rec),
+                  progress=False, verbose=False)
+    try:        # the run settings as one object (issue 30), or as keywords before it
+        from jaxgran.engine.options import sweep_options
+        res = sweep.run_specs(specs, [0, 1], sweep_options(**run_kw))
+    except ModuleNotFoundError:
+        res = sweep.run_specs(specs, [0, 1], **run_kw)
     _flat("sweep/signals", dict(res.signals), out)
     back = jg.load(str(tmp / "sweep.h5"))
     _flat("sweep/file_signals", dict(back.signals), out)

@@ -31,7 +31,7 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import jaxgran.calibration.oracle as C  # noqa: E402
-import jaxgran.cli as cli  # noqa: E402
+from jaxgran.calibration.quick import QUICK_OVERRIDES  # noqa: E402
 import jaxgran.model.params as P  # noqa: E402
 from jaxgran.model.step import make_advance  # noqa: E402
 
@@ -43,7 +43,7 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="folder for grad_horizon.json and .png")
     args = ap.parse_args(argv)
     horizons = [100, 200, 500, 1000] if args.quick else [100, 200, 500, 1000, 2000, 5000]
-    win = C.steady_windows("small", [12.0], overrides=cli.QUICK_OVERRIDES, n_windows=1)
+    win = C.steady_windows("small", [12.0], overrides=QUICK_OVERRIDES, n_windows=1)
     sysm = win.system
     rec = sysm.config.record_every
     rows = []

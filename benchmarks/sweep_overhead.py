@@ -32,14 +32,14 @@ import time
 from pathlib import Path
 
 FUNCS = {  # (file, function) -> key
-    ("driver.py", "record"): "record_loop_s",
-    ("driver.py", "chunk"): "chunks_s",
-    ("io.py", "append_signals"): "hdf5_signal_appends_s",
-    ("io.py", "append_frame"): "hdf5_frame_appends_s",
-    ("io.py", "save_checkpoint"): "checkpoints_s",
-    ("system.py", "build_batch"): "build_batches_s",
+    ("runner.py", "record"): "record_loop_s",
+    ("runner.py", "chunk"): "chunks_s",
+    ("hdf5.py", "append_signals"): "hdf5_signal_appends_s",
+    ("hdf5.py", "append_frame"): "hdf5_frame_appends_s",
+    ("hdf5.py", "save_checkpoint"): "checkpoints_s",
+    ("packing.py", "build_from_specs"): "build_batches_s",
     ("sweep.py", "merge_results"): "merge_s",
-    ("cli.py", "main"): "command_s",
+    ("app.py", "main"): "command_s",
 }
 
 

@@ -35,7 +35,7 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import jaxgran.calibration.oracle as C  # noqa: E402
-import jaxgran.cli as cli  # noqa: E402
+from jaxgran.calibration.quick import QUICK_OVERRIDES  # noqa: E402
 import jaxgran.model.params as P  # noqa: E402
 
 STARTS = {"2K_2g": (2.0, 2.0), "K/2_g/2": (0.5, 0.5), "2K_g/2": (2.0, 0.5), "K/2_2g": (0.5, 2.0)}
@@ -67,10 +67,10 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t_all = time.time()
-    base = P.apply_overrides(P.preset("small"), cli.QUICK_OVERRIDES)
+    base = P.apply_overrides(P.preset("small"), QUICK_OVERRIDES)
     true = {"K": base["K"], "gamma": base["gamma"]}
     t = time.time()
-    target = C.make_target("small", VELOCITIES, true=true, overrides=cli.QUICK_OVERRIDES,
+    target = C.make_target("small", VELOCITIES, true=true, overrides=QUICK_OVERRIDES,
                            n_windows=2, n_records=10)
     target.save(out / "target.h5", overwrite=True)
     t_target = time.time() - t

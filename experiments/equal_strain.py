@@ -44,6 +44,7 @@ import jaxgran as jg
 from jaxgran.analysis import rate_law as RL
 from jaxgran.engine import system as S
 from jaxgran.engine import sweep as SW
+from jaxgran.engine.options import sweep_options
 from jaxgran.analysis.report import structure
 
 NUMBERS = ("layering_height_d", "n_layers", "shear_band_width_d", "backward_fraction_bottom",
@@ -98,9 +99,10 @@ def main(argv=None):
         T = ramp + travel * d / vc
         path = out / f"v{v:g}.h5"
         t0 = time.perf_counter()
-        res = SW.run_specs([spec] * len(seeds), seeds, duration=T, warmup=0.0, out=str(path),
-                           overwrite=True, chunk_steps=2000, progress=False, verbose=False,
-                           save=jg.Save(every=travel * d / vc / 100.0, fields=("pos", "vel")))
+        res = SW.run_specs([spec] * len(seeds), seeds, sweep_options(
+            duration=T, warmup=0.0, out=str(path), overwrite=True, chunk_steps=2000,
+            progress=False, verbose=False,
+            save=jg.Save(every=travel * d / vc / 100.0, fields=("pos", "vel"))))
         walls[f"{v:g}"] = time.perf_counter() - t0
         snaps = res.snapshots
         cover_y = np.asarray(res.signals["cover_height"], np.float64)

@@ -44,6 +44,7 @@ import jaxgran as jg
 from jaxgran.model import params as P
 from jaxgran.engine import system as S
 from jaxgran.engine import sweep as SW
+from jaxgran.engine.options import sweep_options
 from jaxgran.analysis.report import analyze_file
 
 PRESETS = ("paper-720-spring", "paper-1080-spring")
@@ -103,8 +104,9 @@ def main(argv=None):
                  for p in presets for v in rates]
         path = out / f"variant{k}.h5"
         t0 = time.perf_counter()
-        SW.run_specs(specs, [a.seed] * len(specs), duration=duration, warmup=warmup, out=path,
-                     overwrite=True, chunk_steps=2000, progress=False, verbose=False)
+        SW.run_specs(specs, [a.seed] * len(specs), sweep_options(
+            duration=duration, warmup=warmup, out=path, overwrite=True, chunk_steps=2000,
+            progress=False, verbose=False))
         walls[name] = time.perf_counter() - t0
         res = analyze_file(path, store=True)
         for sysm in res["systems"]:

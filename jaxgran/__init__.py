@@ -2,7 +2,8 @@
 bladed shear cell (Olivi-Tran, Pozo, Fraysse), in JAX.
 
 Public API (README.md, docs/api.md):
-    build_system, build_batch, run, Save (the save policy), load,
+    build_system, build_batch, run, RunOptions (a run's settings as one
+    object), Save (the save policy), load,
     load_system, Result, PRESETS, build_sweep, run_sweep (sweeps),
     analyze_file (spectra, profiles), configure (process-wide settings),
     effective_friction, and the modules jaxgran.plot and jaxgran.export;
@@ -23,7 +24,7 @@ from jaxgran._version import __version__
 
 _NAMES = {
     "build_system": "engine.api", "build_batch": "engine.api", "load_system": "engine.api",
-    "run": "engine.api", "window_mean_fn": "engine.api",
+    "run": "engine.api", "window_mean_fn": "engine.api", "RunOptions": "engine.options",
     "load": "io.result", "Result": "io.result",
     "Save": "io.save", "configure": "engine.runtime",
     "PRESETS": "model.params", "ParameterError": "model.params",

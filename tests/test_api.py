@@ -208,7 +208,8 @@ def test_cli_run_tells_run_whether_the_warmup_is_the_default(extra, is_default, 
     seen = {}
     monkeypatch.setattr(jaxgran, "run", lambda system, **kw: seen.update(kw))
     assert cli.main(["run", "--preset", "small", "--out", str(tmp_path / "r.h5"), *extra]) == 0
-    assert seen["warmup_is_default"] is is_default and seen["warmup"] == warmup
+    options = seen["options"]
+    assert options.warmup_is_default is is_default and options.warmup == warmup
 
 
 # --- Result indexed by system -------------------------------------------------
@@ -284,3 +285,39 @@ def test_single_system_result_indexes_as_itself(sweep_run):
     with pytest.raises(IndexError, match="holds 1 system "):
         one[1]
 
+
+
+# --- the run settings as one object (issue 30) ---------------------------------
+
+def test_run_options_defaults_are_the_front_ends():
+    """RunOptions' defaults are jaxgran.run's keywords, sweep_options' are
+    run_sweep's: options and keywords are two spellings of one run."""
+    import dataclasses
+    from jaxgran.engine import options as O
+    fields = {f.name: f.default for f in dataclasses.fields(O.RunOptions)
+              if f.default is not dataclasses.MISSING}
+    run_kw = O.keyword_defaults(api.run)
+    assert {k: run_kw[k] for k in fields} == fields
+    sweep = O.sweep_options(duration=1.0, warmup=0.0)
+    for k, v in O.keyword_defaults(SW.run_sweep).items():
+        if k in fields and k not in ("warmup", "out"):
+            assert getattr(sweep, k) == v, k
+
+
+def test_options_or_keywords_not_both(no_build):
+    opts = jaxgran.RunOptions(duration=0.01, out="x.h5")
+    with pytest.raises(ParameterError, match=r"run: give options= or out=, not both"):
+        jaxgran.run(None, options=opts, out="y.h5")
+    with pytest.raises(ParameterError, match=r"run_sweep: give options= or chunk_steps=, not"):
+        SW.run_sweep(["small"], [8.0], options=opts, chunk_steps=10)
+    with pytest.raises(ParameterError, match="options must be a jaxgran.RunOptions"):
+        jaxgran.run(None, options=dict(duration=0.01))
+    # The checks are the same either way, before anything is built.
+    for call in (lambda: SW.run_sweep(["small"], [8.0], warmup=0.0),
+                 lambda: SW.run_sweep(["small"], [8.0], options=jaxgran.RunOptions(None))):
+        with pytest.raises(ParameterError, match="duration is needed"):
+            call()
+    with pytest.raises(ParameterError, match="save must be a jaxgran.Save"):
+        SW.run_sweep(["small"], [8.0], options=jaxgran.RunOptions(0.01, save="pos"))
+    assert not no_build
+    assert opts.replace(out=None).out is None and opts.out == "x.h5"

@@ -14,6 +14,7 @@ import pytest
 
 import jaxgran.calibration.oracle as C
 import jaxgran.cli as cli
+from jaxgran.calibration.quick import QUICK_OVERRIDES
 import jaxgran.model.params as P
 
 VELOCITIES = (4.0, 12.0, 24.0)
@@ -21,9 +22,9 @@ VELOCITIES = (4.0, 12.0, 24.0)
 
 @pytest.fixture(scope="module")
 def target(tmp_path_factory):
-    base = P.apply_overrides(P.preset("small"), cli.QUICK_OVERRIDES)
+    base = P.apply_overrides(P.preset("small"), QUICK_OVERRIDES)
     true = {"K": base["K"], "gamma": base["gamma"]}
-    tgt = C.make_target("small", VELOCITIES, true=true, overrides=cli.QUICK_OVERRIDES,
+    tgt = C.make_target("small", VELOCITIES, true=true, overrides=QUICK_OVERRIDES,
                         n_windows=2, n_records=10)
     path = tmp_path_factory.mktemp("cal") / "target.h5"
     tgt.save(path)

@@ -49,6 +49,11 @@ BAD = {
     "--set non-numeric": (["run", "--set", "K=abc"], ["K must be a number", "'abc'"]),
     "bond_rupture out of range": (["run", "--set", "bond_rupture=1.5"], ["bond_rupture must be < 1"]),
     "negative velocity": (["run", "--velocity", "-8"], ["--velocity must be >= 0", "mm/s"]),
+    "negative seed": (["run", "--seed", "-3"], ["--seed must be >= 0", "got -3"]),
+    "disks beyond the memory": (["run", "--set", "N=1000000000000"],
+                                ["N=1000000000000 needs at least", "GiB", "machine's memory"]),
+    "velocity beyond one step's overlap": (["run", "--velocity", "1e30"],
+                                           ["cover_velocity must be <=", "--velocity <=", "mm/s"]),
     "negative velocity (diagnose)": (["diagnose", "--velocity", "-1"], ["--velocity must be >= 0"]),
     "non-numeric velocity": (["run", "--velocity", "fast"], ["--velocity", "'fast'"]),
     "zero duration": (["run", "--duration", "0"], ["--duration must be > 0", " s"]),
@@ -149,12 +154,13 @@ def test_sweep_options_are_checked_before_building(no_build):
     preset shares it; --resume without an output): refused by
     sweep.run_specs before anything is settled."""
     from jaxgran.engine import sweep as SW
+    from jaxgran.engine.options import sweep_options
     a = S.make_spec("small")
     b = S.make_spec("small", [("dt", 0.5 * a["dt"])])
     with pytest.raises(P.ParameterError, match="dt must be the same for every system"):
-        SW.run_specs([a, b], [0, 0], duration=0.01, warmup=0.0, out=None)
+        SW.run_specs([a, b], [0, 0], sweep_options(duration=0.01, warmup=0.0))
     with pytest.raises(P.ParameterError, match="--resume needs --out"):
-        SW.run_specs([a], [0], duration=0.01, warmup=0.0, out=None, resume=True)
+        SW.run_specs([a], [0], sweep_options(duration=0.01, warmup=0.0, resume=True))
 
 
 @pytest.mark.parametrize("argv,needle", [
@@ -204,6 +210,32 @@ def test_help_process():
         assert cmd in p.stdout
 
 
+def test_help_loads_no_jax():
+    """`jaxgran --help` and a bad option are answered by the parser alone:
+    no JAX, no layer of the package (a command's module loads when it runs)."""
+    code = ("import sys, jaxgran.cli as c\n"
+            "for argv in (['--help'], ['run', '--velocity', 'fast']):\n"
+            "    try:\n        c.main(argv)\n    except SystemExit:\n        pass\n"
+            "print(sorted(m for m in sys.modules if m == 'jax' or m.startswith(('jax.', "
+            "'jaxgran.model', 'jaxgran.engine.api', 'jaxgran.cli.run'))))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == "[]", p.stdout
+
+
+def test_help_states_the_api_defaults(capsys):
+    """The help repeats the defaults that the parser leaves to the package."""
+    from jaxgran.engine.options import RUN_CHUNK_STEPS, SWEEP_CHUNK_STEPS
+    from jaxgran.engine.sweep import SWEEP_SAVE_STEPS
+    from jaxgran.io.save import DEFAULT_EVERY_STEPS
+    for cmd, chunk, frames in (("run", RUN_CHUNK_STEPS, DEFAULT_EVERY_STEPS),
+                               ("sweep", SWEEP_CHUNK_STEPS, SWEEP_SAVE_STEPS)):
+        assert cli_status([cmd, "--help"]) == 0
+        out = _flat(capsys.readouterr().out)
+        assert f"a performance setting (default {chunk})" in out
+        assert f"(default: one frame per {frames} steps)" in out
+
+
 def test_no_command_prints_help(capsys):
     assert cli_status([]) == 2
     assert "usage: jaxgran" in capsys.readouterr().out
@@ -233,9 +265,12 @@ def test_default_is_reading_c3_a_spring_of_41_4_dyn_per_cm(capsys):
     """The default preset (run, sweep, build_system) is reading C3: the
     paper's K = 41.4 g/s^2 as a spring constant in dyn/cm, bond force K x
     centre distance, K d in contact (docs/model.md 1.3), in both boxes."""
-    assert cli.DEFAULT_PRESET == "paper-720-spring"
-    assert cli.build_parser().parse_args(["sweep", "--duration", "1", "--out", "x.h5"]).presets == \
-        "paper-720-spring,paper-1080-spring"
+    from jaxgran.cli import common
+    assert common.preset_name(cli.build_parser().parse_args(["run", "--out", "x.h5"]).preset) \
+        == "paper-720-spring"
+    assert common.sweep_presets(cli.build_parser().parse_args(
+        ["sweep", "--duration", "1", "--out", "x.h5"]).presets) == \
+        ["paper-720-spring", "paper-1080-spring"]
     for name in P.DEFAULT_PRESETS:
         spec = S.make_spec(name)
         d = spec["d"]
@@ -409,3 +444,86 @@ def test_sigterm_stops_cleanly_and_resume_completes(tmp_path, capsys):
     assert r.returncode == 0, r.stderr[-2000:]
     assert jio.is_complete(out) and not ckpt.exists()
     assert jio.read(out)["signals"]["time"].shape[-1] == meta["n_main"]
+
+
+# --- the four inputs that used to run (issue 30) -------------------------------
+
+def test_negative_seed_is_refused_everywhere(tmp_path, capsys):
+    """Before any work, in one line: not numpy's SeedSequence traceback
+    (exit 1) from the command line, nor from the API's builders."""
+    import jaxgran
+    from jaxgran.engine import sweep as SW
+    for argv in (["run", "--seed", "-3", "--out", str(tmp_path / "r.h5")],
+                 ["sweep", "--seed", "-3", "--duration", "0.1", "--out", str(tmp_path / "s.h5")]):
+        rc = cli_status(argv)
+        line = one_line(capsys.readouterr().err)
+        assert rc == 2 and "--seed must be >= 0 (an integer packing seed), got -3" in line, line
+    with pytest.raises(P.ParameterError, match=r"seed must be >= 0 .*got -3"):
+        jaxgran.build_system("small", seed=-3)
+    with pytest.raises(P.ParameterError, match=r"seed must be >= 0 .*got -1"):
+        jaxgran.build_batch(["small", "small"], [8, 12], seeds=[0, -1])
+    with pytest.raises(P.ParameterError, match=r"seeds must be >= 0"):
+        SW.build_sweep(["small"], [8], seed=-1)
+
+
+def test_size_beyond_the_memory_is_refused(tmp_path, capsys, monkeypatch, no_build):
+    """--set N=1000000000 printed its header and settled for ever: refused
+    before the header, with the estimate and the machine's memory."""
+    monkeypatch.setattr(P, "machine_memory", lambda: 64 * 2**30)
+    rc = cli_status(["run", "--set", "N=1000000000", "--out", str(tmp_path / "r.h5")])
+    out, err = capsys.readouterr()
+    line = one_line(err)
+    assert rc == 2 and out == ""
+    need = P.memory_estimate({**P.preset("paper-720-spring"), "N": 10**9}) / 2**30
+    assert f"N=1000000000 needs at least {need:.4g} GiB" in line, line
+    assert "more than this machine's memory (64 GiB)" in line and "N must be <= " in line
+    # Every preset fits a small machine's memory many times over.
+    monkeypatch.setattr(P, "machine_memory", lambda: 2**30)
+    for name in P.PRESETS:
+        S.make_spec(name)
+
+
+def test_velocity_beyond_one_step_overlap_is_refused(tmp_path, capsys, no_build):
+    """--velocity 1e30 ran and stopped on NaN at step 20 (exit 3): refused
+    before the run, naming the velocity limit, where one step of the blade
+    would overlap a disk by more than the run's bound."""
+    from jaxgran.model.health import MAX_OVERLAP
+    spec = S.make_spec("paper-720-spring")
+    v_max = MAX_OVERLAP * spec["d"] / spec["dt"]         # cm/s
+    for cmd in ("run", "diagnose"):
+        argv = [cmd, "--velocity", "1e30"] + (["--out", str(tmp_path / "r.h5")]
+                                              if cmd == "run" else [])
+        rc = cli_status(argv)
+        line = one_line(capsys.readouterr().err)
+        assert rc == 2, line
+        assert f"cover_velocity must be <= {v_max:.4g} cm/s (--velocity <= {10 * v_max:.4g} " \
+            "mm/s)" in line and "overlap of 0.25 d" in line, line
+    # Just below the limit is allowed; the preset's sweep range is far below it.
+    S.make_spec("paper-720-spring", [("cover_velocity", 0.99 * v_max)])
+
+
+def _one_frame_file(path):
+    """A run file of the small cell with one saved frame (no simulation)."""
+    import numpy as np
+    import jaxgran.io.hdf5 as jio
+    from jaxgran.engine.packing import lattice_packing
+    spec = S.make_spec("small")
+    pos, cover_y = lattice_packing(spec, 0)
+    t = np.arange(1, 11) * spec["record_every"] * spec["dt"]
+    with jio.H5Writer(path, [spec], [0], batched=False) as w:
+        w.append_signals("signals", {"time": t, "cover_x": spec["cover_velocity"] * t,
+                                     "cover_height": np.full(10, cover_y)})
+        w.append_frame({"time": t[-1], "pos": pos, "vel": np.zeros_like(pos)})
+
+
+def test_animate_of_one_frame_says_so(tmp_path, capsys):
+    """A default `jaxgran run` keeps one frame: `animate` wrote a GIF of
+    it without a word; now a warning line says how to save more."""
+    src, gif = tmp_path / "run.h5", tmp_path / "cell.gif"
+    _one_frame_file(src)
+    assert cli_status(["animate", str(src), "--out", str(gif), "--quiet"]) == 0
+    out, err = capsys.readouterr()
+    assert gif.stat().st_size > 0 and "(1 frames)" in out
+    line = one_line(err)
+    assert line.startswith(f"warning: {src} holds one saved frame, so {gif} is a still picture")
+    assert "--save-every SECONDS" in line and "jaxgran.Save(every=SECONDS)" in line

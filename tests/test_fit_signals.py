@@ -11,6 +11,7 @@ import pytest
 
 from jaxgran import cli
 from jaxgran.calibration import targets as measured
+from jaxgran.calibration.quick import QUICK_SIGNALS
 from jaxgran.calibration import signals as F
 from jaxgran.engine import packing
 
@@ -126,7 +127,7 @@ def test_cli_quick_is_signals_only(capsys, tmp_path):
     for key in ("recovered", "uncertainty", "iterations", "wall_s", "true", "identifiable"):
         assert key in info, key
     assert set(info["uncertainty"]) == {"K", "gamma"}
-    assert info["iterations"] == cli.QUICK_SIGNALS["iterations"]
+    assert info["iterations"] == QUICK_SIGNALS["iterations"]
     # Started 2x off: K, the identifiable one, moves towards the truth.
     K0, Kt, Ke = info["initial"]["K"], info["true"]["K"], info["estimate"]["K"]
     assert abs(np.log(Ke / Kt)) < abs(np.log(K0 / Kt))

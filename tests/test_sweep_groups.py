@@ -17,6 +17,7 @@ from jaxgran.engine import api
 from jaxgran.engine import sweep as SW
 from jaxgran.engine import packing
 from jaxgran.engine import system as S
+from jaxgran.engine.options import sweep_options
 from jaxgran.engine.runner import Runner
 
 SPEC = S.make_spec("small")
@@ -33,8 +34,8 @@ SEEDS = [0, 0, 0]
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     d = tmp_path_factory.mktemp("groups")
-    grouped = SW.run_specs(SPECS, SEEDS, out=d / "grouped.h5", **KW)
-    padded = SW.run_specs(SPECS, SEEDS, out=None, group=False, **KW)
+    grouped = SW.run_specs(SPECS, SEEDS, sweep_options(out=d / "grouped.h5", **KW))
+    padded = SW.run_specs(SPECS, SEEDS, sweep_options(**KW), group=False)
     return d, grouped, padded
 
 
@@ -99,7 +100,7 @@ def test_resume_after_the_first_group(runs, tmp_path, monkeypatch):
         return orig(*a, **k)
     monkeypatch.setattr(api, "run", run)
     with pytest.raises(KeyboardInterrupt):
-        SW.run_specs(SPECS, SEEDS, out=path, **KW)
+        SW.run_specs(SPECS, SEEDS, sweep_options(out=path, **KW))
     monkeypatch.undo()
     part0 = tmp_path / "killed.h5.parts" / "group0.h5"
     assert jio.is_complete(part0) and not jio.is_complete(path)
@@ -110,7 +111,7 @@ def test_resume_after_the_first_group(runs, tmp_path, monkeypatch):
         chunks["n"] += 1
         return orig_chunk(self, n)
     monkeypatch.setattr(Runner, "chunk", chunk)
-    SW.run_specs(SPECS, SEEDS, out=path, resume=True, **KW)
+    SW.run_specs(SPECS, SEEDS, sweep_options(out=path, resume=True, **KW))
     monkeypatch.undo()
     assert chunks["n"] == 4            # group 1's 1 + 3 chunks: group 0 is not rerun
     assert not jio._lock_path(path).exists()        # the sweep's lock was given back
@@ -120,7 +121,8 @@ def test_resume_after_the_first_group(runs, tmp_path, monkeypatch):
             np.testing.assert_array_equal(da[grp][k], db[grp][k], err_msg=f"{grp}/{k}")
     assert not (tmp_path / "killed.h5.parts").exists()
     # A complete sweep resumed again is reused as it is.
-    assert SW.run_specs(SPECS, SEEDS, out=path, resume=True, **KW).signals["time"].shape[1] == \
+    assert SW.run_specs(SPECS, SEEDS, sweep_options(out=path, resume=True, **KW)) \
+        .signals["time"].shape[1] == \
         da["signals"]["time"].shape[1]
 
 
@@ -129,10 +131,11 @@ import pickle, resource, signal, sys
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), resource.RLIM_INFINITY))
 from jaxgran.engine import sweep as SW
+from jaxgran.engine.options import sweep_options
 from jaxgran.io.hdf5 import OutputWriteError
 specs, seeds, kw = pickle.load(open(sys.argv[2], "rb"))
 try:
-    SW.run_specs(specs, seeds, out=sys.argv[3], **kw)
+    SW.run_specs(specs, seeds, sweep_options(out=sys.argv[3], **kw))
 except OutputWriteError as e:
     print(e)
     sys.exit(4)
@@ -159,7 +162,7 @@ def test_full_disk_stops_the_sweep_and_resume_completes(runs, tmp_path):
     line = r.stdout.strip().splitlines()[-1]
     assert line.startswith("cannot write ") and "free space" in line and "--resume" in line, line
     assert not jio.is_complete(path)
-    SW.run_specs(SPECS, SEEDS, out=path, resume=True, **KW)
+    SW.run_specs(SPECS, SEEDS, sweep_options(out=path, resume=True, **KW))
     da, db = jio.read(ref), jio.read(path)
     assert db["attrs"]["complete"]
     for grp in ("signals", "warmup", "snapshots", "final_state"):
@@ -204,10 +207,8 @@ def test_durations_by_rate_run_as_their_own_batches(runs, tmp_path):
     passages = 2 * D * 0.8 / spacing              # the slow system needs exactly 2 D
     durations = SW.rate_durations(specs, duration=D, passages=passages)
     assert durations == [2 * D, D]
-    kw = dict(KW)
-    del kw["duration"]
-    res = SW.run_specs(specs, SEEDS[1:], duration=D, durations=durations,
-                       out=tmp_path / "rates.h5", **kw)
+    opts = sweep_options(out=tmp_path / "rates.h5", **KW)
+    res = SW.run_specs(specs, SEEDS[1:], opts, durations=durations)
     fx = res.signals["cover_force_x"]
     n_short = grouped.signals["time"].shape[1]
     mult = Runner(packing.build_from_specs(specs[:1], [0], batched=True), verbose=False).records_multiple
@@ -230,9 +231,7 @@ def test_durations_by_rate_run_as_their_own_batches(runs, tmp_path):
     assert len(short.trajectory["time"]) < len(jaxgran.load(res.path)[0].trajectory["time"])
     # A resume of the complete file: the same durations have nothing to do,
     # others are refused in one line.
-    again = SW.run_specs(specs, SEEDS[1:], duration=D, durations=durations,
-                         out=tmp_path / "rates.h5", resume=True, **kw)
+    again = SW.run_specs(specs, SEEDS[1:], opts.replace(resume=True), durations=durations)
     np.testing.assert_array_equal(again.signals["cover_force_x"], fx)
     with pytest.raises(S.P.ParameterError, match="complete with recorded durations"):
-        SW.run_specs(specs, SEEDS[1:], duration=D, durations=[4 * D, D],
-                     out=tmp_path / "rates.h5", resume=True, **kw)
+        SW.run_specs(specs, SEEDS[1:], opts.replace(resume=True), durations=[4 * D, D])

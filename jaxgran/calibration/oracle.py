@@ -67,6 +67,7 @@ from jaxgran.model.step import make_advance, state_from_arrays
 from jaxgran.engine import packing
 
 __all__ = ["OBSERVABLES", "DEFAULT_OBSERVABLES", "CALIBRATABLE", "CalibrationError", "Target",
+           "check_allowed",
            "Windows", "steady_windows", "window_statistics", "make_target",
            "load_target", "calibrate", "CalibrationResult", "gradient_check", "loss_grid"]
 
@@ -101,7 +102,9 @@ class Windows:
         return len(self.velocities)
 
 
-def _check_names(names, allowed, what):
+def check_allowed(names, allowed, what):
+    """Refuse the first of ``names`` that is not in ``allowed``, in one line
+    that starts with ``what`` (the argument: "parameter", "--init:")."""
     bad = [n for n in names if n not in allowed]
     if bad:
         raise P.ParameterError(f"{what} {bad[0]!r} is not one of: {', '.join(allowed)}")
@@ -189,7 +192,7 @@ def window_statistics(windows: Windows, n_records: int, observables=DEFAULT_OBSE
     ``step.make_advance``, for forward runs and ``jax.jacfwd`` (``jax.grad``
     needs the default).
     """
-    _check_names(observables, tuple(OBSERVABLES), "observable")
+    check_allowed(observables, tuple(OBSERVABLES), "observable")
     sysm = windows.system
     adv, _ = make_advance(sysm.config, sysm.builder, remat=remat, reverse_mode=reverse_mode)
     mult = adv.records_multiple
@@ -345,7 +348,7 @@ def make_target(preset: str = "small", velocities_mm_s=(4.0, 12.0, 24.0), *, tru
                 spacing_records: int = 20, seed: int = 0, observables=DEFAULT_OBSERVABLES,
                 verbose: bool = False, progress: bool = False) -> Target:
     """A synthetic target: jaxgran's own windows at the true values ``true``."""
-    _check_names(true, CALIBRATABLE, "parameter")
+    check_allowed(true, CALIBRATABLE, "parameter")
     ov = list(overrides or []) + [(k, float(v)) for k, v in true.items()]
     win = steady_windows(preset, velocities_mm_s, overrides=ov, n_windows=n_windows,
                          warmup_records=warmup_records, spacing_records=spacing_records,
@@ -597,7 +600,7 @@ def calibrate(target: Target, *, params=("K", "gamma"), init: dict, steps: int =
     names = tuple(params)
     if method not in ("gauss-newton", "adam"):
         raise P.ParameterError(f"method must be 'gauss-newton' or 'adam', got {method!r}")
-    _check_names(names, CALIBRATABLE, "parameter")
+    check_allowed(names, CALIBRATABLE, "parameter")
     if len(set(names)) != len(names):
         raise P.ParameterError(f"parameters must be distinct, got {', '.join(names)}")
     missing = [k for k in names if k not in init]
@@ -780,7 +783,7 @@ def gradient_check(target: Target, values: dict, *, rel_steps=None,
     and Coulomb events) on the windows of the recovery study; 1e-5 and 1e-6
     measure the derivative (docs/calibration.md, section 1)."""
     names = tuple(values)
-    _check_names(names, CALIBRATABLE, "parameter")
+    check_allowed(names, CALIBRATABLE, "parameter")
     if rel_steps is None:
         # float32 resolves log K ~ 14 only to ~1e-6: no derivative to check there.
         if target.specs[0]["dtype"] != "float64":

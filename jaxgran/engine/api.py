@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses as _dc
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -36,6 +35,8 @@ from jaxgran.io.host import to_host
 from jaxgran.io.result import Result, load, valid_prefix
 from jaxgran.analysis.sigstats import effective_friction
 from jaxgran.engine import packing
+from jaxgran.engine.options import (RUN_CHUNK_STEPS, RunOptions, check_run_options,
+                                    keyword_defaults, options_or_keywords)
 
 
 def build_system(preset: str = P.DEFAULT_PRESET, *, velocity_mm_s: float | None = None,
@@ -108,33 +109,16 @@ def complete_result(out, n_main: int, *, verbose: bool = True) -> Result:
     return done
 
 
-def check_run_options(*, duration, warmup, chunk_steps, specs=None, out=None, resume=False,
-                      flags: bool = False):
-    """The one check of a run's options (``run``, ``run_sweep``, and the
-    command line before any settling): its times and chunking, one dt for
-    every system of a batch or sweep (``specs``), and an output to resume
-    (``resume`` needs ``out``); ``flags``: name them as command-line
-    options."""
-    name = (lambda n: "--" + n.replace("_", "-")) if flags else (lambda n: n)
-    if not (duration > 0 and math.isfinite(duration)):
-        raise P.ParameterError(f"{name('duration')} must be > 0 s and finite, got {duration}")
-    if not warmup >= 0:
-        raise P.ParameterError(f"{name('warmup')} must be >= 0 s, got {warmup}")
-    if chunk_steps < 1:
-        raise P.ParameterError(f"{name('chunk_steps')} must be >= 1, got {chunk_steps}")
-    dts = sorted({sp["dt"] for sp in specs or ()})
-    if len(dts) > 1:
-        raise P.ParameterError(f"dt must be the same for every system of a batch or sweep (got "
-                               f"{dts}); set it with --set dt=...")
-    if resume and out is None:
-        raise P.ParameterError("--resume needs --out")
-
-
-def run(system, *, duration: float, warmup: float = 0.0, save: Save | None = None, out=None,
-        resume: bool = False, overwrite: bool = False, chunk_steps: int = 10000,
-        progress: bool = True, verbose: bool = True, remat: bool = False,
-        keep_going: bool = False, warmup_is_default: bool = False) -> Result:
+def run(system, *, options: RunOptions | None = None, duration: float | None = None,
+        warmup: float = 0.0, save: Save | None = None, out=None, resume: bool = False,
+        overwrite: bool = False, chunk_steps: int = RUN_CHUNK_STEPS, progress: bool = True,
+        verbose: bool = True, remat: bool = False, keep_going: bool = False,
+        warmup_is_default: bool = False) -> Result:
     """Warm up, then record ``duration`` seconds of simulated time.
+
+    The settings come as keywords or as one ``options``
+    (:class:`jaxgran.engine.options.RunOptions`, whose fields they are), not
+    both.
 
     ``save`` (``jaxgran.Save``, default ``Save()``): which disk fields to
     save and how often; the frames are ``Result.trajectory`` and the file's
@@ -158,26 +142,28 @@ def run(system, *, duration: float, warmup: float = 0.0, save: Save | None = Non
     warm-up is the front end's default, not the user's choice; the summary
     says so when it is too short to judge steadiness.
     """
+    options = options_or_keywords(options, dict(
+        duration=duration, warmup=warmup, save=save, out=out, resume=resume,
+        overwrite=overwrite, chunk_steps=chunk_steps, progress=progress, verbose=verbose,
+        remat=remat, keep_going=keep_going, warmup_is_default=warmup_is_default),
+        _RUN_DEFAULTS, who="run")
     # The writer holds the output's lock (io.OutputLock): released however
     # the run ends, so a failed run in a notebook does not block the next.
     with contextlib.ExitStack() as stack:
-        return _run(system, stack, duration=duration, warmup=warmup, save=save, out=out,
-                    resume=resume, overwrite=overwrite, chunk_steps=chunk_steps,
-                    progress=progress, verbose=verbose, remat=remat, keep_going=keep_going,
-                    warmup_is_default=warmup_is_default)
+        return _run(system, stack, options)
 
 
-def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk_steps,
-         progress, verbose, remat, keep_going, warmup_is_default):
-    save = Save() if save is None else save
-    if not isinstance(save, Save):
-        raise P.ParameterError(f"save must be a jaxgran.Save, got {type(save).__name__}")
+_RUN_DEFAULTS = keyword_defaults(run)
+
+
+def _run(system, stack, o: RunOptions):
+    specs = system.specs
+    check_run_options(o, specs=specs)
+    duration, warmup, out, resume, verbose = o.duration, o.warmup, o.out, o.resume, o.verbose
+    save = Save() if o.save is None else o.save
     # The run advances a copy: the caller's system stays as it was (its
     # arrays are immutable; the copy's attributes are rebound as it runs).
     system = _dc.replace(system)
-    specs = system.specs
-    check_run_options(duration=duration, warmup=warmup, chunk_steps=chunk_steps, specs=specs,
-                      out=out, resume=resume)
     if verbose:
         print_diagnostics(specs)
         ramp = max(sp.get("ramp_time", 0.0) for sp in specs)
@@ -185,19 +171,19 @@ def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk
             print(f"  WARNING: the cover's start-up ramp ({ramp:g} s) is longer than the "
                   f"warm-up ({warmup:g} s): the recorded signals begin before the cover "
                   "reaches its velocity", flush=True)
-    runner = Runner(system, remat=remat, verbose=verbose, keep_going=keep_going)
+    runner = Runner(system, remat=o.remat, verbose=verbose, keep_going=o.keep_going)
     if verbose and runner.n_devices > 1:
         print(f"batch of {system.size} sharded over {runner.n_devices} devices "
               f"({jax.devices()[0].platform})", flush=True)
     plan = plan_run(specs[0], runner.records_multiple, duration=duration, warmup=warmup,
-                    chunk_steps=chunk_steps, save=save)
+                    chunk_steps=o.chunk_steps, save=save)
     writer = ckpt = None
     done = {"warmup": 0, "signals": 0}
     if out is not None:
         out = Path(out)
         ckpt = jio.checkpoint_path(out)
         writer = stack.enter_context(jio.H5Writer(out, specs, system.seeds, batched=system.batched,
-                                                  overwrite=overwrite, resume=resume))
+                                                  overwrite=o.overwrite, resume=resume))
         if resume and not ckpt.exists():
             if jio.is_complete(out):
                 return complete_result(out, plan.n_main, verbose=verbose)
@@ -211,7 +197,7 @@ def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk
                 print(f"resuming {out}: warm-up {done['warmup']}/{plan.n_warm}, "
                       f"signals {done['signals']}/{plan.n_main} records", flush=True)
     collected = runner.record(plan, save, done=done, writer=writer, checkpoint=ckpt,
-                              progress=progress)
+                              progress=o.progress)
 
     def cat(parts):
         if not parts:
@@ -235,7 +221,7 @@ def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk
         ckpt.unlink(missing_ok=True)
     if verbose:
         summary(sig, steady, specs, batched=system.batched, stopped=runner.stopped,
-                warmup=warmup, warmup_is_default=warmup_is_default)
+                warmup=warmup, warmup_is_default=o.warmup_is_default)
     return Result(signals=sig, warmup=warm, steady=steady, path=str(out) if out else None,
                   specs=specs, final_state=final, trajectory=traj, stopped=dict(runner.stopped),
                   system=system)

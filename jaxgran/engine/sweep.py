@@ -60,6 +60,8 @@ from jaxgran.io import hdf5 as jio
 from jaxgran.model import params as P
 from jaxgran.engine import system as S
 from jaxgran.engine.batching import batch_sharding, over_batch
+from jaxgran.engine.options import (SWEEP_CHUNK_STEPS, RunOptions, check_run_options,
+                                    keyword_defaults, options_or_keywords)
 from jaxgran.io.save import Save
 from jaxgran.analysis.sigstats import block_statistics
 from jaxgran.engine.runner import plan_run
@@ -148,13 +150,19 @@ def rate_durations(specs, *, duration: float, passages: float,
     return out
 
 
-def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, overrides=(),
-              seed: int = 0, seeds=None, resume: bool = False, overwrite: bool = False,
-              chunk_steps: int = 2000, keep_going: bool = True, cache: bool = True,
-              progress: bool = True, verbose: bool = True, group: bool = True,
-              save=None, passages: float | None = None,
-              max_duration: float | None = None) -> Result:
+def run_sweep(presets, velocities_mm_s, *, options: RunOptions | None = None,
+              duration: float | None = None, warmup: float | None = None, out=None,
+              overrides=(), seed: int = 0, seeds=None, resume: bool = False,
+              overwrite: bool = False, chunk_steps: int = SWEEP_CHUNK_STEPS,
+              keep_going: bool = True, cache: bool = True, progress: bool = True,
+              verbose: bool = True, group: bool = True, save=None,
+              passages: float | None = None, max_duration: float | None = None) -> Result:
     """Build and run a sweep; returns the :class:`jaxgran.io.result.Result`.
+
+    The run settings come as keywords (``duration``, ``warmup``, ``out``
+    and the rest of :class:`jaxgran.engine.options.RunOptions`' fields, with
+    a sweep's defaults: :func:`jaxgran.engine.options.sweep_options`) or as
+    one ``options``, not both.
 
     ``seeds`` (None: ``seed`` alone): replicates, every (preset, velocity)
     once on each of these packings (:func:`replicate`: seeds innermost, so
@@ -178,15 +186,20 @@ def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, 
     grid as one batch padded to the largest N (one compilation instead of
     one per group). Measured on paper-720 + paper-1080: docs/performance.md,
     section 9.1."""
+    options = options_or_keywords(options, dict(
+        duration=duration, warmup=warmup, out=out, resume=resume, overwrite=overwrite,
+        chunk_steps=chunk_steps, keep_going=keep_going, progress=progress, verbose=verbose,
+        save=save), _SWEEP_DEFAULTS, who="run_sweep")
     specs, sds = replicate(grid_specs(presets, velocities_mm_s, overrides),
                            [seed] if seeds is None else seeds)
     durations = None
     if passages is not None:
-        durations = rate_durations(specs, duration=duration, passages=passages,
+        check_run_options(options)          # rate_durations needs a valid duration
+        durations = rate_durations(specs, duration=options.duration, passages=passages,
                                    max_duration=max_duration)
     elif max_duration is not None:
         raise P.ParameterError("max_duration applies with passages only")
-    if verbose:
+    if options.verbose:
         reps = "" if seeds is None else f" x {len(set(sds))} packings"
         print(f"sweep: {len(specs)} systems ({len(presets)} presets x {len(velocities_mm_s)} "
               f"velocities{reps})", flush=True)
@@ -195,10 +208,10 @@ def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, 
                 f"{10 * sp['cover_velocity']:g} mm/s {T:g} s" for sp, T in
                 dict(((sp["cover_velocity"], sp["N"]), (sp, T))
                      for sp, T in zip(specs, durations)).values()), flush=True)
-    return run_specs(specs, sds, duration=duration, warmup=warmup, out=out,
-                     resume=resume, overwrite=overwrite, chunk_steps=chunk_steps,
-                     keep_going=keep_going, cache=cache, progress=progress, verbose=verbose,
-                     group=group, save=save, durations=durations)
+    return run_specs(specs, sds, options, cache=cache, group=group, durations=durations)
+
+
+_SWEEP_DEFAULTS = keyword_defaults(run_sweep)
 
 
 # A sweep's default frame cadence: the one its default chunk (2000 steps)
@@ -207,42 +220,40 @@ def run_sweep(presets, velocities_mm_s, *, duration: float, warmup: float, out, 
 SWEEP_SAVE_STEPS = 2000
 
 
-def run_specs(specs, seeds, *, duration: float, warmup: float, out, resume: bool = False,
-              overwrite: bool = False, chunk_steps: int = 2000, keep_going: bool = True,
-              cache: bool = True, progress: bool = True, verbose: bool = True,
-              group: bool = True, save=None, durations=None) -> Result:
-    """:func:`run_sweep` for any list of specs (one packing seed each);
-    ``durations``: one recorded duration per system (None: ``duration``
-    for all)."""
-    api.check_run_options(duration=duration, warmup=warmup, chunk_steps=chunk_steps, specs=specs,
-                          out=out, resume=resume)
+def run_specs(specs, seeds, options: RunOptions, *, cache: bool = True, group: bool = True,
+              durations=None) -> Result:
+    """:func:`run_sweep` for any list of specs (one packing seed each) with
+    the run settings ``options`` (:func:`jaxgran.engine.options.sweep_options`
+    gives a sweep's defaults); ``durations``: one recorded duration per
+    system (None: ``options.duration`` for all)."""
+    check_run_options(options, specs=specs)
     if durations is not None:
         if len(durations) != len(specs):
             raise P.ParameterError(f"durations: one per system ({len(specs)}), got "
                                    f"{len(durations)}")
         for T in durations:
-            api.check_run_options(duration=T, warmup=warmup, chunk_steps=chunk_steps)
+            check_run_options(options.replace(duration=T))
         if len(set(durations)) == 1:
-            duration, durations = float(durations[0]), None
+            options, durations = options.replace(duration=float(durations[0])), None
         elif not group:
             raise P.ParameterError("durations by rate need batches by duration; drop --pad")
     groups = size_groups(specs, durations) if group else [list(range(len(specs)))]
+    save = options.save
     if save is None or save.every is None:
         # The sweep's own default cadence, with the fields asked for.
         save = Save(every=SWEEP_SAVE_STEPS * specs[0]["dt"],
                     **({} if save is None else dict(fields=save.fields, final=save.final)))
-    run_kw = dict(duration=duration, warmup=warmup, chunk_steps=chunk_steps, progress=progress,
-                  verbose=verbose, keep_going=keep_going, save=save)
+    options = options.replace(save=save)
     if len(groups) == 1:
-        system = packing.build_from_specs(specs, list(seeds), cache=cache, verbose=verbose, batched=True)
-        if verbose:
+        system = packing.build_from_specs(specs, list(seeds), cache=cache,
+                                          verbose=options.verbose, batched=True)
+        if options.verbose:
             ns = sorted({sp["N"] for sp in specs})
             size = f"padded to {ns[-1]}" if len(ns) > 1 else f"of {ns[0]}"
             print(f"sweep: one batch of {system.size} systems {size} disks, dt = "
                   f"{system.spec['dt']:.4g} s", flush=True)
-        return api.run(system, out=out, resume=resume, overwrite=overwrite, **run_kw)
-    return _run_groups(specs, list(seeds), groups, out=out, resume=resume,
-                       overwrite=overwrite, cache=cache, run_kw=run_kw, durations=durations)
+        return api.run(system, options=options)
+    return _run_groups(specs, list(seeds), groups, options, cache=cache, durations=durations)
 
 
 def _part_paths(out: Path, n_groups: int) -> list[Path]:
@@ -250,8 +261,7 @@ def _part_paths(out: Path, n_groups: int) -> list[Path]:
     return [folder / f"group{k}.h5" for k in range(n_groups)]
 
 
-def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
-                durations=None) -> Result:
+def _run_groups(specs, seeds, groups, options: RunOptions, *, cache, durations=None) -> Result:
     """Run each group of ``groups`` as its own batch, then merge (run_sweep).
 
     With ``out``, group k writes ``<out>.parts/group<k>.h5`` (an ordinary
@@ -260,23 +270,23 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
     goes on from the parts: complete ones are kept, an interrupted one
     resumes from its checkpoint, missing ones run. A merge that was
     interrupted is redone from the parts."""
-    verbose = run_kw["verbose"]
+    verbose, out, resume = options.verbose, options.out, options.resume
     # The durations by rate as the file stores them (None: one for all).
     durations_json = None if durations is None else json.dumps([float(T) for T in durations])
     # Each group's own duration (durations by rate), else the sweep's.
-    group_kw = [dict(run_kw, duration=run_kw["duration"] if durations is None
-                     else float(durations[g[0]])) for g in groups]
+    group_opts = [options if durations is None else options.replace(duration=float(durations[g[0]]))
+                  for g in groups]
     systems = [packing.build_from_specs([specs[i] for i in g], [seeds[i] for i in g], cache=cache,
                              verbose=verbose, batched=True) for g in groups]
     if verbose:
         sizes = ", ".join(f"{len(g)} x {specs[g[0]]['N']}" + (
-            "" if durations is None else f" ({kw['duration']:g} s)") for g, kw in
-            zip(groups, group_kw))
+            "" if durations is None else f" ({o.duration:g} s)") for g, o in
+            zip(groups, group_opts))
         by = "disk count" if durations is None else "disk count and duration"
         print(f"sweep: {len(specs)} systems in {len(groups)} batches by {by} ({sizes} "
               f"disks), dt = {specs[0]['dt']:.4g} s", flush=True)
     if out is None:
-        results = [api.run(sysm, **kw) for sysm, kw in zip(systems, group_kw)]
+        results = [api.run(sysm, options=o) for sysm, o in zip(systems, group_opts)]
         merged = merge_results(results, groups, specs, ragged=durations is not None)
         steady = steady_report(merged["warmup"])
         return Result(signals=merged["signals"], warmup=merged["warmup"], steady=steady,
@@ -286,8 +296,8 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
     parts = _part_paths(out, len(groups))
     if resume and jio.is_complete(out) and not parts[0].parent.exists():
         mult = make_advance(systems[0].config, systems[0].builder)[0].records_multiple
-        n_main = max(plan_run(specs[0], mult, duration=kw["duration"], warmup=kw["warmup"],
-                              chunk_steps=kw["chunk_steps"]).n_main for kw in group_kw)
+        n_main = max(plan_run(specs[0], mult, duration=o.duration, warmup=o.warmup,
+                              chunk_steps=o.chunk_steps).n_main for o in group_opts)
         # The header check (same parameters) of the writer, the durations
         # by rate asked for (the header holds the specs only), the length.
         with h5py.File(out, "r") as f:
@@ -304,7 +314,7 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
     # The sweep's own file first: refuses to clobber results (or checks that
     # --resume continues the same sweep) before anything runs, and holds the
     # file's lock until the merge is written.
-    with jio.H5Writer(out, specs, seeds, batched=True, overwrite=overwrite,
+    with jio.H5Writer(out, specs, seeds, batched=True, overwrite=options.overwrite,
                       resume=resume) as writer:
         results = []
         for k, (g, sysm, part) in enumerate(zip(groups, systems, parts)):
@@ -313,7 +323,8 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
             if verbose:
                 print(f"sweep batch {k + 1}/{len(groups)}: {len(g)} systems of "
                       f"{specs[g[0]]['N']} disks -> {part}", flush=True)
-            api.run(sysm, out=part, resume=again, overwrite=not again, **group_kw[k])
+            api.run(sysm, options=group_opts[k].replace(out=part, resume=again,
+                                                         overwrite=not again))
             results.append(load(part))
         merged = merge_results(results, groups, specs, ragged=durations is not None)
         steady = steady_report(merged["warmup"])

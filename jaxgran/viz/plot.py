@@ -37,6 +37,7 @@ What each draws:
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -265,10 +266,29 @@ def frequencies(source, *, ax=None, significance: float = 0.99):
     return ax
 
 
+def one_frame_warning(name, r, out) -> str:
+    """The warning of an animation ``out`` made from the single saved frame
+    of ``r`` (one system; ``name``: where it came from): a still, and how to
+    save more frames, with a cadence that would give about 50 for a run as
+    long as this one."""
+    t = np.asarray(r.signals.get("time", []), dtype=float)
+    t = t[np.isfinite(t)]
+    hint = ""
+    if t.size > 1:
+        every = (t[-1] - t[0]) / 50
+        hint = f" (e.g. --save-every {every:.2g} gives about 50 frames of a run this long)"
+    return (f"warning: {name} holds one saved frame, so {out} is a still picture: save more "
+            f"frames with `jaxgran run --save-every SECONDS`{hint}, or "
+            "save=jaxgran.Save(every=SECONDS) in Python")
+
+
 def animate(source, out, *, system: int = 0, fps: int = 10, color: str | None = "vx",
             bonds: bool = True, progress: bool = True, dpi: int = 80) -> int:
     """Write the saved frames as an animation (``.gif`` or ``.mp4``);
-    returns the number of frames."""
+    returns the number of frames. A source of one frame (a default run
+    shorter than the default cadence keeps its last frame only) still
+    gives a file, a still picture, with a warning line on stderr saying how
+    to save more (:func:`one_frame_warning`)."""
     import matplotlib
     import matplotlib.pyplot as plt
     from matplotlib import animation
@@ -297,6 +317,9 @@ def animate(source, out, *, system: int = 0, fps: int = 10, color: str | None = 
         raise ParameterError(f"{out}: the animation is written as .gif or .mp4, got "
                              f"{suffix or 'no suffix'!r}")
     fig, ax = plt.subplots(figsize=(10, 5))
+    if n == 1:
+        print(one_frame_warning(source if isinstance(source, (str, Path)) else "the result",
+                                r, out), file=sys.stderr, flush=True)
     bar = Progress(n, "animate", enabled=progress)
     with writer.saving(fig, str(out), dpi):
         for k in range(n):

@@ -1,0 +1,113 @@
+"""The quick calibrations: known truths on the small cell, to fit back.
+
+``jaxgran calibrate --quick`` is a signals-only recovery: a short sweep
+at known K and gamma, stripped to what an experiment records (the cover's
+signals), fitted from a start off the truth (:func:`quick_signals_problem`).
+``--quick-oracle`` and ``--make-target`` are the oracle check of the
+window-gradient optimiser: windows restarted from the truth's own states,
+never a calibration result (:func:`quick_oracle_problem`,
+:func:`synthetic_truth`). Each returns the problem, ready for
+:func:`jaxgran.calibration.signals.fit` or
+:func:`jaxgran.calibration.oracle.calibrate`; nothing here fits.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from jaxgran.calibration import oracle as C
+from jaxgran.calibration import targets
+from jaxgran.engine import packing
+from jaxgran.engine import system as S
+from jaxgran.engine.api import run
+from jaxgran.model import params as P
+
+__all__ = ["QUICK_OVERRIDES", "QUICK_SIGNALS", "check_positive", "synthetic_truth",
+           "starting_point", "quick_signals_problem", "quick_oracle_problem"]
+
+# The cell of the oracle's synthetic targets (--quick-oracle, and
+# experiments/calibrate_k_gamma.py): float64, so that the oracle check can
+# recover the truth to many digits; a short start-up ramp.
+QUICK_OVERRIDES = [("dtype", "float64"), ("ramp_time", 0.005)]
+
+# The signals-only --quick: truth, cell and budget (docs/calibration.md).
+QUICK_SIGNALS = dict(true={"K": 310500.0, "gamma": 121.24}, velocities=(12.0, 24.0),
+                     duration=0.15, warmup=0.03, seed=7, iterations=4,
+                     fit=dict(replicas=2, measure_seconds=0.02, warmup_seconds=0.03,
+                              probe_rounds=1, probe_evaluations=2))
+
+
+def check_positive(values: dict, what: str) -> None:
+    """Refuse a value that is not > 0 (the calibrators fit in log space),
+    in one line that starts with ``what`` (e.g. "--init:")."""
+    for k, v in values.items():
+        if not v > 0:
+            raise P.ParameterError(f"{what} {k} must be > 0 (fitted in log space), got {v:g}")
+
+
+def synthetic_truth(names, preset: str = "small", overrides=(), given=None) -> dict:
+    """The true values of a synthetic target: ``preset``'s (with
+    ``overrides``) for each of ``names``, replaced by ``given`` where it
+    names them; every key of ``given`` must be one of ``names``."""
+    base = P.apply_overrides(P.preset(preset), overrides)
+    true = {k: float(base[k]) for k in names}
+    true.update(given or {})
+    C.check_allowed(true, names, "true:")
+    check_positive(true, "true:")
+    return true
+
+
+def starting_point(true: dict, names) -> dict:
+    """Where a quick fit starts: off the truth by 2x and 1/2x, alternately
+    (K twice its true value, gamma half of its own)."""
+    return {k: (2.0 if i % 2 == 0 else 0.5) * true[k] for i, k in enumerate(names)}
+
+
+def quick_signals_problem(names, true=None, velocities=None):
+    """The signals-only recovery of ``jaxgran calibrate --quick``:
+    ``(target, init, true, fit_kwargs)``.
+
+    ``true``: values on top of QUICK_SIGNALS' truth (the small preset's
+    for the other ``names``; a name outside ``names`` sets the truth's cell
+    without being fitted); ``velocities`` (mm/s, default QUICK_SIGNALS').
+    The truth is an ordinary run of the small cell at those values,
+    stripped to its signals (:func:`targets.strip_to_signals`) and read as
+    an experiment's :class:`targets.SignalTarget`; ``init`` is
+    :func:`starting_point`; ``fit_kwargs`` (preset, overrides, iterations
+    and the budget) complete the call ``signals.fit(target, names=names,
+    init=init, true=true, **fit_kwargs)``."""
+    q = QUICK_SIGNALS
+    small = P.preset("small")
+    truth = {k: float(q["true"].get(k, small[k])) for k in names}
+    truth.update(true or {})
+    check_positive(truth, "true:")
+    vel = q["velocities"] if velocities is None else velocities
+    specs = [S.make_spec("small", list(truth.items()) + [("cover_velocity", v / 10.0)])
+             for v in vel]
+    system = packing.build_from_specs(specs, [q["seed"]] * len(specs))
+    # The truth is an ordinary run, stripped to what an experiment has.
+    with tempfile.TemporaryDirectory(prefix="jaxgran-quick-") as tmp:
+        full, path = Path(tmp) / "truth.h5", Path(tmp) / "signals.h5"
+        run(system, duration=q["duration"], warmup=q["warmup"], out=str(full),
+            progress=False, verbose=False)
+        targets.strip_to_signals(full, path)
+        target = targets.read_target(str(path))
+    fit_kwargs = dict(preset="small", overrides=[], iterations=q["iterations"], **q["fit"])
+    return target, starting_point(truth, names), truth, fit_kwargs
+
+
+def quick_oracle_problem(names, true=None, velocities=None, *, overrides=(), **target_kw):
+    """The oracle check of ``jaxgran calibrate --quick-oracle``: ``(target,
+    init, true)``, a synthetic target (:func:`oracle.make_target`) on the
+    small cell with QUICK_OVERRIDES (and ``overrides``) at
+    :func:`synthetic_truth`, and :func:`starting_point`; ``velocities``
+    (mm/s) and ``target_kw`` (n_windows, n_records, seed, progress): as
+    make_target, whose defaults apply where they are not given."""
+    overrides = QUICK_OVERRIDES + list(overrides)
+    truth = synthetic_truth(names, "small", overrides, true)
+    if velocities is not None:
+        target_kw["velocities_mm_s"] = velocities
+    target = C.make_target("small", true=truth, overrides=overrides, **target_kw)
+    target.source = "--quick"
+    return target, starting_point(truth, names), truth

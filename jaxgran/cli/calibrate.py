@@ -1,0 +1,224 @@
+"""``jaxgran calibrate``: fit model constants to a target.
+
+Two kinds of target, told apart by the file: signals (a run or sweep file,
+of which only /signals and /systems are read, or CSV files; --quick builds
+one) go to :func:`jaxgran.calibration.signals.fit`; an oracle target
+(--make-target; --quick-oracle builds one) to
+:func:`jaxgran.calibration.oracle.calibrate`. The quick problems are the
+package's (:mod:`jaxgran.calibration.quick`); this module checks the
+options of each kind, calls, and prints.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from jaxgran.calibration import oracle as C
+from jaxgran.calibration import signals as F
+from jaxgran.calibration import targets
+from jaxgran.calibration.quick import (check_positive, quick_oracle_problem,
+                                       quick_signals_problem, synthetic_truth)
+from jaxgran.cli import common
+from jaxgran.io.hdf5 import OutputExistsError, open_hdf5
+from jaxgran.model import params as P
+
+
+def command(args) -> int:
+    """Send the target to the calibrator of its kind (signals or oracle)."""
+    if args.quick or (args.target and not _is_oracle_target(args.target)):
+        return _signals(args)
+    if args.method in ("surrogate", "eki"):
+        raise P.ParameterError(f"--method {args.method} applies to signals targets (run, sweep "
+                               "or CSV files) and --quick")
+    return _oracle(args)
+
+
+def _is_oracle_target(path) -> bool:
+    """An oracle target (``--make-target``) rather than signals (run, sweep, CSV)."""
+    if "," in path or path.lower().endswith(".csv"):
+        return False
+    with open_hdf5(path) as f:
+        return "calibration_target" in f
+
+
+def _given(**settings) -> dict:
+    """The settings the user gave (not None): the rest keep the
+    calibrator's defaults."""
+    return {k: v for k, v in settings.items() if v is not None}
+
+
+def _flag(name) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _common_checks(args):
+    """The options of both kinds: ``(names, init values given, velocities
+    given or None, --true values given)``."""
+    names = common.csv(args.params, "params")
+    C.check_allowed(names, C.CALIBRATABLE, "--params:")
+    if args.steps is not None and args.steps < 1:
+        raise P.ParameterError(f"--steps must be >= 1, got {args.steps}")
+    if len(set(names)) != len(names):
+        raise P.ParameterError(f"--params must be distinct, got {args.params}")
+    given = common.values(args.init, "init") if args.init else {}
+    C.check_allowed(given, names, "--init:")
+    check_positive(given, "--init:")
+    velocities = None
+    if args.velocities:
+        velocities = common.csv(args.velocities, "velocities", float)
+        if any(not v > 0 for v in velocities):
+            raise P.ParameterError(f"--velocities must be > 0 mm/s, got {args.velocities}")
+    true = common.values(args.true, "true") if args.true else {}
+    return names, given, velocities, true
+
+
+def _signals(args) -> int:
+    names, given, velocities, true = _common_checks(args)
+    oracle_only = [_flag(n) for n in ("windows", "records", "make_target")
+                   if getattr(args, n, None) is not None]
+    if oracle_only:
+        raise P.ParameterError(f"{oracle_only[0]} applies to oracle targets (--make-target, "
+                               "--quick-oracle) only")
+    if args.method in ("gauss-newton", "adam"):
+        raise P.ParameterError(f"--method {args.method} applies to oracle targets only; signals "
+                               "targets use surrogate or eki")
+    window = None
+    if args.window:
+        window = common.csv(args.window, "window", float)
+        if len(window) != 2:
+            raise P.ParameterError(f"--window must be T0,T1 in s, got {args.window}")
+    out = args.out or (None if args.quick else str(Path(common.csv(args.target, "target")[0])
+                                                    .with_suffix("")) + ".calibration.h5")
+    common.check_history_out(out, args.overwrite)
+    if args.quick:
+        if args.preset is not None or args.overrides:
+            raise P.ParameterError("--preset and --set do not apply to --quick: it uses the "
+                                   "small cell")
+        check_positive(true, "--true:")
+        target, init, true, fit_kw = quick_signals_problem(names, true, velocities)
+    else:
+        if args.true or args.velocities:
+            raise P.ParameterError("--true and --velocities do not apply to a target file: "
+                                   "its velocities are its own")
+        true = None
+        target = targets.read_target(common.csv(args.target, "target"))
+        preset = args.preset or target.preset
+        if preset is None:
+            raise P.ParameterError(f"{args.target} does not name its cell: give --preset "
+                                   "(and --set NAME=VALUE for what differs from it)")
+        overrides = list(args.overrides)
+        base = P.apply_overrides(P.preset(preset), overrides)
+        for k in names:
+            if any(o.split("=", 1)[0].strip() == k for o in overrides):
+                raise P.ParameterError(f"--set {k}=... : {k} is being calibrated; give its "
+                                       "starting value with --init")
+        init = {k: float(base[k]) for k in names}
+        fit_kw = dict(preset=preset, overrides=overrides)
+    init.update(given)
+    if window is not None:
+        target = target.window(*window)
+    fit_kw.update(_given(iterations=args.steps, method=args.method))
+    res = F.fit(target, names=names, init=init, true=true, progress=not args.quiet, **fit_kw)
+    if out:
+        F.save_history(out, res)
+    info = res.as_json()
+    info["history"] = out
+    if args.json:
+        print(json.dumps(common.json_safe(info), allow_nan=False))
+        return 0
+    print(f"calibration from signals ({res.method}): {res.iterations} iterations, "
+          f"{res.wall_s:.1f} s, {res.failures} failed points")
+    for k in names:
+        u = res.uncertainty[k]
+        line = (f"  {k:10s} initial {res.initial[k]:12.6g}  estimate {res.recovered[k]:12.6g}"
+                f"  +- {100 * u:.1f} % (1 sd)")
+        lo, hi = res.interval[k]
+        if not res.identifiable[k]:
+            line += "  NOT IDENTIFIABLE from these statistics"
+            if (lo is None) != (hi is None):
+                line += (f" (bounded {'below' if hi is None else 'above'} by "
+                         f"{lo if hi is None else hi:.4g})")
+        if true and k in true:
+            line += f"  true {true[k]:12.6g}  error {100 * res.errors()[k]:+.2f} %"
+        print(line)
+    if out:
+        print(f"history in {out}")
+    return 0
+
+
+def _oracle(args) -> int:
+    names, given, velocities, true = _common_checks(args)
+    quick = args.quick_oracle
+    if args.target:
+        extra = [_flag(n) for n in ("preset", "velocities", "true")
+                 if getattr(args, n) is not None] + (["--set"] if args.overrides else [])
+        if extra:
+            raise P.ParameterError(f"{extra[0]} applies to --make-target and --quick-oracle only: "
+                                   "an oracle target file fixes its own cell, rates and values")
+    if quick and args.preset is not None:
+        raise P.ParameterError("--preset applies to --make-target only: --quick-oracle uses the "
+                               "small cell")
+    # The windows of a synthetic target (make_target's defaults where not given).
+    windows = _given(n_windows=args.windows, n_records=args.records, seed=args.seed)
+    window_flags = [_flag(n) for n in ("windows", "records", "seed")
+                    if getattr(args, n) is not None]
+    for flag, v in (("--windows", args.windows), ("--records", args.records)):
+        if v is not None and v < 1:
+            raise P.ParameterError(f"--windows and --records must be >= 1, got {flag} {v}")
+    if args.seed is not None:
+        P.check_seed(args.seed, "--seed")
+    if not (quick or args.make_target or args.target):
+        raise P.ParameterError("give --target FILE.h5, --make-target FILE.h5, --quick or "
+                               "--quick-oracle")
+    if quick or args.make_target:
+        C.check_allowed(true, names, "--true:")
+        check_positive(true, "--true:")
+        if args.make_target and Path(args.make_target).exists() and not args.overwrite:
+            raise OutputExistsError(f"{args.make_target} exists; pass --overwrite")
+        if args.make_target:
+            preset = args.preset or "small"
+            true = synthetic_truth(names, preset, args.overrides, true)
+            target = C.make_target(preset, true=true, overrides=list(args.overrides),
+                                   progress=not args.quiet,
+                                   **_given(velocities_mm_s=velocities), **windows)
+            target.save(args.make_target, overwrite=args.overwrite)
+            print(f"wrote {args.make_target}: {len(target.velocities)} rates x "
+                  f"{target.n_windows} windows, {target.n_records} records each, true " +
+                  ", ".join(f"{k} = {v:.6g}" for k, v in true.items()))
+            return 0
+        target, init, _ = quick_oracle_problem(names, true, velocities, overrides=args.overrides,
+                                               progress=not args.quiet, **windows)
+        out = args.out
+    else:
+        # Only oracle targets come here (command sends signals on).
+        if window_flags:
+            raise P.ParameterError(f"{window_flags[0]} does not apply to {args.target}: a "
+                                   "calibration target carries its own windows")
+        target = C.load_target(args.target)
+        preset = target.specs[0].get("preset", "small")
+        init = {k: float(P.preset(preset)[k]) for k in names}
+        out = args.out or str(Path(args.target).with_suffix("")) + ".calibration.h5"
+    init.update(given)
+    common.check_history_out(out, args.overwrite)
+    res = C.calibrate(target, params=names, init=init, progress=not args.quiet, out=out,
+                      overwrite=args.overwrite, **_given(steps=args.steps, method=args.method))
+    info = res.as_json()
+    info["history"] = out
+    if args.json:
+        print(json.dumps(common.json_safe(info), allow_nan=False))
+        return 0
+    how = ("converged" if res.converged else "stalled (damping saturated)" if res.stalled
+           else "ran all iterations" if res.method == "adam" else "NOT converged")
+    print(f"calibration ({res.method}): {res.iterations} iterations, {how}, "
+          f"loss {res.loss:.3e}, {res.seconds:.1f} s")
+    for msg in res.failures[:3]:
+        print(f"  rejected or failed: {msg}")
+    for k in names:
+        line = f"  {k:10s} initial {res.initial[k]:12.6g}  recovered {res.recovered[k]:12.6g}"
+        if res.true and k in res.true:
+            line += f"  true {res.true[k]:12.6g}  error {100 * res.errors()[k]:+.4f} %"
+        print(line)
+    if out:
+        print(f"history in {out}")
+    return 0
