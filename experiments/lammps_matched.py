@@ -52,9 +52,8 @@ Variants (``--variants``, components joined by '+' combine):
   (jaxgran's default start; difference (a)).
 * ``half_step``: the normal dashpot on the half-step velocity v_{n+1/2} (and
   the cover's half-step vy), as LAMMPS's velocity Verlet evaluates it
-  (difference (b)). jaxgran has no switch for it: this script runs a copy of
-  jaxgran/model/step.py with the two lines of the predicted velocity replaced
-  (``step_module``); jaxgran itself is not changed.
+  (difference (b)): the spec switch ``half_step_dashpot=1``
+  (``Config.half_step_dashpot``).
 * ``blade``: blade_thickness = 2 x 1e-4 d = 4e-6 cm, the width of the
   deck's blade blocks (make_inputs.EPS; capsules instead of square-ended
   blocks, the same to 2e-6 cm at the tips; difference (c)).
@@ -62,8 +61,9 @@ Variants (``--variants``, components joined by '+' combine):
   a disk touching the cover blade that sits on the periodic boundary loses
   that contact's tangential spring when LAMMPS wraps it across x = 0 (each
   blade copy, at x and x + L, is a fix of its own). This variant does the
-  same in jaxgran (a copy of step.py again, ``step_module``): the spring of
-  the cover-blade slot is set to 0 when a disk wraps.
+  same in jaxgran, the spec switch ``cover_blade_wrap_reset=1``
+  (``Config.cover_blade_wrap_reset``): the spring of the cover-blade slot is
+  set to 0 when a disk wraps.
 * ``float64``: dtype float64 (LAMMPS computes in double); its batch runs last.
 
 Compared per velocity, over seeds: <Fx>, <Fy>, <h>, mu_eff = -<Fx>/<Fy>, and
@@ -96,7 +96,6 @@ under a minute.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import platform
@@ -114,7 +113,6 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxgran.model import params as P  # noqa: E402
-from jaxgran.model import step as jstep  # noqa: E402
 from jaxgran.engine.runner import Runner  # noqa: E402
 from jaxgran.model.step import make_step  # noqa: E402
 from jaxgran.engine.system import assemble, make_spec  # noqa: E402
@@ -177,83 +175,6 @@ def vtag(v: float) -> str:
 
 
 # ---------------------------------------------------------------------------
-# Modified steps: copies of jaxgran/model/step.py with a few lines changed
-# ---------------------------------------------------------------------------
-
-_PREDICTED = ("vel_damp = jnp.where(s.mask[:, None], 2.0 * vel - s.vel, 0.0)",
-              "cvy_damp = 2.0 * cvy - s.cover_vy")
-_HALF = ("vel_damp = jnp.where(s.mask[:, None], vel, 0.0)",
-         "cvy_damp = cvy")
-# The periodic wrap of the disks in integrate, and the state update after it.
-_WRAP = "pos = pos.at[:, 0].set(wrap_periodic(pos[:, 0], p.L))"
-_WRAP_NEW = ("x_unwrapped = pos[:, 0]\n"
-             "        pos = pos.at[:, 0].set(wrap_periodic(pos[:, 0], p.L))\n"
-             "        wrapped = pos[:, 0] != x_unwrapped")
-_SET = "s = s.set(pos=pos, pos_lo=pos_lo, cover_y=cy, cover_vy=cvy, step=stp,"
-_SET_NEW = ("s = s.set(wall_hist=s.wall_hist.at[:, 3].set(jnp.where(wrapped, 0.0, s.wall_hist[:, 3])))\n"
-            "        " + _SET)
-_MODULES = {}
-
-
-def step_module(half_step: bool, wrap_reset: bool):
-    """jaxgran.model.step, or a copy of its source with
-
-    * ``half_step``: the normal dashpot on the half-step velocities ``vel``
-      (v_{n+1/2}) and ``cvy`` instead of the predicted 2 v_{n+1/2} - v_n
-      (LAMMPS's velocity Verlet evaluates its dashpots so);
-    * ``wrap_reset``: the tangential spring of a disk's cover-blade contact
-      (wall slot 3) set to 0 when the disk crosses the periodic boundary.
-      in.shear does that: each cover blade is a block region of its own and
-      there are copies of the blades at x and x + L; a disk touching the
-      blade that sits on the boundary passes, when LAMMPS wraps it (at a
-      re-neighbouring), from the copy at L to the copy at 0, i.e. to another
-      fix wall/gran/region, whose history for it is empty (measured: seed 10,
-      12 mm/s, the contact moves from w_cb4 to w_cb2 between steps 420 and
-      440 and its x force jumps from -58 to +28 dyn). jaxgran keeps one
-      history per disk and wall slot across the boundary.
-
-    Each replaced line must occur exactly once. jaxgran itself is not changed."""
-    key = (bool(half_step), bool(wrap_reset))
-    if key == (False, False):
-        return jstep
-    if key in _MODULES:
-        return _MODULES[key]
-    src = Path(jstep.__file__).read_text()
-    subs = []
-    if half_step:
-        subs += list(zip(_PREDICTED, _HALF))
-    if wrap_reset:
-        subs += [(_WRAP, _WRAP_NEW), (_SET, _SET_NEW)]
-    for old, new in subs:
-        if src.count(old) != 1:
-            raise RuntimeError(f"jaxgran/model/step.py changed: {old!r} found {src.count(old)} times")
-        src = src.replace(old, new)
-    name = f"jaxgran._step_variant_{int(half_step)}{int(wrap_reset)}"
-    spec = importlib.util.spec_from_loader(name, loader=None)
-    mod = importlib.util.module_from_spec(spec)
-    mod.__package__ = "jaxgran"
-    mod.__file__ = jstep.__file__ + f" (copy: half_step={half_step}, wrap_reset={wrap_reset})"
-    sys.modules[name] = mod
-    exec(compile(src, mod.__file__, "exec"), mod.__dict__)
-    _MODULES[key] = mod
-    return mod
-
-
-def runner_for(module):
-    """jaxgran's Runner on the step of ``module``."""
-    if module is jstep:
-        return Runner
-
-    class VariantRunner(Runner):
-        def _setup(self):
-            sysm = self.system
-            self.advance_fn, _ = module.make_advance(sysm.config, sysm.builder, remat=self.remat)
-            self.records_multiple = self.advance_fn.records_multiple
-            self._compiled = {}
-    return VariantRunner
-
-
-# ---------------------------------------------------------------------------
 # LAMMPS side
 # ---------------------------------------------------------------------------
 
@@ -295,8 +216,11 @@ def data_positions(path: Path, n: int):
 def make_member(name: str, mu: float, spec_base, v: float, seed: int, start: dict, *,
                 zero_springs=True, blade=0.0, dashpot="predicted", wrap_reset=False,
                 dtype="float32", gamma=None):
+    # The two LAMMPS choices are switches of the model (params.Config).
     ov = spec_base + [("mu", mu), ("cover_velocity", v / 10.0), ("blade_thickness", blade),
-                      ("dtype", dtype)] + ([("gamma", gamma)] if gamma is not None else [])
+                      ("dtype", dtype), ("half_step_dashpot", dashpot == "half"),
+                      ("cover_blade_wrap_reset", bool(wrap_reset))] + (
+        [("gamma", gamma)] if gamma is not None else [])
     return dict(name=name, seed=seed, v=v, mu=mu, zero_springs=zero_springs, blade=blade,
                 dashpot=dashpot, wrap_reset=wrap_reset, dtype=dtype, spec=make_spec(PRESET, ov),
                 start=start)
@@ -333,7 +257,6 @@ def run_batch(members, n_warm: int, n_main: int, n_check: int, label: str, log, 
     wrap = {m["wrap_reset"] for m in members}
     dtype = {m["dtype"] for m in members}
     assert len(dashpot) == 1 and len(dtype) == 1 and len(wrap) == 1, (dashpot, wrap, dtype)
-    module = step_module(dashpot == {"half"}, wrap == {True})
     t0 = time.perf_counter()
     specs = [m["spec"] for m in members]
     sysm = assemble(specs, [m["seed"] for m in members], [m["start"] for m in members],
@@ -346,7 +269,7 @@ def run_batch(members, n_warm: int, n_main: int, n_check: int, label: str, log, 
     sysm.state = setup(setup_params(sysm.params), st)
     jax.block_until_ready(sysm.state.force)
     build_s = time.perf_counter() - t0
-    runner = runner_for(module)(sysm, verbose=False)
+    runner = Runner(sysm, verbose=False)
     parts_w, parts_m = [], []
     t1 = time.perf_counter()
     cw = largest_divisor(n_warm, 700)
@@ -894,10 +817,6 @@ def main(argv=None):
               "kept_springs, blade, half_step, wrap_reset, float64, or several joined by '+'",
               file=sys.stderr)
         return 2
-    # The modified steps now: from the same step.py as the one imported above.
-    for v in variants:
-        comps = v.split("+")
-        step_module("half_step" in comps, "wrap_reset" in comps)
     out = Path(a.out)
     if not out.is_absolute():
         out = ROOT / out

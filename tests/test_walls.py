@@ -13,7 +13,11 @@ Checked here, in float64:
   as computing every wall slot of every disk (``wall_capacity = 0``), to
   rounding, on a sheared packing with contacts on all four slots;
 * the bound holds for the densest band of disks a plate can hold at the
-  overlap limit, and a slot holding more disks than the capacity is flagged.
+  overlap limit, and a slot holding more disks than the capacity is flagged;
+* the two LAMMPS switches of the step (``Config.half_step_dashpot``,
+  ``Config.cover_blade_wrap_reset``): the velocity the normal dashpot of a
+  plate contact sees, and the cover-blade spring of a disk wrapped across
+  the periodic boundary.
 """
 
 import dataclasses
@@ -38,17 +42,23 @@ def _one_disk(extra=()):
     return S.make_spec("small", ov + list(extra), allow_sparse=True)
 
 
-def _static_force(spec, pos, cover_y, cover_x=0.0, **fields):
-    """Force on a resting disk at ``pos`` (cover at cover_x, cover_y; other
-    State ``fields`` as given); the system's second disk rests far from it
-    and from every wall."""
+def _one_disk_state(spec, pos, cover_y, cover_x=0.0, **fields):
+    """``(system, fns, state)``: a disk at ``pos`` (cover at cover_x,
+    cover_y; other State ``fields`` as given), the list built; the system's
+    second disk rests far from it and from every wall. (``force`` is the
+    assembly's, at cover_x = 0, unless given.)"""
     far = (0.5 * spec["L"] / spec["n_blades"] + 0.25 * spec["L"], 0.5 * cover_y)
     sysm = S.assemble([spec], [0], [dict(pos=np.array([pos, far]), cover_y=cover_y)],
                       batched=False)
     fns = make_step(sysm.config, sysm.builder)
     s = sysm.state.set(cover_x=jnp.asarray(cover_x, sysm.state.pos.dtype))
     s = s.set(**{k: jnp.asarray(v, getattr(s, k).dtype) for k, v in fields.items()})
-    s = fns["rebuild"](sysm.params, s)
+    return sysm, fns, fns["rebuild"](sysm.params, s)
+
+
+def _static_force(spec, pos, cover_y, cover_x=0.0, **fields):
+    """Force on a resting disk at ``pos`` (as ``_one_disk_state``)."""
+    sysm, fns, s = _one_disk_state(spec, pos, cover_y, cover_x, **fields)
     s2, aux = fns["forces"](sysm.params, s, s.vel, s.omega, s.cover_x)
     return np.asarray(s2.force[0]), s2, aux
 
@@ -221,3 +231,68 @@ def test_wall_list_overflow_is_flagged(sheared):
     s, lists = make_step(cfg, sysm.builder)["contact_lists"](sysm.params, sysm.state)
     assert lists.walls.i.shape == (4, 2)
     assert int(s.nbr_error) & WALL_LIST_OVERFLOW
+
+
+@pytest.mark.parametrize("half_step", [False, True])
+def test_dashpot_velocity_of_a_step(half_step):
+    """One step of a disk approaching the bottom plate with a force on it:
+    the plate's normal force at the new position is k xi + c u, with u the
+    predicted velocity v_n + dt a_n (the default) or, with
+    ``half_step_dashpot``, the half-step velocity v_{n+1/2} (LAMMPS's)."""
+    spec = _one_disk([("half_step_dashpot", half_step)])
+    r, L, nb, Y, dt = 0.5 * spec["d"], spec["L"], spec["n_blades"], spec["Y"], spec["dt"]
+    delta, v0, F0 = 1e-4, -0.5, -2.0                     # cm, cm/s, dyn
+    force = np.zeros((2, 2))
+    force[0, 1] = F0
+    vel = np.zeros((2, 2))
+    vel[0, 1] = v0
+    sysm, fns, s = _one_disk_state(spec, (L / nb, r - delta), cover_y=0.5, vel=vel,
+                                   force=force)
+    assert sysm.config.half_step_dashpot == half_step
+    s2, _ = fns["integrate"](sysm.params, s)
+    m = float(s.mass[0])
+    v_half = v0 + 0.5 * dt * F0 / m
+    u = v_half if half_step else v0 + dt * F0 / m
+    y1 = float(s2.pos[0, 1])
+    assert y1 == pytest.approx(r - delta + dt * v_half, rel=1e-12)
+    fn = Y * r * (r - y1) + spec["gamma"] * m / r * (-u)  # a wall: r_eff = r, m_eff = m
+    assert float(s2.force[0, 1]) == pytest.approx(fn, rel=1e-9)
+
+
+def test_cover_blade_spring_reset_when_a_disk_wraps():
+    """A disk touching a cover blade just left of x = L, its centre crossing
+    x = L in the step: by default it keeps that contact's tangential spring;
+    with ``cover_blade_wrap_reset`` the spring restarts from 0 (as in
+    LAMMPS's in.shear, whose blade copies at x and x + L are fixes of their
+    own): the step is then the default step from a zero spring, bit for
+    bit. A disk that does not cross keeps it either way."""
+    spec0 = _one_disk([("cover_velocity", 0.0)])
+    r, L, h, dt = 0.5 * spec0["d"], spec0["L"], spec0["h"], spec0["dt"]
+    kt = spec0["kt_ratio"] * spec0["Y"] * r
+    eps, delta, cover_y = 1e-9, 1e-4, 0.5
+    x0 = L - eps
+    cover_x = x0 - r + delta                        # the blade overlaps the disk by delta
+    h0 = 0.1 * spec0["mu"] * spec0["Y"] * r * delta / kt   # inside the Coulomb cone
+
+    def step(reset, vx, spring):
+        spec = _one_disk([("cover_velocity", 0.0), ("cover_blade_wrap_reset", reset)])
+        vel, wall_hist = np.zeros((2, 2)), np.zeros((2, 4))
+        vel[0, 0], wall_hist[0, cell.COVER_BLADE] = vx, spring
+        # (No force at the start: the half kick moves it by dt vx exactly.)
+        sysm, fns, s = _one_disk_state(spec, (x0, cover_y - 0.5 * h), cover_y=cover_y,
+                                       cover_x=cover_x, vel=vel, wall_hist=wall_hist,
+                                       force=np.zeros((2, 2)))
+        return fns["integrate"](sysm.params, s)[0]
+
+    out = 2 * eps / dt                              # crosses x = L in the step
+    kept, reset, fresh = step(False, out, h0), step(True, out, h0), step(False, out, 0.0)
+    assert float(kept.pos[0, 0]) < r and float(kept.pos[0, 0]) > 0       # it wrapped
+    assert float(kept.wall_hist[0, cell.COVER_BLADE]) == pytest.approx(h0, rel=1e-9)
+    for f in ("wall_hist", "force", "pos", "cover_fx", "cover_fy"):
+        np.testing.assert_array_equal(np.asarray(getattr(reset, f)), np.asarray(getattr(fresh, f)))
+    assert float(reset.force[0, 1]) != float(kept.force[0, 1])   # the spring's force is gone
+    # Moving away from the boundary (into the blade): no wrap, no reset.
+    a, b = step(False, -out, h0), step(True, -out, h0)
+    for f in ("wall_hist", "force", "pos"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)))
+    assert float(b.wall_hist[0, cell.COVER_BLADE]) == pytest.approx(h0, rel=1e-9)

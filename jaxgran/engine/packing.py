@@ -90,11 +90,12 @@ def lattice_packing(spec: dict, seed: int) -> tuple[np.ndarray, float]:
 
 
 def _settle_key(spec: dict, seed: int) -> str:
-    # A parameter at the default it had before it existed is left out, so
-    # that packings cached before it stay valid.
+    # A parameter or switch at the default it had before it existed is left
+    # out, so that packings cached before it stay valid.
     spec = dict(spec, cover_load=settling_load(spec))
+    defaults = {**P.PARAM_DEFAULTS, **P.CONFIG_DEFAULTS}
     key = {k: spec[k] for k in sorted(spec) if k not in _NOT_SETTLING
-           and not (k in P.PARAM_DEFAULTS and spec[k] == P.PARAM_DEFAULTS[k])}
+           and not (k in defaults and spec[k] == defaults[k])}
     key["seed"] = seed
     key["packing_version"] = PACKING_VERSION
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]

@@ -155,9 +155,12 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
     """
     if batched is None:
         batched = len(specs) > 1
-    s0 = specs[0]
-    static = ("n_blades", "rotation", "rebuild_every", "record_every", "skin", "dtype", "cell_list")
+    # (A stored spec may lack the switches added since: their defaults.)
+    s0 = P.fill_defaults(dict(specs[0]))
+    static = ("n_blades", "rotation", "rebuild_every", "record_every", "skin", "dtype", "cell_list",
+              *P.CONFIG_DEFAULTS)
     for sp in specs[1:]:
+        sp = P.fill_defaults(dict(sp))
         for k in static:
             if sp[k] != s0[k]:
                 raise P.ParameterError(
@@ -186,7 +189,9 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
                         skin=float(s0["skin"]), dtype=s0["dtype"], capacity=builder.capacity,
                         cell_list=s0["cell_list"],
                         wall_capacity=max(P.wall_capacity(sp) for sp in specs),
-                        rebuild_on_demand=on_demand)
+                        rebuild_on_demand=on_demand,
+                        half_step_dashpot=bool(s0["half_step_dashpot"]),
+                        cover_blade_wrap_reset=bool(s0["cover_blade_wrap_reset"]))
     cfg = config(builder)
     # Common column count of the starting per-contact arrays: a saved
     # packing may have more columns than this builder's capacity (its list

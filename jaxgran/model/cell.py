@@ -25,6 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 
 
+# The wall slots' order (wall_geometry): the index of the nearest cover blade.
+COVER_BLADE = 3
+
+
 def n_walls(n_blades: int) -> int:
     """Wall contact slots per disk: bottom plate, nearest bottom blade, cover
     plate, nearest cover blade (independent of n_blades)."""

@@ -165,6 +165,33 @@ class Config:
         by ``system.assemble`` for automatic cadences where batches are
         mapped (CPU): under ``vmap`` the members' loops would run in
         lockstep, every member computing every member's rebuilds.
+      half_step_dashpot: False (the presets) -- the normal dashpot sees the
+        predicted full-step velocity ``v_n + dt a_n = 2 v_{n+1/2} - v_n``
+        of the disks and of the cover, a second-order scheme (step.py's
+        docstring). True -- it sees the half-step velocity ``v_{n+1/2}``,
+        as LAMMPS does: with ``fix nve/sphere`` the force call of ``pair
+        granular`` (and of ``fix wall/gran``) comes between the two half
+        kicks and uses the velocities there, so its damping lags by dt/2 (a
+        first-order error: the damping ratio shifts by ``c dt / 4``, the
+        restitution of the heavily damped presets by tens of percent at 50
+        steps per contact). It exists to run jaxgran as LAMMPS runs, for
+        the cross-code comparisons (experiments/lammps_matched.py, variant
+        half_step). The stability checks (``scheme_spectral_radius``)
+        assume the predicted velocity, which is the stricter bound.
+      cover_blade_wrap_reset: False (the presets) -- a disk keeps its
+        cover-blade contact's tangential spring (wall slot
+        ``cell.COVER_BLADE``) when it crosses the periodic boundary: one
+        history per disk and wall slot. True -- the spring is set to 0 at
+        the step whose drift wraps the disk across x = 0 or x = L, as in
+        the LAMMPS deck ``in.shear``: each cover blade is a block region
+        of its own, with copies at x and x + L, each a ``fix
+        wall/gran/region`` with its own history, so a disk touching the
+        blade that sits on the boundary passes, when LAMMPS wraps it, to
+        the other copy, which has no history for it (measured there: seed
+        10, 12 mm/s, a contact moved from one copy to the other between
+        steps 420 and 440 and its x force jumped from -58 to +28 dyn). It
+        exists for the cross-code comparisons (experiments/lammps_matched.py,
+        variant wrap_reset); it is not physics.
     """
 
     n: int = dataclasses.static_field()
@@ -178,6 +205,8 @@ class Config:
     cell_list: bool = dataclasses.static_field()
     wall_capacity: int = dataclasses.static_field(default=0)
     rebuild_on_demand: bool = dataclasses.static_field(default=False)
+    half_step_dashpot: bool = dataclasses.static_field(default=False)
+    cover_blade_wrap_reset: bool = dataclasses.static_field(default=False)
 
 
 CONFIG_DOC = {
@@ -190,7 +219,17 @@ CONFIG_DOC = {
     "dtype": ("", "float32 or float64", None),
     "capacity": ("-", "neighbour slots per disk (0 = auto)", (0, None)),
     "cell_list": ("bool", "cell-list neighbour build (0/1)", None),
+    "half_step_dashpot": ("bool", "normal dashpot on the half-step velocity, as LAMMPS (0/1)",
+                          None),
+    "cover_blade_wrap_reset": ("bool", "a disk wrapped across x = 0 loses its cover-blade "
+                               "spring, as LAMMPS's in.shear (0/1)", None),
 }
+# Switches added after files and packings were written without them: their
+# value where a stored spec lacks them (``fill_defaults``), today's
+# behaviour; at these values they are left out of the packing cache's key
+# (packing._settle_key), as PARAM_DEFAULTS.
+CONFIG_DEFAULTS = {"half_step_dashpot": False, "cover_blade_wrap_reset": False}
+_SWITCHES = ("rotation", "cell_list", "half_step_dashpot", "cover_blade_wrap_reset")
 
 # ---------------------------------------------------------------------------
 # Presets
@@ -246,7 +285,8 @@ _BOX2 = dict(N=1080, L=1.2, h=0.15)
 # Blades: 4 per plate in both boxes (spacing 2h: box 2 is box 1 scaled by 1.5
 # in L and h, at the same number of disks per unit length).
 _CONF = dict(n_blades=4, rotation=False, rebuild_every=0, record_every=20,
-             skin=0.2 * 0.02, dtype="float32", capacity=0, cell_list=True)
+             skin=0.2 * 0.02, dtype="float32", capacity=0, cell_list=True,
+             half_step_dashpot=False, cover_blade_wrap_reset=False)
 
 PRESETS: dict[str, dict] = {
     "paper-720": {**_PAPER_COMMON, **_RESCALED, **_BOX1, **_CONF},
@@ -328,7 +368,7 @@ def _parse_value(name: str, text: str):
         if text not in ("float32", "float64"):
             raise ParameterError(f"dtype must be float32 or float64, got {text!r}")
         return text
-    if name in ("rotation", "cell_list"):
+    if name in _SWITCHES:
         t = text.strip().lower()
         if t in ("1", "true", "yes", "on"):
             return True
@@ -578,9 +618,10 @@ def _check_ranges(spec: dict, skip=()) -> None:
 
 
 def fill_defaults(spec: dict) -> dict:
-    """``spec`` with the parameters of PARAM_DEFAULTS that it lacks (a spec
-    stored before they existed) set to their defaults, in place."""
-    for k, v in PARAM_DEFAULTS.items():
+    """``spec`` with the entries of PARAM_DEFAULTS and CONFIG_DEFAULTS that
+    it lacks (a spec stored before they existed) set to their defaults, in
+    place."""
+    for k, v in {**PARAM_DEFAULTS, **CONFIG_DEFAULTS}.items():
         spec.setdefault(k, v)
     return spec
 
@@ -612,6 +653,9 @@ def validate(spec: dict, *, allow_sparse: bool = False) -> None:
         raise ParameterError(f"skin must be > 0 cm, got {spec['skin']}")
     if spec["dtype"] not in ("float32", "float64"):
         raise ParameterError(f"dtype must be float32 or float64, got {spec['dtype']!r}")
+    for name in CONFIG_DEFAULTS:
+        if spec[name] not in (0, 1):
+            raise ParameterError(f"{name} must be 0/1 or true/false, got {spec[name]!r}")
     d, L, h = spec["d"], spec["L"], spec["h"]
     rc = list_cutoff(spec)
     if L < 3.0 * rc:
@@ -722,7 +766,9 @@ def split(spec: dict) -> tuple[Params, Config]:
                rotation=bool(spec["rotation"]), rebuild_every=rebuild_cadence([spec]),
                record_every=int(spec["record_every"]), skin=float(spec["skin"]),
                dtype=dtype, capacity=int(spec["capacity"]), cell_list=bool(spec["cell_list"]),
-               wall_capacity=wall_capacity(spec))
+               wall_capacity=wall_capacity(spec),
+               half_step_dashpot=bool(spec["half_step_dashpot"]),
+               cover_blade_wrap_reset=bool(spec["cover_blade_wrap_reset"]))
     return p, c
 
 

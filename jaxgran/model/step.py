@@ -60,7 +60,8 @@ with the half-step velocity (LAMMPS) the damping lags by dt/2, a first-order
 error that shifts the damping ratio by ``c dt / 4`` -- for the paper's
 heavily damped pair contacts (e ~ 0.01) the restitution coefficient is then
 off by ~50% at 50 steps per contact; with the prediction the error is second
-order (tests/test_contact_laws.py).
+order (tests/test_contact_laws.py). ``Config.half_step_dashpot`` selects
+LAMMPS's choice instead, for the comparisons with it.
 """
 
 from __future__ import annotations
@@ -555,7 +556,10 @@ def make_step(cfg: Config, builder=None):
     def integrate(p: Params, s: State, lists=None, ahead=None):
         """One velocity-Verlet step; returns the new state and the force aux.
         ``lists``: as for ``forces``; ``ahead``: ``look_ahead(p, s)`` if
-        already computed."""
+        already computed. The normal dashpot sees the predicted velocity
+        (``cfg.half_step_dashpot``: the half-step one); with
+        ``cfg.cover_blade_wrap_reset`` a disk that the drift wraps across
+        the periodic boundary loses its cover-blade spring."""
         dt = p.dt
         half = 0.5 * dt
         m = s.mass[:, None]
@@ -563,16 +567,28 @@ def make_step(cfg: Config, builder=None):
         path = s.path + increment
         omega = s.omega + half * s.torque / inertia(s) if rot else s.omega
         pos, pos_lo = kahan_add(s.pos, s.pos_lo, dt * vel)
-        pos = pos.at[:, 0].set(wrap_periodic(pos[:, 0], p.L))
+        x = wrap_periodic(pos[:, 0], p.L)
+        if cfg.cover_blade_wrap_reset:
+            # In LAMMPS the copies of a cover blade at x and x + L are fixes
+            # of their own, each with its own history (Config).
+            s = s.set(wall_hist=s.wall_hist.at[:, cell.COVER_BLADE].set(
+                jnp.where(x != pos[:, 0], 0.0, s.wall_hist[:, cell.COVER_BLADE])))
+        pos = pos.at[:, 0].set(x)
         pos = jnp.where(s.mask[:, None], pos, s.pos)
         pos_lo = jnp.where(s.mask[:, None], pos_lo, 0.0)
         cy, cy_lo = kahan_add(s.cover_y, s.cover_y_lo, dt * cvy)
         stp = s.step + 1
         cx, cx_lo = kahan_add(s.cover_x, s.cover_x_lo, cover_vx_mid(p, stp) * dt)
         cx = wrap_periodic(cx, p.L)
-        # Predicted full-step velocities v_n + dt a_n for the normal dashpot.
-        vel_damp = jnp.where(s.mask[:, None], 2.0 * vel - s.vel, 0.0)
-        cvy_damp = 2.0 * cvy - s.cover_vy
+        if cfg.half_step_dashpot:
+            # LAMMPS's: the force call between the half kicks sees v_{n+1/2}.
+            vel_damp = jnp.where(s.mask[:, None], vel, 0.0)
+            cvy_damp = cvy
+        else:
+            # Predicted full-step velocities v_n + dt a_n: a second-order
+            # dashpot (the module docstring).
+            vel_damp = jnp.where(s.mask[:, None], 2.0 * vel - s.vel, 0.0)
+            cvy_damp = 2.0 * cvy - s.cover_vy
         s = s.set(pos=pos, pos_lo=pos_lo, cover_y=cy, cover_y_lo=cy_lo, cover_vy=cvy, step=stp,
                   cover_x=cx, cover_x_lo=cx_lo, path=path)
         s, aux = forces(p, s, vel, omega, cx, vel_damp, cvy_damp, lists)
