@@ -33,7 +33,7 @@ jax.config.update("jax_enable_x64", True)
 import jaxgran.calibration.oracle as C  # noqa: E402
 import jaxgran.cli as cli  # noqa: E402
 import jaxgran.model.params as P  # noqa: E402
-from jaxgran.model.step import make_advance  # noqa: E402
+from jaxgran.model.advance import Differentiable, make_advance  # noqa: E402
 
 
 def main(argv=None):
@@ -54,7 +54,7 @@ def main(argv=None):
             # vmapped below: the fixed cadence (on demand, vmap would rebuild
             # at every step).
             cfg = dataclasses.replace(sysm.config, rebuild_on_demand=False)
-            adv, _ = make_advance(cfg, sysm.builder, remat=remat, reverse_mode=True)
+            adv, _ = make_advance(cfg, sysm.builder, Differentiable(remat=remat))
             p0, s0 = sysm.params, sysm.state
 
             def f(theta, adv=adv):

@@ -69,7 +69,7 @@ def main(argv=None):
     else:
         system = jg.build_batch([a.preset] * a.batch, list(np.geomspace(0.2, 30, a.batch)), overrides=ov)
     cfg, p, s0 = system.config, system.params, system.state
-    fns = make_step(cfg, system.builder)
+    stages = make_step(cfg, system.builder)
     vm = (lambda f: jax.vmap(f)) if system.batched else (lambda f: f)
 
     def looped(stage):
@@ -82,18 +82,18 @@ def main(argv=None):
         return run
 
     # The steps between two rebuilds use the contact lists made at the rebuild.
-    lists = jax.jit(vm(lambda p, s: fns["contact_lists"](p, s)[1]))(p, s0)
+    lists = jax.jit(vm(lambda p, s: stages.contact_lists(p, s)[1]))(p, s0)
 
     def forces_stage(p, w):
-        return lambda s: fns["forces"](p, s, s.vel, s.omega, s.cover_x, lists=w)[0]
+        return lambda s: stages.forces(p, s, s.vel, s.omega, s.cover_x, lists=w)[0]
 
     res = {}
-    step = jax.jit(vm(lambda p, s, w: looped(lambda s: fns["integrate"](p, s, w)[0])(p, s)))
+    step = jax.jit(vm(lambda p, s, w: looped(lambda s: stages.integrate(p, s, w)[0])(p, s)))
     res["step"] = _time(step, p, s0, lists)
     forces = jax.jit(vm(lambda p, s, w: looped(forces_stage(p, w))(p, s)))
     res["forces"] = _time(forces, p, s0, lists)
     rebuild = jax.jit(vm(lambda p, s: looped(
-        lambda s: fns["contact_lists"](p, fns["rebuild"](p, s))[0])(p, s)))
+        lambda s: stages.contact_lists(p, stages.rebuild(p, s))[0])(p, s)))
     res["rebuild"] = _time(rebuild, p, s0)
     runner = Runner(system, verbose=False)
     n_rec = 100

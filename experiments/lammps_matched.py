@@ -264,8 +264,8 @@ def run_batch(members, n_warm: int, n_main: int, n_check: int, label: str, log, 
     st = sysm.state
     keep = jnp.asarray([0.0 if m["zero_springs"] else 1.0 for m in members], st.hist.dtype)
     st = st.set(hist=st.hist * keep[:, None, None], wall_hist=st.wall_hist * keep[:, None, None])
-    fns = make_step(sysm.config, sysm.builder)
-    setup = jax.jit(jax.vmap(fns["initial_forces"]))
+    stages = make_step(sysm.config, sysm.builder)
+    setup = jax.jit(jax.vmap(stages.initial_forces))
     sysm.state = setup(setup_params(sysm.params), st)
     jax.block_until_ready(sysm.state.force)
     build_s = time.perf_counter() - t0

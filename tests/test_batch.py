@@ -135,8 +135,8 @@ def test_neighbour_list_complete_after_advance(batch):
 
 def test_neighbour_list_complete_after_rebuild(batch):
     system = batch["system"]
-    fns = make_step(system.config, system.builder)
-    rebuilt = jax.jit(jax.vmap(fns["rebuild"]))(system.params, batch["state1"])
+    stages = make_step(system.config, system.builder)
+    rebuilt = jax.jit(jax.vmap(stages.rebuild))(system.params, batch["state1"])
     for b, sp in enumerate(batch["specs"]):
         st = _member(rebuilt, b)
         np.testing.assert_array_equal(st.pos_ref, st.pos)

@@ -51,21 +51,21 @@ class Rig:
         pos = np.array([[0.15, 0.2], [0.25, 0.2]])
         self.sys = S.assemble([spec], [0], [dict(pos=pos, cover_y=1.0)], batched=False)
         cfg, builder = self.sys.config, self.sys.builder
-        self.fns = fns = make_step(cfg, builder)
+        self.stages = stages = make_step(cfg, builder)
         rb = cfg.rebuild_every
         self.r = 0.5 * spec["d"]
         self.m = spec["disk_mass"]
 
         def prepare(p, s):
             s = s.set(step=jnp.zeros_like(s.step), pos_ref=s.pos)
-            return fns["initial_forces"](p, fns["rebuild"](p, s))
+            return stages.initial_forces(p, stages.rebuild(p, s))
 
         def run(p, s):
             def block(s, _):
-                s = fns["rebuild"](p, s)
+                s = stages.rebuild(p, s)
 
                 def one(s, _):
-                    s, _o = fns["step"](p, s)
+                    s, _o = stages.step(p, s)
                     return s, dict(pos=s.pos, vel=s.vel, omega=s.omega,
                                    wall_hist=s.wall_hist[:, 0], force=s.force,
                                    torque=s.torque)
@@ -76,7 +76,7 @@ class Rig:
 
         self.prepare = jax.jit(prepare)
         self.run_ = jax.jit(run)
-        self.forces = jax.jit(fns["forces"])
+        self.forces = jax.jit(stages.forces)
         self.n_steps = N_BLOCKS * rb
 
     def params(self, **kw):
@@ -390,7 +390,7 @@ def test_capillary_bond_pulled_apart(rig):
     x0, y0 = 0.18, 0.2
     cos, sin = math.cos(0.3), math.sin(0.3)          # an oblique pair axis
     nvec = np.array([cos, sin])
-    rebuild = jax.jit(rig.fns["rebuild"])
+    rebuild = jax.jit(rig.stages.rebuild)
 
     def at_gap(s, gap):
         dist = d_ij + gap

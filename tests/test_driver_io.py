@@ -22,7 +22,8 @@ from jaxgran.model import neighbors as NB
 from jaxgran.model import params as P
 from jaxgran.model.health import MAX_DISP_RATIO
 from jaxgran.engine.runner import Runner, SimulationError
-from jaxgran.model.step import OBS_INST, OBS_MEAN, State
+from jaxgran.model.state import State
+from jaxgran.model.step import OBS_INST, OBS_MEAN
 from cli_helpers import one_line
 from jaxgran.engine import packing
 

@@ -33,7 +33,7 @@ import numpy as np
 
 import jaxgran.engine.system as S
 from jaxgran.model import params as P
-from jaxgran.model.step import make_advance
+from jaxgran.model.advance import make_advance
 from jaxgran.engine import packing
 
 N = 40
@@ -61,10 +61,10 @@ def _system(dtype):
     rng = np.random.default_rng(0)
     vel = rng.normal(size=pos.shape) * math.sqrt(spec["gravity"] * d)
     sysm = S.assemble([spec], [0], [dict(pos=pos, cover_y=cover_y)], batched=False)
-    adv, fns = make_advance(sysm.config, sysm.builder)
+    adv, stages = make_advance(sysm.config, sysm.builder)
     run = jax.jit(lambda p, s: adv(p, s, CHUNK))
-    init = jax.jit(fns["initial_forces"])
-    forces = jax.jit(fns["forces"])
+    init = jax.jit(stages.initial_forces)
+    forces = jax.jit(stages.forces)
     m, g, M = spec["disk_mass"], spec["gravity"], spec["cover_mass"]
     E0 = 0.5 * m * np.sum(vel ** 2) + g * (m * np.sum(pos[:, 1]) + M * cover_y)
     st = sysm.state.set(vel=jnp.asarray(vel, sysm.state.pos.dtype))

@@ -10,7 +10,7 @@ import pytest
 
 import jaxgran.engine.system as S
 from jaxgran.model import neighbors
-from jaxgran.model.step import make_advance
+from jaxgran.model.advance import Differentiable, make_advance
 
 
 def _by_partner(idx, values, n):
@@ -110,11 +110,11 @@ N_REC = 30                                               # 300 steps
 
 def _trajectory(rebuild_every):
     sysm, st = _dense_system(rebuild_every)
-    adv, fns = make_advance(sysm.config, sysm.builder)
-    st = jax.jit(fns["initial_forces"])(sysm.params, st)
+    adv, stages = make_advance(sysm.config, sysm.builder)
+    st = jax.jit(stages.initial_forces)(sysm.params, st)
     s, obs = jax.jit(lambda p, s: adv(p, s, N_REC))(sysm.params, st)
     assert int(s.nbr_error) == 0 and float(s.disp_ratio) < 1.0
-    return sysm, fns, s, {k: np.asarray(v) for k, v in obs.items()}
+    return sysm, stages, s, {k: np.asarray(v) for k, v in obs.items()}
 
 
 @pytest.fixture(scope="module")
@@ -124,7 +124,7 @@ def dense():
 
 
 def test_dense_state_is_not_trivial(dense):
-    sysm, fns, s, _ = dense
+    sysm, stages, s, _ = dense
     n = sysm.config.n
     hist = _by_partner(s.nbr_idx, s.hist, n)
     bond = _by_partner(s.nbr_idx, s.bond, n)
@@ -144,14 +144,14 @@ def test_dense_state_is_not_trivial(dense):
 # ---------------------------------------------------------------------------
 
 def test_rebuild_after_slot_shuffle_keeps_history(dense):
-    sysm, fns, s, _ = dense
+    sysm, stages, s, _ = dense
     n, m = s.nbr_idx.shape
     rng = np.random.default_rng(7)
     perm = np.stack([rng.permutation(m) for _ in range(n)])
     take = lambda a: jnp.asarray(np.take_along_axis(np.asarray(a), perm, axis=1))
     shuffled = s.set(nbr_idx=take(s.nbr_idx), hist=take(s.hist), bond=take(s.bond))
     assert not np.array_equal(np.asarray(shuffled.nbr_idx), np.asarray(s.nbr_idx))
-    rebuilt = jax.jit(fns["rebuild"])(sysm.params, shuffled)
+    rebuilt = jax.jit(stages.rebuild)(sysm.params, shuffled)
     assert int(rebuilt.nbr_error) == 0
     # the rebuilt list is in the builder's order, not the shuffled one
     assert not np.array_equal(np.asarray(rebuilt.nbr_idx), np.asarray(shuffled.nbr_idx))
@@ -168,7 +168,7 @@ def test_rebuild_after_slot_shuffle_keeps_history(dense):
             else:
                 assert not v, (key, pair)        # only inactive pairs may drop out
     # the next step is the same physics from either list (up to summation order)
-    step = jax.jit(fns["step"])
+    step = jax.jit(stages.step)
     a, _ = step(sysm.params, s)
     b, _ = step(sysm.params, rebuilt)
     for key in ("pos", "vel", "omega", "force", "torque"):
@@ -182,10 +182,10 @@ def test_rebuild_after_motion_keeps_history(dense):
     rebuild: persisting contacts keep their (advanced) state, pairs that left
     the list had none, new pairs start empty; some rebuilds move partners to
     other slots, contacts with history among them."""
-    sysm, fns, s, _ = dense
+    sysm, stages, s, _ = dense
     n = sysm.config.n
-    step = jax.jit(fns["step"])
-    rebuild = jax.jit(fns["rebuild"])
+    step = jax.jit(stages.step)
+    rebuild = jax.jit(stages.rebuild)
     moved_with_history = 0
     for _ in range(20):
         for _ in range(sysm.config.rebuild_every):
@@ -265,8 +265,8 @@ def test_rebuilds_on_demand(dense):
     import dataclasses
     sysm, st = _dense_system(0)
     cfg = dataclasses.replace(sysm.config, rebuild_on_demand=True)
-    adv, fns = make_advance(cfg, sysm.builder)
-    st = jax.jit(fns["initial_forces"])(sysm.params, st)
+    adv, stages = make_advance(cfg, sysm.builder)
+    st = jax.jit(stages.initial_forces)(sysm.params, st)
     run = jax.jit(adv, static_argnums=2)
     s, obs = run(sysm.params, st, N_REC)
     _, _, s10, o10 = dense
@@ -301,8 +301,8 @@ def test_on_demand_rebuild_checks_the_skin_first():
     import dataclasses
     sysm, st = _dense_system(0)
     cfg = dataclasses.replace(sysm.config, rebuild_on_demand=True)
-    adv, fns = make_advance(cfg, sysm.builder)
-    st = jax.jit(fns["initial_forces"])(sysm.params, st)
+    adv, stages = make_advance(cfg, sysm.builder)
+    st = jax.jit(stages.initial_forces)(sysm.params, st)
     run = jax.jit(adv, static_argnums=2)
     s, _ = run(sysm.params, st.set(path=jnp.asarray(sysm.spec["skin"], st.path.dtype)), 1)
     assert float(s.disp_ratio) >= 2.0 - 1e-9             # 2 x skin/2 moved: flagged
@@ -310,15 +310,16 @@ def test_on_demand_rebuild_checks_the_skin_first():
     trigger = neighbors.REBUILD_AT * 0.5 * sysm.spec["skin"]
     fast = st.vel.at[0].set(jnp.asarray([0.3 * trigger / sysm.spec["dt"], 0.0], st.vel.dtype))
     ahead = st.set(path=jnp.asarray(0.85 * trigger, st.path.dtype), vel=fast)
-    assert float(ahead.path + fns["look_ahead"](sysm.params, ahead)[1]) > trigger
+    assert float(ahead.path + stages.look_ahead(sysm.params, ahead)[1]) > trigger
     s, _ = run(sysm.params, ahead, 1)
     assert float(s.disp_ratio) < 1.0 and float(s.path) < trigger
 
 
 def test_on_demand_while_loops_equal_the_differentiable_scan():
     """The forward form of on-demand records (while loops that carry the
-    lists, make_advance's default) takes the same steps with the same lists
-    as the reverse-mode form (a scan with a conditional rebuild per step):
+    lists, make_advance's default policy Forward) takes the same steps with
+    the same lists as the differentiable form (Differentiable: a scan with a
+    conditional rebuild per step):
     the same lists (bit-equal), and the trajectory, the positions of the
     last rebuild and the signals to rounding, float64; a chunk that runs only
     its first records (n_active) stops where the full one passed and gives
@@ -326,9 +327,9 @@ def test_on_demand_while_loops_equal_the_differentiable_scan():
     import dataclasses
     sysm, st = _dense_system(0)
     cfg = dataclasses.replace(sysm.config, rebuild_on_demand=True)
-    fwd, fns = make_advance(cfg, sysm.builder)
-    rev, _ = make_advance(cfg, sysm.builder, reverse_mode=True)
-    st = jax.jit(fns["initial_forces"])(sysm.params, st)
+    fwd, stages = make_advance(cfg, sysm.builder)
+    rev, _ = make_advance(cfg, sysm.builder, Differentiable(remat=False))
+    st = jax.jit(stages.initial_forces)(sysm.params, st)
     run_f = jax.jit(lambda p, s, k: fwd(p, s, N_REC, k))
     run_r = jax.jit(lambda p, s: rev(p, s, N_REC))
     sf, of = run_f(sysm.params, st, N_REC)
@@ -365,11 +366,11 @@ def test_observe_equals_a_force_evaluation(dense):
     alone (step.observe): they equal the by-products of a full force
     evaluation at the same state (energy, contacts, bonds, largest overlap),
     after a run in which contacts came and went and bonds broke."""
-    sysm, fns, s, _ = dense
+    sysm, stages, s, _ = dense
     p = sysm.params
-    s2, lists = jax.jit(fns["contact_lists"])(p, s)
-    got = jax.jit(fns["observe"])(p, s2, lists)
-    _, aux = jax.jit(lambda p, s, l: fns["forces"](p, s, s.vel, s.omega, s.cover_x,
+    s2, lists = jax.jit(stages.contact_lists)(p, s)
+    got = jax.jit(stages.observe)(p, s2, lists)
+    _, aux = jax.jit(lambda p, s, l: stages.forces(p, s, s.vel, s.omega, s.cover_x,
                                                    lists=l))(p, s2, lists)
     assert float(aux["n_bonds"]) > 0 and float(aux["n_contacts"]) > 0
     assert float(got["n_bonds"]) == float(aux["n_bonds"])

@@ -83,7 +83,7 @@ def test_chunk_length_changes_no_record_count(runs, monkeypatch):
 def test_chunk_length_changes_no_record_of_a_vmapped_batch(monkeypatch):
     """The same for a batch of two, vmapped (and sharded over the devices),
     at a fixed cadence of one rebuild per two records (records_multiple 2,
-    the other advance of step.make_advance): chunks of 6 and of 10 records
+    the other advance of advance.make_advance): chunks of 6 and of 10 records
     give the same records and frames."""
     monkeypatch.setenv("JAXGRAN_BATCH", "vmap")
 

@@ -1,7 +1,7 @@
 """Wall contacts: exact forces of blades and plates, and the wall list.
 
 The wall contacts are computed only for the disks within reach of each wall
-slot (``step.make_step``'s ``contact_lists``: listed at every rebuild, at most
+slot (``step.make_step``'s stage ``contact_lists``: listed at every rebuild, at most
 ``Config.wall_capacity`` per slot, a bound from ``cell.wall_capacity``).
 Checked here, in float64:
 
@@ -33,7 +33,8 @@ from jaxgran.model import cell
 from jaxgran.engine.runner import Runner
 from jaxgran.model.health import MAX_OVERLAP
 from jaxgran.model.neighbors import WALL_LIST_OVERFLOW
-from jaxgran.model.step import make_advance, make_step
+from jaxgran.model.advance import make_advance
+from jaxgran.model.step import make_step
 from jaxgran.engine import packing
 
 
@@ -43,23 +44,23 @@ def _one_disk(extra=()):
 
 
 def _one_disk_state(spec, pos, cover_y, cover_x=0.0, **fields):
-    """``(system, fns, state)``: a disk at ``pos`` (cover at cover_x,
+    """``(system, stages, state)``: a disk at ``pos`` (cover at cover_x,
     cover_y; other State ``fields`` as given), the list built; the system's
     second disk rests far from it and from every wall. (``force`` is the
     assembly's, at cover_x = 0, unless given.)"""
     far = (0.5 * spec["L"] / spec["n_blades"] + 0.25 * spec["L"], 0.5 * cover_y)
     sysm = S.assemble([spec], [0], [dict(pos=np.array([pos, far]), cover_y=cover_y)],
                       batched=False)
-    fns = make_step(sysm.config, sysm.builder)
+    stages = make_step(sysm.config, sysm.builder)
     s = sysm.state.set(cover_x=jnp.asarray(cover_x, sysm.state.pos.dtype))
     s = s.set(**{k: jnp.asarray(v, getattr(s, k).dtype) for k, v in fields.items()})
-    return sysm, fns, fns["rebuild"](sysm.params, s)
+    return sysm, stages, stages.rebuild(sysm.params, s)
 
 
 def _static_force(spec, pos, cover_y, cover_x=0.0, **fields):
     """Force on a resting disk at ``pos`` (as ``_one_disk_state``)."""
-    sysm, fns, s = _one_disk_state(spec, pos, cover_y, cover_x, **fields)
-    s2, aux = fns["forces"](sysm.params, s, s.vel, s.omega, s.cover_x)
+    sysm, stages, s = _one_disk_state(spec, pos, cover_y, cover_x, **fields)
+    s2, aux = stages.forces(sysm.params, s, s.vel, s.omega, s.cover_x)
     return np.asarray(s2.force[0]), s2, aux
 
 
@@ -184,9 +185,9 @@ def test_wall_list_equals_every_wall_slot(sheared):
     assert 0 < cfg.wall_capacity < cfg.n
     dense = make_step(dataclasses.replace(cfg, wall_capacity=0), sysm.builder)
     listed = make_step(cfg, sysm.builder)
-    s, lists = listed["contact_lists"](p, s)
-    a, aux_a = dense["forces"](p, s, s.vel, s.omega, s.cover_x)
-    b, aux_b = listed["forces"](p, s, s.vel, s.omega, s.cover_x, lists=lists)
+    s, lists = listed.contact_lists(p, s)
+    a, aux_a = dense.forces(p, s, s.vel, s.omega, s.cover_x)
+    b, aux_b = listed.forces(p, s, s.vel, s.omega, s.cover_x, lists=lists)
     # Contacts on every slot: plate, bottom blades, cover plate, cover blades.
     dx, dy, hw = cell.wall_geometry(s.pos, p.L, p.h, p.blade_thickness, s.cover_x, s.cover_y,
                                     cfg.n_blades)
@@ -228,7 +229,7 @@ def test_wall_capacity_bounds_the_densest_band():
 def test_wall_list_overflow_is_flagged(sheared):
     sysm = sheared
     cfg = dataclasses.replace(sysm.config, wall_capacity=2)
-    s, lists = make_step(cfg, sysm.builder)["contact_lists"](sysm.params, sysm.state)
+    s, lists = make_step(cfg, sysm.builder).contact_lists(sysm.params, sysm.state)
     assert lists.walls.i.shape == (4, 2)
     assert int(s.nbr_error) & WALL_LIST_OVERFLOW
 
@@ -246,10 +247,10 @@ def test_dashpot_velocity_of_a_step(half_step):
     force[0, 1] = F0
     vel = np.zeros((2, 2))
     vel[0, 1] = v0
-    sysm, fns, s = _one_disk_state(spec, (L / nb, r - delta), cover_y=0.5, vel=vel,
-                                   force=force)
+    sysm, stages, s = _one_disk_state(spec, (L / nb, r - delta), cover_y=0.5, vel=vel,
+                                      force=force)
     assert sysm.config.half_step_dashpot == half_step
-    s2, _ = fns["integrate"](sysm.params, s)
+    s2, _ = stages.integrate(sysm.params, s)
     m = float(s.mass[0])
     v_half = v0 + 0.5 * dt * F0 / m
     u = v_half if half_step else v0 + dt * F0 / m
@@ -279,10 +280,10 @@ def test_cover_blade_spring_reset_when_a_disk_wraps():
         vel, wall_hist = np.zeros((2, 2)), np.zeros((2, 4))
         vel[0, 0], wall_hist[0, cell.COVER_BLADE] = vx, spring
         # (No force at the start: the half kick moves it by dt vx exactly.)
-        sysm, fns, s = _one_disk_state(spec, (x0, cover_y - 0.5 * h), cover_y=cover_y,
-                                       cover_x=cover_x, vel=vel, wall_hist=wall_hist,
-                                       force=np.zeros((2, 2)))
-        return fns["integrate"](sysm.params, s)[0]
+        sysm, stages, s = _one_disk_state(spec, (x0, cover_y - 0.5 * h), cover_y=cover_y,
+                                          cover_x=cover_x, vel=vel, wall_hist=wall_hist,
+                                          force=np.zeros((2, 2)))
+        return stages.integrate(sysm.params, s)[0]
 
     out = 2 * eps / dt                              # crosses x = L in the step
     kept, reset, fresh = step(False, out, h0), step(True, out, h0), step(False, out, 0.0)

@@ -63,7 +63,8 @@ from jaxgran.io.progress import Progress
 from jaxgran.engine.runner import Runner, grow_capacity, pad_slots
 from jaxgran.model.health import overlap_too_large, skin_violated
 from jaxgran.model.neighbors import GROWABLE, NeighborBuilder, error_code, until_it_fits
-from jaxgran.model.step import make_advance, state_from_arrays
+from jaxgran.model.advance import Differentiable, Forward, Policy, make_advance, records_multiple
+from jaxgran.model.state import state_from_arrays
 from jaxgran.engine import packing
 
 __all__ = ["OBSERVABLES", "DEFAULT_OBSERVABLES", "CALIBRATABLE", "CalibrationError", "Target",
@@ -177,7 +178,7 @@ def steady_windows(preset: str = "small", velocities_mm_s=(4.0, 12.0, 24.0), *, 
 
 
 def window_statistics(windows: Windows, n_records: int, observables=DEFAULT_OBSERVABLES, *,
-                      remat: bool = True, reverse_mode: bool = True):
+                      policy: Policy = Differentiable()):
     """``f(values) -> (stats, health)``, pure and differentiable.
 
     ``values``: ``{name: scalar}`` substituted into every member's parameters.
@@ -185,14 +186,15 @@ def window_statistics(windows: Windows, n_records: int, observables=DEFAULT_OBSE
     windows. ``health``: per-member neighbour error code, skin ratio
     (> 1: the list may have missed a pair), largest overlap / d.
     Every window runs ``n_records`` records from its stored state.
-    ``reverse_mode=False, remat=False``: the faster while-loop form of
-    ``step.make_advance``, for forward runs and ``jax.jacfwd`` (``jax.grad``
-    needs the default).
+    ``policy``: how the advance lays its steps out (``advance.make_advance``):
+    ``Differentiable()`` (the default, with remat) for ``jax.grad``;
+    ``Forward()``, the faster while-loop form, for forward runs and
+    ``jax.jacfwd``.
     """
     _check_names(observables, tuple(OBSERVABLES), "observable")
     sysm = windows.system
-    adv, _ = make_advance(sysm.config, sysm.builder, remat=remat, reverse_mode=reverse_mode)
-    mult = adv.records_multiple
+    adv, _ = make_advance(sysm.config, sysm.builder, policy)
+    mult = records_multiple(sysm.config)
     if n_records < 1 or n_records % mult:
         raise P.ParameterError(f"n_records must be a positive multiple of {mult}, got {n_records}")
     R, W = windows.n_rates, windows.n_windows
@@ -350,8 +352,7 @@ def make_target(preset: str = "small", velocities_mm_s=(4.0, 12.0, 24.0), *, tru
     win = steady_windows(preset, velocities_mm_s, overrides=ov, n_windows=n_windows,
                          warmup_records=warmup_records, spacing_records=spacing_records,
                          seed=seed, verbose=verbose, progress=progress)
-    make = lambda: jax.jit(window_statistics(win, n_records, observables, remat=False,
-                                             reverse_mode=False))
+    make = lambda: jax.jit(window_statistics(win, n_records, observables, policy=Forward()))
     f = make()
 
     def rebuild():
@@ -530,7 +531,7 @@ class _Evaluator:
         # Gauss-Newton differentiates forward only: the while-loop form.
         gn = self.method == "gauss-newton"
         stat = window_statistics(self.windows, self.target.n_records, self.target.observables,
-                                 remat=not gn, reverse_mode=not gn)
+                                 policy=Forward() if gn else Differentiable(remat=True))
         res = _residual_fn(stat, self.target, self.names)
         if gn:
             # Forward mode: one tangent per parameter, no tape to store; the

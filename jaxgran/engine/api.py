@@ -36,6 +36,7 @@ from jaxgran.io.host import to_host
 from jaxgran.io.result import Result, load, valid_prefix
 from jaxgran.analysis.sigstats import effective_friction
 from jaxgran.engine import packing
+from jaxgran.model.advance import Differentiable, Forward, make_advance
 
 
 def build_system(preset: str = P.DEFAULT_PRESET, *, velocity_mm_s: float | None = None,
@@ -185,7 +186,10 @@ def _run(system, stack, *, duration, warmup, save, out, resume, overwrite, chunk
             print(f"  WARNING: the cover's start-up ramp ({ramp:g} s) is longer than the "
                   f"warm-up ({warmup:g} s): the recorded signals begin before the cover "
                   "reaches its velocity", flush=True)
-    runner = Runner(system, remat=remat, verbose=verbose, keep_going=keep_going)
+    # remat: the differentiable advance, each rebuild block checkpointed
+    # (the same records as the forward one).
+    policy = Differentiable(remat=True) if remat else Forward()
+    runner = Runner(system, policy=policy, verbose=verbose, keep_going=keep_going)
     if verbose and runner.n_devices > 1:
         print(f"batch of {system.size} sharded over {runner.n_devices} devices "
               f"({jax.devices()[0].platform})", flush=True)
@@ -326,8 +330,7 @@ def window_mean_fn(system, n_records: int, *, signal: str = "cover_force_x",
         f = window_mean_fn(system, 10)
         g = jax.grad(f)({"K": system.params.K, "gamma": system.params.gamma})
     """
-    from jaxgran.model.step import make_advance
-    advance, _ = make_advance(system.config, system.builder, remat=remat, reverse_mode=True)
+    advance, _ = make_advance(system.config, system.builder, Differentiable(remat=remat))
     state0 = system.state
     p0 = system.params
     batched = system.batched

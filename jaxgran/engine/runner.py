@@ -37,7 +37,8 @@ from jaxgran.model.cell import cell_top
 from jaxgran.model import params as P
 from jaxgran.model.health import MAX_OVERLAP, overlap_too_large, skin_violated
 from jaxgran.model.neighbors import MAX_REALLOCATIONS, WALL_LIST_OVERFLOW, error_code, until_it_fits
-from jaxgran.model.step import make_advance
+from jaxgran.model.advance import Forward, Policy, make_advance, records_multiple
+from jaxgran.model.state import state_from_arrays
 
 
 class SimulationError(RuntimeError):
@@ -111,7 +112,6 @@ def restore_state(system, state: dict):
     """Put a stored state (host arrays of every State field: a checkpoint,
     a file's /final_state) into ``system``, in place, after growing its
     neighbour capacity to the stored one."""
-    from jaxgran.model.step import state_from_arrays
     while system.builder.capacity < np.shape(state["nbr_idx"])[-1]:
         grow_capacity(system)
     # A state narrower than the builder (stored before a growth that this
@@ -139,8 +139,8 @@ def _n_records(seconds, spec, multiple):
 def plan_run(spec, mult: int, *, duration: float, warmup: float, chunk_steps: int,
              save=None) -> Plan:
     """The warm-up and the recorded duration in records (each rounded up to
-    a whole record, or to ``mult`` records, the advance's
-    records_multiple), and one chunk length for the whole run, shortened to
+    a whole record, or to ``mult`` records, the config's
+    ``advance.records_multiple``), and one chunk length for the whole run, shortened to
     the longer phase when that is shorter. The chunk is a performance
     setting only: a shorter chunk (a phase's tail, a cut at a frame) runs
     in the program of this length (Runner.chunk), so the records do not
@@ -158,12 +158,14 @@ def plan_run(spec, mult: int, *, duration: float, warmup: float, chunk_steps: in
 class Runner:
     """Advances a System chunk by chunk with overflow recovery and checks;
     ``record`` runs a whole plan (chunks, frames, appends, checkpoints,
-    clean stops), ``resume`` restores one from its checkpoint."""
+    clean stops), ``resume`` restores one from its checkpoint. ``policy``:
+    how the advance lays its steps out (``advance.Forward``, the default,
+    or ``advance.Differentiable``); the same records to rounding."""
 
-    def __init__(self, system, *, remat: bool = False, verbose: bool = True,
+    def __init__(self, system, *, policy: Policy = Forward(), verbose: bool = True,
                  keep_going: bool = False, shard: bool = True):
         self.system = system
-        self.remat = remat
+        self.policy = policy
         self.verbose = verbose
         # keep_going (batches only): a system that fails a check is stopped
         # (its records become NaN, its slot recomputes a copy of a healthy
@@ -178,17 +180,22 @@ class Runner:
         self._setup()
 
     @property
+    def records_multiple(self) -> int:
+        """The multiple of records a chunk must be (``advance.records_multiple``
+        of the system's present config)."""
+        return records_multiple(self.system.config)
+
+    @property
     def n_devices(self) -> int:
         return 1 if self.sharding is None else len(self.sharding.mesh.devices.ravel())
 
     def _setup(self):
         sysm = self.system
-        self.advance_fn, _ = make_advance(sysm.config, sysm.builder, remat=self.remat)
-        self.records_multiple = self.advance_fn.records_multiple
+        self.advance_fn, _ = make_advance(sysm.config, sysm.builder, self.policy)
         self._compiled = {}
         # Everything the program is made of besides its arguments (the batch
         # mode and the backend are read when it is traced).
-        self._key = (sysm.config, sysm.builder.program_key(), self.remat, sysm.batched,
+        self._key = (sysm.config, sysm.builder.program_key(), self.policy, sysm.batched,
                      batch_mode() if sysm.batched else None, jax.default_backend(),
                      self.sharding)
 

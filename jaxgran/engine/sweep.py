@@ -64,7 +64,7 @@ from jaxgran.io.save import Save
 from jaxgran.analysis.sigstats import block_statistics
 from jaxgran.engine.runner import plan_run
 from jaxgran.analysis.steady import steady_report
-from jaxgran.model.step import make_advance
+from jaxgran.model.advance import Forward, Policy, make_advance, records_multiple
 from jaxgran.engine import packing
 from jaxgran.io.result import Result, load
 
@@ -285,7 +285,7 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
     out = Path(out)
     parts = _part_paths(out, len(groups))
     if resume and jio.is_complete(out) and not parts[0].parent.exists():
-        mult = make_advance(systems[0].config, systems[0].builder)[0].records_multiple
+        mult = records_multiple(systems[0].config)
         n_main = max(plan_run(specs[0], mult, duration=kw["duration"], warmup=kw["warmup"],
                               chunk_steps=kw["chunk_steps"]).n_main for kw in group_kw)
         # The header check (same parameters) of the writer, the durations
@@ -336,7 +336,7 @@ def _run_groups(specs, seeds, groups, *, out, resume, overwrite, cache, run_kw,
 
 
 # Fill of the slots and list columns that a merged group did not have
-# (step.State; the index sentinel is the slot count, as in the padded batch).
+# (state.State; the index sentinel is the slot count, as in the padded batch).
 _NAN_FILL = ("pos", "vel", "pos_ref", "pos_lo")
 
 
@@ -411,7 +411,7 @@ def merge_results(results, groups, specs, *, ragged: bool = False) -> dict:
     return merged
 
 
-def make_block_statistics(system, statistics, n_block: int, *, reverse_mode: bool = False):
+def make_block_statistics(system, statistics, n_block: int, *, policy: Policy = Forward()):
     """``(run, records_multiple)``: ``run(params, state, n_burn, n_meas) ->
     (state, per, health)`` for the batch of ``system``: each member re-shears ``n_burn`` records
     (discarded), then records ``n_meas`` and reduces them to ``per =
@@ -421,10 +421,10 @@ def make_block_statistics(system, statistics, n_block: int, *, reverse_mode: boo
     ``nbr_error``, ``disp_ratio`` and ``overlap`` (largest overlap / d) of
     the measured records, for the driver's checks. ``n_burn`` and ``n_meas``
     are static (multiples of ``records_multiple``); the rest is traced, so
-    with ``reverse_mode=True`` (``step.make_advance``) ``jax.grad`` of a
-    function of ``per`` flows into the parameter leaves.
+    with ``policy=advance.Differentiable()`` ``jax.grad`` of a function of
+    ``per`` flows into the parameter leaves.
     """
-    adv, _ = make_advance(system.config, system.builder, reverse_mode=reverse_mode)
+    adv, _ = make_advance(system.config, system.builder, policy)
     record_every = system.config.record_every
     d = jnp.asarray(np.array([sp["d"] for sp in system.specs]))
     names = tuple(statistics)
@@ -444,4 +444,4 @@ def make_block_statistics(system, statistics, n_block: int, *, reverse_mode: boo
         s, per, (err, disp, ov) = over_batch(lambda p, s: member(p, s, n_burn, n_meas),
                                              sharding)(params, state)
         return s, per, dict(nbr_error=err, disp_ratio=disp, overlap=ov / d)
-    return jax.jit(run, static_argnums=(2, 3)), adv.records_multiple
+    return jax.jit(run, static_argnums=(2, 3)), records_multiple(system.config)

@@ -3,7 +3,7 @@
 A :class:`System` is everything needed to advance one or several cells:
 the flat ``spec`` dicts (host side), the stacked :class:`~jaxgran.model.params.Params`
 pytree, the static :class:`~jaxgran.model.params.Config`, the
-:class:`~jaxgran.model.step.State` and the neighbour builder. A batch pads every
+:class:`~jaxgran.model.state.State` and the neighbour builder. A batch pads every
 member to a common number of disk slots ``n``; padded slots are parked
 above the cell (mask False) and never interact.
 
@@ -24,7 +24,8 @@ from jaxgran.model import cell
 from jaxgran.model import params as P
 from jaxgran.engine.programs import shared_program
 from jaxgran.model.neighbors import MAX_REALLOCATIONS, NeighborBuilder, error_code, until_it_fits
-from jaxgran.model.step import State, make_step
+from jaxgran.model.state import State
+from jaxgran.model.step import make_step
 
 
 def _dtype(name):
@@ -232,8 +233,8 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
         cfg = config(b)
 
         def make():
-            fns = make_step(cfg, b)
-            init_f = lambda p, s: fns["initial_forces"](p, fns["rebuild"](p, s))
+            stages = make_step(cfg, b)
+            init_f = lambda p, s: stages.initial_forces(p, stages.rebuild(p, s))
             return jax.jit(jax.vmap(init_f) if batched else init_f)
         # One program for every system of this set-up (programs.shared_program).
         init = shared_program(("initial_forces", cfg, b.program_key(), batched), make)

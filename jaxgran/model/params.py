@@ -774,7 +774,7 @@ def split(spec: dict) -> tuple[Params, Config]:
 
 # The automatic cadences, slowest first, and the margin on the speed scale.
 # At most record_every (20) of the presets: a slower cadence would make the
-# run lengths multiples of two records (step.make_advance).
+# run lengths multiples of two records (advance.records_multiple).
 AUTO_CADENCES = (20, 10)
 AUTO_SAFETY = 2.0
 

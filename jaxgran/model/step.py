@@ -1,7 +1,9 @@
-"""One time step: contact forces, integration, observables.
+"""One time step, as named stages: contact lists, contact law, forces,
+integration, observables.
 
-``make_step(config, builder)`` returns pure functions of ``(params, state)``,
-built of named stages:
+``make_step(config, builder)`` returns :class:`Stages`, the pure functions
+of ``(params, state)`` a step is made of (``jaxgran.model.advance`` strings
+them into trajectories):
 
 1. contact lists (``contact_lists``, at each rebuild): the pairs of the
    neighbour list and the disks within reach of each wall, with what stays
@@ -16,30 +18,7 @@ built of named stages:
    both rows; scatter for the listed walls);
 5. integration (``integrate``) and observables (``observables``).
 
-* ``forces(params, state) -> (state', aux)``: contact forces at the current
-  positions, with the per-contact state (tangential elongations, bond flags)
-  advanced by one step.
-* ``step(params, state) -> (state', obs)``: one velocity-Verlet step
-  (half kick, drift, forces, half kick) with the cover driven in x and free
-  in y.
-* ``rebuild(params, state) -> state'``: rebuild the neighbour list and remap
-  the per-contact state to the new slots.
-* ``contact_lists(params, state) -> (state', Lists)``: stage 1.
-
-``State`` shapes, for ``n`` disk slots, ``m`` neighbour slots and
-``w = cell.n_walls = 4`` wall slots:
-
-    pos [n, 2], vel [n, 2], omega [n], force [n, 2], torque [n],
-    radius [n], mass [n], mask [n] (real disk), nbr_idx [n, m] (n = empty),
-    pos_ref [n, 2], hist [n, m], bond [n, m], wall_hist [n, w],
-    cover_y, cover_vy, cover_fx, cover_fy, step, ybox, nbr_error,
-    disp_ratio (largest 2 |dr| / skin seen between rebuilds),
-    pos_lo [n, 2], cover_x, cover_x_lo, cover_y_lo,
-    path (sum over the steps since the last rebuild of dt * max_i |v_i|: a
-    bound on every disk's path, hence on its displacement, used for the skin
-    check), ov_max (largest overlap seen at any step since the driver reset it),
-    cover_x_ref, cover_y_ref (the cover's position at the last rebuild: with
-    pos_ref, what the wall lists are made from).
+The state's fields and their shapes: ``jaxgran.model.state.State``.
 
 Positions and the cover position (x and height) are advanced with
 compensated (Kahan) summation: ``pos`` is the rounded position used by the
@@ -66,65 +45,16 @@ LAMMPS's choice instead, for the comparisons with it.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxgran.model._jaxmd import dataclasses
 
 from jaxgran.model import cell
 from jaxgran.model import contact
-from jaxgran.model.neighbors import REBUILD_AT, WALL_LIST_OVERFLOW, max_displacement, remap
+from jaxgran.model.neighbors import WALL_LIST_OVERFLOW, max_displacement, remap
 from jaxgran.model.params import Config, Params
-
-
-@dataclasses.dataclass
-class State:
-    """The state of one system, a pytree (the fields and their shapes are in
-    the module docstring); ``state.set(field=value)`` returns a copy."""
-    pos: Any
-    vel: Any
-    omega: Any
-    force: Any
-    torque: Any
-    radius: Any
-    mass: Any
-    mask: Any
-    nbr_idx: Any
-    pos_ref: Any
-    hist: Any
-    bond: Any
-    wall_hist: Any
-    cover_y: Any
-    cover_vy: Any
-    cover_fx: Any
-    cover_fy: Any
-    step: Any
-    ybox: Any
-    nbr_error: Any
-    disp_ratio: Any
-    pos_lo: Any
-    cover_x: Any
-    cover_x_lo: Any
-    path: Any
-    ov_max: Any
-    cover_y_lo: Any
-    cover_x_ref: Any
-    cover_y_ref: Any
-
-
-def state_from_arrays(arrays: dict) -> State:
-    """A State from stored arrays (a checkpoint, a file's final state, an
-    oracle target); a field that files written before it existed lack is
-    filled: ``cover_y_lo`` (the cover height's rounding error) with 0, the
-    cover's position at the last rebuild with its present one."""
-    a = {k: jnp.asarray(v) for k, v in arrays.items()}
-    a.setdefault("cover_y_lo", jnp.zeros_like(a["cover_y"]))
-    # (A cover position after the last rebuild lists the walls validly too:
-    # step.make_advance.)
-    a.setdefault("cover_x_ref", a["cover_x"])
-    a.setdefault("cover_y_ref", a["cover_y"])
-    return State(**a)
+from jaxgran.model.state import State
 
 
 OBS_MEAN = ("cover_force_x", "cover_force_y")
@@ -233,7 +163,7 @@ def wrap_periodic(x, L):
 class Kinematics(NamedTuple):
     """What the forces see of the disks at one evaluation, ``[n]`` each:
     positions, the velocities that drive the tangential springs (``vx,
-    vy``), the ones the normal dashpot sees (``vdx, vdy``, step.py's
+    vy``), the ones the normal dashpot sees (``vdx, vdy``, the module
     docstring) and the spin ``w`` (None without rotation)."""
     x: Any
     y: Any
@@ -302,7 +232,7 @@ def contact_law(p: Params, *, xi, nx, ny, dvx, dvy, dvx_damp, dvy_damp, spin, hi
     slots); ``n = (nx, ny)``: unit vector from the disk to its partner;
     ``dv``: the disk's velocity relative to its partner (drives the
     tangential spring, Eq. 3), ``dv_damp``: the one the normal dashpot sees
-    (step.py's docstring); ``spin``: the contact points' extra tangential
+    (the module docstring); ``spin``: the contact points' extra tangential
     speed from rotation (0 without); ``hist``: the tangential elongation
     before the step; ``k_n, c_n, k_t``: the pair's coefficients. Normal
     force: ``contact.normal_force``; tangential spring with its Coulomb cap:
@@ -315,11 +245,61 @@ def contact_law(p: Params, *, xi, nx, ny, dvx, dvy, dvx_damp, dvy_damp, spin, hi
     return Contact(fn=fn, ft=ft, hist=hist, xi=xi, in_contact=in_contact)
 
 
-def make_step(cfg: Config, builder=None):
-    """The step's pure functions for ``cfg`` (the module docstring's stages): a dict of
-    ``step``, ``integrate``, ``observe``, ``forces``, ``rebuild``,
-    ``contact_lists``, ``check_skin``, ``initial_forces``, ``look_ahead``.
-    ``builder``: the neighbour-list builder (``rebuild`` needs it)."""
+class Stages(NamedTuple):
+    """The named stages of one step for a ``Config`` (:func:`make_step`),
+    pure functions of ``(params, state, ...)`` (jit/vmap-able; ``state``
+    unbatched, ``jax.vmap`` them for a batch). ``aux``: the forces'
+    by-products, a dict of ``pe`` (normal spring energy, erg),
+    ``n_contacts``, ``n_bonds`` and ``max_overlap`` (cm), scalars.
+
+    Attributes:
+      step: ``(p, s) -> (s', obs)``: ``integrate`` with the contact lists
+        made at the drifted positions (no rebuild: the neighbour list is
+        the state's), and every observable (``obs``: OBS_MEAN and OBS_INST,
+        scalars).
+      integrate: ``(p, s, lists=None, ahead=None) -> (s', aux)``: one
+        velocity-Verlet step (half kick, drift, forces, half kick) with the
+        cover driven in x and free in y; ``lists``: the contact lists of the
+        last rebuild (None: built at the drifted positions); ``ahead``:
+        ``look_ahead(p, s)`` if already computed.
+      observe: ``(p, s, lists) -> obs``: the observables of a state that a
+        step reached, without advancing it.
+      forces: ``(p, s, vel, omega, cover_x, vel_damp=None,
+        cover_vy_damp=None, lists=None) -> (s', aux)``: the contact forces
+        at the current positions, with the per-contact state (tangential
+        elongations, bond flags) advanced by one step; ``vel [n, 2]``,
+        ``omega [n]`` drive the tangential springs, ``vel_damp``,
+        ``cover_vy_damp`` (default: the same) the normal dashpot.
+      rebuild: ``(p, s) -> s'``: a new neighbour list (the builder's), the
+        per-contact history remapped to its slots, the path bound reset.
+      contact_lists: ``(p, s) -> (s', Lists)``: stage 1, the pair and wall
+        lists for the steps up to the next rebuild (from the positions of
+        the last rebuild), and the wall history out of reach cleared.
+      check_skin: ``(p, s) -> s'``: ``disp_ratio`` raised to ``2 d / skin``
+        of the largest displacement or path since the last rebuild.
+      initial_forces: ``(p, s) -> s'``: the forces and torques of a fresh
+        state, no history advanced (before its first half kick).
+      look_ahead: ``(p, s) -> ((vel, cover_vy), increment)``: the next
+        step's first half kick and what its drift adds to the path bound
+        (on-demand rebuilds decide with it).
+    """
+    step: Callable
+    integrate: Callable
+    observe: Callable
+    forces: Callable
+    rebuild: Callable
+    contact_lists: Callable
+    check_skin: Callable
+    initial_forces: Callable
+    look_ahead: Callable
+
+
+def make_step(cfg: Config, builder=None) -> Stages:
+    """The :class:`Stages` of a step for ``cfg`` (the module docstring's
+    stages). ``builder``: the neighbour-list builder (``rebuild`` needs
+    it). ``cfg.half_step_dashpot`` and ``cfg.cover_blade_wrap_reset``
+    select the two variants of ``integrate`` that reproduce LAMMPS's
+    choices (``params.Config``)."""
     nb = cfg.n_blades
     n = cfg.n
     rot = cfg.rotation
@@ -548,7 +528,7 @@ def make_step(cfg: Config, builder=None):
     def look_ahead(p: Params, s: State):
         """``(kick, increment)``: the next step's first half kick and what
         its drift adds to the path bound. On-demand rebuilds decide with them
-        (make_advance) and hand them to ``integrate``: a rebuild changes
+        (advance.make_advance) and hand them to ``integrate``: a rebuild changes
         neither the velocities nor the forces they are made of."""
         kick = half_kick(p, s)
         return kick, path_increment(p, s, *kick)
@@ -659,216 +639,6 @@ def make_step(cfg: Config, builder=None):
         s2, _ = forces(p, s, s.vel, s.omega, s.cover_x)
         return s.set(force=s2.force, torque=s2.torque, cover_fx=s2.cover_fx, cover_fy=s2.cover_fy)
 
-    return dict(step=step, integrate=integrate, observe=observe, forces=forces,
-                rebuild=rebuild, contact_lists=contact_lists, check_skin=check_skin,
-                initial_forces=initial_forces, look_ahead=look_ahead)
-
-
-def _gated(f, n_active, step_of):
-    """A scan body ``(c, k) -> f(c)`` that leaves the carry as it is, with
-    zero outputs, from index ``k = n_active`` on (a traced count; None:
-    always ``f``). One compiled program then runs any shorter count.
-    ``step_of(c)``: the carry's step count, which the zeros are made from
-    (under shard_map they must vary over the devices as f's outputs do)."""
-    if n_active is None:
-        return lambda c, k: f(c)
-
-    def skip(c, out):
-        zero = step_of(c) * 0
-        return c, jax.tree.map(lambda a: jnp.full(a.shape, zero, a.dtype), out)
-
-    def body(c, k):
-        out = jax.eval_shape(f, c)[1]
-        return jax.lax.cond(k < n_active, f, lambda c: skip(c, out), c)
-    return body
-
-
-def make_advance(cfg: Config, builder, *, remat: bool = False, reverse_mode: bool = False):
-    """``advance(params, state, n_records, n_active=None) -> (state,
-    signals)`` (jit/vmap-able).
-
-    Runs ``n_records * record_every`` steps. ``signals`` holds one entry per
-    record: window means of the cover forces, instantaneous values of the
-    rest (see OBS_MEAN, OBS_INST). ``n_records`` is static. ``n_active`` (a
-    traced integer, a multiple of ``advance.records_multiple``; None: all)
-    runs only the first ``n_active`` records: the state stops there and the
-    signals after it are zeros, so one compiled length serves every shorter
-    chunk of a run (the driver's tail chunks and frame cuts). In the scan
-    forms a conditional per record skips them; it is not batched (every
-    member runs the same count), so it stays a conditional under vmap. In
-    the while loops of on-demand records a skipped record runs no step and
-    its outputs are zeroed. The neighbour list is rebuilt
-
-    * on demand (``cfg.rebuild_on_demand``): before a step after which the
-      path bound ``state.path`` would reach ``REBUILD_AT`` of skin/2 (the
-      coming drift is known from the half kick: a fast disk or a falling
-      cover cannot overshoot the trigger in one step). The pairs'
-      coefficients come from ``state.nbr_idx`` and the wall candidates from
-      the positions of the last rebuild (``pos_ref``, ``cover_x_ref``,
-      ``cover_y_ref``) at the start of each call, so a chunked run and an
-      uninterrupted one take the same steps with the same lists, bit for
-      bit;
-    * or every ``rebuild_every`` steps, at step counts that are multiples of
-      it (what a vmapped batch needs: under vmap a conditional runs both
-      branches).
-
-    Either way the skin bound is checked at every record or rebuild
-    (``check_skin``: ``state.disp_ratio``).
-
-    ``reverse_mode``: the steps of an on-demand record as a ``lax.scan`` of
-    steps with a conditional rebuild in each, which ``jax.grad`` can
-    differentiate. Otherwise (the default, for forward runs and
-    ``jax.jacfwd``) they run as while loops that carry the contact lists in
-    place and rebuild between the loops, with no rebuild conditional:
-    carrying the lists through a conditional at every step cost 16 us a
-    step of 83 (paper-720 on one core; docs/performance.md 4.5). The two
-    take the same steps with the same lists. ``remat`` implies it (it only
-    serves reverse mode). A fixed cadence has no per-step conditional and
-    one form for both.
-    """
-    fns = make_step(cfg, builder)
-    rebuild, contact_lists, check = fns["rebuild"], fns["contact_lists"], fns["check_skin"]
-    integrate, observe, look_ahead = fns["integrate"], fns["observe"], fns["look_ahead"]
-    rb, rec = cfg.rebuild_every, cfg.record_every
-
-    # Only the cover forces are needed every step (window means); the
-    # instantaneous observables are evaluated once, at the end of a window,
-    # from the overlaps there and the state's bonds (observe). Keeping the
-    # last step's force by-products instead was slower: XLA drops the
-    # by-products' reductions from the steps that discard them, and keeping
-    # them costs every step (a driver chunk 98-101 against 106-110 us per
-    # step, one core, benchmarks/profile_step.py, 2026-12-17;
-    # docs/performance.md 4.4).
-    def window_signals(p, s, lists, fx, fy):
-        out = observe(p, s, lists)
-        out.update(cover_force_x=fx.mean(0), cover_force_y=fy.mean(0))
-        return out
-
-    def run_steps(p, s, k, lists):
-        def body(s, _):
-            s, _ = integrate(p, s, lists)
-            return s, (s.cover_fx, s.cover_fy)
-        s, (fx, fy) = jax.lax.scan(body, s, None, length=k)
-        return s, window_signals(p, s, lists, fx, fy)
-
-    if cfg.rebuild_on_demand:
-        trigger = REBUILD_AT * 0.5 * cfg.skin
-
-        def due(s, ahead):
-            """A rebuild is due before the step whose drift ``ahead`` would
-            take the path bound to the trigger."""
-            return s.path + ahead[1] >= trigger
-
-        def renew(p, s):
-            """Rebuild now; the skin bound is checked before the rebuild
-            resets the path."""
-            return contact_lists(p, rebuild(p, check(p, s)))
-
-        def step(p, c):
-            s, lists = c
-            ahead = look_ahead(p, s)
-            s, lists = jax.lax.cond(due(s, ahead), lambda s, _: renew(p, s),
-                                    lambda s, lists: (s, lists), s, lists)
-            s, _ = integrate(p, s, lists, ahead)
-            return (s, lists), (s.cover_fx, s.cover_fy)
-
-        def record(p, c):
-            c, (fx, fy) = jax.lax.scan(lambda c, _: step(p, c), c, None, length=rec)
-            s, lists = c
-            return (check(p, s), lists), window_signals(p, s, lists, fx, fy)
-
-        if remat:
-            record = jax.checkpoint(record)
-
-        def record_loops(p, c, n_steps):
-            """The first ``n_steps`` steps of a record (``rec`` or 0) as while
-            loops: the steps up to the first rebuild due or the record's
-            end; then, while steps are left, a rebuild (one is due: that is
-            why the steps stopped), one step (always, as in ``step``: a
-            single drift past the trigger cannot stall the loop) and the
-            steps up to the next rebuild due. No rebuild conditional is
-            left."""
-            s, lists = c
-            # (Made from the state: under shard_map they must vary over the devices.)
-            zeros = jnp.full((rec,), s.step * 0, s.cover_fx.dtype)
-
-            def one(c):
-                s, lists, ahead, k, fx, fy = c
-                s, _ = integrate(p, s, lists, ahead)
-                return (s, lists, look_ahead(p, s), k + 1, fx.at[k].set(s.cover_fx),
-                        fy.at[k].set(s.cover_fy))
-
-            def until_due(c):
-                return jax.lax.while_loop(lambda c: (c[3] < n_steps) & ~due(c[0], c[2]), one,
-                                          c)
-
-            def rebuilt(c):
-                return until_due(one(renew(p, c[0]) + c[2:]))
-
-            c = until_due((s, lists, look_ahead(p, s), 0, zeros, zeros))
-            s, lists, _, _, fx, fy = jax.lax.while_loop(lambda c: c[3] < n_steps, rebuilt, c)
-            # A record that runs no step leaves the state as it was.
-            s = s.set(disp_ratio=jnp.where(n_steps > 0, check(p, s).disp_ratio, s.disp_ratio))
-            return (s, lists), window_signals(p, s, lists, fx, fy)
-
-        def advance(p, s, n_records: int, n_active=None):
-            c = contact_lists(p, s)
-            if reverse_mode or remat:
-                (s, _), obs = jax.lax.scan(_gated(lambda c: record(p, c), n_active,
-                                                  lambda c: c[0].step), c, jnp.arange(n_records))
-                return s, obs
-
-            def body(c, r):
-                active = True if n_active is None else r < n_active
-                c, out = record_loops(p, c, jnp.where(active, rec, 0))
-                return c, jax.tree.map(lambda a: jnp.where(active, a, jnp.zeros_like(a)), out)
-            (s, _), obs = jax.lax.scan(body, c, jnp.arange(n_records))
-            return s, obs
-        advance.records_multiple = 1
-        return advance, fns
-
-    if rec <= rb:
-        per_block = rb // rec
-
-        def block(p, s):
-            s, lists = contact_lists(p, rebuild(p, s))
-
-            def one(s, _):
-                return run_steps(p, s, rec, lists)
-            s, obs = jax.lax.scan(one, s, None, length=per_block)
-            return check(p, s), obs
-
-        if remat:
-            block = jax.checkpoint(block)
-
-        def advance(p, s, n_records: int, n_active=None):
-            if n_records % per_block:
-                raise ValueError(f"n_records={n_records} must be a multiple of "
-                                 f"rebuild_every/record_every={per_block}")
-            s, obs = jax.lax.scan(
-                _gated(lambda s: block(p, s), None if n_active is None else n_active // per_block,
-                       lambda s: s.step), s, jnp.arange(n_records // per_block))
-            return s, {k: v.reshape((-1,) + v.shape[2:]) for k, v in obs.items()}
-        advance.records_multiple = per_block
-    else:
-        per_rec = rec // rb
-
-        def block(p, s):
-            s, lists = contact_lists(p, rebuild(p, s))
-            s, obs = run_steps(p, s, rb, lists)
-            return check(p, s), obs
-
-        if remat:
-            block = jax.checkpoint(block)
-
-        def record(p, s):
-            s, obs = jax.lax.scan(lambda s, _: block(p, s), s, None, length=per_rec)
-            out = {k: obs[k].mean(0) for k in OBS_MEAN}
-            out.update({k: obs[k][-1] for k in OBS_INST})
-            return s, out
-
-        def advance(p, s, n_records: int, n_active=None):
-            return jax.lax.scan(_gated(lambda s: record(p, s), n_active, lambda s: s.step), s,
-                                jnp.arange(n_records))
-        advance.records_multiple = 1
-    return advance, fns
+    return Stages(step=step, integrate=integrate, observe=observe, forces=forces,
+                  rebuild=rebuild, contact_lists=contact_lists, check_skin=check_skin,
+                  initial_forces=initial_forces, look_ahead=look_ahead)
