@@ -37,6 +37,7 @@ from jaxgran.analysis.sigstats import effective_friction
 from jaxgran.engine import packing
 from jaxgran.engine.options import (RUN_CHUNK_STEPS, RunOptions, check_run_options,
                                     keyword_defaults, options_or_keywords)
+from jaxgran.model.advance import Differentiable, Forward, make_advance
 
 
 def build_system(preset: str = P.DEFAULT_PRESET, *, velocity_mm_s: float | None = None,
@@ -176,7 +177,10 @@ def _run(system, stack, o: RunOptions):
             print(f"  WARNING: the cover's start-up ramp ({ramp:g} s) is longer than the "
                   f"warm-up ({warmup:g} s): the recorded signals begin before the cover "
                   "reaches its velocity", flush=True)
-    runner = Runner(system, remat=o.remat, verbose=verbose, keep_going=o.keep_going)
+    # remat: the differentiable advance, each rebuild block checkpointed
+    # (the same records as the forward one).
+    policy = Differentiable(remat=True) if o.remat else Forward()
+    runner = Runner(system, policy=policy, verbose=verbose, keep_going=o.keep_going)
     if verbose and runner.n_devices > 1:
         print(f"batch of {system.size} sharded over {runner.n_devices} devices "
               f"({jax.devices()[0].platform})", flush=True)
@@ -317,8 +321,7 @@ def window_mean_fn(system, n_records: int, *, signal: str = "cover_force_x",
         f = window_mean_fn(system, 10)
         g = jax.grad(f)({"K": system.params.K, "gamma": system.params.gamma})
     """
-    from jaxgran.model.step import make_advance
-    advance, _ = make_advance(system.config, system.builder, remat=remat, reverse_mode=True)
+    advance, _ = make_advance(system.config, system.builder, Differentiable(remat=remat))
     state0 = system.state
     p0 = system.params
     batched = system.batched

@@ -3,7 +3,7 @@
 A :class:`System` is everything needed to advance one or several cells:
 the flat ``spec`` dicts (host side), the stacked :class:`~jaxgran.model.params.Params`
 pytree, the static :class:`~jaxgran.model.params.Config`, the
-:class:`~jaxgran.model.step.State` and the neighbour builder. A batch pads every
+:class:`~jaxgran.model.state.State` and the neighbour builder. A batch pads every
 member to a common number of disk slots ``n``; padded slots are parked
 above the cell (mask False) and never interact.
 
@@ -24,7 +24,8 @@ from jaxgran.model import cell
 from jaxgran.model import params as P
 from jaxgran.engine.programs import shared_program
 from jaxgran.model.neighbors import MAX_REALLOCATIONS, NeighborBuilder, error_code, until_it_fits
-from jaxgran.model.step import State, make_step
+from jaxgran.model.state import State
+from jaxgran.model.step import make_step
 
 
 def _dtype(name):
@@ -157,9 +158,12 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
     """
     if batched is None:
         batched = len(specs) > 1
-    s0 = specs[0]
-    static = ("n_blades", "rotation", "rebuild_every", "record_every", "skin", "dtype", "cell_list")
+    # (A stored spec may lack the switches added since: their defaults.)
+    s0 = P.fill_defaults(dict(specs[0]))
+    static = ("n_blades", "rotation", "rebuild_every", "record_every", "skin", "dtype", "cell_list",
+              *P.CONFIG_DEFAULTS)
     for sp in specs[1:]:
+        sp = P.fill_defaults(dict(sp))
         for k in static:
             if sp[k] != s0[k]:
                 raise P.ParameterError(
@@ -188,7 +192,9 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
                         skin=float(s0["skin"]), dtype=s0["dtype"], capacity=builder.capacity,
                         cell_list=s0["cell_list"],
                         wall_capacity=max(P.wall_capacity(sp) for sp in specs),
-                        rebuild_on_demand=on_demand)
+                        rebuild_on_demand=on_demand,
+                        half_step_dashpot=bool(s0["half_step_dashpot"]),
+                        cover_blade_wrap_reset=bool(s0["cover_blade_wrap_reset"]))
     cfg = config(builder)
     # Common column count of the starting per-contact arrays: a saved
     # packing may have more columns than this builder's capacity (its list
@@ -229,8 +235,8 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
         cfg = config(b)
 
         def make():
-            fns = make_step(cfg, b)
-            init_f = lambda p, s: fns["initial_forces"](p, fns["rebuild"](p, s))
+            stages = make_step(cfg, b)
+            init_f = lambda p, s: stages.initial_forces(p, stages.rebuild(p, s))
             return jax.jit(jax.vmap(init_f) if batched else init_f)
         # One program for every system of this set-up (programs.shared_program).
         init = shared_program(("initial_forces", cfg, b.program_key(), batched), make)
