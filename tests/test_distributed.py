@@ -25,7 +25,7 @@ jax.config.update("jax_cpu_collectives_implementation", "gloo")
 jax.distributed.initialize(coordinator_address=sys.argv[1], num_processes=2,
                            process_id=int(sys.argv[2]))
 from jaxgran.engine.runner import Runner
-s = jaxgran.engine.sweep.build_sweep(["small"], [8, 120], verbose=False)
+s = jaxgran.build_sweep(["small"], [8, 120], verbose=False)
 assert Runner(s, verbose=False).n_devices == 2 and jax.local_device_count() == 1
 n = int(sys.argv[3])
 rec = s.config.record_every
@@ -46,7 +46,7 @@ def _free_port():
 def test_two_processes_equal_one():
     # The reference first: it also settles the packings into the test cache,
     # so the two workers only read it.
-    system = jaxgran.engine.sweep.build_sweep(["small"], [8, 120], verbose=False)
+    system = jaxgran.build_sweep(["small"], [8, 120], verbose=False)
     ref = Runner(system, verbose=False).chunk(N_REC)
     assert np.all(np.isfinite(ref["cover_force_x"])) and np.ptp(ref["cover_force_x"]) > 0
     addr = f"localhost:{_free_port()}"
