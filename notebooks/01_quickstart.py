@@ -33,13 +33,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import jaxgran as jg
+from jaxgran.engine import system as S
+from jaxgran.model import params as P
 from jaxgran.viz import plot as jp
 
 if FULL:
-    preset, velocity, warmup, duration, every = jg.params.DEFAULT_PRESET, 8.0, 0.02, 0.1, 0.005
+    preset, velocity, warmup, duration, every = P.DEFAULT_PRESET, 8.0, 0.02, 0.1, 0.005
 else:
     preset, velocity = "small", 8.0
-    spec = jg.system.make_spec("small")
+    spec = S.make_spec("small")
     rec = spec["record_every"] * spec["dt"]           # one record, in s
     warmup, duration, every = 9.5 * rec, 29.5 * rec, 10 * rec
 out = Path(tempfile.mkdtemp(prefix="jaxgran-quickstart-"))

@@ -36,16 +36,18 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 
 import jaxgran as jg
+from jaxgran.engine import system as S
+from jaxgran.model import params as P
 from jaxgran.viz import plot as jp
 from jaxgran.analysis.report import analyze_file, format_table
 
 if FULL:
-    presets = list(jg.params.DEFAULT_PRESETS)
+    presets = list(P.DEFAULT_PRESETS)
     velocities = [0.2, 1, 2, 4, 8, 16, 30, 60, 120]
     warmup, duration, chunk = 0.04, 0.36, 2000
 else:
     presets, velocities = ["small"], [8.0, 120.0]
-    spec = jg.system.make_spec("small")
+    spec = S.make_spec("small")
     rec = spec["record_every"] * spec["dt"]
     warmup, duration, chunk = 9.5 * rec, 29.5 * rec, 10 * spec["record_every"]
 out = Path(tempfile.mkdtemp(prefix="jaxgran-sweep-")) / "sweep.h5"

@@ -49,7 +49,6 @@ import numpy as np
 import jaxgran as jg
 from jaxgran.calibration import signals as F
 from jaxgran.calibration import targets as measured
-from jaxgran.engine import system as Sy
 
 true = {"K": 310500.0, "gamma": 121.24}
 if FULL:
@@ -65,9 +64,9 @@ tmp = Path(tempfile.mkdtemp(prefix="jaxgran-calibration-"))
 # ## The target: a run at the true values, stripped to its signals
 
 # %%
-specs = [Sy.make_spec("small", [("K", true["K"]), ("gamma", true["gamma"]),
-                                ("cover_velocity", v / 10)]) for v in velocities]
-jg.run(Sy.build_batch(specs, [7] * len(specs)), duration=duration, warmup=warmup,
+truth = jg.build_batch(["small"] * len(velocities), velocities, seeds=[7] * len(velocities),
+                       overrides={"K": true["K"], "gamma": true["gamma"]})
+jg.run(truth, duration=duration, warmup=warmup,
        out=tmp / "truth.h5", progress=False, verbose=False)
 measured.strip_to_signals(tmp / "truth.h5", tmp / "target.h5")
 target = measured.read_target(str(tmp / "target.h5"))

@@ -58,14 +58,14 @@ import optax
 
 from jaxgran.model import params as P
 from jaxgran.engine import system as S
-from jaxgran.engine.batching import over_batch
 from jaxgran.io.progress import Progress
 from jaxgran.engine.runner import Runner, grow_capacity, pad_slots
 from jaxgran.model.health import NON_FINITE, OVERLAP, SKIN, problems
 from jaxgran.model.neighbors import GROWABLE, NeighborBuilder, error_code, until_it_fits
-from jaxgran.model.advance import Differentiable, Forward, Policy, make_advance, records_multiple
+from jaxgran.model.advance import Differentiable, Forward, Policy, records_multiple
 from jaxgran.model.state import state_from_arrays
 from jaxgran.engine import packing
+from jaxgran.engine.windows import make_window
 from jaxgran.calibration.history import CalibrationError, read_history, write_history
 
 __all__ = ["OBSERVABLES", "DEFAULT_OBSERVABLES", "CALIBRATABLE", "CalibrationError", "Target",
@@ -193,37 +193,30 @@ def window_statistics(windows: Windows, n_records: int, observables=DEFAULT_OBSE
     """
     check_allowed(observables, tuple(OBSERVABLES), "observable")
     sysm = windows.system
-    adv, _ = make_advance(sysm.config, sysm.builder, policy)
     mult = records_multiple(sysm.config)
     if n_records < 1 or n_records % mult:
         raise P.ParameterError(f"n_records must be a positive multiple of {mult}, got {n_records}")
     R, W = windows.n_rates, windows.n_windows
-    d = jnp.asarray(np.array([sp["d"] for sp in sysm.specs]))
-    state0 = sysm.state.set(nbr_error=jnp.zeros_like(sysm.state.nbr_error),
-                            disp_ratio=jnp.zeros_like(sysm.state.disp_ratio),
-                            ov_max=jnp.zeros_like(sysm.state.ov_max))
     p0 = sysm.params
 
-    def member(p, s):
-        def body(s, _):
-            s, sig = adv(p, s, mult)
-            w = jnp.where(s.mask, s.mass, 0.0)
-            ty = jnp.sum(w * s.vel[:, 1] ** 2) / jnp.sum(w)
-            return s, dict(fx=sig["cover_force_x"], fy=sig["cover_force_y"],
-                           h=sig["cover_height"], ke=sig["kinetic_energy"],
-                           ty=jnp.full((mult,), ty))
-        s, o = jax.lax.scan(body, s, None, length=n_records // mult)
-        o = {k: v.reshape(-1) for k, v in o.items()}
-        per = dict(force_x_mean=o["fx"].mean(), force_x_std=jnp.std(o["fx"]),
-                   force_y_mean=o["fy"].mean(), height_mean=o["h"].mean(),
-                   temperature_y=o["ty"].mean(), kinetic_energy=o["ke"].mean())
-        return {k: per[k] for k in observables}, (s.nbr_error, s.disp_ratio, s.ov_max)
+    def temperature_y(s):
+        # The mass-weighted <v_y^2> of the disks, after every records_multiple records.
+        w = jnp.where(s.mask, s.mass, 0.0)
+        return dict(temperature_y=jnp.sum(w * s.vel[:, 1] ** 2) / jnp.sum(w))
+
+    def reduce(p, o):
+        fx = o["cover_force_x"]
+        per = dict(force_x_mean=fx.mean(), force_x_std=jnp.std(fx),
+                   force_y_mean=o["cover_force_y"].mean(), height_mean=o["cover_height"].mean(),
+                   temperature_y=o["temperature_y"].mean(),
+                   kinetic_energy=o["kinetic_energy"].mean())
+        return {k: per[k] for k in observables}
+
+    window = make_window(sysm, reduce, policy=policy, sample=temperature_y)
 
     def f(values):
-        p = P.substitute(p0, values)
-        per, (err, disp, ov) = over_batch(member)(p, state0)
-        stats = {k: v.reshape(R, W).mean(1) for k, v in per.items()}
-        return stats, dict(nbr_error=err, disp_ratio=disp, overlap=ov / d)
+        _, per, health = window(P.substitute(p0, values), sysm.state, 0, n_records)
+        return {k: v.reshape(R, W).mean(1) for k, v in per.items()}, health
     f.n_records = n_records
     f.observables = tuple(observables)
     return f

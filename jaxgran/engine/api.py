@@ -28,16 +28,16 @@ from jaxgran.io import hdf5 as jio
 from jaxgran.model import params as P
 from jaxgran.engine import system as S
 from jaxgran.io.save import Save
-from jaxgran.engine.batching import over_batch
 from jaxgran.engine.runner import Runner, plan_run, restore_state
 from jaxgran.analysis.steady import steady_report
 from jaxgran.io.host import to_host
 from jaxgran.io.result import Result, load, valid_prefix
 from jaxgran.analysis.sigstats import effective_friction
 from jaxgran.engine import packing
+from jaxgran.engine.windows import make_window
 from jaxgran.engine.options import (RUN_CHUNK_STEPS, RunOptions, check_run_options,
                                     keyword_defaults, options_or_keywords)
-from jaxgran.model.advance import Differentiable, Forward, make_advance
+from jaxgran.model.advance import Differentiable, Forward
 
 
 def build_system(preset: str = P.DEFAULT_PRESET, *, velocity_mm_s: float | None = None,
@@ -321,16 +321,12 @@ def window_mean_fn(system, n_records: int, *, signal: str = "cover_force_x",
         f = window_mean_fn(system, 10)
         g = jax.grad(f)({"K": system.params.K, "gamma": system.params.gamma})
     """
-    advance, _ = make_advance(system.config, system.builder, Differentiable(remat=remat))
+    window = make_window(system, lambda p, sig: sig[signal],
+                         policy=Differentiable(remat=remat))
     state0 = system.state
     p0 = system.params
-    batched = system.batched
 
     def f(values):
-        p = P.substitute(p0, values)
-        run = (lambda p, s: advance(p, s, n_records))
-        if batched:
-            run = over_batch(run)
-        _, sig = run(p, state0)
-        return jnp.mean(sig[signal])
+        _, values_of_signal, _ = window(P.substitute(p0, values), state0, 0, n_records)
+        return jnp.mean(values_of_signal)
     return f

@@ -35,6 +35,7 @@ from jaxgran.io.progress import Progress
 from jaxgran.engine.batching import batch_mode, batch_sharding, over_batch, place
 from jaxgran.model.cell import cell_top
 from jaxgran.model import params as P
+from jaxgran.model.health import reset as reset_health
 from jaxgran.model.health import (MAX_OVERLAP, OVERLAP, SKIN, overlap_too_large, problems,
                                   skin_violated)
 from jaxgran.model.neighbors import MAX_REALLOCATIONS, WALL_LIST_OVERFLOW, error_code, until_it_fits
@@ -275,9 +276,7 @@ class Runner:
         length = max(n_records, self.program_records or 0)
 
         def attempt():
-            start = self._place(sysm.state.set(nbr_error=jnp.zeros_like(sysm.state.nbr_error),
-                                               disp_ratio=jnp.zeros_like(sysm.state.disp_ratio),
-                                               ov_max=jnp.zeros_like(sysm.state.ov_max)))
+            start = self._place(reset_health(sysm.state))
             state, sig = self._fn(length)(self._place(sysm.params), start, np.int32(n_records))
             codes = np.atleast_1d(to_host(state.nbr_error))
             err = error_code(codes)

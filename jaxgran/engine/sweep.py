@@ -52,21 +52,21 @@ from pathlib import Path
 
 import h5py
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxgran.engine import api
 from jaxgran.io import hdf5 as jio
 from jaxgran.model import params as P
 from jaxgran.engine import system as S
-from jaxgran.engine.batching import batch_sharding, over_batch
+from jaxgran.engine.windows import make_window
+from jaxgran.engine.batching import batch_sharding
 from jaxgran.engine.options import (SWEEP_CHUNK_STEPS, RunOptions, check_run_options,
                                     keyword_defaults, options_or_keywords)
 from jaxgran.io.save import Save
 from jaxgran.analysis.sigstats import block_statistics
 from jaxgran.engine.runner import plan_run
 from jaxgran.analysis.steady import steady_report
-from jaxgran.model.advance import Forward, Policy, make_advance, records_multiple
+from jaxgran.model.advance import Forward, Policy, records_multiple
 from jaxgran.engine import packing
 from jaxgran.io.result import Result, load
 
@@ -435,24 +435,9 @@ def make_block_statistics(system, statistics, n_block: int, *, policy: Policy = 
     with ``policy=advance.Differentiable()`` ``jax.grad`` of a function of
     ``per`` flows into the parameter leaves.
     """
-    adv, _ = make_advance(system.config, system.builder, policy)
     record_every = system.config.record_every
-    d = jnp.asarray(np.array([sp["d"] for sp in system.specs]))
     names = tuple(statistics)
-
-    def member(p, s, n_burn, n_meas):
-        s = s.set(nbr_error=jnp.zeros_like(s.nbr_error), disp_ratio=jnp.zeros_like(
-            s.disp_ratio), ov_max=jnp.zeros_like(s.ov_max))
-        if n_burn:
-            s, _ = adv(p, s, n_burn)
-        s, sig = adv(p, s, n_meas)
-        return s, block_statistics(sig, p.dt * record_every, n_block, names), (
-            s.nbr_error, s.disp_ratio, s.ov_max)
-
-    sharding = batch_sharding(system.size)
-
-    def run(params, state, n_burn, n_meas):
-        s, per, (err, disp, ov) = over_batch(lambda p, s: member(p, s, n_burn, n_meas),
-                                             sharding)(params, state)
-        return s, per, dict(nbr_error=err, disp_ratio=disp, overlap=ov / d)
+    run = make_window(system, lambda p, sig: block_statistics(sig, p.dt * record_every,
+                                                              n_block, names),
+                      policy=policy, sharding=batch_sharding(system.size))
     return jax.jit(run, static_argnums=(2, 3)), records_multiple(system.config)

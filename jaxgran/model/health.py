@@ -10,6 +10,7 @@ checks themselves (host side).
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -50,3 +51,12 @@ def problems(overlap_d, disp_ratio) -> np.ndarray:
         out = np.where(skin_violated(dr), SKIN, "")
         out = np.where(overlap_too_large(ov), OVERLAP, out)
     return np.where(np.isfinite(ov) & np.isfinite(dr), out, NON_FINITE).astype(object)
+
+
+def reset(state):
+    """``state`` with its health counters zeroed (``nbr_error``,
+    ``disp_ratio``, ``ov_max``), so that what they hold after an advance is
+    that advance's alone; the one reset before every chunk and window."""
+    return state.set(nbr_error=jnp.zeros_like(state.nbr_error),
+                     disp_ratio=jnp.zeros_like(state.disp_ratio),
+                     ov_max=jnp.zeros_like(state.ov_max))
