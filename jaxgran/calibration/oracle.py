@@ -233,18 +233,19 @@ def check_health(health, values) -> int:
                                "(an exploding packing)")
     disp = float(np.max(np.asarray(health["disp_ratio"])))
     ov = float(np.max(np.asarray(health["overlap"])))
-    problem = problems(ov, disp)[()]
-    if problem == NON_FINITE:
+    # Each bound on its own, so that the order of the messages stays: a
+    # NaN, then the skin (unless the list overflowed: the windows run again
+    # on a larger one), then the overlap.
+    ov_problem, skin_problem = problems(ov, 0.0)[()], problems(0.0, disp)[()]
+    if NON_FINITE in (ov_problem, skin_problem):
         raise CalibrationError(f"NaN in a window at {where}: the parameters left the range where "
                                "the contact law is stable")
-    if problem == OVERLAP:
-        raise CalibrationError(f"overlap of {ov:.3g} d in a window at {where}: contacts too soft "
-                               "for these parameters")
-    # A skin ratio after a growable overflow is the overflowed list's: the
-    # windows run again on a larger one.
-    if problem == SKIN and not code:
+    if skin_problem == SKIN and not code:
         raise CalibrationError(f"a disk moved more than skin/2 between rebuilds in a window at "
                                f"{where} (2 max|dr| / skin = {disp:.3g}): raise skin")
+    if ov_problem == OVERLAP:
+        raise CalibrationError(f"overlap of {ov:.3g} d in a window at {where}: contacts too soft "
+                               "for these parameters")
     return code
 
 
@@ -371,7 +372,7 @@ def windows_from_target(target: Target) -> Windows:
     if target.states is None:
         # Window gradients are the sensitivity at a fixed microstate: from
         # windows the calibrator shears itself they stalled at 2.12 K*
-        # (docs/calibration.md, section 3). Signals go to fit_signals.
+        # (docs/calibration.md, section 3). Signals go to calibration.signals.
         raise CalibrationError("this target carries no window states: the window-gradient "
                                "calibrator is the oracle check only; calibrate from signals "
                                "with jaxgran.calibration.signals.fit (jaxgran calibrate --target FILE)")

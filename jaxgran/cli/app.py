@@ -77,7 +77,7 @@ def main(argv=None):
 
 
 def _terminate_now(args):
-    """The SIGTERM handler where driver.StopSignals is not in charge
+    """The SIGTERM handler where runner.StopSignals is not in charge
     (start-up, settling, compiling, a run without an output file, the final
     write): one line, then exit 143 at once. An exception raised from a
     handler can be swallowed (Python drops one raised inside a garbage-

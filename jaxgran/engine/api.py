@@ -133,7 +133,7 @@ def run(system, *, options: RunOptions | None = None, duration: float | None = N
     they hold, and a record is the same whatever the chunk, except where a
     chunk is redone or stopped as a whole (a ``keep_going`` stop, a faster
     rebuild cadence after a skin violation). The warm-up and the duration
-    are rounded up to whole records, not chunks (``driver.plan_run``).
+    are rounded up to whole records, not chunks (``runner.plan_run``).
 
     ``system`` is not changed: the run advances a copy, returned as
     ``Result.system``.

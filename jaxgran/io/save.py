@@ -14,7 +14,7 @@ length of the run (a performance setting) changes neither when frames are
 taken nor what they hold, except where a chunk is redone or stopped as a
 whole (a system of a ``keep_going`` batch stopped from the start of its
 failing chunk; a chunk redone at a faster rebuild cadence). The number of
-records does not depend on it either (driver.plan_run). The warm-up is not
+records does not depend on it either (runner.plan_run). The warm-up is not
 saved. Frames go to ``Result.trajectory`` and to
 the output file's ``/snapshots`` group, with the same cadence
 (docs/output.md).

@@ -20,7 +20,7 @@ Contract:
   after which the path bound would reach ``REBUILD_AT`` of skin/2; or on a
   fixed cadence (every ``rebuild_every`` steps) under vmap, where a
   ``lax.cond`` evaluates both branches and a trigger would rebuild every
-  step (``Config.rebuild_on_demand``, step.make_advance). The skin makes
+  step (``Config.rebuild_on_demand``, advance.make_advance). The skin makes
   either safe; :func:`max_displacement` and the path bound measure it at
   every rebuild and record, and the driver stops (or, at an automatic fixed
   cadence, redoes the chunk) if ``2 max|dr| > skin``.
@@ -280,7 +280,7 @@ MAX_REALLOCATIONS = 8
 
 def until_it_fits(attempt, grow, give_up):
     """The grow-and-retry loop of every caller (system.assemble, driver.
-    Runner.chunk, calibrate, fit_signals), in one place.
+    Runner.chunk, oracle, signals), in one place.
 
     ``attempt() -> (out, code, finite)``; while ``code`` holds a growable
     overflow and the results are finite, ``grow(code)`` and attempt again,

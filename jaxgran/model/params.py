@@ -861,7 +861,7 @@ def rebuild_cadence(specs: list) -> int:
     not chosen (they would constrain the run lengths). It is a choice, not a guarantee: the
     driver checks the path bound at every rebuild as before, and an
     automatic cadence that fails it is halved and the chunk redone
-    (driver.Runner.chunk).
+    (runner.Runner.chunk).
     """
     fixed = {int(sp["rebuild_every"]) for sp in specs if int(sp["rebuild_every"]) > 0}
     if fixed:
