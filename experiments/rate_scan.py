@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from pathlib import Path
 
@@ -52,7 +51,6 @@ matplotlib.use("Agg")
 import numpy as np
 
 import jaxgran as jg
-from jaxgran.analysis import peaks as PK
 from jaxgran.analysis import rate_law as RL
 
 def fits_of(rows, summary):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 
+import h5py
 import numpy as np
 
 from jaxgran.io.hdf5 import open_hdf5
@@ -24,7 +25,6 @@ def write_history(path, history: dict, result_json: dict, **attrs):
     """``history`` (name -> array) under /history, ``result_json`` as the
     attribute ``result_json`` and ``attrs`` as further attributes, to a new
     HDF5 file at ``path`` (replaced if it exists)."""
-    import h5py
     with h5py.File(path, "w") as f:
         g = f.create_group("history")
         for k, v in history.items():

@@ -760,13 +760,13 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
         loss = float(np.mean(((a - y) / sig) ** 2))
         if method == "surrogate":
             center = pop.points[0] if okp[0] else c0
-            new_center = surface_minimum(a, J, c0, y, sig, lo, hi, damping=config.damping,
+            new_center = surface_minimum(a, J, c0, y, sig, lo, hi, damping=c.damping,
                                          anchor=center)
             step = new_center - center
             norm = np.linalg.norm(step)
-            if norm > config.max_step:
-                new_center = center + step * (config.max_step / norm)
-            points = np.clip(_design(new_center, config.delta), lo, hi)
+            if norm > c.max_step:
+                new_center = center + step * (c.max_step / norm)
+            points = np.clip(_design(new_center, c.delta), lo, hi)
         else:
             # EKI with perturbed observations, whitened so the noise is I.
             ok_idx = np.flatnonzero(okp)
