@@ -4,7 +4,7 @@ import numpy as np
 
 from jaxgran.model import params as P
 from jaxgran.engine import system as S
-from jaxgran.model.step import cover_motion
+from jaxgran.model.drive import cover_motion
 
 
 def _params(**ov):
@@ -71,6 +71,23 @@ def test_cover_position_matches_exact_motion_float64():
     x_exact, _ = cover_motion(s.params, jnp.asarray(steps))
     d = (np.asarray(sig["cover_x"]) - np.asarray(x_exact) + 0.5 * s.spec["L"]) % s.spec["L"] - 0.5 * s.spec["L"]
     assert np.max(np.abs(d)) < 1e-12
+
+
+def test_cover_position_follows_a_velocity_step_float64():
+    """Slide-hold-slide: the cover position carried in the state follows the
+    schedule's closed form through the hold and the return (drive.py)."""
+    import jaxgran as jg
+    from jaxgran.engine.runner import Runner
+    dt = jg.build_system("small", overrides=[("dtype", "float64")]).spec["dt"]
+    s = jg.build_system("small", overrides=[("dtype", "float64"), ("ramp_time", 50 * dt),
+                                            ("cover_velocity", 12.0), ("step_velocity", 0.0),
+                                            ("step_start", 200 * dt), ("step_duration", 300 * dt)])
+    sig = Runner(s, verbose=False).chunk(40)
+    steps = np.round(sig["time"] / s.spec["dt"]).astype(np.int64)
+    x_exact, v_exact = cover_motion(s.params, jnp.asarray(steps))
+    d = (np.asarray(sig["cover_x"]) - np.asarray(x_exact) + 0.5 * s.spec["L"]) % s.spec["L"] - 0.5 * s.spec["L"]
+    assert np.max(np.abs(d)) < 1e-12
+    assert np.min(np.asarray(v_exact)) == 0.0         # the hold is in the record
 
 
 def test_cover_height_is_compensated_in_float32():

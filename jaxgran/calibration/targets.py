@@ -173,19 +173,17 @@ def _validate(vel, sig: dict, where: str) -> dict:
     return out
 
 
-def read_csv(path) -> tuple[float, dict]:
-    """``(velocity_mm_s, {column: [T]})`` from one CSV file.
-
-    Lines starting with ``#`` are comments, except ``# velocity_mm_s = V``
-    (required) and ``# units = cgs`` (optional; any other value is refused).
-    The first other line names the columns: ``time, cover_force_x,
-    cover_force_y, cover_height`` (any order; ``cover_x`` and other columns
-    are ignored).
-    """
+def parse_csv(path):
+    """``(meta, header, data)`` of a target CSV file: ``meta[key] = (value,
+    line)`` of every ``# key = value`` comment line, the column names of the
+    first other line, and the rows as a float64 ``[T, C]`` array. Other
+    ``#`` lines are comments. ``# units`` other than ``cgs`` is refused, and
+    so is a row that is not numbers, a row of the wrong length and a column
+    name with a unit in it (one line naming the file and line)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
-    vel, header, rows = None, None, []
+    meta, header, rows = {}, None, []
     with open(path, encoding="utf-8", errors="replace") as f:
         for ln, line in enumerate(f, 1):
             s = line.strip()
@@ -195,15 +193,10 @@ def read_csv(path) -> tuple[float, dict]:
                 body = s[1:].strip()
                 if "=" in body:
                     key, val = (t.strip() for t in body.split("=", 1))
-                    if key == "velocity_mm_s":
-                        try:
-                            vel = float(val)
-                        except ValueError:
-                            raise ParameterError(f"{path}:{ln}: velocity_mm_s must be a number, "
-                                                 f"got {val!r}") from None
-                    elif key == "units" and val.lower() != "cgs":
+                    if key == "units" and val.lower() != "cgs":
                         raise ParameterError(f"{path}:{ln}: units = {val!r}; only cgs (cm, g, s, "
                                              "dyn) is accepted: convert the columns first")
+                    meta[key] = (val, ln)
                 continue
             cells = [c.strip() for c in s.split(",")]
             if header is None:
@@ -216,16 +209,33 @@ def read_csv(path) -> tuple[float, dict]:
                 rows.append([float(c) for c in cells])
             except ValueError:
                 raise ParameterError(f"{path}:{ln}: not a number in {s[:60]!r}") from None
-    if vel is None:
-        raise ParameterError(f"{path}: no '# velocity_mm_s = V' line (the cover velocity of "
-                             "this record, mm/s)")
     if header is None or not rows:
         raise ParameterError(f"{path}: no header line and data rows")
     for c in header:
         if "[" in c or "(" in c:
-            raise ParameterError(f"{path}: column {c!r}: give plain names "
-                                 f"({', '.join(COLUMNS)}) in CGS units")
-    a = np.array(rows, np.float64)
+            raise ParameterError(f"{path}: column {c!r}: give plain names in CGS units")
+    return meta, header, np.array(rows, np.float64)
+
+
+def read_csv(path) -> tuple[float, dict]:
+    """``(velocity_mm_s, {column: [T]})`` from one CSV file.
+
+    Lines starting with ``#`` are comments, except ``# velocity_mm_s = V``
+    (required) and ``# units = cgs`` (optional; any other value is refused).
+    The first other line names the columns: ``time, cover_force_x,
+    cover_force_y, cover_height`` (any order; ``cover_x`` and other columns
+    are ignored). Parsed by :func:`parse_csv`.
+    """
+    meta, header, a = parse_csv(path)
+    if "velocity_mm_s" not in meta:
+        raise ParameterError(f"{path}: no '# velocity_mm_s = V' line (the cover velocity of "
+                             "this record, mm/s)")
+    val, ln = meta["velocity_mm_s"]
+    try:
+        vel = float(val)
+    except ValueError:
+        raise ParameterError(f"{path}:{ln}: velocity_mm_s must be a number, "
+                             f"got {val!r}") from None
     sig = {c: a[:, i] for i, c in enumerate(header)}
     return vel, _validate(vel, sig, str(path))
 

@@ -44,8 +44,10 @@ SETTLE_DT_FACTOR = 3.0
 # unloaded run. A negative load (a heavier cover with its weight kept)
 # settles with it, so that the bed is never settled under more than the
 # run's own load.
+# The drive schedule's steps are off while settling (settle), so they do not
+# change the packing either.
 _NOT_SETTLING = {"cover_velocity", "drag", "dt", "record_every", "rebuild_every",
-                 "capacity", "cell_list", "ramp_time"}
+                 "capacity", "cell_list", "ramp_time", *P.SCHEDULE}
 
 
 def settling_load(spec: dict) -> float:
@@ -112,6 +114,8 @@ def settle(spec: dict, seed: int, *, max_time: float = 0.3, drag: float = 100.0,
     pos, cover_y = lattice_packing(spec, seed)
     sspec = dict(spec)
     sspec["cover_velocity"] = 0.0
+    sspec["step_duration"] = 0.0                  # the schedule's steps are the run's
+    sspec["load_step"] = 0.0
     sspec["drag"] = drag
     sspec["cover_load"] = settling_load(spec)     # at most the weight (_NOT_SETTLING)
     # Settling only has to reach a static equilibrium, which does not depend

@@ -91,7 +91,22 @@ class Params:
       gravity_x: horizontal body acceleration of the disks (an inclined
         plane; 0 in the paper) [cm/s^2].
       ramp_time: start-up ramp of the cover velocity (linear from 0 to
-        cover_velocity over this time, then exactly cover_velocity) [s].
+        cover_velocity over this time, then exactly cover_velocity) [s];
+        the velocity step's two changes take the same time.
+      step_velocity: the cover velocity during the velocity step [cm/s]
+        (0: slide-hold-slide).
+      step_start: when the velocity step begins [s].
+      step_duration: how long the velocity step lasts [s] (0: no step, a
+        steady drive).
+      load_step: a change of the extra load at ``load_step_start``, held to
+        the end [dyn] (0: none; ``cover_load`` before, ``cover_load +
+        load_step`` after).
+      load_step_start: when the load step acts [s].
+
+    The drive schedule (``jaxgran.model.drive``) is made of the last seven:
+    horizontal velocity against time (start-up ramp, one velocity step and
+    its return) and the extra load against time (one step); every value of
+    it is a leaf, so that a batch can vary it and ``jax.grad`` reach it.
     """
 
     L: Any
@@ -113,6 +128,11 @@ class Params:
     drag: Any
     gravity_x: Any
     ramp_time: Any
+    step_velocity: Any
+    step_start: Any
+    step_duration: Any
+    load_step: Any
+    load_step_start: Any
 
 
 PARAM_DOC = {
@@ -135,11 +155,20 @@ PARAM_DOC = {
     "drag": ("1/s", "settling drag (0 while shearing)", (0.0, None)),
     "gravity_x": ("cm/s^2", "horizontal body acceleration (0 in the paper)", (None, None)),
     "ramp_time": ("s", "start-up ramp of the cover velocity", (0.0, None)),
+    "step_velocity": ("cm/s", "cover velocity during the velocity step", (0.0, None)),
+    "step_start": ("s", "start of the velocity step", (0.0, None)),
+    "step_duration": ("s", "length of the velocity step (0 = steady drive)", (0.0, None)),
+    "load_step": ("dyn", "change of the extra cover load at load_step_start", (None, None)),
+    "load_step_start": ("s", "time of the load step", (0.0, None)),
 }
 # Parameters added after files and packings were written with the others:
 # their value where a stored spec lacks them (``fill_defaults``); at these
 # values they are left out of the packing cache's key (packing._settle_key).
-PARAM_DEFAULTS = {"cover_load": 0.0}
+PARAM_DEFAULTS = {"cover_load": 0.0, "step_velocity": 0.0, "step_start": 0.0,
+                  "step_duration": 0.0, "load_step": 0.0, "load_step_start": 0.0}
+# The drive schedule's parameters (jaxgran.model.drive): a steady drive at
+# their defaults.
+SCHEDULE = ("step_velocity", "step_start", "step_duration", "load_step", "load_step_start")
 # Strictly positive parameters (others may be zero).
 _POSITIVE = {"L", "d", "disk_mass", "cover_mass", "Y", "dt", "bond_rupture"}
 
@@ -650,6 +679,10 @@ def validate(spec: dict, *, allow_sparse: bool = False) -> None:
         raise ParameterError(
             f"cover_load must be >= -cover_mass*gravity = {-spec['cover_mass'] * spec['gravity']:.6g}"
             f" dyn (the cover would lift off the bed), got {spec['cover_load']}")
+    if cover_weight(spec) + spec["load_step"] < 0:
+        raise ParameterError(
+            f"load_step must be >= -(cover_mass*gravity + cover_load) = {-cover_weight(spec):.6g}"
+            f" dyn (the cover would lift off the bed), got {spec['load_step']}")
     n = spec.get("N")
     if not isinstance(n, int) or n < 2:
         raise ParameterError(f"N must be an integer >= 2, got {n!r}")
@@ -695,9 +728,10 @@ def validate(spec: dict, *, allow_sparse: bool = False) -> None:
     step = blade_step(spec)
     if step > MAX_OVERLAP:
         v_max = MAX_OVERLAP * d / spec["dt"]
+        name = "cover_velocity" if spec["cover_velocity"] >= top_velocity(spec) else "step_velocity"
         raise ParameterError(
-            f"cover_velocity must be <= {v_max:.4g} cm/s (--velocity <= {10 * v_max:.4g} mm/s) "
-            f"for dt = {spec['dt']:.4g} s and d = {d:.4g} cm, got {spec['cover_velocity']:.4g} "
+            f"{name} must be <= {v_max:.4g} cm/s (--velocity <= {10 * v_max:.4g} mm/s) "
+            f"for dt = {spec['dt']:.4g} s and d = {d:.4g} cm, got {spec[name]:.4g} "
             f"cm/s: a blade would move {step:.3g} d in one time step, past the overlap of "
             f"{MAX_OVERLAP} d at which a run stops (a smaller dt allows a faster cover)")
     need, have = memory_estimate(spec), machine_memory()
@@ -718,8 +752,18 @@ def validate(spec: dict, *, allow_sparse: bool = False) -> None:
 def blade_step(spec: dict) -> float:
     """How far a blade moves in one time step at the cover's velocity, in
     units of d: the overlap it can make with a disk at rest in one step
-    (validate refuses more than the run's overlap bound, MAX_OVERLAP)."""
-    return spec["cover_velocity"] * spec["dt"] / spec["d"]
+    (validate refuses more than the run's overlap bound, MAX_OVERLAP);
+    the fastest velocity of the drive schedule (:func:`top_velocity`)."""
+    return top_velocity(spec) * spec["dt"] / spec["d"]
+
+
+def top_velocity(spec: dict) -> float:
+    """The fastest horizontal cover velocity of the drive schedule [cm/s]:
+    ``cover_velocity``, or ``step_velocity`` when a velocity step is on."""
+    v = spec["cover_velocity"]
+    if spec.get("step_duration", 0.0) > 0:
+        v = max(v, spec.get("step_velocity", 0.0))
+    return v
 
 
 def memory_estimate(spec: dict) -> int:
@@ -758,7 +802,7 @@ def diagnostics(spec: dict) -> dict:
     t_c = min(s["t_contact"] for s in sc.values())
     f_cap = spec["K"] * (r / 2.0) * d
     # A disk hit by a cover blade at the cover speed (undamped upper bound).
-    impact = spec["cover_velocity"] * math.sqrt(m / (spec["Y"] * r)) / d
+    impact = top_velocity(spec) * math.sqrt(m / (spec["Y"] * r)) / d
     return dict(
         dt=spec["dt"],
         t_contact_pair=sc["pair"]["t_contact"],
@@ -870,7 +914,7 @@ def rebuild_cadence(specs: list) -> int:
     for rb in AUTO_CADENCES:
         if any(rb > sp["record_every"] for sp in specs):
             continue
-        if all(AUTO_SAFETY * max(sp["cover_velocity"], math.sqrt(sp["gravity"] * sp["d"]))
+        if all(AUTO_SAFETY * max(top_velocity(sp), math.sqrt(sp["gravity"] * sp["d"]))
                * rb * sp["dt"] <= 0.5 * sp["skin"] for sp in specs):
             best = rb
             break

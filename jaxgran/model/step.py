@@ -52,6 +52,7 @@ import jax.numpy as jnp
 
 from jaxgran.model import cell
 from jaxgran.model import contact
+from jaxgran.model.drive import cover_accel, cover_motion, cover_vx_mid, extra_load  # noqa: F401
 from jaxgran.model.neighbors import WALL_LIST_OVERFLOW, max_displacement, remap
 from jaxgran.model.params import Config, Params
 from jaxgran.model.state import State
@@ -100,52 +101,6 @@ def _row_sum(x):
     for k in range(1, x.shape[-1]):
         out = out + x[..., k]
     return out
-
-
-def _ramp_path(p: Params, t):
-    """Unwrapped cover displacement divided by cover_velocity at time t:
-    t^2 / (2 t_r) during the start-up ramp, t - t_r / 2 after it (t_r = 0:
-    t)."""
-    tr = p.ramp_time
-    ramp = tr > 0
-    trs = jnp.where(ramp, tr, 1.0)
-    return jnp.where(ramp & (t < tr), 0.5 * t * t / trs, t - jnp.where(ramp, 0.5 * tr, 0.0))
-
-
-def cover_motion(p: Params, step):
-    """Imposed horizontal cover motion at ``t = step * dt``: ``(x mod L, v_x)``.
-
-    The cover moves at exactly ``cover_velocity`` after a start-up ramp of
-    ``ramp_time`` seconds during which its velocity rises linearly from 0
-    (``ramp_time = 0``: an impulsive start). The closed form; the state
-    carries the position itself (compensated sum of :func:`cover_vx_mid`
-    increments, see ``integrate``), which tests compare with this.
-    """
-    t = step.astype(p.dt.dtype) * p.dt
-    tr = p.ramp_time
-    ramp = tr > 0
-    vx = jnp.where(ramp, jnp.clip(t / jnp.where(ramp, tr, 1.0), 0.0, 1.0), 1.0)
-    return jnp.mod(p.cover_velocity * _ramp_path(p, t), p.L), p.cover_velocity * vx
-
-
-def cover_vx_mid(p: Params, step):
-    """Mean cover velocity over the step that ends at ``step``: its exact
-    displacement over the step (ramp included) divided by dt. After the ramp
-    it is cover_velocity exactly (no cancellation of large times)."""
-    dt = p.dt
-    t1 = step.astype(dt.dtype) * dt
-    t0 = t1 - dt
-    during = (p.ramp_time > 0) & (t0 < p.ramp_time)
-    incr = (_ramp_path(p, t1) - _ramp_path(p, jnp.maximum(t0, 0.0))) / dt
-    return p.cover_velocity * jnp.where(during, incr, 1.0)
-
-
-def cover_accel(p: Params, cover_fy):
-    """The cover's vertical acceleration from the grains' force on it:
-    ``(F_y - M g - cover_load) / M``; its weight ``M g`` and the extra load
-    are separate parameters, so that inertia and load can be varied apart
-    (docs/model.md 1.5)."""
-    return (cover_fy - p.cover_load) / p.cover_mass - p.gravity
 
 
 def kahan_add(x, lo, dx):
@@ -514,7 +469,8 @@ def make_step(cfg: Config, builder=None) -> Stages:
         slots) and the cover's vertical velocity at t + dt/2."""
         half = 0.5 * p.dt
         vel = jnp.where(s.mask[:, None], s.vel + half * s.force / s.mass[:, None], 0.0)
-        cvy = s.cover_vy + half * (cover_accel(p, s.cover_fy) - p.drag * s.cover_vy)
+        t = s.step.astype(p.dt.dtype) * p.dt
+        cvy = s.cover_vy + half * (cover_accel(p, s.cover_fy, t) - p.drag * s.cover_vy)
         return vel, cvy
 
     def path_increment(p: Params, s: State, vel, cvy):
@@ -576,7 +532,8 @@ def make_step(cfg: Config, builder=None) -> Stages:
         vel = jnp.where(s.mask[:, None], vel, 0.0)
         if rot:
             omega = jnp.where(s.mask, omega + half * s.torque / inertia(s), 0.0)
-        cvy = (cvy + half * cover_accel(p, s.cover_fy)) / (1.0 + half * p.drag)
+        cvy = (cvy + half * cover_accel(p, s.cover_fy, stp.astype(dt.dtype) * dt)) / (
+            1.0 + half * p.drag)
         return s.set(vel=vel, omega=omega, cover_vy=cvy,
                      ov_max=jnp.maximum(s.ov_max, aux["max_overlap"])), aux
 
@@ -590,11 +547,12 @@ def make_step(cfg: Config, builder=None) -> Stages:
         if rot:
             ke = ke + 0.5 * jnp.sum(jnp.where(mk, inertia(s) * s.omega ** 2, 0.0))
         ke = ke + 0.5 * M * s.cover_vy ** 2
+        t = s.step.astype(dt.dtype) * dt
         # gravity_x is not included in the potential energy (x is periodic).
         pe = aux["pe"] + p.gravity * (jnp.sum(jnp.where(mk, s.mass * s.pos[:, 1], 0.0))
-                                      + M * s.cover_y) + p.cover_load * s.cover_y
+                                      + M * s.cover_y) + extra_load(p, t) * s.cover_y
         return dict(cover_force_x=s.cover_fx, cover_force_y=s.cover_fy,
-                    time=s.step.astype(dt.dtype) * dt, cover_height=s.cover_y,
+                    time=t, cover_height=s.cover_y,
                     cover_x=s.cover_x, cover_vy=s.cover_vy, kinetic_energy=ke,
                     potential_energy=pe, n_contacts=aux["n_contacts"].astype(dt.dtype),
                     n_bonds=aux["n_bonds"].astype(dt.dtype), max_overlap=aux["max_overlap"])

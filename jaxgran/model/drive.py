@@ -1,0 +1,124 @@
+"""The drive schedule: the cover's imposed horizontal velocity and the extra
+vertical load on it, against time.
+
+The schedule is made of ``Params`` leaves (vmapped, differentiable), so a
+protocol -- steady shear, a velocity step, slide-hold-slide, a load step, a
+normal-load series -- is data, not code:
+
+.. math::
+
+    v(t) &= v_1 R(t) + (v_2 - v_1)\\,[R(t - t_s) - R(t - t_s - t_d)] \\\\
+    x(t) &= v_1 P(t) + (v_2 - v_1)\\,[P(t - t_s) - P(t - t_s - t_d)] \\\\
+    F(t) &= F_0 + \\Delta F\\, H(t - t_l)
+
+with ``v1 = cover_velocity``, ``v2 = step_velocity``, ``t_s =
+step_start``, ``t_d = step_duration`` (0: a steady drive), ``F_0 =
+cover_load``, ``Delta F = load_step``, ``t_l = load_step_start``; ``R(t) =
+clip(t / t_r, 0, 1)`` is the ramp of ``t_r = ramp_time`` (``t_r = 0``: the
+Heaviside step ``H``) and ``P(t) = int_0^t R``: 0 before 0, ``t^2 / (2
+t_r)`` during the ramp, ``t - t_r / 2`` after. Each change of velocity takes
+the start-up ramp's time, so that a step at 120 mm/s squeezes no disk
+harder than the start does.
+
+The extra load is the vertical force on the cover beside its weight: the
+cover's equation is ``M dv_y/dt = F_y - M g - F(t)`` (``cover_accel``).
+
+Every function takes times as arrays of the run's dtype; after the last
+change the mean velocity over a step is ``v1`` exactly (no cancellation of
+large times), as it is after the start-up ramp.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from jaxgran.model.params import Params
+
+
+def _ramp_path(tr, t):
+    """``P(t)``: the path of a unit velocity switched on at ``t = 0`` over
+    the ramp time ``tr`` (0 for ``t <= 0``)."""
+    ramp = tr > 0
+    trs = jnp.where(ramp, tr, 1.0)
+    after = t - jnp.where(ramp, 0.5 * tr, 0.0)
+    return jnp.where(t <= 0, 0.0, jnp.where(ramp & (t < tr), 0.5 * t * t / trs, after))
+
+
+def _mean_ramp(tr, t0, t1):
+    """The mean of ``R`` over ``[t0, t1]``: exactly 0 before the switch and
+    exactly 1 after its ramp."""
+    before = t1 <= 0
+    after = t0 >= tr
+    mid = (_ramp_path(tr, t1) - _ramp_path(tr, t0)) / jnp.where(before | after, 1.0, t1 - t0)
+    return jnp.where(before, 0.0, jnp.where(after, 1.0, mid))
+
+
+def _start_path(p: Params, t):
+    """Unwrapped start-up displacement divided by cover_velocity (``P(t)``
+    for ``t >= 0``)."""
+    return _ramp_path(p.ramp_time, t)
+
+
+def _step_terms(p: Params, f):
+    """``(v2 - v1) [f(t_s) - f(t_s + t_d)]``: the velocity step's part of a
+    quantity ``f(shift)`` that is linear in the schedule; 0 exactly for
+    ``t_d = 0`` (the two terms are computed apart, and XLA may round them
+    differently: a steady drive stays bit for bit what it was)."""
+    on = p.step_duration > 0
+    return jnp.where(on, (p.step_velocity - p.cover_velocity)
+                     * (f(p.step_start) - f(p.step_start + p.step_duration)), 0.0)
+
+
+def velocity(p: Params, t):
+    """``v(t)``, the imposed horizontal cover velocity [cm/s] (module
+    docstring). ``ramp_time = 0``: ``v1`` from ``t = 0`` on."""
+    tr = p.ramp_time
+    ramp = tr > 0
+    base = jnp.where(ramp, jnp.clip(t / jnp.where(ramp, tr, 1.0), 0.0, 1.0), 1.0)
+    R = lambda a: jnp.where(ramp, jnp.clip((t - a) / jnp.where(ramp, tr, 1.0), 0.0, 1.0),
+                            (t >= a).astype(t.dtype))
+    return p.cover_velocity * base + _step_terms(p, R)
+
+
+def displacement(p: Params, t):
+    """``x(t)``, the cover's unwrapped horizontal travel since ``t = 0``
+    [cm]."""
+    return (p.cover_velocity * _start_path(p, t)
+            + _step_terms(p, lambda a: _ramp_path(p.ramp_time, t - a)))
+
+
+def cover_motion(p: Params, step):
+    """Imposed horizontal cover motion at ``t = step * dt``: ``(x mod L,
+    v_x)``, the closed form. The state carries the position itself (the
+    compensated sum of :func:`cover_vx_mid` increments, step.integrate),
+    which tests compare with this."""
+    t = step.astype(p.dt.dtype) * p.dt
+    return jnp.mod(displacement(p, t), p.L), velocity(p, t)
+
+
+def cover_vx_mid(p: Params, step):
+    """Mean cover velocity over the step that ends at ``step``: its exact
+    displacement over the step divided by dt. Outside the ramps it is the
+    segment's velocity exactly; ``ramp_time = 0``: ``v1`` at every step from
+    the first (step 0 included, as the initial forces see it)."""
+    dt = p.dt
+    t1 = step.astype(dt.dtype) * dt
+    t0 = t1 - dt
+    during = (p.ramp_time > 0) & (t0 < p.ramp_time)
+    incr = (_start_path(p, t1) - _start_path(p, jnp.maximum(t0, 0.0))) / dt
+    base = jnp.where(during, incr, 1.0)
+    return (p.cover_velocity * base
+            + _step_terms(p, lambda a: _mean_ramp(p.ramp_time, t0 - a, t1 - a)))
+
+
+def extra_load(p: Params, t):
+    """``F(t)``, the extra downward force on the cover at time ``t`` [dyn]."""
+    return p.cover_load + p.load_step * (t >= p.load_step_start).astype(t.dtype)
+
+
+def cover_accel(p: Params, cover_fy, t):
+    """The cover's vertical acceleration from the grains' force on it at
+    time ``t``: ``(F_y - M g - F(t)) / M``; its weight ``M g`` and the extra
+    load are separate parameters, so that inertia and load can be varied
+    apart (docs/model.md 1.5)."""
+    return (cover_fy - extra_load(p, t)) / p.cover_mass - p.gravity
