@@ -223,7 +223,7 @@ def make_protocol(system, protocol, *, policy=Forward()):
     cfg = system.config
     if not system.batched:
         raise ValueError("make_protocol runs a batched system")
-    adv, _ = make_advance(cfg, system.builder, policy)
+    adv, stages = make_advance(cfg, system.builder, policy)
     mult = records_multiple(cfg)
     rec_dt = cfg.record_every * float(system.spec["dt"])
     pre_s, rec_s = protocol.phases()
@@ -240,6 +240,10 @@ def make_protocol(system, protocol, *, policy=Forward()):
             z = jnp.zeros_like
             s = s.set(vel=z(s.vel), omega=z(s.omega),
                       cover_vy=jnp.asarray(protocol.kick_cm_s, s.cover_vy.dtype))
+            # The dashpots see the kick at once: the forces of the kicked
+            # state, not the ones before it (else the first half kick misses
+            # half a step of damping, an error of order c dt / M).
+            s = stages.initial_forces(p, s)
         elif n_pre:
             s, _ = adv(p, s, n_pre)
         s, sig = adv(p, s, n_rec)

@@ -54,19 +54,19 @@ def _mean_ramp(tr, t0, t1):
 
 
 def _start_path(p: Params, t):
-    """Unwrapped start-up displacement divided by cover_velocity (``P(t)``
-    for ``t >= 0``)."""
+    """Unwrapped start-up displacement divided by cover_velocity (``P(t)``)."""
     return _ramp_path(p.ramp_time, t)
 
 
-def _step_terms(p: Params, f):
-    """``(v2 - v1) [f(t_s) - f(t_s + t_d)]``: the velocity step's part of a
-    quantity ``f(shift)`` that is linear in the schedule; 0 exactly for
-    ``t_d = 0`` (the two terms are computed apart, and XLA may round them
-    differently: a steady drive stays bit for bit what it was)."""
-    on = p.step_duration > 0
-    return jnp.where(on, (p.step_velocity - p.cover_velocity)
-                     * (f(p.step_start) - f(p.step_start + p.step_duration)), 0.0)
+def _with_step(p: Params, steady, f):
+    """``steady + (v2 - v1) [f(t_s) - f(t_s + t_d)]``: a quantity linear in
+    the schedule, its velocity step's part added where there is one
+    (``t_d > 0``); without one it is ``steady`` itself, bit for bit (the
+    two terms are computed apart, and XLA may round an added zero's
+    neighbours differently)."""
+    step = (p.step_velocity - p.cover_velocity) * (f(p.step_start)
+                                                   - f(p.step_start + p.step_duration))
+    return jnp.where(p.step_duration > 0, steady + step, steady)
 
 
 def velocity(p: Params, t):
@@ -77,14 +77,14 @@ def velocity(p: Params, t):
     base = jnp.where(ramp, jnp.clip(t / jnp.where(ramp, tr, 1.0), 0.0, 1.0), 1.0)
     R = lambda a: jnp.where(ramp, jnp.clip((t - a) / jnp.where(ramp, tr, 1.0), 0.0, 1.0),
                             (t >= a).astype(t.dtype))
-    return p.cover_velocity * base + _step_terms(p, R)
+    return _with_step(p, p.cover_velocity * base, R)
 
 
 def displacement(p: Params, t):
     """``x(t)``, the cover's unwrapped horizontal travel since ``t = 0``
     [cm]."""
-    return (p.cover_velocity * _start_path(p, t)
-            + _step_terms(p, lambda a: _ramp_path(p.ramp_time, t - a)))
+    return _with_step(p, p.cover_velocity * _start_path(p, t),
+                      lambda a: _ramp_path(p.ramp_time, t - a))
 
 
 def cover_motion(p: Params, step):
@@ -107,13 +107,13 @@ def cover_vx_mid(p: Params, step):
     during = (p.ramp_time > 0) & (t0 < p.ramp_time)
     incr = (_start_path(p, t1) - _start_path(p, jnp.maximum(t0, 0.0))) / dt
     base = jnp.where(during, incr, 1.0)
-    return (p.cover_velocity * base
-            + _step_terms(p, lambda a: _mean_ramp(p.ramp_time, t0 - a, t1 - a)))
+    return _with_step(p, p.cover_velocity * base,
+                      lambda a: _mean_ramp(p.ramp_time, t0 - a, t1 - a))
 
 
 def extra_load(p: Params, t):
     """``F(t)``, the extra downward force on the cover at time ``t`` [dyn]."""
-    return p.cover_load + p.load_step * (t >= p.load_step_start).astype(t.dtype)
+    return jnp.where(t >= p.load_step_start, p.cover_load + p.load_step, p.cover_load)
 
 
 def cover_accel(p: Params, cover_fy, t):

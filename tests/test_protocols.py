@@ -1,0 +1,115 @@
+"""Protocols against exact results (jaxgran.engine.protocols).
+
+The ringdown: a cover pressed by a load onto a row of disks that stand on
+the bottom plate, nothing else touching (no gravity, K = 0), is a linear
+two-degree-of-freedom system (each disk between two wall springs k = Y r
+with dashpots c = gamma m / r): the recorded cover height must follow
+its exact solution, and the mode fit of the record the slow mode's exact
+pole. Two members at two gammas, one program.
+"""
+import jax
+import numpy as np
+import pytest
+
+from jaxgran.analysis.ringdown import mode_fit
+from jaxgran.engine import protocols as PR
+from jaxgran.engine import system as S
+
+N_ROW = 4
+LOAD = 485.0                                   # dyn: overlaps of about 1 % of d
+
+
+def _row_spec(gamma):
+    return S.make_spec("small", [("dtype", "float64"), ("N", N_ROW), ("h", 0.001),
+                                 ("n_blades", 1), ("gravity", 0.0), ("K", 0.0),
+                                 ("cover_load", LOAD), ("gamma", gamma), ("cover_velocity", 0.0),
+                                 ("ramp_time", 0.0)], allow_sparse=True)
+
+
+def _exact(spec, t, kick):
+    """Cover displacement u_c(t) of the linear row (module docstring)."""
+    r, m, M = spec["d"] / 2, spec["disk_mass"], spec["cover_mass"]
+    k, c = spec["Y"] * r, spec["gamma"] * m / r
+    A = np.zeros((4, 4))
+    A[0, 2] = A[1, 3] = 1.0
+    A[2] = np.array([-N_ROW * k, N_ROW * k, -N_ROW * c, N_ROW * c]) / M
+    A[3] = np.array([k, -2 * k, c, -2 * c]) / m
+    lam, V = np.linalg.eig(A)
+    x0 = np.array([0.0, 0.0, kick, 0.0])
+    coef = np.linalg.solve(V, x0)
+    u = (V[0][None, :] * coef[None, :] * np.exp(np.outer(t, lam))).sum(1).real
+    slow = lam[np.argmin(np.abs(lam))]
+    return u, slow
+
+
+@pytest.fixture(scope="module")
+def row():
+    base = _row_spec(121.24)
+    specs = [base, _row_spec(2 * 121.24)]
+    specs = [dict(sp, dt=base["dt"]) for sp in specs]
+    r, k = base["d"] / 2, base["Y"] * base["d"] / 2
+    xi = LOAD / (N_ROW * k)
+    yd = r - xi
+    xs = (np.arange(N_ROW) + 0.5) * base["L"] / N_ROW * 0.4 + 0.05     # away from both blades
+    pos = np.stack([xs, np.full(N_ROW, yd)], 1)
+    starts = [dict(pos=pos, cover_y=yd + r - xi) for _ in specs]
+    system = S.assemble(specs, [0, 0], starts, batched=True)
+    prot = PR.Ringdown(kick_cm_s=0.01, relax_s=0.0, record_s=0.012, lag_records=3)
+    run = PR.make_protocol(system, prot)
+    sig, health = run(system.params)
+    return system, prot, run, jax.tree.map(np.asarray, sig), health, yd + r - xi
+
+
+def test_ringdown_follows_the_exact_linear_solution(row):
+    system, prot, run, sig, health, y0 = row
+    for b, sp in enumerate(system.specs):
+        t = sig["time"][b] - sig["time"][b][0] + run.record_dt
+        u, _ = _exact(sp, t, prot.kick_cm_s)
+        amp = np.max(np.abs(u))
+        err = np.max(np.abs(sig["cover_height"][b] - y0 - u))
+        # Second order: 1.4e-5 at the preset dt, 3.6e-6 at dt/2 (measured);
+        # a dashpot that missed the kick for half a step was off by 2.6e-4.
+        assert err < 5e-5 * amp, (b, err / amp)
+
+
+def test_ringdown_mode_fit_is_the_slow_pole(row):
+    system, prot, run, sig, health, y0 = row
+    fit = {k: np.asarray(v) for k, v in mode_fit(sig["cover_height"], run.record_dt,
+                                                    prot.lag_records).items()}
+    for b, sp in enumerate(system.specs):
+        _, slow = _exact(sp, np.zeros(1), prot.kick_cm_s)
+        f_exact = abs(slow.imag) / (2 * np.pi)
+        zeta_exact = -slow.real / abs(slow)
+        np.testing.assert_allclose(fit["frequency_hz"][b], f_exact, rtol=2e-3)
+        np.testing.assert_allclose(fit["damping_ratio"][b], zeta_exact, rtol=2e-2)
+    # Twice gamma, twice the damping (stiffness-proportional: beta = c/k).
+    assert 1.9 < fit["damping_ratio"][1] / fit["damping_ratio"][0] < 2.1
+
+
+def test_ringdown_derivative_against_differences(row):
+    """jax.jacfwd of the ringdown statistics through the protocol (the row
+    of disks, float64) against central differences from the same state
+    (common random numbers): the estimator ESTIMATORS names for ringdowns."""
+    from jaxgran.calibration.protocol_stats import ESTIMATORS, statistics_fn
+    system, prot, run, sig, health, y0 = row
+    assert ESTIMATORS["ringdown"] == "jacfwd"
+    f = statistics_fn(system, prot)
+    g0 = float(system.specs[0]["gamma"])
+    Y0 = float(system.specs[0]["Y"])
+    x0 = np.array([g0, Y0])
+
+    def stats(x):
+        st, _ = f({"gamma": x[0], "Y": x[1]})
+        return jax.numpy.stack([st["frequency_hz"][0], st["beta"][0]])
+    J = np.asarray(jax.jacfwd(stats)(jax.numpy.asarray(x0)))
+    for i in range(2):
+        h = np.zeros(2)
+        h[i] = 1e-4 * x0[i]
+        fd = (np.asarray(stats(jax.numpy.asarray(x0 + h)))
+              - np.asarray(stats(jax.numpy.asarray(x0 - h)))) / (2 * h[i])
+        s0 = np.abs(np.asarray(stats(jax.numpy.asarray(x0))))
+        err = np.abs(J[:, i] - fd) * x0[i] / s0          # in log-sensitivity units
+        assert np.all(err < 1e-5), (i, J[:, i], fd)
+    # beta ~ gamma / Y: logarithmic sensitivities close to +1 and -1.
+    s = np.asarray(stats(x0))
+    assert abs(J[1, 0] * x0[0] / s[1] - 1) < 0.05 and abs(J[1, 1] * x0[1] / s[1] + 1) < 0.2
