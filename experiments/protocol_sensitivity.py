@@ -153,6 +153,7 @@ def main(argv=None):
                  beta=2 * fit["decay_rate"] / w ** 2)
     res["protocols"]["ringdown"] = dict(
         protocol=PR.as_dict(rd), dt=dt, wall_s=wall, max_overlap_d=float(health["overlap"].max()),
+        overlap_d=per_setting(health["overlap"], nS, nK).tolist(),
         values={k: per_setting(v, nS, nK).tolist() for k, v in stats.items()},
         sensitivities=sensitivities(stats, sets, names, a.factor, nK))
     print("ringdown", f"{wall:.1f} s", flush=True)
@@ -172,6 +173,7 @@ def main(argv=None):
     res["protocols"]["load_series"] = dict(
         protocol=PR.as_dict(prot), loads_dyn=loads, normal_force_dyn=normal.tolist(), dt=dt,
         wall_s=wall, max_overlap_d=float(health["overlap"].max()),
+        overlap_d=np.asarray(health["overlap"], np.float64).reshape(nS, len(loads), nK).tolist(),
         values={k: per_setting(v, nS, nK).tolist() for k, v in stats.items()},
         sensitivities=sensitivities(stats, sets, names, a.factor, nK))
     print("load series", f"{wall:.1f} s", flush=True)
@@ -192,6 +194,7 @@ def main(argv=None):
     res["protocols"]["velocity_step"] = dict(
         protocol=PR.as_dict(vstep), dt=dt, wall_s=wall,
         max_overlap_d=float(health["overlap"].max()),
+        overlap_d=per_setting(health["overlap"], nS, nK).tolist(),
         values={k: per_setting(v, nS, nK).tolist() for k, v in stats.items()},
         sensitivities=sensitivities(stats, sets, names, a.factor, nK))
     print("velocity step", f"{wall:.1f} s", flush=True)
