@@ -48,7 +48,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxgran.analysis.ringdown import mode_fit
+from jaxgran.calibration.protocol_stats import protocol_statistics
 from jaxgran.engine import protocols as PR
 from jaxgran.engine import system as S
 
@@ -79,6 +79,13 @@ def run_batch(protocol, sets, seeds, dt):
     sig = jax.tree.map(np.asarray, sig)
     health = jax.tree.map(np.asarray, health)
     return sig, health, run, time.time() - t0
+
+
+def statistics(protocol, sig, run) -> dict:
+    """The protocol's statistics per member, float64 (protocol_stats)."""
+    st = protocol_statistics(protocol, {k: np.asarray(v, np.float64) for k, v in sig.items()},
+                             run.record_dt)
+    return {k: np.asarray(v, np.float64) for k, v in st.items()}
 
 
 def per_setting(x, n_sets, n_seeds):
@@ -146,11 +153,7 @@ def main(argv=None):
     # Ringdown.
     dt = common_dt(sets, rd)
     sig, health, run, wall = run_batch(rd, sets, seeds, dt)
-    fit = mode_fit(sig["cover_height"], run.record_dt, rd.lag_records)
-    fit = {k: np.asarray(v, np.float64) for k, v in fit.items()}
-    w = 2 * np.pi * fit["frequency_hz"]
-    stats = dict(frequency_hz=fit["frequency_hz"], damping_ratio=fit["damping_ratio"],
-                 beta=2 * fit["decay_rate"] / w ** 2)
+    stats = statistics(rd, sig, run)
     res["protocols"]["ringdown"] = dict(
         protocol=PR.as_dict(rd), dt=dt, wall_s=wall, max_overlap_d=float(health["overlap"].max()),
         overlap_d=per_setting(health["overlap"], nS, nK).tolist(),
@@ -163,7 +166,7 @@ def main(argv=None):
     dt = common_dt(sets, prot)
     sets_l = [(f"{s}|{f}", dict(v, cover_load=f)) for s, v in sets for f in loads]
     sig, health, run, wall = run_batch(prot, sets_l, seeds, dt)
-    fx = -np.asarray(sig["cover_force_x"], np.float64).mean(-1).reshape(nS, len(loads), nK)
+    fx = statistics(prot, sig, run)["force_x_mean"].reshape(nS, len(loads), nK)
     normal = M_g + np.asarray(loads)
     A = np.stack([np.ones_like(normal), normal], 1)
     coef = np.einsum("ij,sjk->sik", np.linalg.pinv(A), fx)        # [nS, 2, nK]
@@ -181,16 +184,7 @@ def main(argv=None):
     # Velocity step.
     dt = common_dt(sets, vstep)
     sig, health, run, wall = run_batch(vstep, sets, seeds, dt)
-    t = np.asarray(sig["time"], np.float64)[0]
-    f = -np.asarray(sig["cover_force_x"], np.float64)
-    t_up = vstep.warmup_s + vstep.before_s
-    t_dn = t_up + vstep.step_s
-    seg = lambda a0, a1: f[:, (t > a0) & (t <= a1)].mean(-1)
-    stats = dict(force_before=seg(vstep.warmup_s, t_up),
-                 force_stepped=seg(t_up + 0.5 * vstep.step_s, t_dn),
-                 force_after=seg(t_dn + 0.5 * vstep.after_s, t_dn + vstep.after_s))
-    stats["rate_contrast"] = stats["force_stepped"] - stats["force_before"]
-    stats["transient_up"] = seg(t_up, t_up + 0.005) - stats["force_stepped"]
+    stats = statistics(vstep, sig, run)
     res["protocols"]["velocity_step"] = dict(
         protocol=PR.as_dict(vstep), dt=dt, wall_s=wall,
         max_overlap_d=float(health["overlap"].max()),
