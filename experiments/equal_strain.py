@@ -52,7 +52,7 @@ NUMBERS = ("layering_height_d", "n_layers", "shear_band_width_d", "backward_frac
 
 
 def travel_of(t, v, ramp):
-    """The cover's travel at times ``t`` (the closed form of step.cover_motion)."""
+    """The cover's travel at times ``t`` (the closed form of drive.cover_motion)."""
     t = np.asarray(t, np.float64)
     if ramp <= 0:
         return v * t

@@ -76,7 +76,7 @@ def write_inputs(spec: dict, packing: dict, workdir, *, n_warm: int, n_run: int,
     move = "move v_cx v_cy NULL units box"
     g = [f"set group disks mass {c['mdisk']!r}", f"set group cov mass {c['mcover']!r}",
          # The imposed cover displacement, start-up ramp included (jaxgran's
-         # step.cover_motion): v t^2 / (2 t_r) during the ramp, v (t - t_r/2) after.
+         # drive.cover_motion): v t^2 / (2 t_r) during the ramp, v (t - t_r/2) after.
          (f"variable cx equal {c['vx']!r}*ternary(step*dt<{c['tramp']!r},"
           f"(step*dt)^2/(2*{max(c['tramp'], 1e-300)!r}),step*dt-0.5*{c['tramp']!r})")]
     names = []

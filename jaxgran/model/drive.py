@@ -44,6 +44,14 @@ def _ramp_path(tr, t):
     return jnp.where(t <= 0, 0.0, jnp.where(ramp & (t < tr), 0.5 * t * t / trs, after))
 
 
+def _ramp(tr, t):
+    """``R(t)``: ``clip(t / tr, 0, 1)``, or the Heaviside step ``t >= 0``
+    for ``tr = 0``."""
+    ramp = tr > 0
+    return jnp.where(ramp, jnp.clip(t / jnp.where(ramp, tr, 1.0), 0.0, 1.0),
+                     (t >= 0).astype(t.dtype))
+
+
 def _mean_ramp(tr, t0, t1):
     """The mean of ``R`` over ``[t0, t1]``: exactly 0 before the switch and
     exactly 1 after its ramp."""
@@ -51,11 +59,6 @@ def _mean_ramp(tr, t0, t1):
     after = t0 >= tr
     mid = (_ramp_path(tr, t1) - _ramp_path(tr, t0)) / jnp.where(before | after, 1.0, t1 - t0)
     return jnp.where(before, 0.0, jnp.where(after, 1.0, mid))
-
-
-def _start_path(p: Params, t):
-    """Unwrapped start-up displacement divided by cover_velocity (``P(t)``)."""
-    return _ramp_path(p.ramp_time, t)
 
 
 def _with_step(p: Params, steady, f):
@@ -70,21 +73,18 @@ def _with_step(p: Params, steady, f):
 
 
 def velocity(p: Params, t):
-    """``v(t)``, the imposed horizontal cover velocity [cm/s] (module
-    docstring). ``ramp_time = 0``: ``v1`` from ``t = 0`` on."""
+    """``v(t)`` for ``t >= 0``, the imposed horizontal cover velocity
+    [cm/s] (module docstring). ``ramp_time = 0``: ``v1`` from ``t = 0``
+    on."""
     tr = p.ramp_time
-    ramp = tr > 0
-    base = jnp.where(ramp, jnp.clip(t / jnp.where(ramp, tr, 1.0), 0.0, 1.0), 1.0)
-    R = lambda a: jnp.where(ramp, jnp.clip((t - a) / jnp.where(ramp, tr, 1.0), 0.0, 1.0),
-                            (t >= a).astype(t.dtype))
-    return _with_step(p, p.cover_velocity * base, R)
+    return _with_step(p, p.cover_velocity * _ramp(tr, t), lambda a: _ramp(tr, t - a))
 
 
 def displacement(p: Params, t):
     """``x(t)``, the cover's unwrapped horizontal travel since ``t = 0``
     [cm]."""
-    return _with_step(p, p.cover_velocity * _start_path(p, t),
-                      lambda a: _ramp_path(p.ramp_time, t - a))
+    tr = p.ramp_time
+    return _with_step(p, p.cover_velocity * _ramp_path(tr, t), lambda a: _ramp_path(tr, t - a))
 
 
 def cover_motion(p: Params, step):
@@ -104,11 +104,11 @@ def cover_vx_mid(p: Params, step):
     dt = p.dt
     t1 = step.astype(dt.dtype) * dt
     t0 = t1 - dt
-    during = (p.ramp_time > 0) & (t0 < p.ramp_time)
-    incr = (_start_path(p, t1) - _start_path(p, jnp.maximum(t0, 0.0))) / dt
+    tr = p.ramp_time
+    during = (tr > 0) & (t0 < tr)
+    incr = (_ramp_path(tr, t1) - _ramp_path(tr, jnp.maximum(t0, 0.0))) / dt
     base = jnp.where(during, incr, 1.0)
-    return _with_step(p, p.cover_velocity * base,
-                      lambda a: _mean_ramp(p.ramp_time, t0 - a, t1 - a))
+    return _with_step(p, p.cover_velocity * base, lambda a: _mean_ramp(tr, t0 - a, t1 - a))
 
 
 def extra_load(p: Params, t):

@@ -53,7 +53,7 @@ class State:
     The cover:
 
       cover_x [] cm: horizontal position, in [0, L) (imposed motion,
-        step.cover_motion), with its rounding error cover_x_lo [] cm.
+        drive.cover_motion), with its rounding error cover_x_lo [] cm.
       cover_y [] cm: height of the cover plate, with its rounding error
         cover_y_lo [] cm.
       cover_vy [] cm/s: vertical velocity.

@@ -52,7 +52,7 @@ import jax.numpy as jnp
 
 from jaxgran.model import cell
 from jaxgran.model import contact
-from jaxgran.model.drive import cover_accel, cover_motion, cover_vx_mid, extra_load  # noqa: F401
+from jaxgran.model.drive import cover_accel, cover_vx_mid, extra_load
 from jaxgran.model.neighbors import WALL_LIST_OVERFLOW, max_displacement, remap
 from jaxgran.model.params import Config, Params
 from jaxgran.model.state import State
