@@ -3,7 +3,8 @@
 
 The target is a :class:`~jaxgran.calibration.protocol_targets.ProtocolTarget`
 whose ringdown experiments recorded the cover height; its statistics
-(``protocol_stats.STATISTICS["ringdown"]``, chosen by ``stats``) are
+(``protocol_stats.STATISTICS["ringdown"]``, chosen by ``stats``,
+checked against it) are
 averaged over its records (its packings), with the standard error of that
 mean. The calibrator's members run the same protocol on packings of its
 own (``seeds``, never the target's), prepared at the preset's constants
@@ -30,7 +31,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran.calibration.protocol_stats import ESTIMATORS, protocol_statistics, statistics_fn
+from jaxgran.calibration.oracle import check_allowed
+from jaxgran.calibration.protocol_stats import (ESTIMATORS, STATISTICS, protocol_statistics,
+                                                statistics_fn)
 from jaxgran.engine import protocols as PR
 from jaxgran.model import params as P
 
@@ -77,15 +80,16 @@ def fit_ringdown(target, *, preset: str = "small", names=("gamma",), init: dict,
         raise P.ParameterError(f"a ringdown fit needs one ringdown experiment in the target, "
                                f"it has {len(exps)}")
     exp = exps[0]
-    P.check_seed(min(seeds))
-    names = tuple(names)
+    names, stats = tuple(names), tuple(stats)
+    check_allowed(names, tuple(P.PARAM_DOC), "parameter")
+    check_allowed(stats, STATISTICS["ringdown"], "ringdown statistic")
     missing = [n for n in names if n not in init]
     if missing:
         raise P.ParameterError(f"init has no value for {missing[0]!r}")
-    t_mean, t_se = target_statistics(exp, stats)
     if len(exp.records) < 2:
         raise P.ParameterError("the ringdown experiment needs at least 2 records (packings) "
                                "for an error bar")
+    t_mean, t_se = target_statistics(exp, stats)
     seeds = list(seeds)
     system, _ = PR.build_members(preset, exp.protocol, seeds, overrides=overrides)
     f = statistics_fn(system, exp.protocol)
@@ -103,14 +107,15 @@ def fit_ringdown(target, *, preset: str = "small", names=("gamma",), init: dict,
         ts = jnp.asarray([t_se[k] for k in stats])
         # The members' error is held fixed in the derivative (a weight).
         w = jax.lax.stop_gradient(jnp.sqrt(ts ** 2 + se_m ** 2))
-        return (m - tm) / w, (m, se_m, health)
+        r = (m - tm) / w
+        return r, (r, m, se_m, health)
 
-    jac = jax.jacfwd(lambda x: residuals(x)[0])
+    # One forward-mode pass gives the residuals and their Jacobian together.
+    jac = jax.jacfwd(residuals, has_aux=True)
     logx = jnp.log(jnp.asarray([float(init[k]) for k in names]))
     history = []
     for it in range(iterations):
-        r, (m, se_m, health) = residuals(logx)
-        J = jac(logx)
+        J, (r, m, se_m, health) = jac(logx)
         r, J = np.asarray(r, np.float64), np.asarray(J, np.float64)
         step = -np.linalg.lstsq(J, r, rcond=None)[0]
         big = np.max(np.abs(step))
@@ -128,8 +133,7 @@ def fit_ringdown(target, *, preset: str = "small", names=("gamma",), init: dict,
         logx = logx + jnp.asarray(step)
         if np.max(np.abs(step)) < tol:
             break
-    r, _ = residuals(logx)
-    J = np.asarray(jac(logx), np.float64)
+    J = np.asarray(jac(logx)[0], np.float64)
     cov = np.linalg.pinv(J.T @ J)
     est = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
     sd = np.sqrt(np.diag(cov))

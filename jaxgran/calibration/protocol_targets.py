@@ -32,7 +32,7 @@ import numpy as np
 
 from jaxgran.engine import protocols as PR
 from jaxgran.model.params import ParameterError
-from jaxgran.calibration.targets import parse_csv
+from jaxgran.calibration.targets import check_signals, parse_csv
 
 __all__ = ["Experiment", "ProtocolTarget", "read_protocol_target", "write_protocol_target",
            "write_protocol_csv", "FORMAT", "FORMAT_VERSION"]
@@ -64,26 +64,7 @@ def _check_record(protocol, rec: dict, where: str) -> dict:
     if missing:
         raise ParameterError(f"{where}: missing signal {missing[0]!r}; a {protocol.kind} record "
                              f"needs {', '.join(protocol.signals)}")
-    out, n = {}, None
-    for c in protocol.signals:
-        a = np.asarray(rec[c], np.float64).reshape(-1)
-        n = a.size if n is None else n
-        if a.size != n:
-            raise ParameterError(f"{where}: {c} has {a.size} samples, time has {n}")
-        if not np.all(np.isfinite(a)):
-            i = int(np.argmax(~np.isfinite(a)))
-            raise ParameterError(f"{where}: {c} is not finite at sample {i}")
-        out[c] = a
-    if n < 16:
-        raise ParameterError(f"{where}: {n} samples; at least 16 are needed")
-    dtt = np.diff(out["time"])
-    if np.any(dtt <= 0) or np.max(dtt) > 1.01 * np.min(dtt):
-        raise ParameterError(f"{where}: time must increase in even steps")
-    h = out["cover_height"]
-    if not (0 < np.median(h) < 100.0):
-        raise ParameterError(f"{where}: cover_height median {np.median(h):g} is not a height in "
-                             "cm (units must be CGS)")
-    return out
+    return check_signals(rec, protocol.signals, where, min_samples=16)
 
 
 def _protocol(text: str, where: str):

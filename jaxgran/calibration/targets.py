@@ -143,9 +143,17 @@ def _validate(vel, sig: dict, where: str) -> dict:
     if missing:
         raise ParameterError(f"{where}: missing column {missing[0]!r}; required: "
                              f"{', '.join(COLUMNS)} (cover_x optional)")
+    return check_signals(sig, COLUMNS, where)
+
+
+def check_signals(sig: dict, columns, where: str, *, min_samples: int = 8) -> dict:
+    """The ``columns`` of a record (all present) as float64 ``[T]``,
+    checked: the same length, finite, at least ``min_samples``, evenly
+    spaced increasing ``time``, and a ``cover_height`` in cm. One line
+    naming ``where`` and the problem otherwise."""
     out = {}
     n = None
-    for c in COLUMNS:
+    for c in columns:
         a = np.asarray(sig[c], np.float64).reshape(-1)
         if n is None:
             n = a.size
@@ -156,8 +164,8 @@ def _validate(vel, sig: dict, where: str) -> dict:
             raise ParameterError(f"{where}: {c} is not finite at sample {i} (NaN or inf); "
                                  "every sample must be a number")
         out[c] = a
-    if n < 8:
-        raise ParameterError(f"{where}: {n} samples; at least 8 are needed")
+    if n < min_samples:
+        raise ParameterError(f"{where}: {n} samples; at least {min_samples} are needed")
     dtt = np.diff(out["time"])
     if np.any(dtt <= 0):
         i = int(np.argmax(dtt <= 0))

@@ -40,10 +40,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran.engine import system as S
-from jaxgran.engine.batching import over_batch
-from jaxgran.model import health as H
+from jaxgran.engine.windows import make_window
 from jaxgran.model import params as P
-from jaxgran.model.advance import Forward, make_advance, records_multiple
+from jaxgran.model.advance import Forward, records_multiple
 
 __all__ = ["SteadyShear", "VelocityStep", "Ringdown", "load_series", "protocol_specs", "as_dict",
            "member_params", "build_members",
@@ -141,6 +140,20 @@ class Ringdown:
     def phases(self):
         return self.relax_s, self.record_s
 
+    def burn(self, advance, stages, p, s, n_relax):
+        """The preparation (``windows.make_window``'s ``burn``): ``n_relax``
+        records at ``p`` with the drag ``relax_drag``, then the velocities
+        set to 0 and the cover kicked."""
+        if n_relax:
+            s, _ = advance(p.set(drag=jnp.asarray(self.relax_drag, p.drag.dtype)), s, n_relax)
+        z = jnp.zeros_like
+        s = s.set(vel=z(s.vel), omega=z(s.omega),
+                  cover_vy=jnp.asarray(self.kick_cm_s, s.cover_vy.dtype))
+        # The dashpots see the kick at once: the forces of the kicked state,
+        # not the ones before it (else the first half kick misses half a step
+        # of damping, an error of order c dt / M).
+        return stages.initial_forces(p, s)
+
 
 KINDS = {c.kind: c for c in (SteadyShear, VelocityStep, Ringdown)}
 
@@ -186,12 +199,11 @@ def member_params(params, values: list):
     """``params`` (batched, ``[B]`` leaves) with member ``i``'s constants
     ``values[i]`` (``{name: value}``; names absent keep the system's)."""
     names = sorted({k for v in values for k in v})
-    new = {}
+    cols = {}
     for k in names:
         old = np.asarray(getattr(params, k))
-        col = np.array([v.get(k, old[i]) for i, v in enumerate(values)], old.dtype)
-        new[k] = jnp.asarray(col)
-    return params.set(**new)
+        cols[k] = np.array([v.get(k, old[i]) for i, v in enumerate(values)])
+    return P.substitute(params, cols)
 
 
 def build_members(preset: str, protocol, seeds, *, values=None, overrides=(), dt=None,
@@ -218,41 +230,25 @@ def make_protocol(system, protocol, *, policy=Forward()):
     the settled states of ``system`` (batched; ``state``: other states of
     the same shapes) with the members' parameters ``params``
     (``system.params`` or values substituted into it), jitted (module
-    docstring). The record counts are fixed here from the system's record
-    interval."""
+    docstring): ``windows.make_window`` with the protocol's preparation as
+    its burn and the protocol's signals as its reduction. The record counts
+    are fixed here from the system's record interval."""
     cfg = system.config
     if not system.batched:
         raise ValueError("make_protocol runs a batched system")
-    adv, stages = make_advance(cfg, system.builder, policy)
     mult = records_multiple(cfg)
     rec_dt = cfg.record_every * float(system.spec["dt"])
     pre_s, rec_s = protocol.phases()
     n_pre, n_rec = _records(pre_s, rec_dt, mult), _records(rec_s, rec_dt, mult)
     names = protocol.signals
-    d = jnp.asarray(np.array([sp["d"] for sp in system.specs]))
+    window = make_window(system, lambda p, sig: {k: sig[k] for k in names}, policy=policy,
+                         burn=getattr(protocol, "burn", None))
     state0 = system.state
-
-    def member(p, s):
-        s = H.reset(s)
-        if protocol.kind == "ringdown":
-            if n_pre:
-                s, _ = adv(p.set(drag=jnp.asarray(protocol.relax_drag, p.drag.dtype)), s, n_pre)
-            z = jnp.zeros_like
-            s = s.set(vel=z(s.vel), omega=z(s.omega),
-                      cover_vy=jnp.asarray(protocol.kick_cm_s, s.cover_vy.dtype))
-            # The dashpots see the kick at once: the forces of the kicked
-            # state, not the ones before it (else the first half kick misses
-            # half a step of damping, an error of order c dt / M).
-            s = stages.initial_forces(p, s)
-        elif n_pre:
-            s, _ = adv(p, s, n_pre)
-        s, sig = adv(p, s, n_rec)
-        return {k: sig[k] for k in names}, (s.nbr_error, s.disp_ratio, s.ov_max)
 
     @jax.jit
     def program(params, state):
-        sig, (err, disp, ov) = over_batch(member)(params, state)
-        return sig, dict(nbr_error=err, disp_ratio=disp, overlap=ov / d)
+        _, sig, health = window(params, state, n_pre, n_rec)
+        return sig, health
 
     def run(params, state=None):
         return program(params, state0 if state is None else state)

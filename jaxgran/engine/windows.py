@@ -12,7 +12,8 @@ The engine has two runners of trajectories, each with its own job:
   observables, a mean) stays in the same graph and ``jax.grad`` of it
   flows into the parameter leaves with a differentiable policy. The
   sweeps' block statistics, the oracle check's window statistics, the
-  signals fit's population and ``jaxgran.window_mean_fn`` are made with it.
+  signals fit's population, ``jaxgran.window_mean_fn`` and the protocols'
+  programs (``engine.protocols.make_protocol``) are made with it.
 
 Shapes: ``params`` and ``state`` as the system holds them (a leading batch
 axis ``B`` when batched); ``out`` whatever ``reduce`` returns, per member
@@ -31,7 +32,7 @@ from jaxgran.model import health as H
 from jaxgran.model.advance import Forward, make_advance, records_multiple
 
 
-def make_window(system, reduce, *, policy=Forward(), sample=None, sharding=None):
+def make_window(system, reduce, *, policy=Forward(), sample=None, sharding=None, burn=None):
     """``run(params, state, n_burn, n_meas) -> (state, out, health)`` for the
     members of ``system`` (module docstring); ``n_burn`` and ``n_meas`` are
     static, multiples of ``records_multiple(system.config)``.
@@ -42,9 +43,12 @@ def make_window(system, reduce, *, policy=Forward(), sample=None, sharding=None)
     ``records_multiple`` records, given to ``reduce`` as signals of their
     own, each held over its records. ``policy``: how the records are built
     (:mod:`jaxgran.model.advance`). ``sharding``: the batch's device
-    sharding (``batching.batch_sharding``), or None.
+    sharding (``batching.batch_sharding``), or None. ``burn(advance, stages,
+    p, s, n_burn) -> s`` (optional): what the burn does instead of
+    advancing ``n_burn`` records at ``p`` -- a preparation of a protocol
+    (engine.protocols.Ringdown.burn); called also for ``n_burn = 0``.
     """
-    adv, _ = make_advance(system.config, system.builder, policy)
+    adv, stages = make_advance(system.config, system.builder, policy)
     mult = records_multiple(system.config)
     d = jnp.asarray(np.array([sp["d"] for sp in system.specs]))
 
@@ -60,7 +64,9 @@ def make_window(system, reduce, *, policy=Forward(), sample=None, sharding=None)
 
     def member(p, s, n_burn, n_meas):
         s = H.reset(s)
-        if n_burn:
+        if burn is not None:
+            s = burn(adv, stages, p, s, n_burn)
+        elif n_burn:
             s, _ = adv(p, s, n_burn)
         s, sig = measure(p, s, n_meas)
         return s, reduce(p, sig), (s.nbr_error, s.disp_ratio, s.ov_max)
