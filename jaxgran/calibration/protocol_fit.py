@@ -1,24 +1,46 @@
-"""Calibration from ringdown targets by Gauss-Newton with jax's derivatives
-(issue 31, item 2; the first protocol fit).
+"""Calibration from protocol targets by Gauss-Newton, with the derivative
+each protocol allows (issue 31, item 2).
 
-The target is a :class:`~jaxgran.calibration.protocol_targets.ProtocolTarget`
-whose ringdown experiments recorded the cover height; its statistics
-(``protocol_stats.STATISTICS["ringdown"]``, chosen by ``stats``,
-checked against it) are
-averaged over its records (its packings), with the standard error of that
-mean. The calibrator's members run the same protocol on packings of its
-own (``seeds``, never the target's), prepared at the preset's constants
-and relaxed at the candidate's (the protocol's relaxation); the residual
-of each statistic is
+The target is a :class:`~jaxgran.calibration.protocol_targets.ProtocolTarget`.
+Each experiment contributes the statistics ``stats[kind]``
+(``DEFAULT_STATS``: the ringdown's ``beta``, the steady shear force
+``force_x_mean`` at each load of a load series), averaged over its records
+(its packings) with the standard error of that mean. The calibrator's
+members run the same protocols on packings of their own (``seeds``, never
+the target's), settled once at the preparation's constants (``overrides``
+on ``preset``) and run at the candidate's; the residual of each statistic
+is
 
 .. math::  r = (\\bar s(\\theta) - \\bar s_{target}) / \\sqrt{se_{target}^2 + se_{members}^2}
 
-and each iteration takes the Gauss-Newton step of ``r`` in ``log theta``,
-with ``J = d r / d log theta`` from ``jax.jacfwd`` through the protocol
-(exact for the members' mean: the ringdown is linear and contracting), the
-step capped at ``max_step`` in log units. The interval of the result is
-the linearised ``(J^T J)^{-1}`` at the last iterate, in log units, so it
-holds both the target's and the members' packing-to-packing error.
+and each iteration takes a Levenberg-Marquardt step of ``r`` in ``log
+theta`` (capped at ``max_step`` in log units, kept inside ``box``), kept
+only where it lowers ``|r|`` (else the damping grows and the step
+shrinks): the members' statistics are rough functions of the constants. The derivative
+of each statistic comes from the estimator its protocol allows
+(``protocol_stats.ESTIMATORS``):
+
+* ``jacfwd`` (ringdowns: linear, contracting): ``jax.jacfwd`` through the
+  protocol, exact for the members' mean, at every iterate;
+* ``crn-difference`` (sheared protocols: chaotic): forward differences of
+  ``log s`` by ``crn_step`` in each ``log theta``, every member on the same
+  packing (common random numbers), recomputed when the iterate has moved
+  more than ``rejacobian`` (log units, any parameter) from where they were
+  taken. The statistics are power laws of the constants to a good
+  approximation (docs/calibration.md 12), so a Jacobian taken 0.2 away in
+  log units is a close one; the fixed point of the iteration, ``J^T r = 0``,
+  depends on J only through its weighting.
+
+Experiments of one shear protocol that differ only in their extra load run
+as one batch, the load a member leaf. The interval is the linearised
+``(J^T J)^{-1}`` at the last iterate, in log units (the target's and the
+members' packing-to-packing error both in it); ``interval_68`` and
+``interval_95`` are ``exp(+-1 sd)`` and ``exp(+-1.96 sd)`` around the
+estimate. Every evaluation (values, statistics, per-member overlap) is kept
+in ``evaluations`` (one entry per program run, the common-random-number
+difference runs included: ``group``, its ``rows``, ``values``,
+``member_stats [R, n]``, ``overlap_d``) for an emulator
+(``calibration.emulator``).
 """
 
 from __future__ import annotations
@@ -35,32 +57,54 @@ from jaxgran.calibration.oracle import check_allowed
 from jaxgran.calibration.protocol_stats import (ESTIMATORS, STATISTICS, protocol_statistics,
                                                 statistics_fn)
 from jaxgran.engine import protocols as PR
+from jaxgran.engine import system as S
 from jaxgran.model import params as P
+from jaxgran.model.health import MAX_OVERLAP
 
-__all__ = ["RingdownFit", "target_statistics", "fit_ringdown"]
+__all__ = ["ProtocolFit", "DEFAULT_STATS", "target_statistics", "fit_protocols", "fit_dt",
+           "levenberg_marquardt"]
+
+DEFAULT_STATS = {"ringdown": ("beta",), "steady": ("force_x_mean",),
+                 "velocity_step": ("force_before", "force_stepped")}
 
 
 @dataclasses.dataclass
-class RingdownFit:
+class ProtocolFit:
+    """``estimate`` / intervals ``{name: value | [lo, hi]}``; ``sd_log`` the
+    1-sd error of ``log estimate``; ``rows`` the statistics fitted
+    (``experiment:statistic``) with their ``estimators``; ``statistics``:
+    the target's mean and se and the members' at the estimate, per row."""
     estimate: dict
     interval_68: dict
-    history: list
-    statistics: dict
+    interval_95: dict
+    sd_log: dict
+    covariance_log: list
+    rows: list
     estimators: dict
+    statistics: dict
+    history: list
+    evaluations: list
+    max_overlap_d: float
+    warnings: list
+    program_runs: int
+    box: dict
     wall_s: float
 
     def as_json(self) -> dict:
         return dataclasses.asdict(self)
 
 
+def _record_dt(t) -> float:
+    return float((t[-1] - t[0]) / (len(t) - 1))
+
+
 def target_statistics(experiment, stats) -> tuple[dict, dict]:
-    """``(mean, se)`` of ``stats`` over the records of a ringdown experiment."""
+    """``(mean, se)`` of ``stats`` over the records of ``experiment``."""
     pr = experiment.protocol
     rows = []
     for r in experiment.records:
-        t = r["time"]
-        dt = float((t[-1] - t[0]) / (len(t) - 1))
-        st = protocol_statistics(pr, {"cover_height": jnp.asarray(r["cover_height"])[None]}, dt)
+        sig = {k: jnp.asarray(np.asarray(v, np.float64))[None] for k, v in r.items()}
+        st = protocol_statistics(pr, sig, _record_dt(r["time"]))
         rows.append({k: float(st[k][0]) for k in stats})
     n = len(rows)
     mean = {k: float(np.mean([x[k] for x in rows])) for k in stats}
@@ -69,77 +113,252 @@ def target_statistics(experiment, stats) -> tuple[dict, dict]:
     return mean, se
 
 
-def fit_ringdown(target, *, preset: str = "small", names=("gamma",), init: dict,
-                 seeds=range(8), stats=("beta",), overrides=(), iterations: int = 6,
-                 max_step: float = 0.7, tol: float = 1e-3, verbose: bool = False) -> RingdownFit:
-    """Fit ``names`` to the ringdown experiment of ``target`` (module
-    docstring); ``init`` the starting values."""
+def fit_dt(preset: str, overrides, box: dict, protocols) -> float:
+    """One step for every candidate of the fit: the smallest automatic dt
+    over the corners of ``box`` (``{name: (lo, hi)}``) and the protocols'
+    own settings (the automatic dt depends on gamma and Y, which the fit
+    changes; one dt keeps the members' program and packings fixed)."""
+    names = list(box)
+    dts = []
+    for corner in range(2 ** len(names)):
+        vals = [(n, box[n][(corner >> i) & 1]) for i, n in enumerate(names)]
+        for pr in protocols:
+            ov = list(P.override_items(overrides)) + vals + pr.overrides()
+            dts.append(S.make_spec(preset, ov)["dt"])
+    return float(min(dts))
+
+
+def _load_free(protocol):
+    return dataclasses.replace(protocol, load_dyn=0.0) if hasattr(protocol, "load_dyn") \
+        else protocol
+
+
+class _Group:
+    """Members that run one program: a ringdown experiment, or the shear
+    experiments of one protocol at their loads (member ``l * n + s``: load
+    ``l``, packing ``s``)."""
+
+    def __init__(self, protocol, experiments, stats, names, *, preset, seeds, overrides, dt):
+        self.protocol, self.experiments, self.stats, self.names = (protocol, experiments, stats,
+                                                                   names)
+        self.estimator = ESTIMATORS[protocol.kind]
+        self.n = len(seeds)
+        self.loads = [float(getattr(e.protocol, "load_dyn", 0.0)) for _, e in experiments]
+        system, _ = PR.build_members(preset, protocol, list(seeds) * len(self.loads),
+                                     overrides=overrides, dt=dt)
+        self.f = statistics_fn(system, protocol)
+        self.load_leaf = np.repeat(np.asarray(self.loads), self.n)
+        self.jac_at, self.jac = None, None
+
+        def mean_and_members(lx):
+            per, health = self._stats(lx)
+            return per.mean(-1), (per, health)
+        # The protocol's program is jitted (make_protocol); the transforms
+        # around it are not, so its states stay arguments, not constants.
+        self._jacfwd = jax.jacfwd(mean_and_members, has_aux=True)
+        self._values = self._stats
+
+    def rows(self):
+        return [f"{label}:{k}" for label, _ in self.experiments for k in self.stats]
+
+    def _stats(self, logx):
+        vals = {k: jnp.exp(logx[i]) for i, k in enumerate(self.names)}
+        vals["cover_load"] = jnp.asarray(self.load_leaf)
+        st, health = self.f(vals)
+        # [rows, n]: experiment-major, then statistic.
+        per = jnp.stack([st[k].reshape(len(self.loads), self.n) for k in self.stats], 1)
+        return per.reshape(-1, self.n), health
+
+    def evaluate(self, logx, *, rejacobian: float, crn_step: float):
+        """``(mean [R], se [R], dmean/dlogx [R, P], points)``: ``points`` every
+        program run of this call, ``(logx, stats [R, n], overlap [B])``."""
+        logx = jnp.asarray(logx)
+        if self.estimator == "jacfwd":
+            J, (per, health) = self._jacfwd(logx)
+        else:
+            per, health = self._values(logx)
+        per = np.asarray(per, np.float64)
+        points = [(np.asarray(logx, np.float64), per, np.asarray(health["overlap"], np.float64))]
+        if self.estimator != "jacfwd":
+            x = np.asarray(logx)
+            if self.jac is None or np.max(np.abs(x - self.jac_at)) > rejacobian:
+                # Forward differences of log s on the same packings (CRN).
+                base = np.log(np.abs(per))
+                cols = []
+                for i in range(len(x)):
+                    xi = logx.at[i].add(crn_step)
+                    pi, hi = self._values(xi)
+                    pi = np.asarray(pi, np.float64)
+                    points.append((np.asarray(xi, np.float64), pi,
+                                   np.asarray(hi["overlap"], np.float64)))
+                    cols.append((np.log(np.abs(pi)) - base).mean(-1) / crn_step)
+                self.jac_at, self.jac = x.copy(), np.stack(cols, 1)     # d log s / d log x
+        mean = per.mean(-1)
+        se = per.std(-1, ddof=1) / math.sqrt(self.n)
+        J = np.asarray(J, np.float64) if self.estimator == "jacfwd" else self.jac * mean[:, None]
+        return mean, se, J, points
+
+
+def levenberg_marquardt(evaluate, x0, lo, hi, *, iterations: int, max_step: float, tol: float,
+                        on_accept=None):
+    """``(x, evaluate(x))`` at the least-squares point of ``r(x)`` inside
+    the box ``[lo, hi]``; ``evaluate(x) -> (r, J, *aux)``.
+
+    Marquardt's scaled damping; a step (capped at ``max_step`` in any
+    coordinate, clipped to the box) is kept only if it lowers ``|r|^2``,
+    else the damping grows fourfold and the step is retried (the members'
+    statistics are rough functions of the constants). Stops after
+    ``iterations`` kept steps, a step shorter than ``tol``, or a damping
+    above 1e3 (no lower point nearby). ``on_accept(i, x, out, damping)``
+    sees every kept point, the start as ``i = 0``.
+    """
+    x = np.asarray(x0, np.float64)
+    out = evaluate(x)
+    lam = 1e-3
+    if on_accept is not None:
+        on_accept(0, x, out, lam)
+    for it in range(1, iterations + 1):
+        r, J = out[0], out[1]
+        while True:
+            A = J.T @ J
+            step = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), J.T @ r)
+            big = np.max(np.abs(step))
+            if big > max_step:
+                step *= max_step / big
+            new = np.clip(x + step, lo, hi)
+            if np.max(np.abs(new - x)) < tol:
+                return x, out
+            trial = evaluate(new)
+            if trial[0] @ trial[0] < r @ r:
+                x, out = new, trial
+                lam = max(lam / 3.0, 1e-6)
+                break
+            lam *= 4.0
+            if lam > 1e3:
+                return x, out
+        if on_accept is not None:
+            on_accept(it, x, out, lam)
+    return x, out
+
+
+def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu"), init: dict,
+                  seeds=range(6), stats: dict | None = None, overrides=(), box: dict | None = None,
+                  iterations: int = 8, max_step: float = 0.5, tol: float = 5e-3,
+                  crn_step: float = math.log(1.4), rejacobian: float = 0.2,
+                  progress=None, verbose: bool = False) -> ProtocolFit:
+    """Fit ``names`` to every experiment of ``target`` (module docstring).
+
+    ``init``: the starting values; ``box``: ``{name: (lo, hi)}`` (default
+    init / 4 to init x 4), the iterates stay inside it and the step ``dt``
+    is stable over all of it (:func:`fit_dt`); ``stats``: ``{kind:
+    statistics}`` (default ``DEFAULT_STATS``); ``progress``: a callable
+    ``(iteration, values, |r|)``.
+    """
     t0 = time.time()
-    exps = [e for e in target.experiments if e.protocol.kind == "ringdown"]
-    if len(exps) != 1:
-        raise P.ParameterError(f"a ringdown fit needs one ringdown experiment in the target, "
-                               f"it has {len(exps)}")
-    exp = exps[0]
-    names, stats = tuple(names), tuple(stats)
+    preset = preset or target.preset
+    if preset is None:
+        raise P.ParameterError("the target does not name its cell: give preset")
+    names = tuple(names)
     check_allowed(names, tuple(P.PARAM_DOC), "parameter")
-    check_allowed(stats, STATISTICS["ringdown"], "ringdown statistic")
     missing = [n for n in names if n not in init]
     if missing:
         raise P.ParameterError(f"init has no value for {missing[0]!r}")
-    if len(exp.records) < 2:
-        raise P.ParameterError("the ringdown experiment needs at least 2 records (packings) "
-                               "for an error bar")
-    t_mean, t_se = target_statistics(exp, stats)
+    stats = dict(DEFAULT_STATS, **(stats or {}))
+    for kind, st in stats.items():
+        check_allowed(tuple(st), STATISTICS.get(kind, ()), f"{kind} statistic")
     seeds = list(seeds)
-    system, _ = PR.build_members(preset, exp.protocol, seeds, overrides=overrides)
-    f = statistics_fn(system, exp.protocol)
-    n = len(seeds)
+    if len(seeds) < 2:
+        raise P.ParameterError("the members need at least 2 packings (seeds) for an error bar")
+    for i, e in enumerate(target.experiments):
+        if len(e.records) < 2:
+            raise P.ParameterError(f"experiment {e.label or i} has {len(e.records)} record(s); "
+                                   "an error bar needs at least 2 (packings)")
+    box = {k: tuple(box[k]) if box and k in box else (init[k] / 4.0, init[k] * 4.0)
+           for k in names}
+    for k, (lo, hi) in box.items():
+        if not (0 < lo <= init[k] <= hi):
+            raise P.ParameterError(f"box for {k}: need 0 < lo <= init <= hi, got "
+                                   f"({lo}, {hi}) around {init[k]}")
+    dt = fit_dt(preset, overrides, box, [e.protocol for e in target.experiments])
 
-    def member_stats(logx):
-        st, health = f({k: jnp.exp(logx[i]) for i, k in enumerate(names)})
-        return jnp.stack([st[k] for k in stats]), health       # [S, B]
+    # Groups, and the target's statistics in the groups' row order.
+    groups, keys = [], {}
+    for i, e in enumerate(target.experiments):
+        key = PR.as_dict(_load_free(e.protocol))
+        key = tuple(sorted(key.items())) if e.protocol.kind != "ringdown" else ("ringdown", i)
+        keys.setdefault(key, []).append((e.label or f"{e.protocol.kind}{i}", e))
+    t_mean, t_se = [], []
+    for exps in keys.values():
+        kind = exps[0][1].protocol.kind
+        for _, e in exps:
+            m, s = target_statistics(e, stats[kind])
+            t_mean += [m[k] for k in stats[kind]]
+            t_se += [s[k] for k in stats[kind]]
+        groups.append(_Group(_load_free(exps[0][1].protocol), exps, stats[kind], names,
+                             preset=preset, seeds=seeds, overrides=overrides, dt=dt))
+    t_mean, t_se = np.asarray(t_mean), np.asarray(t_se)
+    rows = [r for g in groups for r in g.rows()]
+    estimators = {r: g.estimator for g in groups for r in g.rows()}
+    lo = np.log([box[k][0] for k in names])
+    hi = np.log([box[k][1] for k in names])
 
-    def residuals(logx):
-        st, health = member_stats(logx)
-        m = st.mean(-1)
-        se_m = st.std(-1, ddof=1) / math.sqrt(n)
-        tm = jnp.asarray([t_mean[k] for k in stats])
-        ts = jnp.asarray([t_se[k] for k in stats])
-        # The members' error is held fixed in the derivative (a weight).
-        w = jax.lax.stop_gradient(jnp.sqrt(ts ** 2 + se_m ** 2))
-        r = (m - tm) / w
-        return r, (r, m, se_m, health)
+    evaluations, history = [], []
+    n_runs, worst = 0, 0.0
 
-    # One forward-mode pass gives the residuals and their Jacobian together.
-    jac = jax.jacfwd(residuals, has_aux=True)
-    logx = jnp.log(jnp.asarray([float(init[k]) for k in names]))
-    history = []
-    for it in range(iterations):
-        J, (r, m, se_m, health) = jac(logx)
-        r, J = np.asarray(r, np.float64), np.asarray(J, np.float64)
-        step = -np.linalg.lstsq(J, r, rcond=None)[0]
-        big = np.max(np.abs(step))
-        if big > max_step:
-            step *= max_step / big
-        history.append(dict(iteration=it, values={k: float(np.exp(logx[i]))
-                                                  for i, k in enumerate(names)},
-                            residuals=r.tolist(), member_mean=np.asarray(m).tolist(),
-                            member_se=np.asarray(se_m).tolist(),
-                            max_overlap_d=float(np.max(np.asarray(health["overlap"])))))
+    def evaluate(logx):
+        nonlocal n_runs, worst
+        out = [g.evaluate(logx, rejacobian=rejacobian, crn_step=crn_step) for g in groups]
+        mean = np.concatenate([o[0] for o in out])
+        se = np.concatenate([o[1] for o in out])
+        J = np.concatenate([o[2] for o in out])
+        for gi, o in enumerate(out):
+            for x, per, ov in o[3]:
+                evaluations.append(dict(group=gi, rows=groups[gi].rows(),
+                                        values={k: float(np.exp(x[i])) for i, k in
+                                                enumerate(names)},
+                                        member_stats=per.tolist(), overlap_d=ov.tolist()))
+                worst = max(worst, float(ov.max()))
+                n_runs += 1
+        overlap = max(float(np.max(o[3][0][2])) for o in out)
+        w = np.sqrt(t_se ** 2 + se ** 2)
+        return (mean - t_mean) / w, J / w[:, None], mean, se, overlap
+
+    def accepted(it, logx, out, lam):
+        r, J, m, se_m, overlap = out
+        values = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
+        history.append(dict(iteration=it, values=values, residuals=r.tolist(),
+                            jacobian=J.tolist(), damping=lam, member_mean=m.tolist(),
+                            member_se=se_m.tolist(), max_overlap_d=overlap,
+                            wall_s=time.time() - t0))
         if verbose:
-            print(f"  iteration {it}: " + ", ".join(f"{k} = {v:.6g}" for k, v in
-                                                    history[-1]["values"].items())
-                  + f", |r| = {np.linalg.norm(r):.3g}", flush=True)
-        logx = logx + jnp.asarray(step)
-        if np.max(np.abs(step)) < tol:
-            break
-    J = np.asarray(jac(logx)[0], np.float64)
+            print(f"  iteration {it}: " + ", ".join(f"{k} = {v:.6g}" for k, v in values.items())
+                  + f", |r| = {np.linalg.norm(r):.3g}, {time.time() - t0:.0f} s", flush=True)
+        if progress is not None:
+            progress(it, values, float(np.linalg.norm(r)))
+
+    logx, (r, J, m, se_m, overlap) = levenberg_marquardt(
+        evaluate, np.log([float(init[k]) for k in names]), lo, hi, iterations=iterations,
+        max_step=max_step, tol=tol, on_accept=accepted)
     cov = np.linalg.pinv(J.T @ J)
-    est = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
     sd = np.sqrt(np.diag(cov))
-    interval = {k: [est[k] * math.exp(-sd[i]), est[k] * math.exp(sd[i])]
-                for i, k in enumerate(names)}
-    return RingdownFit(estimate=est, interval_68=interval, history=history,
-                       statistics=dict(target_mean=t_mean, target_se=t_se),
-                       estimators={k: ESTIMATORS["ringdown"] for k in stats},
-                       wall_s=time.time() - t0)
+    est = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
+    warnings = []
+    max_ov = worst
+    if max_ov > MAX_OVERLAP:
+        warnings.append(f"a member's overlap reached {max_ov:.3g} d in some evaluation (> "
+                        f"{MAX_OVERLAP} d, where a run stops): its statistics are suspect")
+    at_edge = [k for i, k in enumerate(names) if logx[i] <= lo[i] + 1e-9 or logx[i] >= hi[i] - 1e-9]
+    if at_edge:
+        warnings.append(f"estimate on the edge of the box for {', '.join(at_edge)}")
+    return ProtocolFit(
+        estimate=est,
+        interval_68={k: [est[k] * math.exp(-sd[i]), est[k] * math.exp(sd[i])]
+                     for i, k in enumerate(names)},
+        interval_95={k: [est[k] * math.exp(-1.96 * sd[i]), est[k] * math.exp(1.96 * sd[i])]
+                     for i, k in enumerate(names)},
+        sd_log={k: float(sd[i]) for i, k in enumerate(names)}, covariance_log=cov.tolist(),
+        rows=rows, estimators=estimators,
+        statistics=dict(target_mean=t_mean.tolist(), target_se=t_se.tolist(),
+                        member_mean=m.tolist(), member_se=se_m.tolist(), residuals=r.tolist()),
+        history=history, evaluations=evaluations, max_overlap_d=max_ov, warnings=warnings,
+        program_runs=n_runs, box={k: list(v) for k, v in box.items()}, wall_s=time.time() - t0)

@@ -12,20 +12,29 @@ options of each kind, calls, and prints.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from jaxgran.calibration import oracle as C
+from jaxgran.calibration import protocol_targets as PT
 from jaxgran.calibration import signals as F
 from jaxgran.calibration import targets
 from jaxgran.calibration.quick import (check_positive, quick_oracle_problem,
                                        quick_signals_problem, synthetic_truth)
 from jaxgran.cli import common
 from jaxgran.io.hdf5 import OutputExistsError, open_hdf5
+from jaxgran.io.progress import Progress
 from jaxgran.model import params as P
 
 
 def command(args) -> int:
-    """Send the target to the calibrator of its kind (signals or oracle)."""
+    """Send the target to the calibrator of its kind (protocols, signals or
+    oracle)."""
+    if args.target and PT.is_protocol_target(common.csv(args.target, "target")):
+        return _protocols(args)
+    if args.packings is not None:
+        raise P.ParameterError("--packings applies to protocol targets only")
+    args.params = args.params or "K,gamma"
     if args.quick or (args.target and not _is_oracle_target(args.target)):
         return _signals(args)
     if args.method in ("surrogate", "eki"):
@@ -223,4 +232,81 @@ def _oracle(args) -> int:
         print(line)
     if out:
         print(f"history in {out}")
+    return 0
+
+
+def _laplace(res) -> dict:
+    """The fit's posterior in the linearised (Laplace) form: log-normal
+    quantiles from ``sd_log``, and the estimator of each statistic."""
+    z = {"q02.5": -1.959964, "q16": -1.0, "q50": 0.0, "q84": 1.0, "q97.5": 1.959964}
+    return dict(method="laplace: Gauss-Newton (J^T J)^-1 in log space at the estimate",
+                quantiles={k: {q: v * math.exp(s * res.sd_log[k]) for q, s in z.items()}
+                           for k, v in res.estimate.items()},
+                estimators=res.estimators)
+
+
+def _protocols(args) -> int:
+    """A protocol target (docs/output.md): ``protocol_fit.fit_protocols``."""
+    from jaxgran.calibration.emulator import emulator_posterior
+    from jaxgran.calibration.protocol_fit import fit_protocols
+    names = common.csv(args.params or "K,gamma,mu", "params")
+    C.check_allowed(names, C.CALIBRATABLE, "--params:")
+    if len(set(names)) != len(names):
+        raise P.ParameterError(f"--params must be distinct, got {args.params}")
+    other = [_flag(n) for n in ("velocities", "true", "windows", "records", "seed", "window",
+                                "method") if getattr(args, n, None) is not None]
+    if other:
+        raise P.ParameterError(f"{other[0]} does not apply to a protocol target: its protocols "
+                               "and records are its own")
+    if args.steps is not None and args.steps < 1:
+        raise P.ParameterError(f"--steps must be >= 1, got {args.steps}")
+    n_pack = 6 if args.packings is None else args.packings
+    if n_pack < 2:
+        raise P.ParameterError(f"--packings must be >= 2 (an error bar), got {n_pack}")
+    paths = common.csv(args.target, "target")
+    target = PT.read_protocol_target(paths if len(paths) > 1 else paths[0])
+    preset = args.preset or target.preset
+    if preset is None:
+        raise P.ParameterError(f"{args.target} does not name its cell: give --preset "
+                               "(and --set NAME=VALUE for what differs from it)")
+    overrides = list(args.overrides)
+    for k in names:
+        if any(o.split("=", 1)[0].strip() == k for o in overrides):
+            raise P.ParameterError(f"--set {k}=... : {k} is being calibrated; give its "
+                                   "starting value with --init")
+    base = P.apply_overrides(P.preset(preset), overrides)
+    init = {k: float(base[k]) for k in names}
+    given = common.values(args.init, "init") if args.init else {}
+    C.check_allowed(given, names, "--init:")
+    check_positive(given, "--init:")
+    init.update(given)
+    out = args.out or str(Path(paths[0]).with_suffix("")) + ".calibration.json"
+    common.check_history_out(out, args.overwrite)
+    bar = Progress(args.steps or 8, "calibrate", enabled=not args.quiet)
+    res = fit_protocols(target, preset=preset, names=names, init=init,
+                        overrides=overrides,
+                        seeds=range(n_pack), progress=lambda it, v, r: bar.update(
+                            it + 1, f"|r| = {r:.3g}"), **_given(iterations=args.steps))
+    bar.close()
+    info = res.as_json()
+    Path(out).write_text(json.dumps(common.json_safe(info), allow_nan=False))
+    info.pop("evaluations")
+    info.pop("history")
+    info["posterior"] = dict(laplace=_laplace(res), emulator=emulator_posterior(res, res.box))
+    info["history"] = out
+    if args.json:
+        print(json.dumps(common.json_safe(info), allow_nan=False))
+        return 0
+    print(f"calibration from a protocol target ({', '.join(sorted(set(target.kinds())))}): "
+          f"{len(res.history) - 1} iterations, {res.program_runs} program runs, "
+          f"{res.wall_s:.1f} s")
+    for k in names:
+        lo, hi = res.interval_68[k]
+        print(f"  {k:10s} initial {init[k]:12.6g}  estimate {res.estimate[k]:12.6g}  "
+              f"68 % [{lo:.6g}, {hi:.6g}]  (+- {100 * res.sd_log[k]:.1f} % in log)")
+    for row in res.rows:
+        print(f"  statistic {row}: {res.estimators[row]}")
+    for w in res.warnings:
+        print(f"  WARNING: {w}")
+    print(f"result and every evaluation in {out}")
     return 0

@@ -193,9 +193,10 @@ def build_parser():
     src.add_argument("--quick-oracle", action="store_true",
                      help="the oracle check of the optimiser: windows restarted from the "
                           "target's own states (not a calibration result)")
-    ca.add_argument("--params", default="K,gamma", metavar="K,gamma",
-                    help="parameters to fit (default K,gamma); allowed: "
-                         "K, gamma, mu, kt_ratio, Y, cover_mass")
+    # default None: K,gamma (signals, oracle) or K,gamma,mu (protocol targets).
+    ca.add_argument("--params", default=None, metavar="K,gamma",
+                    help="parameters to fit (default K,gamma; protocol targets K,gamma,mu); "
+                         "allowed: K, gamma, mu, kt_ratio, Y, cover_mass")
     ca.add_argument("--init", default=None, metavar="K=...,gamma=...",
                     help="initial values (CGS; default: the target preset's values)")
     ca.add_argument("--true", default=None, metavar="K=...,gamma=...",
@@ -222,6 +223,9 @@ def build_parser():
                     help="records per window (default 10, i.e. 200 steps)")
     ca.add_argument("--seed", type=int, default=None,
                     help="packing seed of rate 0 (default 0)")
+    ca.add_argument("--packings", type=int, default=None, metavar="N",
+                    help="protocol targets: the calibrator's own packings, seeds 0..N-1 "
+                         "(default 6)")
     ca.add_argument("--window", default=None, metavar="T0,T1",
                     help="signals targets: use only the records with T0 <= time <= T1 (s, the "
                          "target's own time axis)")

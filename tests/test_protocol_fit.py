@@ -1,0 +1,125 @@
+"""The protocol fit's solver and interval on exact models, and the
+calibrate command's checks of a protocol target (calibration.protocol_fit,
+cli.calibrate; docs/calibration.md 14).
+
+The solver is tested where the answer is known: on a linear model it
+reaches the least-squares point, and on the power-law model of the
+protocol statistics (s = exp(A log theta), docs/calibration.md 12) with
+Gaussian noise its linearised interval covers the truth as often as it
+says, over many truths drawn over the box -- the coverage claim the fit's
+``interval_68`` / ``interval_95`` make.
+"""
+import json
+
+import numpy as np
+import pytest
+
+from jaxgran.calibration import protocol_targets as T
+from jaxgran.calibration.protocol_fit import levenberg_marquardt
+from jaxgran.engine import protocols as PR
+from tests.cli_helpers import cli_status, one_line
+
+# The load series' and the ringdown's log-sensitivities to (K, gamma, mu)
+# as measured (docs/calibration.md 12): a well-posed, non-orthogonal model.
+A = np.array([[0.01, 1.00, -0.37],
+              [0.61, 0.01, 0.51],
+              [0.52, 0.08, 0.60],
+              [0.46, 0.05, 0.59]])
+
+
+def _solve(evaluate, x0, lo=-5.0, hi=5.0, iterations=50):
+    lo, hi = np.full(len(x0), lo), np.full(len(x0), hi)
+    return levenberg_marquardt(evaluate, x0, lo, hi, iterations=iterations, max_step=0.5,
+                               tol=1e-10)
+
+
+def test_lm_reaches_the_least_squares_point_of_a_linear_model():
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=4)
+
+    def evaluate(x):
+        return A @ x - y, A
+    x, (r, J) = _solve(evaluate, np.array([3.0, -3.0, 3.0]))
+    np.testing.assert_allclose(x, np.linalg.lstsq(A, y, rcond=None)[0], atol=1e-9)
+
+
+def test_lm_keeps_to_the_box_and_only_takes_lowering_steps():
+    seen = []
+
+    def evaluate(x):
+        r = A @ x - np.array([9.0, 0.0, 0.0, 0.0])      # least squares far outside the box
+        seen.append(float(r @ r))
+        return r, A
+    kept = []
+    x, (r, _) = levenberg_marquardt(evaluate, np.zeros(3), np.full(3, -1.0), np.full(3, 1.0),
+                                    iterations=40, max_step=0.5, tol=1e-10,
+                                    on_accept=lambda i, x, out, lam: kept.append(out[0] @ out[0]))
+    assert np.all(np.abs(x) <= 1.0 + 1e-12) and np.isclose(np.max(np.abs(x)), 1.0)
+    assert all(b < a for a, b in zip(kept, kept[1:]))
+    assert r @ r == min(seen)
+
+
+def test_interval_coverage_on_the_power_law_model():
+    """200 truths drawn over the box, each observed with 3 % Gaussian noise
+    on s = exp(A log theta): the (J^T J)^{-1} interval at the fit contains the
+    truth in 68 % and 95 % of them, within 3 binomial sd."""
+    rng = np.random.default_rng(1)
+    sigma = 0.03
+    n = 200
+    inside = np.zeros((2, 3))
+    for _ in range(n):
+        x_true = rng.uniform(np.log(0.3), np.log(3.0), 3)
+        y = np.exp(A @ x_true) * (1 + sigma * rng.normal(size=4))
+
+        def evaluate(x):
+            s = np.exp(A @ x)
+            w = sigma * np.exp(A @ x_true)           # the noise model of the target
+            return (s - y) / w, s[:, None] * A / w[:, None]
+        x0 = x_true + np.log(2.0) * rng.choice([-1.0, 1.0], 3)
+        x, (r, J) = _solve(evaluate, x0)
+        sd = np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
+        inside[0] += np.abs(x - x_true) <= sd
+        inside[1] += np.abs(x - x_true) <= 1.96 * sd
+    for row, p in zip(inside / n, (0.6827, 0.95)):
+        bound = 3 * np.sqrt(p * (1 - p) / n)
+        assert np.all(np.abs(row - p) < bound), (row, p, bound)
+
+
+# --- the command line on a protocol target --------------------------------
+
+@pytest.fixture(scope="module")
+def target_file(tmp_path_factory):
+    """A protocol target on disk (signals made up: the checks below refuse
+    before anything runs)."""
+    t = np.arange(64) * 8.5e-5
+    rd = PR.Ringdown(record_s=0.05)
+    rec = [dict(time=t, cover_height=0.22 + 1e-5 * np.exp(-9 * t) * np.cos(447 * t + k),
+                cover_force_y=540.0 + np.sin(447 * t)) for k in range(2)]
+    path = tmp_path_factory.mktemp("pt") / "target.h5"
+    T.write_protocol_target(path, T.ProtocolTarget([T.Experiment(rd, rec, "ringdown")]))
+    return str(path)
+
+
+@pytest.mark.parametrize("extra,needle", [
+    (["--packings", "1"], "--packings must be >= 2"),
+    (["--window", "0,1"], "--window does not apply to a protocol target"),
+    (["--method", "eki"], "--method does not apply to a protocol target"),
+    (["--params", "K,foo"], "--params: 'foo' is not one of"),
+    (["--params", "K,K"], "--params must be distinct"),
+    (["--preset", "small", "--init", "mu=-1"], "--init: mu must be > 0"),
+    (["--steps", "0"], "--steps must be >= 1"),
+    ([], "does not name its cell: give --preset"),
+    (["--preset", "small", "--set", "K=1e6"], "--set K=... : K is being calibrated"),
+])
+def test_protocol_target_bad_input_one_line_exit_2(target_file, extra, needle, capsys, no_build):
+    rc = cli_status(["calibrate", "--target", target_file, *extra])
+    out, err = capsys.readouterr()
+    assert rc == 2, (rc, out, err)
+    line = one_line(err)
+    assert line.startswith("jaxgran: error: ") and needle in line, line
+
+
+def test_packings_flag_is_refused_for_other_targets(capsys, no_build):
+    rc = cli_status(["calibrate", "--quick", "--packings", "4"])
+    line = one_line(capsys.readouterr().err)
+    assert rc == 2 and "--packings applies to protocol targets only" in line
