@@ -1,7 +1,7 @@
 """Calibration from signals alone (jaxgran.calibration.signals): the response-surface
 algebra against exact linear models, a target that holds nothing but
 signals gives the same result as the full run file, and the signals-only
-``jaxgran calibrate --quick --json``."""
+``jaxgran calibrate --quick-signals --json``."""
 
 import json
 
@@ -124,7 +124,7 @@ def test_cli_signals_target_needs_its_cell(run_file, tmp_path, capsys):
 
 def test_cli_quick_is_signals_only(capsys, tmp_path):
     out = tmp_path / "hist.h5"
-    rc = cli.main(["calibrate", "--quick", "--json", "--quiet", "--out", str(out)])
+    rc = cli.main(["calibrate", "--quick-signals", "--json", "--quiet", "--out", str(out)])
     assert rc == 0
     info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("recovered", "uncertainty", "iterations", "wall_s", "true", "identifiable"):

@@ -120,6 +120,46 @@ def test_protocol_target_bad_input_one_line_exit_2(target_file, extra, needle, c
 
 
 def test_packings_flag_is_refused_for_other_targets(capsys, no_build):
-    rc = cli_status(["calibrate", "--quick", "--packings", "4"])
+    rc = cli_status(["calibrate", "--quick-signals", "--packings", "4"])
     line = one_line(capsys.readouterr().err)
-    assert rc == 2 and "--packings applies to protocol targets only" in line
+    assert rc == 2 and "--packings applies to protocol targets and --quick only" in line
+
+
+@pytest.mark.parametrize("extra,needle", [
+    (["--velocities", "4"], "--velocities does not apply to --quick"),
+    (["--set", "K=1e6"], "--preset and --set do not apply to --quick"),
+    (["--true", "K=0"], "--true: K must be > 0"),
+    (["--params", "K,foo"], "--params: 'foo' is not one of"),
+    (["--packings", "1"], "--packings must be >= 2"),
+])
+def test_quick_protocol_bad_input_one_line_exit_2(extra, needle, capsys, no_build):
+    rc = cli_status(["calibrate", "--quick", *extra])
+    line = one_line(capsys.readouterr().err)
+    assert rc == 2 and line.startswith("jaxgran: error: ") and needle in line, line
+
+
+def test_cli_quick_is_a_protocol_fit_with_both_posteriors(capsys, tmp_path):
+    """``jaxgran calibrate --quick``: the ringdown and load series of
+    quick.PROTOCOL_SERIES at the known truth, fitted from (2 K*, gamma*/2)
+    with the members prepared at each candidate. Each parameter moves
+    towards the truth, each statistic names its estimator, and both
+    posteriors' quantiles are ordered."""
+    from jaxgran.calibration.quick import QUICK_PROTOCOLS
+    out = tmp_path / "fit.json"
+    rc = cli_status(["calibrate", "--quick", "--json", "--quiet", "--out", str(out)])
+    assert rc == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    names = ("K", "gamma")
+    assert set(info["estimate"]) == set(names) and info["prepare"] == "candidate"
+    for k in names:
+        t, e = info["true"][k], info["estimate"][k]
+        assert abs(np.log(e / t)) < abs(np.log(info["init"][k] / t)) / 2, (k, e, t)
+        for post in info["posterior"].values():
+            q = post["quantiles"][k]
+            assert q["q02.5"] < q["q16"] < q["q50"] < q["q84"] < q["q97.5"], (k, q)
+    assert info["estimators"]["ringdown:beta"] == "jacfwd"
+    assert {v for r, v in info["estimators"].items() if r.startswith("shear")} == {"crn-difference"}
+    assert info["posterior"]["emulator"]["r_hat"]["K"] < 1.1
+    saved = json.loads(out.read_text())
+    assert len(saved["history"]) - 1 <= QUICK_PROTOCOLS["iterations"]
+    assert saved["evaluations"] and saved["estimate"] == info["estimate"]

@@ -49,7 +49,7 @@ def test_csv_round_trip(tmp_path):
     _same(t, T.read_protocol_target(paths))
 
 
-def _csv(tmp_path, protocol='{"kind": "ringdown"}', version="1", extra="", cols=None, n=32):
+def _csv(tmp_path, protocol='{"kind": "ringdown"}', version="2", extra="", cols=None, n=32):
     t = np.arange(n) * 1e-4
     cols = cols or ["time", "cover_height", "cover_force_y"]
     rows = "\n".join(",".join(str(v) for v in (ti, 0.2, 500.0)[:len(cols)]) for ti in t)
@@ -61,7 +61,7 @@ def _csv(tmp_path, protocol='{"kind": "ringdown"}', version="1", extra="", cols=
 
 
 @pytest.mark.parametrize("kw, message", [
-    (dict(version="2"), "protocol target version 2; this jaxgran reads version 1"),
+    (dict(version="3"), "protocol target version 3; this jaxgran reads versions 1 and 2"),
     (dict(protocol='{"kind": "wobble"}'), "protocol kind must be one of steady, velocity_step, "
                                           "ringdown, got 'wobble'"),
     (dict(protocol='{"kind": "ringdown", "kik": 1}'), "ringdown protocol has no field 'kik'"),
@@ -100,3 +100,12 @@ def test_protocol_dicts_round_trip():
     for pr in (PR.Ringdown(), PR.SteadyShear(4.0, load_dyn=10.0), PR.VelocityStep(4, 12)):
         assert PR.from_dict(json.loads(json.dumps(PR.as_dict(pr)))) == pr
     assert [p.load_dyn for p in PR.load_series(12.0, [0, 100, 200])] == [0.0, 100.0, 200.0]
+
+
+def test_version_1_ringdown_lag_in_samples_becomes_seconds(tmp_path):
+    """Version 1 gave the mode fit's lag in samples of the file's records
+    (1e-4 s here): read as lag_s = lag_records x the step."""
+    p = _csv(tmp_path, protocol='{"kind": "ringdown", "lag_records": 7}', version="1")
+    (exp,) = T.read_protocol_target([p]).experiments
+    assert exp.protocol.lag_s == pytest.approx(7e-4)
+    assert exp.protocol.lag_samples(1e-4) == 7

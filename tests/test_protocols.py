@@ -54,7 +54,8 @@ def row():
     pos = np.stack([xs, np.full(N_ROW, yd)], 1)
     starts = [dict(pos=pos, cover_y=yd + r - xi) for _ in specs]
     system = S.assemble(specs, [0, 0], starts, batched=True)
-    prot = PR.Ringdown(kick_cm_s=0.01, relax_s=0.0, record_s=0.012, lag_records=3)
+    rec_dt = system.config.record_every * float(base["dt"])
+    prot = PR.Ringdown(kick_cm_s=0.01, relax_s=0.0, record_s=0.012, lag_s=3 * rec_dt)
     run = PR.make_protocol(system, prot)
     sig, health = run(system.params)
     return system, prot, run, jax.tree.map(np.asarray, sig), health, yd + r - xi
@@ -74,8 +75,9 @@ def test_ringdown_follows_the_exact_linear_solution(row):
 
 def test_ringdown_mode_fit_is_the_slow_pole(row):
     system, prot, run, sig, health, y0 = row
+    assert prot.lag_samples(run.record_dt) == 3
     fit = {k: np.asarray(v) for k, v in mode_fit(sig["cover_height"], run.record_dt,
-                                                    prot.lag_records).items()}
+                                                    prot.lag_samples(run.record_dt)).items()}
     for b, sp in enumerate(system.specs):
         _, slow = _exact(sp, np.zeros(1), prot.kick_cm_s)
         f_exact = abs(slow.imag) / (2 * np.pi)

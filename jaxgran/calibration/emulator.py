@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["GP", "fit_gp", "posterior_samples", "emulator_posterior"]
+__all__ = ["GP", "fit_gp", "posterior_samples", "emulator_posterior", "truth_inside"]
 
 LINEAR_SCALE = 10.0        # c: the power law's coefficients are O(1) in log units
 JITTER = 1e-6              # on the standardised scale
@@ -196,3 +196,13 @@ def emulator_posterior(fit, box: dict, *, num_warmup: int = 500, num_samples: in
         emulators={row: dict(amp=g.amp, ell=g.ell.tolist(), alpha=g.alpha, n=len(g.X))
                    for row, g in zip(rows, gps)},
         estimators=fit.estimators)
+
+
+def truth_inside(quantiles: dict, truth: dict) -> dict:
+    """Whether each ``truth[name]`` lies in the central 68 % and 95 %
+    intervals of ``quantiles[name]`` (keys q16, q84, q02.5, q97.5):
+    ``{"truth_inside_68": {name: bool}, "truth_inside_95": {...}}``."""
+    return dict(truth_inside_68={k: bool(quantiles[k]["q16"] <= v <= quantiles[k]["q84"])
+                                 for k, v in truth.items()},
+                truth_inside_95={k: bool(quantiles[k]["q02.5"] <= v <= quantiles[k]["q97.5"])
+                                 for k, v in truth.items()})

@@ -1,4 +1,4 @@
-"""Calibration from protocol targets by Gauss-Newton, with the derivative
+"""Calibration from protocol targets by Levenberg-Marquardt, with the derivative
 each protocol allows (issue 31, item 2).
 
 The target is a :class:`~jaxgran.calibration.protocol_targets.ProtocolTarget`.
@@ -88,6 +88,7 @@ class ProtocolFit:
     warnings: list
     program_runs: int
     box: dict
+    prepare: str
     wall_s: float
 
     def as_json(self) -> dict:
@@ -136,58 +137,91 @@ def _load_free(protocol):
 class _Group:
     """Members that run one program: a ringdown experiment, or the shear
     experiments of one protocol at their loads (member ``l * n + s``: load
-    ``l``, packing ``s``)."""
+    ``l``, packing ``s``). ``prepare``: "candidate" settles the members of
+    each program run at that run's own values (with ``overrides``), as the
+    target's packings were settled at its constants; "fixed" settles them
+    once, at ``overrides``, and runs every candidate from those states."""
 
-    def __init__(self, protocol, experiments, stats, names, *, preset, seeds, overrides, dt):
+    def __init__(self, protocol, experiments, stats, names, *, preset, seeds, overrides, dt,
+                 prepare, init_logx):
         self.protocol, self.experiments, self.stats, self.names = (protocol, experiments, stats,
                                                                    names)
         self.estimator = ESTIMATORS[protocol.kind]
         self.n = len(seeds)
         self.loads = [float(getattr(e.protocol, "load_dyn", 0.0)) for _, e in experiments]
-        system, _ = PR.build_members(preset, protocol, list(seeds) * len(self.loads),
-                                     overrides=overrides, dt=dt)
+        self.prepare = prepare
+        self._settle = lambda prep: PR.build_members(
+            preset, protocol, list(seeds) * len(self.loads), overrides=list(overrides) + prep,
+            dt=dt)[0]
+        self._states = {}
+        system = self._settle(self._prep(init_logx) if prepare == "candidate" else [])
+        if prepare == "candidate":
+            self._states[self._key(init_logx)] = system.state
         self.f = statistics_fn(system, protocol)
         self.load_leaf = np.repeat(np.asarray(self.loads), self.n)
         self.jac_at, self.jac = None, None
 
-        def mean_and_members(lx):
-            per, health = self._stats(lx)
+        def mean_and_members(lx, state):
+            per, health = self._stats(lx, state)
             return per.mean(-1), (per, health)
         # The protocol's program is jitted (make_protocol); the transforms
         # around it are not, so its states stay arguments, not constants.
+        # jacfwd differentiates the values only: the packing is held.
         self._jacfwd = jax.jacfwd(mean_and_members, has_aux=True)
-        self._values = self._stats
 
     def rows(self):
         return [f"{label}:{k}" for label, _ in self.experiments for k in self.stats]
 
-    def _stats(self, logx):
+    @staticmethod
+    def _key(logx):
+        return tuple(float(v) for v in np.round(np.asarray(logx, np.float64), 12))
+
+    def _prep(self, logx):
+        return [(k, float(np.exp(v))) for k, v in zip(self.names, self._key(logx))]
+
+    def state(self, logx):
+        """The members' settled states for a run at ``logx`` (None: the
+        program's own, settled at the overrides)."""
+        if self.prepare != "candidate":
+            return None
+        key = self._key(logx)
+        if key not in self._states:
+            if len(self._states) >= 8:          # the last iterate's and its differences'
+                self._states.pop(next(iter(self._states)))
+            self._states[key] = self._settle(self._prep(logx)).state
+        return self._states[key]
+
+    def _stats(self, logx, state):
         vals = {k: jnp.exp(logx[i]) for i, k in enumerate(self.names)}
         vals["cover_load"] = jnp.asarray(self.load_leaf)
-        st, health = self.f(vals)
+        st, health = self.f(vals, state)
         # [rows, n]: experiment-major, then statistic.
         per = jnp.stack([st[k].reshape(len(self.loads), self.n) for k in self.stats], 1)
         return per.reshape(-1, self.n), health
 
     def evaluate(self, logx, *, rejacobian: float, crn_step: float):
         """``(mean [R], se [R], dmean/dlogx [R, P], points)``: ``points`` every
-        program run of this call, ``(logx, stats [R, n], overlap [B])``."""
+        program run of this call, ``(logx, stats [R, n], overlap [B])``.
+        The differences of a sheared group re-settle at each shifted point
+        when ``prepare`` is "candidate" (the derivative then carries the
+        preparation's share); jacfwd holds the packing."""
         logx = jnp.asarray(logx)
+        state = self.state(logx)
         if self.estimator == "jacfwd":
-            J, (per, health) = self._jacfwd(logx)
+            J, (per, health) = self._jacfwd(logx, state)
         else:
-            per, health = self._values(logx)
+            per, health = self._stats(logx, state)
         per = np.asarray(per, np.float64)
         points = [(np.asarray(logx, np.float64), per, np.asarray(health["overlap"], np.float64))]
         if self.estimator != "jacfwd":
             x = np.asarray(logx)
             if self.jac is None or np.max(np.abs(x - self.jac_at)) > rejacobian:
-                # Forward differences of log s on the same packings (CRN).
+                # Forward differences of log s on the same seeds (CRN).
                 base = np.log(np.abs(per))
                 cols = []
                 for i in range(len(x)):
                     xi = logx.at[i].add(crn_step)
-                    pi, hi = self._values(xi)
+                    pi, hi = self._stats(xi, self.state(xi))
                     pi = np.asarray(pi, np.float64)
                     points.append((np.asarray(xi, np.float64), pi,
                                    np.asarray(hi["overlap"], np.float64)))
@@ -245,14 +279,16 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
                   seeds=range(6), stats: dict | None = None, overrides=(), box: dict | None = None,
                   iterations: int = 8, max_step: float = 0.5, tol: float = 5e-3,
                   crn_step: float = math.log(1.4), rejacobian: float = 0.2,
-                  progress=None, verbose: bool = False) -> ProtocolFit:
+                  prepare: str = "candidate", progress=None, verbose: bool = False) -> ProtocolFit:
     """Fit ``names`` to every experiment of ``target`` (module docstring).
 
     ``init``: the starting values; ``box``: ``{name: (lo, hi)}`` (default
     init / 4 to init x 4), the iterates stay inside it and the step ``dt``
     is stable over all of it (:func:`fit_dt`); ``stats``: ``{kind:
-    statistics}`` (default ``DEFAULT_STATS``); ``progress``: a callable
-    ``(iteration, values, |r|)``.
+    statistics}`` (default ``DEFAULT_STATS``); ``prepare``: "candidate"
+    (the members of every run settled at that run's values, as the
+    target's at its own) or "fixed" (settled once at ``overrides``);
+    ``progress``: a callable ``(iteration, values, |r|)``.
     """
     t0 = time.time()
     preset = preset or target.preset
@@ -266,6 +302,8 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     stats = dict(DEFAULT_STATS, **(stats or {}))
     for kind, st in stats.items():
         check_allowed(tuple(st), STATISTICS.get(kind, ()), f"{kind} statistic")
+    if prepare not in ("candidate", "fixed"):
+        raise P.ParameterError(f"prepare must be 'candidate' or 'fixed', got {prepare!r}")
     seeds = list(seeds)
     if len(seeds) < 2:
         raise P.ParameterError("the members need at least 2 packings (seeds) for an error bar")
@@ -295,7 +333,8 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
             t_mean += [m[k] for k in stats[kind]]
             t_se += [s[k] for k in stats[kind]]
         groups.append(_Group(_load_free(exps[0][1].protocol), exps, stats[kind], names,
-                             preset=preset, seeds=seeds, overrides=overrides, dt=dt))
+                             preset=preset, seeds=seeds, overrides=overrides, dt=dt,
+                             prepare=prepare, init_logx=np.log([init[k] for k in names])))
     t_mean, t_se = np.asarray(t_mean), np.asarray(t_se)
     rows = [r for g in groups for r in g.rows()]
     estimators = {r: g.estimator for g in groups for r in g.rows()}
@@ -361,4 +400,5 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
         statistics=dict(target_mean=t_mean.tolist(), target_se=t_se.tolist(),
                         member_mean=m.tolist(), member_se=se_m.tolist(), residuals=r.tolist()),
         history=history, evaluations=evaluations, max_overlap_d=max_ov, warnings=warnings,
-        program_runs=n_runs, box={k: list(v) for k, v in box.items()}, wall_s=time.time() - t0)
+        program_runs=n_runs, box={k: list(v) for k, v in box.items()}, prepare=prepare,
+        wall_s=time.time() - t0)

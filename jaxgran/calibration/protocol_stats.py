@@ -45,7 +45,7 @@ def protocol_statistics(protocol, sig: dict, record_dt: float) -> dict:
     """``{name: [B]}``, the statistics of ``protocol`` (module docstring)
     from its program's signals (``[B, T]`` each)."""
     if protocol.kind == "ringdown":
-        fit = mode_fit(sig["cover_height"], record_dt, protocol.lag_records)
+        fit = mode_fit(sig["cover_height"], record_dt, protocol.lag_samples(record_dt))
         w = 2 * jnp.pi * fit["frequency_hz"]
         return dict(frequency_hz=fit["frequency_hz"], damping_ratio=fit["damping_ratio"],
                     beta=2 * fit["decay_rate"] / w ** 2)
@@ -69,16 +69,18 @@ def protocol_statistics(protocol, sig: dict, record_dt: float) -> dict:
 
 
 def statistics_fn(system, protocol, *, policy=None):
-    """``f(values) -> (stats, health)``: ``values`` (``{name: scalar}``, or
-    ``[B]`` per member) substituted into every member of ``system``, the
-    protocol run from its states, and its statistics ``{name: [B]}``; pure,
-    so ``jax.jacfwd`` goes through it (``policy``: ``advance.Forward()``
-    by default; ``Differentiable()`` for ``jax.grad``)."""
+    """``f(values, state=None) -> (stats, health)``: ``values`` (``{name:
+    scalar}``, or ``[B]`` per member) substituted into every member of
+    ``system``, the protocol run from its states (or from ``state``, other
+    settled states of the same shapes), and its statistics ``{name: [B]}``;
+    pure, so ``jax.jacfwd`` goes through it in ``values`` (``policy``:
+    ``advance.Forward()`` by default; ``Differentiable()`` for
+    ``jax.grad``)."""
     run = make_protocol(system, protocol, policy=Forward() if policy is None else policy)
     p0 = system.params
 
-    def f(values):
-        sig, health = run(P.substitute(p0, values))
+    def f(values, state=None):
+        sig, health = run(P.substitute(p0, values), state)
         return protocol_statistics(protocol, sig, run.record_dt), health
     f.run = run
     return f

@@ -8,11 +8,13 @@ is read: no states, no parameters. Two forms on disk, version
 ``FORMAT_VERSION``:
 
 * HDF5: root attributes ``format = "jaxgran-protocol-target"`` and
-  ``version``; ``/experiments/<i>`` groups with the attribute ``protocol``
+  ``version`` (2; version 1, whose ringdowns gave the mode fit's lag as
+  ``lag_records`` in samples, is read with that lag converted to
+  ``lag_s``); ``/experiments/<i>`` groups with the attribute ``protocol``
   (the protocol as JSON) and ``/experiments/<i>/records/<j>/<signal>``
   datasets;
 * CSV: one file per record, with the lines ``# format =
-  jaxgran-protocol-target``, ``# version = 1``, ``# protocol = {...}``
+  jaxgran-protocol-target``, ``# version = 2``, ``# protocol = {...}``
   (JSON) and ``# experiment = <label>`` (records of one experiment share
   the label and the protocol), an optional ``# units = cgs``, then a
   header naming the columns and one row per sample
@@ -38,7 +40,7 @@ __all__ = ["Experiment", "ProtocolTarget", "read_protocol_target", "write_protoc
            "write_protocol_csv", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "jaxgran-protocol-target"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 @dataclasses.dataclass
@@ -67,13 +69,16 @@ def _check_record(protocol, rec: dict, where: str) -> dict:
     return check_signals(rec, protocol.signals, where, min_samples=16)
 
 
-def _protocol(text: str, where: str):
+def _protocol(text: str, where: str, version: int = FORMAT_VERSION, record_dt=None):
     try:
         d = json.loads(text)
     except (TypeError, ValueError):
         raise ParameterError(f"{where}: protocol is not JSON: {str(text)[:60]!r}") from None
     if not isinstance(d, dict):
         raise ParameterError(f"{where}: protocol must be a JSON object with a 'kind'")
+    if version == 1 and d.get("kind") == "ringdown" and record_dt:
+        # Version 1 gave the mode fit's lag in samples of the file's records.
+        d["lag_s"] = int(d.pop("lag_records", 20)) * float(record_dt)
     try:
         return PR.from_dict(d)
     except TypeError as e:
@@ -82,14 +87,22 @@ def _protocol(text: str, where: str):
         raise ParameterError(f"{where}: {e}") from None
 
 
+def _step(t):
+    """The sampling step of a record's ``time`` (None where there is none
+    to read: the record's own check then names the problem)."""
+    t = np.asarray(t if t is not None else [], np.float64)
+    return float((t[-1] - t[0]) / (len(t) - 1)) if t.ndim == 1 and len(t) > 1 else None
+
+
 def _version(v, where):
     try:
         v = int(v)
     except (TypeError, ValueError):
         raise ParameterError(f"{where}: version {v!r} is not an integer") from None
-    if v != FORMAT_VERSION:
+    if v not in (1, FORMAT_VERSION):
         raise ParameterError(f"{where}: protocol target version {v}; this jaxgran reads "
-                             f"version {FORMAT_VERSION}")
+                             f"versions 1 and {FORMAT_VERSION}")
+    return v
 
 
 def write_protocol_target(path, target: ProtocolTarget) -> None:
@@ -134,16 +147,18 @@ def _read_hdf5(path) -> ProtocolTarget:
         if f.attrs.get("format") != FORMAT:
             raise ParameterError(f"{path}: not a protocol target (no format = {FORMAT!r} "
                                  "attribute; docs/output.md)")
-        _version(f.attrs.get("version"), str(path))
+        version = _version(f.attrs.get("version"), str(path))
         if "experiments" not in f or not len(f["experiments"]):
             raise ParameterError(f"{path}: no /experiments")
         exps = []
         for name in sorted(f["experiments"], key=lambda s: int(s) if s.isdigit() else s):
             g = f["experiments"][name]
             where = f"{path} experiment {name}"
-            pr = _protocol(g.attrs.get("protocol"), where)
             if "records" not in g or not len(g["records"]):
                 raise ParameterError(f"{where}: no records")
+            first = g["records"][sorted(g["records"])[0]]
+            pr = _protocol(g.attrs.get("protocol"), where, version,
+                           _step(first["time"][()] if "time" in first else None))
             recs = [_check_record(pr, {k: g["records"][j][k][()] for k in g["records"][j]},
                                   f"{where} record {j}")
                     for j in sorted(g["records"], key=lambda s: int(s) if s.isdigit() else s)]
@@ -163,10 +178,12 @@ def _read_csvs(paths) -> ProtocolTarget:
                                      "targets)")
         if meta["format"][0] != FORMAT:
             raise ParameterError(f"{p}:{meta['format'][1]}: format must be {FORMAT}")
-        _version(meta["version"][0], f"{p}:{meta['version'][1]}")
-        pr = _protocol(meta["protocol"][0], f"{p}:{meta['protocol'][1]}")
+        version = _version(meta["version"][0], f"{p}:{meta['version'][1]}")
+        cols = {c: a[:, i] for i, c in enumerate(header)}
+        pr = _protocol(meta["protocol"][0], f"{p}:{meta['protocol'][1]}", version,
+                       _step(cols.get("time")))
         label = meta["experiment"][0]
-        rec = _check_record(pr, {c: a[:, i] for i, c in enumerate(header)}, str(p))
+        rec = _check_record(pr, cols, str(p))
         if label in groups and groups[label][0] != pr:
             raise ParameterError(f"{p}: experiment {label!r} has another protocol in "
                                  f"{groups[label][2]}")

@@ -1,8 +1,13 @@
 """The quick calibrations: known truths on the small cell, to fit back.
 
-``jaxgran calibrate --quick`` is a signals-only recovery: a short sweep
-at known K and gamma, stripped to what an experiment records (the cover's
-signals), fitted from a start off the truth (:func:`quick_signals_problem`).
+``jaxgran calibrate --quick`` is a protocol fit: a ringdown and a
+normal-load series run at a known K, gamma and mu, written as a protocol
+target of what the experiments record, fitted from a start off the truth
+(:func:`quick_protocol_problem`; :data:`PROTOCOL_SERIES` is also the
+set-up of ``experiments/protocol_fit.py``). ``--quick-signals`` is the
+signals-only recovery: a short sweep at known K and gamma, stripped to what
+an experiment records (the cover's signals), fitted from a start off the
+truth (:func:`quick_signals_problem`).
 ``--quick-oracle`` and ``--make-target`` are the oracle check of the
 window-gradient optimiser: windows restarted from the truth's own states,
 never a calibration result (:func:`quick_oracle_problem`,
@@ -17,15 +22,22 @@ import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
+import numpy as np
+
 from jaxgran.calibration import oracle as C
+from jaxgran.calibration import protocol_targets as PT
 from jaxgran.calibration import targets
 from jaxgran.calibration.signals import FitConfig
 from jaxgran.engine import packing
+from jaxgran.engine import protocols as PR
 from jaxgran.engine import system as S
 from jaxgran.engine.api import run
 from jaxgran.model import params as P
 
-__all__ = ["QUICK_OVERRIDES", "QUICK_SIGNALS", "check_positive", "synthetic_truth",
+__all__ = ["QUICK_OVERRIDES", "QUICK_SIGNALS", "PROTOCOL_SERIES", "QUICK_PROTOCOLS",
+           "protocol_series", "make_protocol_target", "ProtocolProblem",
+           "quick_protocol_problem", "check_positive", "synthetic_truth",
            "starting_point", "SignalsProblem", "quick_signals_problem", "quick_oracle_problem"]
 
 # The cell of the oracle's synthetic targets (--quick-oracle, and
@@ -38,6 +50,92 @@ QUICK_SIGNALS = dict(true={"K": 310500.0, "gamma": 121.24}, velocities=(12.0, 24
                      duration=0.15, warmup=0.03, seed=7, iterations=4,
                      fit=dict(replicas=2, measure_seconds=0.02, warmup_seconds=0.03,
                               probe_rounds=1, probe_evaluations=2))
+
+# The protocol target of the joint fit (docs/calibration.md 14): a ringdown,
+# and steady shear at 4 mm/s under extra loads of 0, 1 and 2 cover weights
+# (at 12 mm/s and 1-3 weights the largest overlap passed the 0.25 d stop
+# bound); the truth is the small preset times ``truth_factors``; the fit's
+# box is the preset times ``box``; ``starts`` are factors on the truth.
+PROTOCOL_SERIES = dict(truth_factors={"K": 1.3, "gamma": 0.8, "mu": 0.8},
+                       box={"K": (0.3, 3.0), "gamma": (0.3, 2.0), "mu": (0.3, 2.0)},
+                       starts=((2, 0.5, 2), (0.5, 2, 0.5), (2, 2, 0.5), (0.5, 0.5, 2)),
+                       velocity_mm_s=4.0, loads_mg=(0.0, 1.0, 2.0), ringdown_s=0.1,
+                       warmup_s=0.05, record_s=0.1, target_seeds=100)
+
+# ``--quick``: PROTOCOL_SERIES at half-length records, three target and
+# three member packings, the first start, four iterations (about three
+# minutes here).
+QUICK_PROTOCOLS = dict(scale=0.5, target_packings=3, packings=3, iterations=4)
+
+
+def protocol_series(base: dict, *, scale: float = 1.0) -> list:
+    """``[(label, protocol)]`` of PROTOCOL_SERIES for the cell ``base``
+    (its cover weight sets the loads), every duration times ``scale``."""
+    q = PROTOCOL_SERIES
+    mg = base["cover_mass"] * base["gravity"]
+    v = q["velocity_mm_s"]
+    out = [("ringdown", PR.Ringdown(record_s=q["ringdown_s"] * scale))]
+    shear = PR.load_series(v, [f * mg for f in q["loads_mg"]], warmup_s=q["warmup_s"] * scale,
+                           record_s=q["record_s"] * scale)
+    out += [(f"shear_{v:g}mm_s_load_{f:g}Mg", p) for f, p in zip(q["loads_mg"], shear)]
+    return out
+
+
+def make_protocol_target(path, truth: dict, protocols, seeds, *, preset: str = "small",
+                         source: str = "", report=None) -> PT.ProtocolTarget:
+    """Run the truth through each ``(label, protocol)`` on packings
+    ``seeds`` (settled at the truth's constants), write only what the
+    experiments record to ``path`` (HDF5) and read it back, as a user's
+    target would be. ``report(label, max_overlap_d)`` is called per
+    experiment."""
+    exps = []
+    for label, prot in protocols:
+        system, params = PR.build_members(preset, prot, seeds, overrides=list(truth.items()))
+        sig, health = PR.make_protocol(system, prot)(params)
+        sig = jax.tree.map(np.asarray, sig)
+        if report is not None:
+            report(label, float(np.max(health["overlap"])))
+        exps.append(PT.Experiment(prot, PT.records_from_run(prot, sig, range(len(seeds))), label))
+    PT.write_protocol_target(path, PT.ProtocolTarget(exps, preset=preset, source=source))
+    return PT.read_protocol_target(path)
+
+
+class ProtocolProblem(NamedTuple):
+    """A protocol fit ready to run: ``protocol_fit.fit_protocols(target,
+    preset=preset, names=..., init=init, box=box, seeds=range(packings),
+    iterations=iterations)``; ``true`` to compare with."""
+    target: object
+    init: dict
+    true: dict
+    box: dict
+    preset: str
+    packings: int
+    iterations: int
+
+
+def quick_protocol_problem(names, true=None, *, path, report=None) -> ProtocolProblem:
+    """The protocol fit of ``jaxgran calibrate --quick``: the truth is
+    PROTOCOL_SERIES' for ``names`` (the small preset times
+    ``truth_factors``) and the preset's for the rest; ``true`` replaces
+    values, and a name outside ``names`` sets the truth's cell without
+    being fitted. Its target is QUICK_PROTOCOLS' (written to ``path``), the
+    start the first of ``starts`` (2 K*, gamma*/2, 2 mu*; 2x for a name
+    outside K, gamma, mu)."""
+    q, qq = PROTOCOL_SERIES, QUICK_PROTOCOLS
+    base = P.preset("small")
+    truth = {k: float(base[k] * q["truth_factors"].get(k, 1.0)) for k in names}
+    truth.update(true or {})
+    check_positive(truth, "true:")
+    start = dict(zip(("K", "gamma", "mu"), q["starts"][0]))
+    seeds = range(q["target_seeds"], q["target_seeds"] + qq["target_packings"])
+    target = make_protocol_target(path, truth, protocol_series(base, scale=qq["scale"]), seeds,
+                                  source="jaxgran calibrate --quick", report=report)
+    fitted = {k: truth[k] for k in names}
+    return ProtocolProblem(target=target, init={k: v * start.get(k, 2.0) for k, v in fitted.items()},
+                           true=truth,
+                           box={k: (base[k] * lo, base[k] * hi)
+                                for k, (lo, hi) in q["box"].items() if k in names},
+                           preset="small", packings=qq["packings"], iterations=qq["iterations"])
 
 
 def check_positive(values: dict, what: str) -> None:
@@ -78,7 +176,7 @@ class SignalsProblem(NamedTuple):
 
 
 def quick_signals_problem(names, true=None, velocities=None) -> SignalsProblem:
-    """The signals-only recovery of ``jaxgran calibrate --quick``, as a
+    """The signals-only recovery of ``jaxgran calibrate --quick-signals``, as a
     :class:`SignalsProblem`.
 
     ``true``: values on top of QUICK_SIGNALS' truth (the small preset's

@@ -1,9 +1,11 @@
 """``jaxgran calibrate``: fit model constants to a target.
 
-Two kinds of target, told apart by the file: signals (a run or sweep file,
-of which only /signals and /systems are read, or CSV files; --quick builds
-one) go to :func:`jaxgran.calibration.signals.fit`; an oracle target
-(--make-target; --quick-oracle builds one) to
+Three kinds of target, told apart by the file: a protocol target
+(docs/output.md; --quick builds one) goes to
+:func:`jaxgran.calibration.protocol_fit.fit_protocols`; signals (a run or
+sweep file, of which only /signals and /systems are read, or CSV files;
+--quick-signals builds one) to :func:`jaxgran.calibration.signals.fit`; an
+oracle target (--make-target; --quick-oracle builds one) to
 :func:`jaxgran.calibration.oracle.calibrate`. The quick problems are the
 package's (:mod:`jaxgran.calibration.quick`); this module checks the
 options of each kind, calls, and prints.
@@ -13,6 +15,8 @@ from __future__ import annotations
 
 import json
 import math
+import sys
+import tempfile
 from pathlib import Path
 
 from jaxgran.calibration import oracle as C
@@ -20,7 +24,8 @@ from jaxgran.calibration import protocol_targets as PT
 from jaxgran.calibration import signals as F
 from jaxgran.calibration import targets
 from jaxgran.calibration.quick import (check_positive, quick_oracle_problem,
-                                       quick_signals_problem, synthetic_truth)
+                                       quick_protocol_problem, quick_signals_problem,
+                                       synthetic_truth)
 from jaxgran.cli import common
 from jaxgran.io.hdf5 import OutputExistsError, open_hdf5
 from jaxgran.io.progress import Progress
@@ -30,16 +35,16 @@ from jaxgran.model import params as P
 def command(args) -> int:
     """Send the target to the calibrator of its kind (protocols, signals or
     oracle)."""
-    if args.target and PT.is_protocol_target(common.csv(args.target, "target")):
+    if args.quick or (args.target and PT.is_protocol_target(common.csv(args.target, "target"))):
         return _protocols(args)
     if args.packings is not None:
-        raise P.ParameterError("--packings applies to protocol targets only")
+        raise P.ParameterError("--packings applies to protocol targets and --quick only")
     args.params = args.params or "K,gamma"
-    if args.quick or (args.target and not _is_oracle_target(args.target)):
+    if args.quick_signals or (args.target and not _is_oracle_target(args.target)):
         return _signals(args)
     if args.method in ("surrogate", "eki"):
         raise P.ParameterError(f"--method {args.method} applies to signals targets (run, sweep "
-                               "or CSV files) and --quick")
+                               "or CSV files) and --quick-signals")
     return _oracle(args)
 
 
@@ -97,13 +102,13 @@ def _signals(args) -> int:
         window = common.csv(args.window, "window", float)
         if len(window) != 2:
             raise P.ParameterError(f"--window must be T0,T1 in s, got {args.window}")
-    out = args.out or (None if args.quick else str(Path(common.csv(args.target, "target")[0])
-                                                    .with_suffix("")) + ".calibration.h5")
+    out = args.out or (None if args.quick_signals else str(
+        Path(common.csv(args.target, "target")[0]).with_suffix("")) + ".calibration.h5")
     common.check_history_out(out, args.overwrite)
-    if args.quick:
+    if args.quick_signals:
         if args.preset is not None or args.overrides:
-            raise P.ParameterError("--preset and --set do not apply to --quick: it uses the "
-                                   "small cell")
+            raise P.ParameterError("--preset and --set do not apply to --quick-signals: it uses "
+                                   "the small cell")
         check_positive(true, "--true:")
         target, init, true, preset, overrides, config = quick_signals_problem(
             names, true, velocities)
@@ -180,8 +185,8 @@ def _oracle(args) -> int:
     if args.seed is not None:
         P.check_seed(args.seed, "--seed")
     if not (quick or args.make_target or args.target):
-        raise P.ParameterError("give --target FILE.h5, --make-target FILE.h5, --quick or "
-                               "--quick-oracle")
+        raise P.ParameterError("give --target FILE, --make-target FILE.h5, --quick, "
+                               "--quick-signals or --quick-oracle")
     if quick or args.make_target:
         C.check_allowed(true, names, "--true:")
         check_positive(true, "--true:")
@@ -246,53 +251,82 @@ def _laplace(res) -> dict:
 
 
 def _protocols(args) -> int:
-    """A protocol target (docs/output.md): ``protocol_fit.fit_protocols``."""
-    from jaxgran.calibration.emulator import emulator_posterior
+    """A protocol target (docs/output.md), or --quick's
+    (``quick.quick_protocol_problem``): ``protocol_fit.fit_protocols``."""
+    from jaxgran.calibration.emulator import emulator_posterior, truth_inside
     from jaxgran.calibration.protocol_fit import fit_protocols
-    names = common.csv(args.params or "K,gamma,mu", "params")
+    # --quick fits what its protocols pin under the target's own preparation
+    # (docs/calibration.md 14: its load series does not pin mu).
+    names = common.csv(args.params or ("K,gamma" if args.quick else "K,gamma,mu"), "params")
     C.check_allowed(names, C.CALIBRATABLE, "--params:")
     if len(set(names)) != len(names):
         raise P.ParameterError(f"--params must be distinct, got {args.params}")
-    other = [_flag(n) for n in ("velocities", "true", "windows", "records", "seed", "window",
-                                "method") if getattr(args, n, None) is not None]
+    what = "--quick" if args.quick else "a protocol target"
+    other = [_flag(n) for n in ("velocities", "windows", "records", "seed", "window", "method")
+             + (() if args.quick else ("true",)) if getattr(args, n, None) is not None]
     if other:
-        raise P.ParameterError(f"{other[0]} does not apply to a protocol target: its protocols "
-                               "and records are its own")
+        raise P.ParameterError(f"{other[0]} does not apply to {what}: its protocols and records "
+                               "are its own")
     if args.steps is not None and args.steps < 1:
         raise P.ParameterError(f"--steps must be >= 1, got {args.steps}")
-    n_pack = 6 if args.packings is None else args.packings
-    if n_pack < 2:
-        raise P.ParameterError(f"--packings must be >= 2 (an error bar), got {n_pack}")
-    paths = common.csv(args.target, "target")
-    target = PT.read_protocol_target(paths if len(paths) > 1 else paths[0])
-    preset = args.preset or target.preset
-    if preset is None:
-        raise P.ParameterError(f"{args.target} does not name its cell: give --preset "
-                               "(and --set NAME=VALUE for what differs from it)")
-    overrides = list(args.overrides)
-    for k in names:
-        if any(o.split("=", 1)[0].strip() == k for o in overrides):
-            raise P.ParameterError(f"--set {k}=... : {k} is being calibrated; give its "
-                                   "starting value with --init")
-    base = P.apply_overrides(P.preset(preset), overrides)
-    init = {k: float(base[k]) for k in names}
+    if args.packings is not None and args.packings < 2:
+        raise P.ParameterError(f"--packings must be >= 2 (an error bar), got {args.packings}")
     given = common.values(args.init, "init") if args.init else {}
     C.check_allowed(given, names, "--init:")
     check_positive(given, "--init:")
+    true, box = None, None
+    if args.quick:
+        if args.preset is not None or args.overrides:
+            raise P.ParameterError("--preset and --set do not apply to --quick: it uses the "
+                                   "small cell")
+        true = common.values(args.true, "true") if args.true else {}
+        check_positive(true, "--true:")
+        common.check_history_out(args.out, args.overwrite)
+        say = (lambda label, ov: None) if args.quiet else (lambda label, ov: print(
+            f"target {label}: written (max overlap {ov:.3f} d)", file=sys.stderr, flush=True))
+        with tempfile.TemporaryDirectory(prefix="jaxgran-quick-") as tmp:
+            prob = quick_protocol_problem(names, true, path=Path(tmp) / "target.h5", report=say)
+        target, init, true, box, preset = prob.target, prob.init, prob.true, prob.box, prob.preset
+        overrides, n_pack, steps = [], prob.packings, prob.iterations
+        out = args.out
+    else:
+        paths = common.csv(args.target, "target")
+        target = PT.read_protocol_target(paths if len(paths) > 1 else paths[0])
+        preset = args.preset or target.preset
+        if preset is None:
+            raise P.ParameterError(f"{args.target} does not name its cell: give --preset "
+                                   "(and --set NAME=VALUE for what differs from it)")
+        overrides = list(args.overrides)
+        for k in names:
+            if any(o.split("=", 1)[0].strip() == k for o in overrides):
+                raise P.ParameterError(f"--set {k}=... : {k} is being calibrated; give its "
+                                       "starting value with --init")
+        base = P.apply_overrides(P.preset(preset), overrides)
+        init = {k: float(base[k]) for k in names}
+        n_pack, steps = 6, 8
+        out = args.out or str(Path(paths[0]).with_suffix("")) + ".calibration.json"
+        common.check_history_out(out, args.overwrite)
     init.update(given)
-    out = args.out or str(Path(paths[0]).with_suffix("")) + ".calibration.json"
-    common.check_history_out(out, args.overwrite)
-    bar = Progress(args.steps or 8, "calibrate", enabled=not args.quiet)
-    res = fit_protocols(target, preset=preset, names=names, init=init,
-                        overrides=overrides,
-                        seeds=range(n_pack), progress=lambda it, v, r: bar.update(
-                            it + 1, f"|r| = {r:.3g}"), **_given(iterations=args.steps))
+    n_pack = args.packings or n_pack
+    steps = args.steps or steps
+    bar = Progress(steps, "calibrate", enabled=not args.quiet)
+    res = fit_protocols(target, preset=preset, names=names, init=init, overrides=overrides,
+                        box=box, seeds=range(n_pack), iterations=steps,
+                        progress=lambda it, v, r: bar.update(it + 1, f"|r| = {r:.3g}"))
     bar.close()
     info = res.as_json()
-    Path(out).write_text(json.dumps(common.json_safe(info), allow_nan=False))
+    if out:
+        Path(out).write_text(json.dumps(common.json_safe(info), allow_nan=False))
     info.pop("evaluations")
     info.pop("history")
-    info["posterior"] = dict(laplace=_laplace(res), emulator=emulator_posterior(res, res.box))
+    info["init"] = init
+    post = dict(laplace=_laplace(res), emulator=emulator_posterior(res, res.box))
+    if true:
+        info["true"] = {k: true[k] for k in names}
+        info["error_rel"] = {k: res.estimate[k] / true[k] - 1 for k in names}
+        for p in post.values():
+            p.update(truth_inside(p["quantiles"], info["true"]))
+    info["posterior"] = post
     info["history"] = out
     if args.json:
         print(json.dumps(common.json_safe(info), allow_nan=False))
@@ -302,11 +336,15 @@ def _protocols(args) -> int:
           f"{res.wall_s:.1f} s")
     for k in names:
         lo, hi = res.interval_68[k]
-        print(f"  {k:10s} initial {init[k]:12.6g}  estimate {res.estimate[k]:12.6g}  "
-              f"68 % [{lo:.6g}, {hi:.6g}]  (+- {100 * res.sd_log[k]:.1f} % in log)")
+        line = (f"  {k:10s} initial {init[k]:12.6g}  estimate {res.estimate[k]:12.6g}  "
+                f"68 % [{lo:.6g}, {hi:.6g}]  (+- {100 * res.sd_log[k]:.1f} % in log)")
+        if true:
+            line += f"  true {true[k]:12.6g}  error {100 * info['error_rel'][k]:+.2f} %"
+        print(line)
     for row in res.rows:
         print(f"  statistic {row}: {res.estimators[row]}")
     for w in res.warnings:
         print(f"  WARNING: {w}")
-    print(f"result and every evaluation in {out}")
+    if out:
+        print(f"result and every evaluation in {out}")
     return 0

@@ -168,16 +168,18 @@ def build_parser():
                     help="continue an interrupted sweep (a complete one is reused)")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    ca = sub.add_parser("calibrate", help="fit K, gamma (and mu, Y, ...) to measured cover "
-                        "signals (run/sweep files, CSV)",
+    ca = sub.add_parser("calibrate", help="fit K, gamma, mu (Y, ...) to what experiments "
+                        "record (protocol targets, run/sweep files, CSV)",
                         description="Calibrate model constants against what an experiment "
-                        "records: the cover forces and height against time at each velocity "
-                        "(--target: a run or sweep file, of which only /signals and /systems are "
-                        "read, or CSV files, one per velocity), with the cell given by --preset "
-                        "and --set. A population of parameter points runs as one batch with "
-                        "continuation; the result has error bars and says which parameter the "
-                        "statistics cannot pin down (docs/calibration.md, Part B). --quick: a "
-                        "signals-only recovery on the small cell. --make-target / --quick-oracle: "
+                        "records. --target: a protocol target (a ringdown, a load series, ...; "
+                        "docs/output.md), fitted by Levenberg-Marquardt with each protocol's "
+                        "derivative and an emulator posterior (docs/calibration.md, Part C); or "
+                        "the cover forces and height against time at each velocity (a run or "
+                        "sweep file, of which only /signals and /systems are read, or CSV files, "
+                        "one per velocity), with the cell given by --preset and --set; the result "
+                        "has error bars and says which parameter the statistics cannot pin down "
+                        "(Part B). --quick: a protocol fit on the small cell; --quick-signals: a "
+                        "signals-only recovery. --make-target / --quick-oracle: "
                         "the oracle check of the window-gradient optimiser (windows restarted from "
                         "the truth's own states; never a calibration result).")
     src = ca.add_mutually_exclusive_group()
@@ -188,6 +190,10 @@ def build_parser():
     src.add_argument("--make-target", metavar="FILE.h5",
                      help="write a synthetic target at --true, then stop")
     src.add_argument("--quick", action="store_true",
+                     help="a protocol fit on the small cell (a few minutes): a ringdown and a "
+                          "load series at known K, gamma, written as a protocol target, "
+                          "fitted from one start (2 K*, gamma*/2)")
+    src.add_argument("--quick-signals", action="store_true",
                      help="signals-only recovery on the small cell: a short sweep at known "
                           "values, stripped to its signals, fitted from one start (2 K*, gamma*/2)")
     src.add_argument("--quick-oracle", action="store_true",
@@ -195,15 +201,18 @@ def build_parser():
                           "target's own states (not a calibration result)")
     # default None: K,gamma (signals, oracle) or K,gamma,mu (protocol targets).
     ca.add_argument("--params", default=None, metavar="K,gamma",
-                    help="parameters to fit (default K,gamma; protocol targets K,gamma,mu); "
+                    help="parameters to fit (default K,gamma; protocol targets K,gamma,mu, "
+                         "--quick K,gamma); "
                          "allowed: K, gamma, mu, kt_ratio, Y, cover_mass")
     ca.add_argument("--init", default=None, metavar="K=...,gamma=...",
                     help="initial values (CGS; default: the target preset's values)")
     ca.add_argument("--true", default=None, metavar="K=...,gamma=...",
-                    help="true values of a synthetic target (--make-target; default: the preset's)")
+                    help="true values of a synthetic target (--make-target, --quick*; default: "
+                         "the preset's, --quick: 1.3 K, 0.8 gamma, 0.8 mu of the preset)")
     # default None: the calibrator's own (signals.fit, oracle.calibrate).
     ca.add_argument("--steps", type=int, default=None,
-                    help="iterations (signals: default 10; oracle: at most, default 200)")
+                    help="iterations (signals: default 10; oracle: at most, default 200; "
+                         "protocol targets: at most, default 8, --quick 4)")
     ca.add_argument("--method", default=None, choices=("surrogate", "eki", "gauss-newton", "adam"),
                     help="signals targets: surrogate (local response surface, default) or eki "
                          "(ensemble Kalman inversion); oracle targets: gauss-newton (default) or adam")
@@ -211,13 +220,13 @@ def build_parser():
                     help="the target's cell (signals targets; default: the file's /systems/preset) "
                          "or the preset of --make-target (default small)")
     ca.add_argument("--velocities", default=None, metavar="V1,V2",
-                    help="cover velocities of --make-target / --quick in mm/s (default 4,12,24; "
-                         "--quick: 12,24)")
+                    help="cover velocities of --make-target / --quick-signals in mm/s (default "
+                         "4,12,24; --quick-signals: 12,24)")
     ca.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                     help="the target's cell: override a preset parameter that is not calibrated "
                          "(signals targets, --make-target), repeatable (CGS units)")
     ca.add_argument("--windows", type=int, default=None,
-                    help="windows per rate of --make-target / --quick, or of a run-file "
+                    help="windows per rate of --make-target / --quick-oracle, or of a run-file "
                          "target (default 2)")
     ca.add_argument("--records", type=int, default=None,
                     help="records per window (default 10, i.e. 200 steps)")
@@ -225,12 +234,13 @@ def build_parser():
                     help="packing seed of rate 0 (default 0)")
     ca.add_argument("--packings", type=int, default=None, metavar="N",
                     help="protocol targets: the calibrator's own packings, seeds 0..N-1 "
-                         "(default 6)")
+                         "(default 6; --quick 3)")
     ca.add_argument("--window", default=None, metavar="T0,T1",
                     help="signals targets: use only the records with T0 <= time <= T1 (s, the "
                          "target's own time axis)")
     ca.add_argument("--out", default=None, metavar="FILE.h5",
-                    help="history file (default: <target>.calibration.h5; --quick: none unless given)")
+                    help="history file (default: <target>.calibration.h5, protocol targets "
+                         "<target>.calibration.json; --quick*: none unless given)")
     ca.add_argument("--overwrite", action="store_true", help="replace existing output files")
     ca.add_argument("--json", action="store_true", help="print one JSON object with the result")
     ca.add_argument("--quiet", action="store_true", help="no progress bar")

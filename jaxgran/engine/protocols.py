@@ -115,14 +115,17 @@ class VelocityStep:
 @dataclasses.dataclass(frozen=True)
 class Ringdown:
     """A kick of the cover at rest and its ringdown (module docstring).
-    ``lag_records``: the lag of the mode fit (analysis.ringdown), in
-    records."""
+    ``lag_s``: the lag of the mode fit (analysis.ringdown) in seconds,
+    taken as the nearest whole number of each record's samples. A time,
+    not a count: the AR(2) fit's mode depends on the lag (beta by 16 %
+    between lags of 0.73 and 1.7 ms, docs/calibration.md 14), and a count
+    would make it depend on the sampling, i.e. on the step of the run."""
     kick_cm_s: float = 0.01
     relax_s: float = 0.03
     relax_drag: float = 1000.0
     record_s: float = 0.1
     load_dyn: float = 0.0
-    lag_records: int = 20
+    lag_s: float = 1.7e-3
     kind = "ringdown"
     signals = RINGDOWN_SIGNALS
 
@@ -131,8 +134,11 @@ class Ringdown:
         _positive("relax_s", self.relax_s, strict=False)
         _positive("relax_drag", self.relax_drag, strict=False)
         _positive("record_s", self.record_s)
-        if not (isinstance(self.lag_records, int) and self.lag_records >= 1):
-            raise P.ParameterError(f"lag_records must be an integer >= 1, got {self.lag_records!r}")
+        _positive("lag_s", self.lag_s)
+
+    def lag_samples(self, record_dt: float) -> int:
+        """The mode fit's lag in samples of spacing ``record_dt`` (>= 1)."""
+        return max(1, int(round(self.lag_s / record_dt)))
 
     def overrides(self) -> list:
         return [("cover_velocity", 0.0), ("cover_load", self.load_dyn)]

@@ -1,0 +1,158 @@
+"""Coverage of the protocol fit's intervals over many truths drawn over the
+box (issue 31, item 4): gamma from a ringdown (Y known), or K, gamma and
+mu together from the ringdown and load series (``--joint``).
+
+    python experiments/protocol_coverage.py --out DIR [--joint] [--truths 10]
+        [--target-seeds 4] [--seeds 4] [--rng 0] [--quick]
+
+Each truth draws every fitted parameter log-uniformly over 0.6-1.7 x the
+small preset's (the fit's box: 0.3-2 x for gamma and mu, 0.3-3 x for K,
+``quick.PROTOCOL_SERIES``); its target runs on packings of its own
+(1000 + 10 i ..), settled at the truth's constants, and is written as a
+protocol target and read back. The target is a ringdown
+(engine.protocols.Ringdown, 0.05 s recorded) for gamma alone, and
+PROTOCOL_SERIES' ringdown and load series (0.1 s records) with
+``--joint``. The fit (calibration.protocol_fit.fit_protocols) runs on the
+calibrator's packings 0.. (settled at the preset's), from a start off the
+truth: 2x or 1/2 x for gamma alone, alternately; PROTOCOL_SERIES' starts
+in turn with ``--joint``; clipped into the box. Per truth: the estimate,
+the linearised 68 % and 95 % intervals, the emulator posterior's
+(calibration.emulator), and whether each holds the truth. The summary, per
+parameter and pooled over them: the empirical coverage of each interval
+with its binomial standard error ``sqrt(p (1 - p) / n)``, and the
+distribution of ``z = log(estimate / truth) / sd_log`` (a calibrated
+interval gives mean 0, sd 1). Writes DIR/protocol_coverage.json after every
+truth. ``--quick``: 2 truths, 2 + 2 packings (and half-length records with
+``--joint``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jaxgran.calibration.emulator import emulator_posterior, truth_inside
+from jaxgran.calibration.protocol_fit import fit_protocols
+from jaxgran.calibration.quick import PROTOCOL_SERIES, make_protocol_target, protocol_series
+from jaxgran.engine import protocols as PR
+from jaxgran.engine import system as S
+
+PRESET = "small"
+TRUTH_RANGE = (0.6, 1.7)
+
+
+def coverage(flags) -> dict:
+    n = len(flags)
+    p = float(np.mean(flags)) if n else math.nan
+    return dict(fraction=p, n=n, se=math.sqrt(p * (1 - p) / n) if n else math.nan)
+
+
+def summary(rows, names) -> dict:
+    """Coverage and z per parameter and pooled over ``names``."""
+    def one(keys):
+        pick = [(x, k) for x in rows for k in keys]
+        z = np.array([x["z"][k] for x, k in pick])
+        err = [abs(x["error_rel"][k]) for x, k in pick]
+        return dict(
+            n=len(pick),
+            linearised_68=coverage([x["inside_68"][k] for x, k in pick]),
+            linearised_95=coverage([x["inside_95"][k] for x, k in pick]),
+            emulator_68=coverage([x["emulator_inside_68"][k] for x, k in pick]),
+            emulator_95=coverage([x["emulator_inside_95"][k] for x, k in pick]),
+            z_mean=float(z.mean()), z_sd=float(z.std(ddof=1)) if len(z) > 1 else math.nan,
+            error_rel_abs_median=float(np.median(err)), error_rel_abs_max=float(np.max(err)))
+    out = {k: one([k]) for k in names}
+    if len(names) > 1:
+        out["pooled"] = one(list(names))
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--joint", action="store_true")
+    ap.add_argument("--truths", type=int, default=10)
+    ap.add_argument("--target-seeds", type=int, default=4)
+    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--rng", type=int, default=0)
+    ap.add_argument("--quick", action="store_true")
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.truths, a.target_seeds, a.seeds = 2, 2, 2
+    if a.truths < 1 or a.target_seeds < 2 or a.seeds < 2:
+        print("protocol_coverage.py: error: --truths >= 1, --target-seeds and --seeds >= 2",
+              file=sys.stderr)
+        return 2
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = S.make_spec(PRESET)
+    names = ("K", "gamma", "mu") if a.joint else ("gamma",)
+    box = {k: (base[k] * lo, base[k] * hi) for k, (lo, hi) in PROTOCOL_SERIES["box"].items()
+           if k in names}
+    if a.joint:
+        protocols = protocol_series(base, scale=0.5 if a.quick else 1.0)
+        starts = [dict(zip(names, f)) for f in PROTOCOL_SERIES["starts"]]
+    else:
+        protocols = [("ringdown", PR.Ringdown(record_s=0.05))]
+        starts = [{"gamma": 2.0}, {"gamma": 0.5}]
+    rng = np.random.default_rng(a.rng)
+    draws = np.exp(rng.uniform(*np.log(TRUTH_RANGE), (a.truths, len(names))))
+    res = dict(command="python experiments/protocol_coverage.py " + " ".join(
+        argv if argv is not None else sys.argv[1:]), names=list(names),
+        preset={k: base[k] for k in names}, box=box, truth_range=TRUTH_RANGE,
+        protocols={label: PR.as_dict(p) for label, p in protocols},
+        seeds=list(range(a.seeds)), truths=[])
+    t_all = time.time()
+    for i, f in enumerate(draws):
+        truth = {k: float(base[k] * x) for k, x in zip(names, f)}
+        t0 = time.time()
+        tseeds = list(range(1000 + 10 * i, 1000 + 10 * i + a.target_seeds))
+        target = make_protocol_target(out / f"target_{i}.h5", truth, protocols, tseeds,
+                                      preset=PRESET, source="experiments/protocol_coverage.py")
+        t_target = time.time() - t0
+        start = starts[i % len(starts)]
+        init = {k: min(max(truth[k] * start[k], box[k][0]), box[k][1]) for k in names}
+        r = fit_protocols(target, preset=PRESET, names=names, init=init, box=box,
+                          seeds=range(a.seeds), iterations=8)
+        post = emulator_posterior(r, r.box)
+        q = post["quantiles"]
+        inside = truth_inside(q, truth)
+        lg = {k: math.log(r.estimate[k] / truth[k]) for k in names}
+        row = dict(truth=truth, init=init, target_seeds=tseeds, estimate=r.estimate,
+                   sd_log=r.sd_log, z={k: lg[k] / r.sd_log[k] for k in names},
+                   error_rel={k: r.estimate[k] / truth[k] - 1 for k in names},
+                   interval_68=r.interval_68, interval_95=r.interval_95,
+                   inside_68={k: bool(abs(lg[k]) <= r.sd_log[k]) for k in names},
+                   inside_95={k: bool(abs(lg[k]) <= 1.959964 * r.sd_log[k]) for k in names},
+                   emulator_quantiles=q, emulator_r_hat=post["r_hat"],
+                   emulator_inside_68=inside["truth_inside_68"],
+                   emulator_inside_95=inside["truth_inside_95"],
+                   iterations=len(r.history) - 1, program_runs=r.program_runs,
+                   max_overlap_d=r.max_overlap_d, warnings=r.warnings,
+                   target_wall_s=t_target, fit_wall_s=r.wall_s)
+        res["truths"].append(row)
+        res["summary"] = summary(res["truths"], names)
+        res["wall_s"] = time.time() - t_all
+        (out / "protocol_coverage.json").write_text(json.dumps(res, indent=1))
+        print(f"truth {i}: " + ", ".join(
+            f"{k} {truth[k]:.5g} -> {r.estimate[k]:.5g} ({100 * row['error_rel'][k]:+.1f} %, "
+            f"z {row['z'][k]:+.2f}, emulator [{q[k]['q16']:.4g}, {q[k]['q84']:.4g}])"
+            for k in names) + f"; {t_target:.0f} + {r.wall_s:.0f} s"
+            + (f"; {r.warnings}" if r.warnings else ""), flush=True)
+    for k, s in res["summary"].items():
+        print(f"{k}: over {s['n']}: 68 % {s['linearised_68']['fraction']:.2f} +- "
+              f"{s['linearised_68']['se']:.2f}, 95 % {s['linearised_95']['fraction']:.2f} +- "
+              f"{s['linearised_95']['se']:.2f}; emulator 68 % {s['emulator_68']['fraction']:.2f},"
+              f" 95 % {s['emulator_95']['fraction']:.2f}; z {s['z_mean']:+.2f} +- "
+              f"{s['z_sd']:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
