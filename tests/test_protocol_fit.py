@@ -59,6 +59,24 @@ def test_lm_keeps_to_the_box_and_only_takes_lowering_steps():
     assert r @ r == min(seen)
 
 
+def test_lm_rejects_points_that_cannot_be_run():
+    """A trial point whose members fail (evaluate returns None) is rejected
+    like a step that does not lower |r|: the solver shrinks its step and
+    reaches the least-squares point from the side that runs."""
+    y = A @ np.array([1.0, 0.0, 0.0])          # the least-squares point is past the limit
+    failed = []
+
+    def evaluate(x):
+        if x[0] > 0.6:                       # e.g. a settling that overlaps
+            failed.append(x.copy())
+            return None
+        return A @ x - y, A
+    x, _ = _solve(evaluate, np.zeros(3))
+    assert failed and 0.5 < x[0] <= 0.6
+    with pytest.raises(Exception, match="starting point cannot be run"):
+        _solve(evaluate, np.array([0.9, 0.0, 0.0]))
+
+
 def test_interval_coverage_on_the_power_law_model():
     """200 truths drawn over the box, each observed with 3 % Gaussian noise
     on s = exp(A log theta): the (J^T J)^{-1} interval at the fit contains the

@@ -58,6 +58,7 @@ from jaxgran.calibration.protocol_stats import (ESTIMATORS, STATISTICS, protocol
                                                 statistics_fn)
 from jaxgran.engine import protocols as PR
 from jaxgran.engine import system as S
+from jaxgran.engine.runner import SimulationError
 from jaxgran.model import params as P
 from jaxgran.model.health import MAX_OVERLAP
 
@@ -84,6 +85,7 @@ class ProtocolFit:
     statistics: dict
     history: list
     evaluations: list
+    failures: list
     max_overlap_d: float
     warnings: list
     program_runs: int
@@ -199,7 +201,7 @@ class _Group:
         per = jnp.stack([st[k].reshape(len(self.loads), self.n) for k in self.stats], 1)
         return per.reshape(-1, self.n), health
 
-    def evaluate(self, logx, *, rejacobian: float, crn_step: float):
+    def evaluate(self, logx, *, rejacobian: float, crn_step: float, hi):
         """``(mean [R], se [R], dmean/dlogx [R, P], points)``: ``points`` every
         program run of this call, ``(logx, stats [R, n], overlap [B])``.
         The differences of a sheared group re-settle at each shifted point
@@ -220,12 +222,15 @@ class _Group:
                 base = np.log(np.abs(per))
                 cols = []
                 for i in range(len(x)):
-                    xi = logx.at[i].add(crn_step)
+                    # Towards the inside of the box: a member is never
+                    # settled or run where the fit's step was not chosen.
+                    h = crn_step if x[i] + crn_step <= hi[i] + 1e-12 else -crn_step
+                    xi = logx.at[i].add(h)
                     pi, hi = self._stats(xi, self.state(xi))
                     pi = np.asarray(pi, np.float64)
                     points.append((np.asarray(xi, np.float64), pi,
                                    np.asarray(hi["overlap"], np.float64)))
-                    cols.append((np.log(np.abs(pi)) - base).mean(-1) / crn_step)
+                    cols.append((np.log(np.abs(pi)) - base).mean(-1) / h)
                 self.jac_at, self.jac = x.copy(), np.stack(cols, 1)     # d log s / d log x
         mean = per.mean(-1)
         se = per.std(-1, ddof=1) / math.sqrt(self.n)
@@ -243,11 +248,17 @@ def levenberg_marquardt(evaluate, x0, lo, hi, *, iterations: int, max_step: floa
     else the damping grows fourfold and the step is retried (the members'
     statistics are rough functions of the constants). Stops after
     ``iterations`` kept steps, a step shorter than ``tol``, or a damping
-    above 1e3 (no lower point nearby). ``on_accept(i, x, out, damping)``
-    sees every kept point, the start as ``i = 0``.
+    above 1e3 (no lower point nearby). ``evaluate`` may return None for
+    a point that cannot be run (a member's settling or run failed): that
+    step is rejected like one that does not lower ``|r|``.
+    ``on_accept(i, x, out, damping)`` sees every kept point, the start as
+    ``i = 0``.
     """
     x = np.asarray(x0, np.float64)
     out = evaluate(x)
+    if out is None:
+        raise P.ParameterError("the starting point cannot be run (a member failed; see the "
+                               "fit's failures): start elsewhere or narrow the box")
     lam = 1e-3
     if on_accept is not None:
         on_accept(0, x, out, lam)
@@ -263,7 +274,7 @@ def levenberg_marquardt(evaluate, x0, lo, hi, *, iterations: int, max_step: floa
             if np.max(np.abs(new - x)) < tol:
                 return x, out
             trial = evaluate(new)
-            if trial[0] @ trial[0] < r @ r:
+            if trial is not None and trial[0] @ trial[0] < r @ r:
                 x, out = new, trial
                 lam = max(lam / 3.0, 1e-6)
                 break
@@ -341,12 +352,21 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     lo = np.log([box[k][0] for k in names])
     hi = np.log([box[k][1] for k in names])
 
-    evaluations, history = [], []
+    evaluations, history, failures = [], [], []
     n_runs, worst = 0, 0.0
 
     def evaluate(logx):
         nonlocal n_runs, worst
-        out = [g.evaluate(logx, rejacobian=rejacobian, crn_step=crn_step) for g in groups]
+        try:
+            out = [g.evaluate(logx, rejacobian=rejacobian, crn_step=crn_step, hi=hi)
+                   for g in groups]
+        except SimulationError as e:
+            failures.append(dict(values={k: float(np.exp(logx[i])) for i, k in
+                                         enumerate(names)}, error=str(e).splitlines()[0]))
+            if verbose:
+                print(f"  failed at {failures[-1]['values']}: {failures[-1]['error']}",
+                      flush=True)
+            return None
         mean = np.concatenate([o[0] for o in out])
         se = np.concatenate([o[1] for o in out])
         J = np.concatenate([o[2] for o in out])
@@ -386,6 +406,9 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     if max_ov > MAX_OVERLAP:
         warnings.append(f"a member's overlap reached {max_ov:.3g} d in some evaluation (> "
                         f"{MAX_OVERLAP} d, where a run stops): its statistics are suspect")
+    if failures:
+        warnings.append(f"{len(failures)} trial point(s) could not be run (a member's "
+                        f"settling or run failed) and were rejected: {failures[0]['error']}")
     at_edge = [k for i, k in enumerate(names) if logx[i] <= lo[i] + 1e-9 or logx[i] >= hi[i] - 1e-9]
     if at_edge:
         warnings.append(f"estimate on the edge of the box for {', '.join(at_edge)}")
@@ -399,6 +422,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
         rows=rows, estimators=estimators,
         statistics=dict(target_mean=t_mean.tolist(), target_se=t_se.tolist(),
                         member_mean=m.tolist(), member_se=se_m.tolist(), residuals=r.tolist()),
-        history=history, evaluations=evaluations, max_overlap_d=max_ov, warnings=warnings,
+        history=history, evaluations=evaluations, failures=failures, max_overlap_d=max_ov,
+        warnings=warnings,
         program_runs=n_runs, box={k: list(v) for k, v in box.items()}, prepare=prepare,
         wall_s=time.time() - t0)
