@@ -17,6 +17,13 @@ joint fit met.
    and 40 samples of the automatic step's records, and the same lag times
    in samples of the fit's step (``Ringdown.lag_s``).
 
+3. **Total sensitivities** (``--total``, written instead of 1-2): the
+   load series on packings 0-5 settled and run at the truth, and at the
+   truth with K, then mu, times 1.3 (settled and run there): the
+   derivative a fit with the target's own preparation sees,
+   ``d ln F / d ln theta``, per load, with its standard error (the
+   packings of two settings are not the same packing).
+
 Each entry: the mean over the packings, its standard error, the values.
 """
 
@@ -64,6 +71,7 @@ def measure(protocol, seeds, prepared_at: dict, run_at: dict, dt, loads=(0.0,)):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True)
+    ap.add_argument("--total", action="store_true")
     a = ap.parse_args(argv)
     t0 = time.time()
     base = S.make_spec(PRESET)
@@ -75,6 +83,8 @@ def main(argv=None):
     loads = [p.load_dyn for _, p in series[1:]]
     dt = fit_dt(PRESET, [], box, [p for _, p in series])
     members, target = list(range(6)), list(range(100, 106))
+    if a.total:
+        return total_sensitivities(a, argv, truth, shear, loads, dt, members, t0)
     preps = {"preset": {}, "truth": truth, "truth_mu_only": {"mu": truth["mu"]},
              "truth_K_only": {"K": truth["K"]}}
     res = dict(command="python experiments/protocol_preparation.py " + " ".join(
@@ -103,6 +113,28 @@ def main(argv=None):
                 ["dt"])), target, truth, truth, dt)["beta"])
         print("lag", samples, {k: v["mean"] for k, v in res["lag"][f"{samples}_samples"].items()
                                if isinstance(v, dict)}, flush=True)
+    res["wall_s"] = time.time() - t0
+    with open(a.out, "w") as fh:
+        json.dump(res, fh, indent=1)
+    return 0
+
+
+def total_sensitivities(a, argv, truth, shear, loads, dt, members, t0):
+    """Section 3 of the module docstring."""
+    plain = dataclasses.replace(shear, load_dyn=0.0)
+    base = measure(plain, members, truth, truth, dt, loads)["force_x_mean"]
+    res = dict(command="python experiments/protocol_preparation.py " + " ".join(
+        argv if argv is not None else sys.argv[1:]), truth=truth, fit_dt=dt, loads_dyn=loads,
+        members=members, factor=1.3, at_truth=base, total={})
+    for k in ("K", "mu"):
+        moved = dict(truth, **{k: truth[k] * 1.3})
+        m = measure(plain, members, moved, moved, dt, loads)["force_x_mean"]
+        b0, b1 = np.asarray(base["mean"]), np.asarray(m["mean"])
+        s0, s1 = np.asarray(base["se"]), np.asarray(m["se"])
+        d = np.log(b1 / b0) / np.log(1.3)
+        se = np.sqrt((s0 / b0) ** 2 + (s1 / b1) ** 2) / np.log(1.3)
+        res["total"][k] = dict(moved=m, dlnF_dlntheta=d.tolist(), se=se.tolist())
+        print(k, "total d ln F / d ln", k, np.round(d, 3), "+-", np.round(se, 3), flush=True)
     res["wall_s"] = time.time() - t0
     with open(a.out, "w") as fh:
         json.dump(res, fh, indent=1)

@@ -14,9 +14,11 @@ The linear kernel (``c`` wide, fixed) carries the power law the statistics
 follow (docs/calibration.md 12), the squared-exponential one what departs
 from it; ``v_i = (se_i / s_i)^2`` is the members' squared standard error of
 ``log s`` at that point, so the noise varies over the box, and ``alpha``
-is fitted: with common random numbers every evaluation shares its
-packings, their error is largely frozen into ``f`` (``alpha`` -> 0), not
-averaged away. ``a``, ``ell`` and ``alpha`` maximise the marginal
+is fitted: where every evaluation runs the same packings (a fit with
+``prepare="fixed"``) their error is largely frozen into ``f`` (``alpha``
+-> 0), not averaged away; where each is settled anew at its own constants
+(``"candidate"``, the default) it is closer to independent, though the
+seeds are shared. ``a``, ``ell`` and ``alpha`` maximise the marginal
 likelihood (Rasmussen and Williams 2006, eq. 2.30; optax Adam in log
 space), in float64.
 
@@ -28,8 +30,9 @@ each statistic, ``t_j = log s_target`` with ``tau_j = se / s``:
     t_j \\sim N(\\mu_j(x),\\; \\tau_j^2 + \\sigma_j^2(x) + \\bar v_j)
 
 with ``mu``, ``sigma^2`` the GP's predictive mean and variance and
-``bar v_j`` the members' own packing error (the frozen offset the
-evaluations share), sampled with NUTS (numpyro; Hoffman and Gelman 2014).
+``bar v_j`` the members' own packing error (the median over the
+evaluations: the offset the evaluations share, in full, which errs on the
+wide side where they do not share it), sampled with NUTS (numpyro; Hoffman and Gelman 2014).
 A direction the data do not pin shows as a wide or one-sided posterior.
 Shapes: ``X [n, d]``, ``y [n]``, ``v [n]``.
 """

@@ -201,7 +201,7 @@ class _Group:
         per = jnp.stack([st[k].reshape(len(self.loads), self.n) for k in self.stats], 1)
         return per.reshape(-1, self.n), health
 
-    def evaluate(self, logx, *, rejacobian: float, crn_step: float, hi):
+    def evaluate(self, logx, *, rejacobian: float, crn_step: float, upper):
         """``(mean [R], se [R], dmean/dlogx [R, P], points)``: ``points`` every
         program run of this call, ``(logx, stats [R, n], overlap [B])``.
         The differences of a sheared group re-settle at each shifted point
@@ -224,7 +224,7 @@ class _Group:
                 for i in range(len(x)):
                     # Towards the inside of the box: a member is never
                     # settled or run where the fit's step was not chosen.
-                    h = crn_step if x[i] + crn_step <= hi[i] + 1e-12 else -crn_step
+                    h = crn_step if x[i] + crn_step <= upper[i] + 1e-12 else -crn_step
                     xi = logx.at[i].add(h)
                     pi, hi = self._stats(xi, self.state(xi))
                     pi = np.asarray(pi, np.float64)
@@ -358,7 +358,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     def evaluate(logx):
         nonlocal n_runs, worst
         try:
-            out = [g.evaluate(logx, rejacobian=rejacobian, crn_step=crn_step, hi=hi)
+            out = [g.evaluate(logx, rejacobian=rejacobian, crn_step=crn_step, upper=hi)
                    for g in groups]
         except SimulationError as e:
             failures.append(dict(values={k: float(np.exp(logx[i])) for i, k in
