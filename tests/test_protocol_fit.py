@@ -159,9 +159,12 @@ def test_quick_protocol_bad_input_one_line_exit_2(extra, needle, capsys, no_buil
 def test_cli_quick_is_a_protocol_fit_with_both_posteriors(capsys, tmp_path):
     """``jaxgran calibrate --quick``: the ringdown and load series of
     quick.PROTOCOL_SERIES at the known truth, fitted from (2 K*, gamma*/2)
-    with the members prepared at each candidate. Each parameter moves
-    towards the truth, each statistic names its estimator, and both
-    posteriors' quantiles are ordered."""
+    with the members prepared at each candidate. gamma, which the ringdown
+    pins, moves most of the way to the truth; K is not asserted: with the
+    target's own preparation these short records hardly move with it
+    (docs/calibration.md 14.3), so where its estimate ends is noise. Each
+    statistic names its estimator, and both posteriors' quantiles are
+    ordered."""
     from jaxgran.calibration.quick import QUICK_PROTOCOLS
     out = tmp_path / "fit.json"
     rc = cli_status(["calibrate", "--quick", "--json", "--quiet", "--out", str(out)])
@@ -169,9 +172,11 @@ def test_cli_quick_is_a_protocol_fit_with_both_posteriors(capsys, tmp_path):
     info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     names = ("K", "gamma")
     assert set(info["estimate"]) == set(names) and info["prepare"] == "candidate"
+    t, e = info["true"]["gamma"], info["estimate"]["gamma"]
+    assert abs(np.log(e / t)) < abs(np.log(info["init"]["gamma"] / t)) / 2, (e, t)
     for k in names:
-        t, e = info["true"][k], info["estimate"][k]
-        assert abs(np.log(e / t)) < abs(np.log(info["init"][k] / t)) / 2, (k, e, t)
+        lo, hi = info["box"][k]
+        assert lo <= info["estimate"][k] <= hi and info["sd_log"][k] > 0
         for post in info["posterior"].values():
             q = post["quantiles"][k]
             assert q["q02.5"] < q["q16"] < q["q50"] < q["q84"] < q["q97.5"], (k, q)

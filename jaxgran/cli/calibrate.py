@@ -336,8 +336,10 @@ def _protocols(args) -> int:
           f"{res.wall_s:.1f} s")
     for k in names:
         lo, hi = res.interval_68[k]
+        q = post["emulator"]["quantiles"][k]
         line = (f"  {k:10s} initial {init[k]:12.6g}  estimate {res.estimate[k]:12.6g}  "
-                f"68 % [{lo:.6g}, {hi:.6g}]  (+- {100 * res.sd_log[k]:.1f} % in log)")
+                f"68 % [{lo:.6g}, {hi:.6g}]  (+- {100 * res.sd_log[k]:.1f} % in log)  "
+                f"emulator 68 % [{q['q16']:.6g}, {q['q84']:.6g}]")
         if true:
             line += f"  true {true[k]:12.6g}  error {100 * info['error_rel'][k]:+.2f} %"
         print(line)
