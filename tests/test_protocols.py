@@ -26,8 +26,10 @@ def _row_spec(gamma):
                                  ("ramp_time", 0.0)], allow_sparse=True)
 
 
-def _exact(spec, t, kick):
-    """Cover displacement u_c(t) of the linear row (module docstring)."""
+def _free(spec, t, x0):
+    """Cover displacement u_c(t) of the linear row (module docstring) from
+    the state ``x0 = (u_c, u_d, v_c, v_d)`` about its equilibrium, and the
+    slow pole."""
     r, m, M = spec["d"] / 2, spec["disk_mass"], spec["cover_mass"]
     k, c = spec["Y"] * r, spec["gamma"] * m / r
     A = np.zeros((4, 4))
@@ -35,11 +37,26 @@ def _exact(spec, t, kick):
     A[2] = np.array([-N_ROW * k, N_ROW * k, -N_ROW * c, N_ROW * c]) / M
     A[3] = np.array([k, -2 * k, c, -2 * c]) / m
     lam, V = np.linalg.eig(A)
-    x0 = np.array([0.0, 0.0, kick, 0.0])
-    coef = np.linalg.solve(V, x0)
+    coef = np.linalg.solve(V, np.asarray(x0, np.float64))
     u = (V[0][None, :] * coef[None, :] * np.exp(np.outer(t, lam))).sum(1).real
     slow = lam[np.argmin(np.abs(lam))]
     return u, slow
+
+
+def _exact(spec, t, kick):
+    """The ringdown: the cover kicked upwards at ``kick`` from rest."""
+    return _free(spec, t, [0.0, 0.0, kick, 0.0])
+
+
+def _step(spec, t, load):
+    """The response to an extra load ``load`` (downwards) from t = 0: the
+    equilibrium moves to u_d = -load / (N k) and u_c = 2 u_d (each disk
+    between two equal springs), and the row rings about it from the old
+    one at rest."""
+    k = spec["Y"] * spec["d"] / 2
+    ud = -load / (N_ROW * k)
+    u, _ = _free(spec, t, [-2 * ud, -ud, 0.0, 0.0])
+    return np.where(t >= 0, 2 * ud + u, 0.0)
 
 
 @pytest.fixture(scope="module")
@@ -70,6 +87,36 @@ def test_ringdown_follows_the_exact_linear_solution(row):
         err = np.max(np.abs(sig["cover_height"][b] - y0 - u))
         # Second order: 1.4e-5 at the preset dt, 3.6e-6 at dt/2 (measured);
         # a dashpot that missed the kick for half a step was off by 2.6e-4.
+        assert err < 5e-5 * amp, (b, err / amp)
+
+
+def test_load_step_during_the_ringdown_adds_the_exact_step_response(row):
+    """A load step (the drive schedule's ``load_step`` at ``load_step_start``)
+    during the ringdown: the row is linear, so the height is the kick's
+    exact response plus the step's relaxation to the new equilibrium, to
+    the same second-order tolerance. The schedule is sampled at the steps
+    and the velocity-Verlet half kicks split a jump between the two steps
+    around it, so a jump acts at the mid-point between the last step before
+    it and the first at or after it: placed halfway between two steps, at
+    its own time (placed on a step, it is half a step early or late with
+    the last bit of t = n dt: measured 0.502 dt late, an error of 1.6e-3 of
+    the amplitude)."""
+    from jaxgran.model import params as P
+    system, prot, run, _, _, y0 = row
+    dt = float(system.specs[0]["dt"])
+    t_kick = 0.0                                     # the record starts at the kick (relax_s = 0)
+    t_l = (round(0.004 / dt) + 0.5) * dt
+    dF = 0.2 * LOAD
+    params = P.substitute(system.params, {"load_step": dF, "load_step_start": t_l})
+    sig, health = run(params)
+    sig = jax.tree.map(np.asarray, sig)
+    for b, sp in enumerate(system.specs):
+        t = sig["time"][b] - sig["time"][b][0] + run.record_dt
+        assert abs(sig["time"][b][0] - run.record_dt - t_kick) < 1e-12
+        u = _exact(sp, t, prot.kick_cm_s)[0] + _step(sp, t - t_l, dF)
+        amp = max(np.max(np.abs(u)), 1e-30)
+        err = np.max(np.abs(sig["cover_height"][b] - y0 - u))
+        assert np.min(_step(sp, t - t_l, dF)) < -0.5 * amp    # the step is seen
         assert err < 5e-5 * amp, (b, err / amp)
 
 
