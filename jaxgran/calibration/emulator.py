@@ -66,9 +66,7 @@ class GP:
     chol: np.ndarray          # cholesky(K)
 
     def _k(self, A, B):
-        lin = (LINEAR_SCALE / self.y_scale) ** 2 * (1.0 + A @ B.T)
-        d = (A[:, None, :] - B[None, :, :]) / self.ell
-        return lin + self.amp ** 2 * jnp.exp(-0.5 * jnp.sum(d * d, -1))
+        return _kernel(A, B, self.amp, self.ell, (LINEAR_SCALE / self.y_scale) ** 2)
 
     def predict(self, x):
         x = jnp.atleast_2d(x)
@@ -80,10 +78,18 @@ class GP:
                 self.y_scale ** 2 * jnp.maximum(var[0], 0.0))
 
 
-def _kernel(theta, X, lin2):
-    amp, ell = jnp.exp(theta[0]), jnp.exp(theta[1:-1])
-    d = (X[:, None, :] - X[None, :, :]) / ell
-    return lin2 * (1.0 + X @ X.T) + amp ** 2 * jnp.exp(-0.5 * jnp.sum(d * d, -1))
+def _kernel(A, B, amp, ell, lin2):
+    """The kernel of the module docstring between ``A [n, d]`` and ``B [m, d]``
+    (``lin2``: the linear kernel's c^2 on the standardised scale)."""
+    d = (A[:, None, :] - B[None, :, :]) / ell
+    return lin2 * (1.0 + A @ B.T) + amp ** 2 * jnp.exp(-0.5 * jnp.sum(d * d, -1))
+
+
+def _train_cov(theta, X, lin2, vz):
+    """The training points' covariance at the hyperparameters ``theta`` (log
+    amp, log ell, log alpha): :func:`_kernel` plus the noise alpha v."""
+    return (_kernel(X, X, jnp.exp(theta[0]), jnp.exp(theta[1:-1]), lin2)
+            + jnp.diag(jnp.exp(theta[-1]) * vz + JITTER))
 
 
 def fit_gp(X, y, v, *, steps: int = 600, learning_rate: float = 0.05) -> GP:
@@ -101,7 +107,7 @@ def fit_gp(X, y, v, *, steps: int = 600, learning_rate: float = 0.05) -> GP:
         n, d = X.shape
 
         def nll(theta):
-            K = _kernel(theta, X, lin2) + jnp.diag(jnp.exp(theta[-1]) * vz + JITTER)
+            K = _train_cov(theta, X, lin2, vz)
             L = jnp.linalg.cholesky(K)
             w = jax.scipy.linalg.cho_solve((L, True), z)
             return 0.5 * z @ w + jnp.sum(jnp.log(jnp.diag(L)))
@@ -118,7 +124,7 @@ def fit_gp(X, y, v, *, steps: int = 600, learning_rate: float = 0.05) -> GP:
             return jnp.clip(optax.apply_updates(theta, upd), -8.0, 5.0), state
         for _ in range(steps):
             theta, state = update(theta, state)
-        K = _kernel(theta, X, lin2) + jnp.diag(jnp.exp(theta[-1]) * vz + JITTER)
+        K = _train_cov(theta, X, lin2, vz)
         L = jnp.linalg.cholesky(K)
         return GP(X=np.asarray(X), y_mean=y_mean, y_scale=y_scale,
                   amp=float(jnp.exp(theta[0])), ell=np.asarray(jnp.exp(theta[1:-1])),

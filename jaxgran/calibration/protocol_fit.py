@@ -56,6 +56,7 @@ import numpy as np
 from jaxgran.calibration.oracle import check_allowed
 from jaxgran.calibration.protocol_stats import (ESTIMATORS, STATISTICS, protocol_statistics,
                                                 statistics_fn)
+from jaxgran.calibration.protocol_targets import record_step
 from jaxgran.engine import protocols as PR
 from jaxgran.engine import system as S
 from jaxgran.engine.runner import SimulationError
@@ -97,17 +98,13 @@ class ProtocolFit:
         return dataclasses.asdict(self)
 
 
-def _record_dt(t) -> float:
-    return float((t[-1] - t[0]) / (len(t) - 1))
-
-
 def target_statistics(experiment, stats) -> tuple[dict, dict]:
     """``(mean, se)`` of ``stats`` over the records of ``experiment``."""
     pr = experiment.protocol
     rows = []
     for r in experiment.records:
         sig = {k: jnp.asarray(np.asarray(v, np.float64))[None] for k, v in r.items()}
-        st = protocol_statistics(pr, sig, _record_dt(r["time"]))
+        st = protocol_statistics(pr, sig, record_step(r["time"]))
         rows.append({k: float(st[k][0]) for k in stats})
     n = len(rows)
     mean = {k: float(np.mean([x[k] for x in rows])) for k in stats}
@@ -402,9 +399,8 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     sd = np.sqrt(np.diag(cov))
     est = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
     warnings = []
-    max_ov = worst
-    if max_ov > MAX_OVERLAP:
-        warnings.append(f"a member's overlap reached {max_ov:.3g} d in some evaluation (> "
+    if worst > MAX_OVERLAP:
+        warnings.append(f"a member's overlap reached {worst:.3g} d in some evaluation (> "
                         f"{MAX_OVERLAP} d, where a run stops): its statistics are suspect")
     if failures:
         warnings.append(f"{len(failures)} trial point(s) could not be run (a member's "
@@ -422,7 +418,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
         rows=rows, estimators=estimators,
         statistics=dict(target_mean=t_mean.tolist(), target_se=t_se.tolist(),
                         member_mean=m.tolist(), member_se=se_m.tolist(), residuals=r.tolist()),
-        history=history, evaluations=evaluations, failures=failures, max_overlap_d=max_ov,
+        history=history, evaluations=evaluations, failures=failures, max_overlap_d=worst,
         warnings=warnings,
         program_runs=n_runs, box={k: list(v) for k, v in box.items()}, prepare=prepare,
         wall_s=time.time() - t0)

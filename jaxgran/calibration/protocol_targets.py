@@ -37,7 +37,7 @@ from jaxgran.model.params import ParameterError
 from jaxgran.calibration.targets import check_signals, parse_csv
 
 __all__ = ["Experiment", "ProtocolTarget", "read_protocol_target", "write_protocol_target",
-           "write_protocol_csv", "FORMAT", "FORMAT_VERSION"]
+           "write_protocol_csv", "record_step", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "jaxgran-protocol-target"
 FORMAT_VERSION = 2
@@ -87,7 +87,7 @@ def _protocol(text: str, where: str, version: int = FORMAT_VERSION, record_dt=No
         raise ParameterError(f"{where}: {e}") from None
 
 
-def _step(t):
+def record_step(t):
     """The sampling step of a record's ``time`` (None where there is none
     to read: the record's own check then names the problem)."""
     t = np.asarray(t if t is not None else [], np.float64)
@@ -158,7 +158,7 @@ def _read_hdf5(path) -> ProtocolTarget:
                 raise ParameterError(f"{where}: no records")
             first = g["records"][sorted(g["records"])[0]]
             pr = _protocol(g.attrs.get("protocol"), where, version,
-                           _step(first["time"][()] if "time" in first else None))
+                           record_step(first["time"][()] if "time" in first else None))
             recs = [_check_record(pr, {k: g["records"][j][k][()] for k in g["records"][j]},
                                   f"{where} record {j}")
                     for j in sorted(g["records"], key=lambda s: int(s) if s.isdigit() else s)]
@@ -181,7 +181,7 @@ def _read_csvs(paths) -> ProtocolTarget:
         version = _version(meta["version"][0], f"{p}:{meta['version'][1]}")
         cols = {c: a[:, i] for i, c in enumerate(header)}
         pr = _protocol(meta["protocol"][0], f"{p}:{meta['protocol'][1]}", version,
-                       _step(cols.get("time")))
+                       record_step(cols.get("time")))
         label = meta["experiment"][0]
         rec = _check_record(pr, cols, str(p))
         if label in groups and groups[label][0] != pr:

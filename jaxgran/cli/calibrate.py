@@ -66,9 +66,26 @@ def _flag(name) -> str:
     return "--" + name.replace("_", "-")
 
 
+def _target_cell(args, target, names):
+    """``(preset, overrides, init)`` of a target file: the cell it names
+    (or --preset) with --set, which must not set a calibrated parameter,
+    and the start at that cell's values of ``names``."""
+    preset = args.preset or target.preset
+    if preset is None:
+        raise P.ParameterError(f"{args.target} does not name its cell: give --preset "
+                               "(and --set NAME=VALUE for what differs from it)")
+    overrides = list(args.overrides)
+    for k in names:
+        if any(o.split("=", 1)[0].strip() == k for o in overrides):
+            raise P.ParameterError(f"--set {k}=... : {k} is being calibrated; give its "
+                                   "starting value with --init")
+    base = P.apply_overrides(P.preset(preset), overrides)
+    return preset, overrides, {k: float(base[k]) for k in names}
+
+
 def _common_checks(args):
-    """The options of both kinds: ``(names, init values given, velocities
-    given or None, --true values given)``."""
+    """The options every kind checks alike: ``(names, init values given,
+    velocities given or None, --true values given)``."""
     names = common.csv(args.params, "params")
     C.check_allowed(names, C.CALIBRATABLE, "--params:")
     if args.steps is not None and args.steps < 1:
@@ -118,17 +135,7 @@ def _signals(args) -> int:
                                    "its velocities are its own")
         true = None
         target = targets.read_target(common.csv(args.target, "target"))
-        preset = args.preset or target.preset
-        if preset is None:
-            raise P.ParameterError(f"{args.target} does not name its cell: give --preset "
-                                   "(and --set NAME=VALUE for what differs from it)")
-        overrides = list(args.overrides)
-        base = P.apply_overrides(P.preset(preset), overrides)
-        for k in names:
-            if any(o.split("=", 1)[0].strip() == k for o in overrides):
-                raise P.ParameterError(f"--set {k}=... : {k} is being calibrated; give its "
-                                       "starting value with --init")
-        init = {k: float(base[k]) for k in names}
+        preset, overrides, init = _target_cell(args, target, names)
         config = F.FitConfig()
     init.update(given)
     if window is not None:
@@ -257,29 +264,21 @@ def _protocols(args) -> int:
     from jaxgran.calibration.protocol_fit import fit_protocols
     # --quick fits what its protocols pin under the target's own preparation
     # (docs/calibration.md 14: its load series does not pin mu).
-    names = common.csv(args.params or ("K,gamma" if args.quick else "K,gamma,mu"), "params")
-    C.check_allowed(names, C.CALIBRATABLE, "--params:")
-    if len(set(names)) != len(names):
-        raise P.ParameterError(f"--params must be distinct, got {args.params}")
+    args.params = args.params or ("K,gamma" if args.quick else "K,gamma,mu")
+    names, given, _, true = _common_checks(args)
     what = "--quick" if args.quick else "a protocol target"
     other = [_flag(n) for n in ("velocities", "windows", "records", "seed", "window", "method")
              + (() if args.quick else ("true",)) if getattr(args, n, None) is not None]
     if other:
         raise P.ParameterError(f"{other[0]} does not apply to {what}: its protocols and records "
                                "are its own")
-    if args.steps is not None and args.steps < 1:
-        raise P.ParameterError(f"--steps must be >= 1, got {args.steps}")
     if args.packings is not None and args.packings < 2:
         raise P.ParameterError(f"--packings must be >= 2 (an error bar), got {args.packings}")
-    given = common.values(args.init, "init") if args.init else {}
-    C.check_allowed(given, names, "--init:")
-    check_positive(given, "--init:")
-    true, box = None, None
+    box = None
     if args.quick:
         if args.preset is not None or args.overrides:
             raise P.ParameterError("--preset and --set do not apply to --quick: it uses the "
                                    "small cell")
-        true = common.values(args.true, "true") if args.true else {}
         check_positive(true, "--true:")
         common.check_history_out(args.out, args.overwrite)
         say = (lambda label, ov: None) if args.quiet else (lambda label, ov: print(
@@ -292,18 +291,8 @@ def _protocols(args) -> int:
     else:
         paths = common.csv(args.target, "target")
         target = PT.read_protocol_target(paths if len(paths) > 1 else paths[0])
-        preset = args.preset or target.preset
-        if preset is None:
-            raise P.ParameterError(f"{args.target} does not name its cell: give --preset "
-                                   "(and --set NAME=VALUE for what differs from it)")
-        overrides = list(args.overrides)
-        for k in names:
-            if any(o.split("=", 1)[0].strip() == k for o in overrides):
-                raise P.ParameterError(f"--set {k}=... : {k} is being calibrated; give its "
-                                       "starting value with --init")
-        base = P.apply_overrides(P.preset(preset), overrides)
-        init = {k: float(base[k]) for k in names}
-        n_pack, steps = 6, 8
+        preset, overrides, init = _target_cell(args, target, names)
+        true, n_pack, steps = None, 6, 8
         out = args.out or str(Path(paths[0]).with_suffix("")) + ".calibration.json"
         common.check_history_out(out, args.overwrite)
     init.update(given)
