@@ -22,7 +22,12 @@ joint fit met.
    truth with K, then mu, times 1.3 (settled and run there): the
    derivative a fit with the target's own preparation sees,
    ``d ln F / d ln theta``, per load, with its standard error (the
-   packings of two settings are not the same packing).
+   packings of two settings are not the same packing). ``--record-s``,
+   ``--warmup-s``, ``--packings`` and ``--factor`` change the set-up;
+   ``--window-s W`` also splits the record into windows of ``W`` seconds
+   and gives every steady statistic (force_x_mean, force_y_mean,
+   height_mean) per window, to show how the total derivative evolves with
+   the cover's travel (does the force forget the preparation?).
 
 Each entry: the mean over the packings, its standard error, the values.
 """
@@ -43,6 +48,7 @@ from jaxgran.calibration.protocol_stats import statistics_fn
 from jaxgran.calibration.quick import PROTOCOL_SERIES, protocol_series
 from jaxgran.engine import protocols as PR
 from jaxgran.engine import system as S
+from jaxgran.model import params as P
 
 PRESET = "small"
 NAMES = ("K", "gamma", "mu")
@@ -72,6 +78,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True)
     ap.add_argument("--total", action="store_true")
+    ap.add_argument("--record-s", type=float, default=None,
+                    help="--total: the record (default PROTOCOL_SERIES' 0.1 s)")
+    ap.add_argument("--warmup-s", type=float, default=None,
+                    help="--total: the warm-up (default PROTOCOL_SERIES' 0.05 s)")
+    ap.add_argument("--window-s", type=float, default=None,
+                    help="--total: also give every statistic per window of this length")
+    ap.add_argument("--packings", type=int, default=6, help="--total: packings 0..N-1")
+    ap.add_argument("--factor", type=float, default=1.3, help="--total: the factor on K, mu")
     a = ap.parse_args(argv)
     t0 = time.time()
     base = S.make_spec(PRESET)
@@ -84,7 +98,10 @@ def main(argv=None):
     dt = fit_dt(PRESET, [], box, [p for _, p in series])
     members, target = list(range(6)), list(range(100, 106))
     if a.total:
-        return total_sensitivities(a, argv, truth, shear, loads, dt, members, t0)
+        shear = dataclasses.replace(shear, **{k: v for k, v in (
+            ("record_s", a.record_s), ("warmup_s", a.warmup_s)) if v is not None})
+        return total_sensitivities(a, argv, truth, shear, loads, dt,
+                                   list(range(a.packings)), t0)
     preps = {"preset": {}, "truth": truth, "truth_mu_only": {"mu": truth["mu"]},
              "truth_K_only": {"K": truth["K"]}}
     res = dict(command="python experiments/protocol_preparation.py " + " ".join(
@@ -119,22 +136,65 @@ def main(argv=None):
     return 0
 
 
+def windowed(protocol, seeds, at: dict, dt, loads, window_s):
+    """``{stat: {window: (mean [L], se [L], values [L, n])}}``: the steady
+    statistics over consecutive windows of ``window_s`` of the record (the
+    whole record as ``"all"``), on ``seeds`` settled and run at ``at``."""
+    from jaxgran.calibration.protocol_stats import protocol_statistics
+    members = [s for _ in loads for s in seeds]
+    system, _ = PR.build_members(PRESET, protocol, members, overrides=list(at.items()), dt=dt)
+    f = statistics_fn(system, protocol)
+    vals = {k: jax.numpy.asarray(v) for k, v in at.items()}
+    vals["cover_load"] = jax.numpy.asarray(np.repeat(loads, len(seeds)))
+    sig, health = f.run(P.substitute(system.params, vals))
+    sig = {k: np.asarray(v, np.float64) for k, v in sig.items()}
+    t = sig["time"][0] - sig["time"][0, 0] + f.run.record_dt
+    spans = {"all": (0.0, np.inf)}
+    if window_s:
+        n = int(round(protocol.record_s / window_s))
+        spans.update({f"{i * window_s:.3g}-{(i + 1) * window_s:.3g}s":
+                      (i * window_s, (i + 1) * window_s) for i in range(n)})
+    out = {}
+    for name, (a0, a1) in spans.items():
+        keep = (t > a0 + 1e-12) & (t <= a1 + 1e-12)
+        st = protocol_statistics(protocol, {k: v[:, keep] for k, v in sig.items()},
+                                 f.run.record_dt)
+        for k, v in st.items():
+            v = np.asarray(v, np.float64).reshape(len(loads), len(seeds))
+            out.setdefault(k, {})[name] = dict(
+                mean=v.mean(1).tolist(), se=(v.std(1, ddof=1) / np.sqrt(len(seeds))).tolist(),
+                values=v.tolist())
+    out["max_overlap_d"] = np.asarray(health["overlap"]).reshape(len(loads), len(seeds)).tolist()
+    return out
+
+
 def total_sensitivities(a, argv, truth, shear, loads, dt, members, t0):
     """Section 3 of the module docstring."""
     plain = dataclasses.replace(shear, load_dyn=0.0)
-    base = measure(plain, members, truth, truth, dt, loads)["force_x_mean"]
+    fac = a.factor
+    base = windowed(plain, members, truth, dt, loads, a.window_s)
     res = dict(command="python experiments/protocol_preparation.py " + " ".join(
         argv if argv is not None else sys.argv[1:]), truth=truth, fit_dt=dt, loads_dyn=loads,
-        members=members, factor=1.3, at_truth=base, total={})
+        members=members, factor=fac, warmup_s=plain.warmup_s, record_s=plain.record_s,
+        velocity_mm_s=plain.velocity_mm_s, at_truth=base, total={})
     for k in ("K", "mu"):
-        moved = dict(truth, **{k: truth[k] * 1.3})
-        m = measure(plain, members, moved, moved, dt, loads)["force_x_mean"]
-        b0, b1 = np.asarray(base["mean"]), np.asarray(m["mean"])
-        s0, s1 = np.asarray(base["se"]), np.asarray(m["se"])
-        d = np.log(b1 / b0) / np.log(1.3)
-        se = np.sqrt((s0 / b0) ** 2 + (s1 / b1) ** 2) / np.log(1.3)
-        res["total"][k] = dict(moved=m, dlnF_dlntheta=d.tolist(), se=se.tolist())
-        print(k, "total d ln F / d ln", k, np.round(d, 3), "+-", np.round(se, 3), flush=True)
+        moved = dict(truth, **{k: truth[k] * fac})
+        m = windowed(plain, members, moved, dt, loads, a.window_s)
+        res["total"][k] = dict(moved=m, derivative={})
+        for stat in ("force_x_mean", "force_y_mean", "height_mean"):
+            for w in base[stat]:
+                b0, b1 = np.asarray(base[stat][w]["mean"]), np.asarray(m[stat][w]["mean"])
+                s0, s1 = np.asarray(base[stat][w]["se"]), np.asarray(m[stat][w]["se"])
+                d = np.log(b1 / b0) / np.log(fac)
+                se = np.sqrt((s0 / b0) ** 2 + (s1 / b1) ** 2) / np.log(fac)
+                res["total"][k]["derivative"].setdefault(stat, {})[w] = dict(
+                    dlntheta=d.tolist(), se=se.tolist())
+                print(k, stat, w, "d ln / d ln", k, np.round(d, 3), "+-", np.round(se, 3),
+                      flush=True)
+        # the earlier layout (force over the whole record), kept for the docs' table
+        res["total"][k].update(dlnF_dlntheta=res["total"][k]["derivative"]["force_x_mean"]["all"]
+                               ["dlntheta"],
+                               se=res["total"][k]["derivative"]["force_x_mean"]["all"]["se"])
     res["wall_s"] = time.time() - t0
     with open(a.out, "w") as fh:
         json.dump(res, fh, indent=1)
