@@ -6,14 +6,18 @@ by 2x in each parameter (issue 31; docs/calibration.md 14).
 
     python experiments/protocol_fit.py --out DIR [--truth K=..,gamma=..,mu=..]
         [--target-seeds 6] [--seeds 6] [--starts 4] [--params K,gamma,mu]
-        [--prepare candidate|fixed] [--quick]
+        [--prepare candidate|fixed] [--warmup-s S] [--record-s S]
+        [--steady-stats force_x_mean,height_mean] [--quick]
 
 The truth (default: the small preset with K x 1.3, gamma x 0.8, mu x 0.8)
 prepares the target: packings 100.. settled at the truth's constants, then
 a ringdown (engine.protocols.Ringdown) and steady shear at 4 mm/s under
-the extra loads 0, 1 and 2 cover weights (0.05 s warm-up, 0.1 s
-recorded; at 12 mm/s and 1-3 cover weights the largest overlap passed the
-0.25 d stop bound); only the recorded signals are written (DIR/target.h5) and read
+the extra loads 0, 1 and 2 cover weights (0.1 s warm-up, 0.3 s recorded;
+``--warmup-s`` and ``--record-s`` change them, 0.05 and 0.1 s before
+docs/calibration.md 14.6; at 12 mm/s and 1-3 cover weights the largest
+overlap passed the 0.25 d stop bound); ``--steady-stats`` are the shear
+statistics fitted (default the fit's, the force and the cover height;
+``force_x_mean`` alone before 14.6); only the recorded signals are written (DIR/target.h5) and read
 back before the fit. The fit runs on packings 0.. of its own (it does not
 know the truth), settled at each candidate's constants (``--prepare
 candidate``, the target's own preparation) or once at the preset's
@@ -27,7 +31,7 @@ the iterations, every evaluation, the wall time, and the emulator posterior
 (calibration.emulator: GP per statistic over the start's evaluations, NUTS)
 with its quantiles. The set-up is ``jaxgran.calibration.quick``'s
 PROTOCOL_SERIES; ``--quick`` is QUICK_PROTOCOLS (3 target and 3 member
-packings, half-length records, one start, 4 iterations), the set-up of
+packings, shorter records, one start, 4 iterations), the set-up of
 ``jaxgran calibrate --quick``.
 """
 
@@ -40,9 +44,11 @@ import time
 from pathlib import Path
 
 from jaxgran.calibration.emulator import emulator_posterior, truth_inside
-from jaxgran.calibration.protocol_fit import fit_protocols
+from jaxgran.calibration.protocol_fit import DEFAULT_STATS, fit_protocols
+from jaxgran.calibration.protocol_stats import STATISTICS
 from jaxgran.calibration.quick import (PROTOCOL_SERIES, QUICK_PROTOCOLS, make_protocol_target,
                                        protocol_series)
+from jaxgran.engine import protocols as PR
 from jaxgran.engine import system as S
 
 PRESET = "small"
@@ -75,6 +81,9 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=8)
     ap.add_argument("--params", default="K,gamma,mu")
     ap.add_argument("--prepare", default="candidate", choices=("candidate", "fixed"))
+    ap.add_argument("--warmup-s", type=float, default=None)
+    ap.add_argument("--record-s", type=float, default=None)
+    ap.add_argument("--steady-stats", default=None)
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
     base = S.make_spec(PRESET)
@@ -83,6 +92,14 @@ def main(argv=None):
         names = tuple(a.params.split(","))
         if not names or len(set(names)) != len(names) or any(k not in NAMES for k in names):
             raise ValueError(f"--params: distinct names of {', '.join(NAMES)}, got {a.params!r}")
+        steady = None if a.steady_stats is None else tuple(a.steady_stats.split(","))
+        if steady is not None and not set(steady) <= set(STATISTICS["steady"]):
+            raise ValueError(f"--steady-stats: names of {', '.join(STATISTICS['steady'])}, "
+                             f"got {a.steady_stats!r}")
+        for k in ("warmup_s", "record_s"):
+            v = getattr(a, k)
+            if v is not None and not (v > 0 or (k == "warmup_s" and v == 0)):
+                raise ValueError(f"--{k.replace('_', '-')} must be > 0, got {v}")
     except ValueError as e:
         print(f"protocol_fit.py: error: {e}", file=sys.stderr)
         return 2
@@ -100,14 +117,19 @@ def main(argv=None):
     known = {k: truth[k] for k in NAMES if k not in names}     # given to the fit, not fitted
     t0 = time.time()
     tseeds = list(range(Q["target_seeds"], Q["target_seeds"] + a.target_seeds))
+    qq = QUICK_PROTOCOLS
+    series = protocol_series(base, scale=qq["scale"] if a.quick else 1.0,
+                             shear_scale=qq["shear_scale"] if a.quick else 1.0,
+                             warmup_s=a.warmup_s, record_s=a.record_s)
     target = make_protocol_target(
-        out / "target.h5", truth,
-        protocol_series(base, scale=QUICK_PROTOCOLS["scale"] if a.quick else 1.0), tseeds,
+        out / "target.h5", truth, series, tseeds,
         preset=PRESET, source="experiments/protocol_fit.py",
         report=lambda label, ov: print(f"  target {label}: max overlap {ov:.3f} d", flush=True))
     res = dict(command="python experiments/protocol_fit.py " + " ".join(
         argv if argv is not None else sys.argv[1:]), truth=truth,
         params=list(names), prepare=a.prepare, known=known,
+        protocols={label: PR.as_dict(p) for label, p in series},
+        stats=dict(DEFAULT_STATS, **({"steady": steady} if steady else {})),
         preset={k: base[k] for k in NAMES}, box=box, target_seeds=tseeds,
         seeds=list(range(a.seeds)), target_wall_s=time.time() - t0, starts=[])
     for factors in START_FACTORS[:a.starts]:
@@ -115,7 +137,7 @@ def main(argv=None):
         r = fit_protocols(target, preset=PRESET, names=names, init=init,
                           box={k: box[k] for k in names}, overrides=list(known.items()),
                           seeds=range(a.seeds), iterations=a.iterations, prepare=a.prepare,
-                          verbose=True)
+                          stats={"steady": steady} if steady else None, verbose=True)
         row = dict(init_factors=dict(zip(NAMES, factors)), init=init, **r.as_json())
         row["error_rel"] = {k: r.estimate[k] / truth[k] - 1 for k in names}
         row["truth_inside_68"] = {k: bool(r.interval_68[k][0] <= truth[k] <= r.interval_68[k][1])

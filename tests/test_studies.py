@@ -92,3 +92,17 @@ def test_box_size_compares_laws_and_rates(tmp_path):
     assert np.isclose(r16["ratio_se"], 0.9 * np.hypot(1.8 / 72, 4 / 80))
     assert np.isclose(res["blade_ratio"], 1.5)  # L of box 2 over box 1
     assert (tmp_path / "out" / "box_size.json").exists()
+
+
+def test_protocol_fit_refuses_bad_options(tmp_path, capsys):
+    """experiments/protocol_fit.py: a statistic, duration or parameter it
+    does not know is one line naming it, exit 2, before anything runs."""
+    mod = _load("protocol_fit")
+    for argv, word in ((["--steady-stats", "force_z"], "--steady-stats"),
+                       (["--record-s", "0"], "--record-s"),
+                       (["--warmup-s", "-1"], "--warmup-s"),
+                       (["--params", "K,K"], "--params")):
+        assert mod.main(["--out", str(tmp_path)] + argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and word in err[0], err
+    assert not any(tmp_path.iterdir())

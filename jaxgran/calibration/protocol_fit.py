@@ -4,11 +4,15 @@ each protocol allows (issue 31, item 2).
 The target is a :class:`~jaxgran.calibration.protocol_targets.ProtocolTarget`.
 Each experiment contributes the statistics ``stats[kind]``
 (``DEFAULT_STATS``: the ringdown's ``beta``, the steady shear force
-``force_x_mean`` at each load of a load series), averaged over its records
-(its packings) with the standard error of that mean. The calibrator's
-members run the same protocols on packings of their own (``seeds``, never
-the target's), settled once at the preparation's constants (``overrides``
-on ``preset``) and run at the candidate's; the residual of each statistic
+``force_x_mean`` and the cover's height ``height_mean`` at each load of a
+load series: with the target's own preparation the height carries mu where
+the force carries K and mu together, docs/calibration.md 14.6), averaged
+over its records (its packings) with the standard error of that mean. The
+calibrator's members run the same protocols on packings of their own
+(``seeds``, never the target's), settled at each program run's own
+constants (``prepare="candidate"``, the target's own preparation) or once
+at ``overrides`` on ``preset`` (``"fixed"``), and run at the candidate's;
+the residual of each statistic
 is
 
 .. math::  r = (\\bar s(\\theta) - \\bar s_{target}) / \\sqrt{se_{target}^2 + se_{members}^2}
@@ -66,7 +70,7 @@ from jaxgran.model.health import MAX_OVERLAP
 __all__ = ["ProtocolFit", "DEFAULT_STATS", "target_statistics", "fit_protocols", "fit_dt",
            "levenberg_marquardt"]
 
-DEFAULT_STATS = {"ringdown": ("beta",), "steady": ("force_x_mean",),
+DEFAULT_STATS = {"ringdown": ("beta",), "steady": ("force_x_mean", "height_mean"),
                  "velocity_step": ("force_before", "force_stepped")}
 
 

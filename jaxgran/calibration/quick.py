@@ -54,29 +54,39 @@ QUICK_SIGNALS = dict(true={"K": 310500.0, "gamma": 121.24}, velocities=(12.0, 24
 # The protocol target of the joint fit (docs/calibration.md 14): a ringdown,
 # and steady shear at 4 mm/s under extra loads of 0, 1 and 2 cover weights
 # (at 12 mm/s and 1-3 weights the largest overlap passed the 0.25 d stop
-# bound); the truth is the small preset times ``truth_factors``; the fit's
+# bound), 0.1 s of warm-up and 0.3 s recorded: with the target's own
+# preparation the shear force carries K and mu only after some grain
+# diameters of travel (0.05 + 0.1 s, the set-up before 14.6, carried
+# neither); the truth is the small preset times ``truth_factors``; the fit's
 # box is the preset times ``box``; ``starts`` are factors on the truth.
 PROTOCOL_SERIES = dict(truth_factors={"K": 1.3, "gamma": 0.8, "mu": 0.8},
                        box={"K": (0.3, 3.0), "gamma": (0.3, 2.0), "mu": (0.3, 2.0)},
                        starts=((2, 0.5, 2), (0.5, 2, 0.5), (2, 2, 0.5), (0.5, 0.5, 2)),
                        velocity_mm_s=4.0, loads_mg=(0.0, 1.0, 2.0), ringdown_s=0.1,
-                       warmup_s=0.05, record_s=0.1, target_seeds=100)
+                       warmup_s=0.1, record_s=0.3, target_seeds=100)
 
-# ``--quick``: PROTOCOL_SERIES at half-length records, three target and
-# three member packings, the first start, four iterations (about three
-# minutes here).
-QUICK_PROTOCOLS = dict(scale=0.5, target_packings=3, packings=3, iterations=4)
+# ``--quick``: PROTOCOL_SERIES with the ringdown at half length and the
+# shear at 0.1875 of it (0.01875 + 0.05625 s, the 0.075 s of the quick
+# before 14.6), three target and three member packings, the first start,
+# four iterations (about three minutes here).
+QUICK_PROTOCOLS = dict(scale=0.5, shear_scale=0.1875, target_packings=3, packings=3,
+                       iterations=4)
 
 
-def protocol_series(base: dict, *, scale: float = 1.0) -> list:
+def protocol_series(base: dict, *, scale: float = 1.0, shear_scale: float | None = None,
+                    warmup_s: float | None = None, record_s: float | None = None) -> list:
     """``[(label, protocol)]`` of PROTOCOL_SERIES for the cell ``base``
-    (its cover weight sets the loads), every duration times ``scale``."""
+    (its cover weight sets the loads), the ringdown's duration times
+    ``scale``, the shear's times ``shear_scale`` (default ``scale``) from
+    PROTOCOL_SERIES' ``warmup_s`` and ``record_s`` or the ones given."""
     q = PROTOCOL_SERIES
     mg = base["cover_mass"] * base["gravity"]
     v = q["velocity_mm_s"]
+    ss = scale if shear_scale is None else shear_scale
     out = [("ringdown", PR.Ringdown(record_s=q["ringdown_s"] * scale))]
-    shear = PR.load_series(v, [f * mg for f in q["loads_mg"]], warmup_s=q["warmup_s"] * scale,
-                           record_s=q["record_s"] * scale)
+    shear = PR.load_series(v, [f * mg for f in q["loads_mg"]],
+                           warmup_s=(q["warmup_s"] if warmup_s is None else warmup_s) * ss,
+                           record_s=(q["record_s"] if record_s is None else record_s) * ss)
     out += [(f"shear_{v:g}mm_s_load_{f:g}Mg", p) for f, p in zip(q["loads_mg"], shear)]
     return out
 
@@ -128,7 +138,9 @@ def quick_protocol_problem(names, true=None, *, path, report=None) -> ProtocolPr
     check_positive(truth, "true:")
     start = dict(zip(("K", "gamma", "mu"), q["starts"][0]))
     seeds = range(q["target_seeds"], q["target_seeds"] + qq["target_packings"])
-    target = make_protocol_target(path, truth, protocol_series(base, scale=qq["scale"]), seeds,
+    target = make_protocol_target(path, truth, protocol_series(base, scale=qq["scale"],
+                                                               shear_scale=qq["shear_scale"]),
+                                  seeds,
                                   source="jaxgran calibrate --quick", report=report)
     fitted = {k: truth[k] for k in names}
     return ProtocolProblem(target=target, init={k: v * start.get(k, 2.0) for k, v in fitted.items()},
