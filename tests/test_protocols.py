@@ -162,3 +162,32 @@ def test_ringdown_derivative_against_differences(row):
     # beta ~ gamma / Y: logarithmic sensitivities close to +1 and -1.
     s = np.asarray(stats(x0))
     assert abs(J[1, 0] * x0[0] / s[1] - 1) < 0.05 and abs(J[1, 1] * x0[1] / s[1] + 1) < 0.2
+
+
+def test_sheared_derivative_against_crn_differences():
+    """A sheared protocol's statistics (steady shear under a load on a
+    settled small-cell packing, float64, 2 ms recorded): ``jax.jacfwd``
+    through the protocol against central differences from the same state
+    (common random numbers) in log K, log mu and log gamma. With a step of
+    1e-7 in log units no discrete event (a bond's rupture, a contact's
+    first step) moves between two steps, and the two agree to rounding;
+    with larger steps the differences of log K pick up such jumps, which
+    the pathwise derivative does not see (docs/calibration.md 14.6): the
+    reason the fit's sheared rows use differences over a finite step."""
+    from jaxgran.calibration.protocol_stats import ESTIMATORS, statistics_fn
+    assert ESTIMATORS["steady"] == "crn-difference"
+    prot = PR.SteadyShear(4.0, load_dyn=541.5, warmup_s=0.0, record_s=0.002)
+    system, _ = PR.build_members("small", prot, [0], overrides=[("dtype", "float64")])
+    f = statistics_fn(system, prot)
+    names = ("K", "mu", "gamma")
+    x0 = np.log([float(system.specs[0][k]) for k in names])
+
+    def stats(lx):
+        st, _ = f({k: jax.numpy.exp(lx[i]) for i, k in enumerate(names)})
+        return jax.numpy.log(jax.numpy.stack([st["force_x_mean"][0], st["height_mean"][0]]))
+    J = np.asarray(jax.jacfwd(stats)(jax.numpy.asarray(x0)))
+    h = 1e-7
+    fd = np.stack([(np.asarray(stats(x0 + h * e)) - np.asarray(stats(x0 - h * e))) / (2 * h)
+                   for e in np.eye(3)], 1)
+    assert np.all(np.isfinite(J)) and np.abs(J[0]).max() > 1e-3      # the force moves
+    assert np.abs(fd - J).max() < 1e-6, (J, fd)
