@@ -22,6 +22,10 @@ Cases (particle-steps per second = disks x steps / wall time of the steps):
   a single-rank LAMMPS process runs.
 * ``wide-K``: the paper-720 cell tiled K times in x (N = 720 K disks,
   L = 0.8 K cm, 4 K blades per plate), up to ~1e5 disks.
+* ``--members B``: a protocol fit's members (benchmarks/members_speed.py):
+  the load-series program of ``calibration.protocol_fit`` for B members
+  of the small cell against the driver's chunk on the same system (code
+  ``jaxgran-members``; the ratio ``members: protocol / runner``).
 
 LAMMPS and jaxgran alternate, repetition by repetition, after a warm-up (for
 jaxgran: compilation and one chunk, reported as ``compile_s``; for LAMMPS: a
@@ -302,7 +306,12 @@ def main(argv=None):
                     help="a single-rank LAMMPS paper-720 throughput measured elsewhere (particle-"
                          "steps/s), e.g. on the CPU machine, for ratios where LAMMPS is not run "
                          "(benchmarks/gpu_bench.sh)")
+    ap.add_argument("--members", type=int, default=0,
+                    help="also time a protocol fit's B members against the driver's chunk on "
+                         "the same batch (benchmarks/members_speed.py; 0: do not)")
     a = ap.parse_args(argv)
+    if a.members < 0:
+        ap.error(f"--members must be >= 0, got {a.members}")
     if a.quick:
         a.reps, a.steps, a.batches, a.wide = 2, 1000, "1,16", "4"
     batches = [int(b) for b in a.batches.split(",") if b]
@@ -409,6 +418,19 @@ def main(argv=None):
                                    lammps=l["label"],
                                    lammps_ranks=l["ranks"], deck=l["deck"], copies=l["copies"],
                                    ratio=r["particle_steps_per_s"] / l["particle_steps_per_s"]))
+    if a.members:
+        from benchmarks.members_speed import measure as measure_members
+        m = measure_members(a.members, a.reps)
+        for prog in ("protocol", "runner"):
+            results.append(dict(code="jaxgran-members", case="small", batch=a.members,
+                                n=m["disks"], steps=m["steps"], reps=m["reps"], program=prog,
+                                label=f"B = {a.members} calibration members, {prog}",
+                                **{k: m[prog][k] for k in ("particle_steps_per_s", "spread")}))
+            log(f"  jaxgran-members small B={a.members} {prog}: "
+                f"{m[prog]['particle_steps_per_s']:.3e} particle-steps/s")
+        ratios.append(dict(case="small", batch=a.members, jaxgran="members: protocol",
+                           lammps="members: runner", lammps_ranks="",
+                           ratio=m["ratio_protocol_to_runner"]))
     if a.lammps_ref:
         for r in results:
             if r["code"] == "jaxgran":
