@@ -7,7 +7,7 @@ by 2x in each parameter (issue 31; docs/calibration.md 14).
     python experiments/protocol_fit.py --out DIR [--truth K=..,gamma=..,mu=..]
         [--target-seeds 6] [--seeds 6] [--starts 4] [--params K,gamma,mu]
         [--prepare candidate|fixed] [--warmup-s S] [--record-s S]
-        [--steady-stats force_x_mean,height_mean] [--quick]
+        [--steady-stats force_x_mean,height_mean] [--design N] [--quick]
 
 The truth (default: the small preset with K x 1.3, gamma x 0.8, mu x 0.8)
 prepares the target: packings 100.. settled at the truth's constants, then
@@ -17,7 +17,10 @@ the extra loads 0, 1 and 2 cover weights (0.1 s warm-up, 0.3 s recorded;
 docs/calibration.md 14.6; at 12 mm/s and 1-3 cover weights the largest
 overlap passed the 0.25 d stop bound); ``--steady-stats`` are the shear
 statistics fitted (default the fit's, the force and the cover height;
-``force_x_mean`` alone before 14.6); only the recorded signals are written (DIR/target.h5) and read
+``force_x_mean`` alone before 14.6); ``--design N`` evaluates N
+space-filling points over the box before each start's iteration
+(``fit_protocols(design=N)``, a design seed per start), which starts from
+the best of them and the start; only the recorded signals are written (DIR/target.h5) and read
 back before the fit. The fit runs on packings 0.. of its own (it does not
 know the truth), settled at each candidate's constants (``--prepare
 candidate``, the target's own preparation) or once at the preset's
@@ -84,6 +87,8 @@ def main(argv=None):
     ap.add_argument("--warmup-s", type=float, default=None)
     ap.add_argument("--record-s", type=float, default=None)
     ap.add_argument("--steady-stats", default=None)
+    ap.add_argument("--design", type=int, default=0,
+                    help="space-filling points before each start's iteration (fit_protocols)")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
     base = S.make_spec(PRESET)
@@ -96,6 +101,8 @@ def main(argv=None):
         if steady is not None and not set(steady) <= set(STATISTICS["steady"]):
             raise ValueError(f"--steady-stats: names of {', '.join(STATISTICS['steady'])}, "
                              f"got {a.steady_stats!r}")
+        if a.design < 0:
+            raise ValueError(f"--design must be >= 0, got {a.design}")
         for k in ("warmup_s", "record_s"):
             v = getattr(a, k)
             if v is not None and not (v > 0 or (k == "warmup_s" and v == 0)):
@@ -137,7 +144,8 @@ def main(argv=None):
         r = fit_protocols(target, preset=PRESET, names=names, init=init,
                           box={k: box[k] for k in names}, overrides=list(known.items()),
                           seeds=range(a.seeds), iterations=a.iterations, prepare=a.prepare,
-                          stats={"steady": steady} if steady else None, verbose=True)
+                          stats={"steady": steady} if steady else None, design=a.design,
+                          design_seed=len(res["starts"]), verbose=True)
         row = dict(init_factors=dict(zip(NAMES, factors)), init=init, **r.as_json())
         row["error_rel"] = {k: r.estimate[k] / truth[k] - 1 for k in names}
         row["truth_inside_68"] = {k: bool(r.interval_68[k][0] <= truth[k] <= r.interval_68[k][1])

@@ -126,6 +126,7 @@ def target_file(tmp_path_factory):
     (["--params", "K,K"], "--params must be distinct"),
     (["--preset", "small", "--init", "mu=-1"], "--init: mu must be > 0"),
     (["--steps", "0"], "--steps must be >= 1"),
+    (["--design", "-1"], "--design must be >= 0"),
     ([], "does not name its cell: give --preset"),
     (["--preset", "small", "--set", "K=1e6"], "--set K=... : K is being calibrated"),
 ])
@@ -137,10 +138,27 @@ def test_protocol_target_bad_input_one_line_exit_2(target_file, extra, needle, c
     assert line.startswith("jaxgran: error: ") and needle in line, line
 
 
-def test_packings_flag_is_refused_for_other_targets(capsys, no_build):
-    rc = cli_status(["calibrate", "--quick-signals", "--packings", "4"])
+@pytest.mark.parametrize("flag", ["--packings", "--design"])
+def test_protocol_flags_are_refused_for_other_targets(flag, capsys, no_build):
+    rc = cli_status(["calibrate", "--quick-signals", flag, "4"])
     line = one_line(capsys.readouterr().err)
-    assert rc == 2 and "--packings applies to protocol targets and --quick only" in line
+    assert rc == 2 and f"{flag} applies to protocol targets and --quick only" in line
+
+
+def test_design_points_fill_the_box():
+    """protocol_fit.design_points: inside the box, one point in each of the
+    n slices of every coordinate (a Latin hypercube), the same points for
+    the same seed and others for another."""
+    from jaxgran.calibration.protocol_fit import design_points
+    lo, hi = np.log([0.3, 0.3, 0.3]), np.log([3.0, 2.0, 2.0])
+    n = 10
+    p = design_points(lo, hi, n, seed=3)
+    assert p.shape == (n, 3) and np.all(p >= lo) and np.all(p <= hi)
+    slices = np.floor((p - lo) / (hi - lo) * n)
+    assert all(sorted(slices[:, j]) == list(range(n)) for j in range(3))
+    assert np.array_equal(p, design_points(lo, hi, n, seed=3))
+    assert not np.allclose(p, design_points(lo, hi, n, seed=4))
+    assert design_points(lo, hi, 0).shape == (0, 3)
 
 
 @pytest.mark.parametrize("extra,needle", [

@@ -101,7 +101,8 @@ def test_protocol_fit_refuses_bad_options(tmp_path, capsys):
     for argv, word in ((["--steady-stats", "force_z"], "--steady-stats"),
                        (["--record-s", "0"], "--record-s"),
                        (["--warmup-s", "-1"], "--warmup-s"),
-                       (["--params", "K,K"], "--params")):
+                       (["--params", "K,K"], "--params"),
+                       (["--design", "-2"], "--design")):
         assert mod.main(["--out", str(tmp_path)] + argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and word in err[0], err

@@ -68,7 +68,7 @@ from jaxgran.model import params as P
 from jaxgran.model.health import MAX_OVERLAP
 
 __all__ = ["ProtocolFit", "DEFAULT_STATS", "target_statistics", "fit_protocols", "fit_dt",
-           "levenberg_marquardt"]
+           "design_points", "levenberg_marquardt"]
 
 DEFAULT_STATS = {"ringdown": ("beta",), "steady": ("force_x_mean", "height_mean"),
                  "velocity_step": ("force_before", "force_stepped")}
@@ -90,6 +90,7 @@ class ProtocolFit:
     statistics: dict
     history: list
     evaluations: list
+    design: list
     failures: list
     max_overlap_d: float
     warnings: list
@@ -202,20 +203,24 @@ class _Group:
         per = jnp.stack([st[k].reshape(len(self.loads), self.n) for k in self.stats], 1)
         return per.reshape(-1, self.n), health
 
-    def evaluate(self, logx, *, rejacobian: float, crn_step: float, upper):
-        """``(mean [R], se [R], dmean/dlogx [R, P], points)``: ``points`` every
-        program run of this call, ``(logx, stats [R, n], overlap [B])``.
+    def evaluate(self, logx, *, rejacobian: float, crn_step: float, upper,
+                 jacobian: bool = True):
+        """``(mean [R], se [R], dmean/dlogx [R, P] | None, points)``: ``points``
+        every program run of this call, ``(logx, stats [R, n], overlap [B])``.
         The differences of a sheared group re-settle at each shifted point
         when ``prepare`` is "candidate" (the derivative then carries the
-        preparation's share); jacfwd holds the packing."""
+        preparation's share); jacfwd holds the packing. ``jacobian=False``:
+        the statistics only (a design point)."""
         logx = jnp.asarray(logx)
         state = self.state(logx)
-        if self.estimator == "jacfwd":
+        if self.estimator == "jacfwd" and jacobian:
             J, (per, health) = self._jacfwd(logx, state)
         else:
             per, health = self._stats(logx, state)
         per = np.asarray(per, np.float64)
         points = [(np.asarray(logx, np.float64), per, np.asarray(health["overlap"], np.float64))]
+        if not jacobian:
+            return per.mean(-1), per.std(-1, ddof=1) / math.sqrt(self.n), None, points
         if self.estimator != "jacfwd":
             x = np.asarray(logx)
             if self.jac is None or np.max(np.abs(x - self.jac_at)) > rejacobian:
@@ -237,6 +242,21 @@ class _Group:
         se = per.std(-1, ddof=1) / math.sqrt(self.n)
         J = np.asarray(J, np.float64) if self.estimator == "jacfwd" else self.jac * mean[:, None]
         return mean, se, J, points
+
+
+def design_points(lo, hi, n: int, *, seed: int = 0) -> np.ndarray:
+    """``[n, d]`` points of a Latin hypercube over the box ``[lo, hi]`` (log
+    units), its centred discrepancy lowered by random coordinate swaps
+    (scipy.stats.qmc.LatinHypercube, ``optimization="random-cd"``,
+    ``seed``): one point in each of ``n`` slices of every coordinate, and
+    space-filling, so that an emulator fitted to them does not extrapolate
+    far from every evaluation."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    if n == 0:
+        return np.zeros((0, lo.size))
+    from scipy.stats import qmc
+    u = qmc.LatinHypercube(d=lo.size, optimization="random-cd", seed=seed).random(n)
+    return lo + u * (hi - lo)
 
 
 def levenberg_marquardt(evaluate, x0, lo, hi, *, iterations: int, max_step: float, tol: float,
@@ -291,7 +311,8 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
                   seeds=range(6), stats: dict | None = None, overrides=(), box: dict | None = None,
                   iterations: int = 8, max_step: float = 0.5, tol: float = 5e-3,
                   crn_step: float = math.log(1.4), rejacobian: float = 0.2,
-                  prepare: str = "candidate", progress=None, verbose: bool = False) -> ProtocolFit:
+                  prepare: str = "candidate", design: int = 0, design_seed: int = 0,
+                  progress=None, verbose: bool = False) -> ProtocolFit:
     """Fit ``names`` to every experiment of ``target`` (module docstring).
 
     ``init``: the starting values; ``box``: ``{name: (lo, hi)}`` (default
@@ -300,6 +321,11 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     statistics}`` (default ``DEFAULT_STATS``); ``prepare``: "candidate"
     (the members of every run settled at that run's values, as the
     target's at its own) or "fixed" (settled once at ``overrides``);
+    ``design``: that many points of :func:`design_points` (``design_seed``)
+    over the box, evaluated with ``init`` (statistics only) before the
+    iteration, which then starts from the one of them with the least
+    ``|r|``: they find the region without a derivative and give the
+    emulator evaluations over the whole box (``design`` in the result);
     ``progress``: a callable ``(iteration, values, |r|)``.
     """
     t0 = time.time()
@@ -314,6 +340,8 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     stats = dict(DEFAULT_STATS, **(stats or {}))
     for kind, st in stats.items():
         check_allowed(tuple(st), STATISTICS.get(kind, ()), f"{kind} statistic")
+    if not (isinstance(design, int) and design >= 0):
+        raise P.ParameterError(f"design must be a whole number >= 0, got {design!r}")
     if prepare not in ("candidate", "fixed"):
         raise P.ParameterError(f"prepare must be 'candidate' or 'fixed', got {prepare!r}")
     seeds = list(seeds)
@@ -356,11 +384,11 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     evaluations, history, failures = [], [], []
     n_runs, worst = 0, 0.0
 
-    def evaluate(logx):
+    def evaluate(logx, jacobian=True):
         nonlocal n_runs, worst
         try:
-            out = [g.evaluate(logx, rejacobian=rejacobian, crn_step=crn_step, upper=hi)
-                   for g in groups]
+            out = [g.evaluate(logx, rejacobian=rejacobian, crn_step=crn_step, upper=hi,
+                              jacobian=jacobian) for g in groups]
         except SimulationError as e:
             failures.append(dict(values={k: float(np.exp(logx[i])) for i, k in
                                          enumerate(names)}, error=str(e).splitlines()[0]))
@@ -370,7 +398,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
             return None
         mean = np.concatenate([o[0] for o in out])
         se = np.concatenate([o[1] for o in out])
-        J = np.concatenate([o[2] for o in out])
+        J = np.concatenate([o[2] for o in out]) if jacobian else None
         for gi, o in enumerate(out):
             for x, per, ov in o[3]:
                 evaluations.append(dict(group=gi, rows=groups[gi].rows(),
@@ -381,7 +409,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
                 n_runs += 1
         overlap = max(float(np.max(o[3][0][2])) for o in out)
         w = np.sqrt(t_se ** 2 + se ** 2)
-        return (mean - t_mean) / w, J / w[:, None], mean, se, overlap
+        return (mean - t_mean) / w, None if J is None else J / w[:, None], mean, se, overlap
 
     def accepted(it, logx, out, lam):
         r, J, m, se_m, overlap = out
@@ -396,8 +424,24 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
         if progress is not None:
             progress(it, values, float(np.linalg.norm(r)))
 
+    x0 = np.log([float(init[k]) for k in names])
+    designed = []
+    points = [x0] + list(design_points(lo, hi, design, seed=design_seed)) if design else []
+    for i, x in enumerate(points):
+        out = evaluate(x, jacobian=False)
+        designed.append(dict(values={k: float(np.exp(x[j])) for j, k in enumerate(names)},
+                             norm_r=None if out is None else float(np.linalg.norm(out[0])),
+                             wall_s=time.time() - t0))
+        if verbose:
+            print(f"  design point {i}/{design}{' (init)' if i == 0 else ''}: " + ", ".join(
+                f"{k} = {v:.6g}" for k, v in designed[-1]["values"].items())
+                + ("" if out is None else f", |r| = {designed[-1]['norm_r']:.3g}")
+                + f", {time.time() - t0:.0f} s", flush=True)
+    ok = [d for d in designed if d["norm_r"] is not None]
+    if ok:
+        x0 = np.log([min(ok, key=lambda d: d["norm_r"])["values"][k] for k in names])
     logx, (r, J, m, se_m, overlap) = levenberg_marquardt(
-        evaluate, np.log([float(init[k]) for k in names]), lo, hi, iterations=iterations,
+        evaluate, x0, lo, hi, iterations=iterations,
         max_step=max_step, tol=tol, on_accept=accepted)
     cov = np.linalg.pinv(J.T @ J)
     sd = np.sqrt(np.diag(cov))
@@ -422,7 +466,8 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
         rows=rows, estimators=estimators,
         statistics=dict(target_mean=t_mean.tolist(), target_se=t_se.tolist(),
                         member_mean=m.tolist(), member_se=se_m.tolist(), residuals=r.tolist()),
-        history=history, evaluations=evaluations, failures=failures, max_overlap_d=worst,
+        history=history, evaluations=evaluations, design=designed, failures=failures,
+        max_overlap_d=worst,
         warnings=warnings,
         program_runs=n_runs, box={k: list(v) for k, v in box.items()}, prepare=prepare,
         wall_s=time.time() - t0)

@@ -37,8 +37,9 @@ def command(args) -> int:
     oracle)."""
     if args.quick or (args.target and PT.is_protocol_target(common.csv(args.target, "target"))):
         return _protocols(args)
-    if args.packings is not None:
-        raise P.ParameterError("--packings applies to protocol targets and --quick only")
+    for flag in ("packings", "design"):
+        if getattr(args, flag, None) is not None:
+            raise P.ParameterError(f"--{flag} applies to protocol targets and --quick only")
     args.params = args.params or "K,gamma"
     if args.quick_signals or (args.target and not _is_oracle_target(args.target)):
         return _signals(args)
@@ -274,6 +275,8 @@ def _protocols(args) -> int:
                                "are its own")
     if args.packings is not None and args.packings < 2:
         raise P.ParameterError(f"--packings must be >= 2 (an error bar), got {args.packings}")
+    if args.design is not None and args.design < 0:
+        raise P.ParameterError(f"--design must be >= 0, got {args.design}")
     box = None
     if args.quick:
         if args.preset is not None or args.overrides:
@@ -301,6 +304,7 @@ def _protocols(args) -> int:
     bar = Progress(steps, "calibrate", enabled=not args.quiet)
     res = fit_protocols(target, preset=preset, names=names, init=init, overrides=overrides,
                         box=box, seeds=range(n_pack), iterations=steps,
+                        design=args.design or 0,
                         progress=lambda it, v, r: bar.update(it + 1, f"|r| = {r:.3g}"))
     bar.close()
     info = res.as_json()

@@ -235,6 +235,10 @@ def build_parser():
     ca.add_argument("--packings", type=int, default=None, metavar="N",
                     help="protocol targets: the calibrator's own packings, seeds 0..N-1 "
                          "(default 6; --quick 3)")
+    ca.add_argument("--design", type=int, default=None, metavar="N",
+                    help="protocol targets: N space-filling points over the box evaluated before "
+                         "the iteration, which starts from the best of them and the initial "
+                         "values (default 0)")
     ca.add_argument("--window", default=None, metavar="T0,T1",
                     help="signals targets: use only the records with T0 <= time <= T1 (s, the "
                          "target's own time axis)")
