@@ -10,9 +10,11 @@ is read: no states, no parameters. Two forms on disk, version
 * HDF5: root attributes ``format = "jaxgran-protocol-target"`` and
   ``version`` (2; version 1, whose ringdowns gave the mode fit's lag as
   ``lag_records`` in samples, is read with that lag converted to
-  ``lag_s``); ``/experiments/<i>`` groups with the attribute ``protocol``
-  (the protocol as JSON) and ``/experiments/<i>/records/<j>/<signal>``
-  datasets;
+  ``lag_s``), optionally ``preset`` and ``source`` (what made the file,
+  written from ``ProtocolTarget.source``; informational: the reader's
+  ``source`` is the path it read); ``/experiments/<i>`` groups with the
+  attribute ``protocol`` (the protocol as JSON) and
+  ``/experiments/<i>/records/<j>/<signal>`` datasets;
 * CSV: one file per record, with the lines ``# format =
   jaxgran-protocol-target``, ``# version = 2``, ``# protocol = {...}``
   (JSON) and ``# experiment = <label>`` (records of one experiment share
@@ -113,6 +115,8 @@ def write_protocol_target(path, target: ProtocolTarget) -> None:
         f.attrs["version"] = FORMAT_VERSION
         if target.preset:
             f.attrs["preset"] = target.preset
+        if target.source:
+            f.attrs["source"] = target.source
         for i, e in enumerate(target.experiments):
             g = f.create_group(f"experiments/{i}")
             g.attrs["protocol"] = json.dumps(PR.as_dict(e.protocol))

@@ -45,6 +45,7 @@ from jaxgran.model import params as P
 from jaxgran.model.advance import Forward, records_multiple
 
 __all__ = ["SteadyShear", "VelocityStep", "Ringdown", "load_series", "protocol_specs", "as_dict",
+           "protocol_records",
            "member_params", "build_members",
            "make_protocol", "from_dict", "KINDS"]
 
@@ -231,6 +232,17 @@ def _records(seconds, record_dt, mult):
     return -(-n // mult) * mult
 
 
+def protocol_records(protocol, record_dt: float, mult: int = 1) -> tuple:
+    """``(n_pre, n_rec)``: the records of ``protocol``'s preparation (the
+    warm-up, the ringdown's relaxation) and of its record at the record
+    interval ``record_dt`` [s], each ``round(seconds / record_dt)`` rounded
+    up to a multiple of ``mult`` (``records_multiple`` of the system's
+    config): the counts :func:`make_protocol` runs, so that another code
+    (benchmarks/lammps/in.protocol) runs the same steps."""
+    pre_s, rec_s = protocol.phases()
+    return _records(pre_s, record_dt, mult), _records(rec_s, record_dt, mult)
+
+
 def make_protocol(system, protocol, *, policy=Forward()):
     """``run(params, state=None) -> (signals, health)``: ``protocol`` from
     the settled states of ``system`` (batched; ``state``: other states of
@@ -244,8 +256,7 @@ def make_protocol(system, protocol, *, policy=Forward()):
         raise ValueError("make_protocol runs a batched system")
     mult = records_multiple(cfg)
     rec_dt = cfg.record_every * float(system.spec["dt"])
-    pre_s, rec_s = protocol.phases()
-    n_pre, n_rec = _records(pre_s, rec_dt, mult), _records(rec_s, rec_dt, mult)
+    n_pre, n_rec = protocol_records(protocol, rec_dt, mult)
     names = protocol.signals
     window = make_window(system, lambda p, sig: {k: sig[k] for k in names}, policy=policy,
                          burn=getattr(protocol, "burn", None))
