@@ -122,3 +122,54 @@ def test_disk_walls_deck_inputs(spec, tmp_path):
     thin_pos, thin_cy = lattice_packing(spec, 0)
     with pytest.raises(ValueError, match="overlaps the wall disks"):
         write_inputs_disks(spec, dict(pos=thin_pos, cover_y=thin_cy), tmp_path, n_warm=0, n_run=10)
+
+
+def test_extra_load_and_schedule(spec, tmp_path):
+    # The extra load goes to in.shear as the variable load (the deck's cover
+    # atom gets v_fcy - load); in.shear_disks has no load and refuses it;
+    # drive schedule steps are refused by every deck.
+    from benchmarks.lammps.make_inputs import write_inputs_disks
+    loaded = {**spec, "cover_load": 123.5}
+    assert constants(loaded)["load"] == 123.5 and constants(spec)["load"] == 0.0
+    pos, cover_y = lattice_packing(spec, 0)
+    args = write_inputs(loaded, dict(pos=pos, cover_y=cover_y), tmp_path, n_warm=0, n_run=10)
+    assert float(dict(zip(args[1::3], args[2::3]))["load"]) == 123.5
+    sp = make_spec("paper-720", [("K", 0.0), ("blade_thickness", spec["d"]), ("cover_load", 1.0)])
+    pos, cover_y = lattice_packing(sp, 0)
+    with pytest.raises(ValueError, match="cover_load"):
+        write_inputs_disks(sp, dict(pos=pos, cover_y=cover_y), tmp_path, n_warm=0, n_run=10)
+    for name, value in (("step_duration", 0.01), ("load_step", 5.0)):
+        with pytest.raises(ValueError, match="schedule"):
+            constants({**spec, name: value})
+
+
+def test_protocol_deck_inputs(tmp_path):
+    # in.protocol's variables from a jaxgran protocol: steps = records x
+    # record_every; the ringdown's drag as fix viscous gamma = drag m_disk,
+    # scaled by M / m_disk on the cover (jaxgran's drag force is -drag m v
+    # on every body); the protocol's own spec is required.
+    from benchmarks.lammps.make_inputs import write_protocol_inputs
+    from jaxgran.engine import protocols as PR
+    rd = PR.Ringdown(kick_cm_s=0.02, relax_drag=500.0, load_dyn=7.0)
+    sp = PR.protocol_specs("small", rd, 1, overrides=[("K", 0.0)])[0]
+    pos, cover_y = lattice_packing(sp, 0)
+    pk = dict(pos=pos, cover_y=cover_y)
+    args = write_protocol_inputs(sp, pk, tmp_path, rd, n_prep=3, n_rec=5)
+    var = dict(zip(args[1::3], args[2::3]))
+    every = sp["record_every"]
+    assert (int(var["ringdown"]), int(var["nprep"]), int(var["nrec"]), int(var["every"])) == \
+        (1, 3 * every, 5 * every, every)
+    assert math.isclose(float(var["gdisk"]), 500.0 * sp["disk_mass"], rel_tol=1e-12)
+    assert math.isclose(float(var["covscale"]) * sp["disk_mass"], sp["cover_mass"], rel_tol=1e-12)
+    assert (float(var["kick"]), float(var["load"])) == (0.02, 7.0)
+    st = PR.SteadyShear(4.0, load_dyn=10.0)
+    ssp = PR.protocol_specs("small", st, 1, overrides=[("K", 0.0)])[0]
+    args = write_protocol_inputs(ssp, pk, tmp_path, st, n_prep=0, n_rec=2)
+    var = dict(zip(args[1::3], args[2::3]))
+    assert (int(var["ringdown"]), float(var["gdisk"]), float(var["load"])) == (0, 0.0, 10.0)
+    geom = (tmp_path / "geom.in").read_text()
+    assert "variable cx equal 0.4*" in geom                       # 4 mm/s
+    with pytest.raises(ValueError, match="protocol_specs"):
+        write_protocol_inputs(sp, pk, tmp_path, st, n_prep=0, n_rec=2)
+    with pytest.raises(ValueError, match="velocity_step"):
+        write_protocol_inputs(ssp, pk, tmp_path, PR.VelocityStep(4.0, 12.0), n_prep=0, n_rec=2)

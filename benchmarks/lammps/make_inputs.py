@@ -1,5 +1,7 @@
 """Write the LAMMPS inputs of a jaxgran system: data file, geometry include,
-and the -var arguments of ``in.shear``.
+and the -var arguments of ``in.shear`` (``write_inputs``), ``in.protocol``
+(``write_protocol_inputs``: jaxgran's steady and ringdown protocols) or
+``in.shear_disks`` (``write_inputs_disks``).
 
     from benchmarks.lammps.make_inputs import write_inputs
     args = write_inputs(spec, packing, workdir, n_warm=..., n_run=..., ...)
@@ -20,11 +22,17 @@ import numpy as np
 
 DECK = Path(__file__).with_name("in.shear")
 DISKS_DECK = Path(__file__).with_name("in.shear_disks")
+PROTOCOL_DECK = Path(__file__).with_name("in.protocol")
 EPS = 1e-4  # blade half-width, in d (a blade is a segment in jaxgran)
 
 
 def constants(spec: dict) -> dict:
-    """LAMMPS coefficients of a monodisperse jaxgran spec (CGS)."""
+    """LAMMPS coefficients of a monodisperse jaxgran spec (CGS); ValueError
+    naming what the decks cannot run (K, rotation, thick blades, schedule
+    steps). ``load``: the extra downward force on the cover beside its
+    weight (``cover_load``, drive.extra_load), which in.shear and
+    in.protocol apply (in.shear_disks does not: write_inputs_disks refuses
+    it)."""
     d, Y, gamma = spec["d"], spec["Y"], spec["gamma"]
     if spec.get("K", 0.0) != 0.0:
         raise ValueError(f"K must be 0 for the LAMMPS comparison (no capillary bonds there), got {spec['K']}")
@@ -32,15 +40,17 @@ def constants(spec: dict) -> dict:
         raise ValueError("rotation must be off for the LAMMPS deck (fix nve, omega = 0)")
     if spec.get("blade_thickness", 0.0) != 0.0:
         raise ValueError("blade_thickness must be 0 for the LAMMPS deck")
-    if spec.get("cover_load", 0.0) != 0.0:
-        raise ValueError("cover_load must be 0 for the LAMMPS deck (its cover feels its weight "
-                         f"only), got {spec['cover_load']}")
+    if spec.get("step_duration", 0.0) != 0.0 or spec.get("load_step", 0.0) != 0.0:
+        raise ValueError("the LAMMPS decks have no drive schedule steps: step_duration and "
+                         f"load_step must be 0, got {spec.get('step_duration')}, "
+                         f"{spec.get('load_step')}")
     r = d / 2
     r_pair = r / 2                       # r_eff of two equal disks
     return dict(kn=Y * r_pair, kt=spec["kt_ratio"] * Y * r_pair, gn=gamma / r_pair,
                 knw=Y * r, ktw=spec["kt_ratio"] * Y * r, gnw=gamma / r, mu=spec["mu"],
                 dt=spec["dt"], g=spec["gravity"], vx=spec["cover_velocity"],
-                tramp=spec["ramp_time"], mdisk=spec["disk_mass"], mcover=spec["cover_mass"])
+                tramp=spec["ramp_time"], mdisk=spec["disk_mass"], mcover=spec["cover_mass"],
+                load=float(spec.get("cover_load", 0.0)))
 
 
 def write_inputs(spec: dict, packing: dict, workdir, *, n_warm: int, n_run: int,
@@ -52,6 +62,20 @@ def write_inputs(spec: dict, packing: dict, workdir, *, n_warm: int, n_run: int,
 
     ``blades=False`` leaves the blades out (flat plates only): not the
     paper's cell, a bound on what LAMMPS costs without its region walls."""
+    c = write_cell(spec, packing, workdir, n_steps=n_warm + n_run, blades=blades)
+    d = spec["d"]
+    var = dict(data="data.shear", geom="geom.in", walls="walls.in", kn=c["kn"], kt=c["kt"], gn=c["gn"],
+               knw=c["knw"], ktw=c["ktw"], gnw=c["gnw"], mu=c["mu"], dt=c["dt"], g=c["g"],
+               vx=c["vx"], load=c["load"], skin=skin_d * d, nwarm=n_warm, nrun=n_run,
+               thermo_every=thermo_every, out=out, dump_every=dump_every, blades=int(blades))
+    return _as_args(var)
+
+
+def write_cell(spec: dict, packing: dict, workdir, *, n_steps: int, blades: bool = True) -> dict:
+    """Write the cell of in.shear and in.protocol (``data.shear``,
+    ``geom.in``, ``walls.in``) into ``workdir`` for a run of ``n_steps``
+    steps (the cover blades' copies cover its travel); return
+    ``constants(spec)``."""
     w = Path(workdir)
     w.mkdir(parents=True, exist_ok=True)
     N, L, h, d = spec["N"], spec["L"], spec["h"], spec["d"]
@@ -72,7 +96,7 @@ def write_inputs(spec: dict, packing: dict, workdir, *, n_warm: int, n_run: int,
     nb = spec["n_blades"]
     s = L / nb
     eps = EPS * d
-    travel = c["vx"] * (n_warm + n_run) * c["dt"]
+    travel = c["vx"] * n_steps * c["dt"]
     move = "move v_cx v_cy NULL units box"
     g = [f"set group disks mass {c['mdisk']!r}", f"set group cov mass {c['mcover']!r}",
          # The imposed cover displacement, start-up ramp included (jaxgran's
@@ -118,11 +142,42 @@ def write_inputs(spec: dict, packing: dict, workdir, *, n_warm: int, n_run: int,
                      + "+".join(f"c_cf{comp}[{i + 1}]" for i in range(len(cover))) + ")")
     (w / "walls.in").write_text("\n".join(walls) + "\n")
     (w / "geom.in").write_text("\n".join(g) + "\n")
+    return c
 
-    var = dict(data="data.shear", geom="geom.in", walls="walls.in", kn=c["kn"], kt=c["kt"], gn=c["gn"],
-               knw=c["knw"], ktw=c["ktw"], gnw=c["gnw"], mu=c["mu"], dt=c["dt"], g=c["g"],
-               vx=c["vx"], skin=skin_d * d, nwarm=n_warm, nrun=n_run,
-               thermo_every=thermo_every, out=out, dump_every=dump_every, blades=int(blades))
+
+def write_protocol_inputs(spec: dict, packing: dict, workdir, protocol, *, n_prep: int,
+                          n_rec: int, skin_d: float = 0.2, out: str = "lmp") -> list[str]:
+    """Write the cell (``write_cell``) into ``workdir`` and return the
+    ``-var`` arguments of ``in.protocol`` for ``protocol`` (a jaxgran
+    ``SteadyShear`` or ``Ringdown``, jaxgran.engine.protocols) run on
+    ``spec``: ``n_prep`` records of preparation (the steady warm-up, the
+    ringdown's relaxation) and ``n_rec`` recorded, of ``spec["record_every"]``
+    steps each (protocols.protocol_records gives jaxgran's counts).
+
+    ``spec`` must be the protocol's own (protocols.protocol_specs: its
+    cover_velocity and cover_load are the protocol's); ValueError
+    otherwise, and for a protocol the deck does not run (velocity_step)."""
+    kind = getattr(protocol, "kind", None)
+    if kind not in ("steady", "ringdown"):
+        raise ValueError(f"in.protocol runs steady and ringdown protocols, not {kind!r}")
+    vx = protocol.velocity_mm_s / 10.0 if kind == "steady" else 0.0
+    if not (math.isclose(spec["cover_velocity"], vx, rel_tol=1e-12, abs_tol=0.0)
+            and float(spec.get("cover_load", 0.0)) == float(protocol.load_dyn)):
+        raise ValueError(f"spec (cover_velocity {spec['cover_velocity']!r} cm/s, cover_load "
+                         f"{spec.get('cover_load', 0.0)!r} dyn) is not the {kind} protocol's "
+                         f"({vx!r} cm/s, {protocol.load_dyn!r} dyn): make it with "
+                         "protocols.protocol_specs")
+    if n_prep < 0 or n_rec <= 0:
+        raise ValueError(f"n_prep must be >= 0 and n_rec > 0, got {n_prep}, {n_rec}")
+    every = int(spec["record_every"])
+    c = write_cell(spec, packing, workdir, n_steps=(n_prep + n_rec) * every)
+    drag = float(protocol.relax_drag) if kind == "ringdown" else 0.0
+    var = dict(data="data.shear", geom="geom.in", walls="walls.in", kn=c["kn"], kt=c["kt"],
+               gn=c["gn"], knw=c["knw"], ktw=c["ktw"], gnw=c["gnw"], mu=c["mu"], dt=c["dt"],
+               g=c["g"], skin=skin_d * spec["d"], load=c["load"],
+               ringdown=int(kind == "ringdown"), nprep=n_prep * every, nrec=n_rec * every,
+               every=every, gdisk=drag * c["mdisk"], covscale=c["mcover"] / c["mdisk"],
+               kick=float(protocol.kick_cm_s) if kind == "ringdown" else 0.0, out=out)
     return _as_args(var)
 
 
@@ -172,6 +227,9 @@ def write_inputs_disks(spec: dict, packing: dict, workdir, *, n_warm: int, n_run
     # The deck's blades are d wide whatever the spec says; the overlap test
     # below is what guards the packing.
     c = constants({**spec, "blade_thickness": 0.0})
+    if c["load"] != 0.0:
+        raise ValueError("cover_load must be 0 for in.shear_disks (its rigid cover feels its "
+                         f"weight only), got {c['load']}")
     pos = np.asarray(packing["pos"], float)[:N]
     cy0 = float(packing["cover_y"])
     fixed, cover = wall_disks(spec, cy0)
