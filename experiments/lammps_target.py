@@ -243,8 +243,8 @@ def main(argv=None):
     settle_s = time.perf_counter() - t0
     runs = [run_velocity(specs[v], start, v, n_warm, n_run, out, a.seed) for v in velocities]
     keys = ("preset", "N", "L", "h", "d", "n_blades", "blade_thickness", "Y", "kt_ratio", "gamma",
-            "mu", "K", "dt", "record_every", "gravity", "disk_mass", "cover_mass", "ramp_time",
-            "rotation", "dtype")
+            "mu", "K", "cover_load", "dt", "record_every", "gravity", "disk_mass", "cover_mass",
+            "ramp_time", "rotation", "dtype")
     info = dict(
         command=" ".join([Path(sys.executable).name] + sys.argv),
         date=time.strftime("%Y-%m-%d %H:%M:%S"), machine=platform.processor() or platform.machine(),
