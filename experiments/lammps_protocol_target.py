@@ -106,8 +106,10 @@ def default_constants(preset: str = PRESET) -> list:
 def default_protocols(preset: str = PRESET, quick: bool = False) -> list:
     """``[(label, protocol)]``: quick.protocol_series of ``preset`` (its
     cover weight sets the loads); ``quick``: every record and the steady
-    warm-up QUICK_RECORD_S."""
-    out = Q.protocol_series(P.preset(preset))
+    warm-up QUICK_RECORD_S; every one with ``zero_springs`` (what LAMMPS
+    runs: its data file has no springs)."""
+    out = [(lab, dataclasses.replace(p, zero_springs=True))
+           for lab, p in Q.protocol_series(P.preset(preset))]
     return [(lab, quick_version(p)) for lab, p in out] if quick else out
 
 
@@ -223,22 +225,18 @@ def record_counts(preset: str, protocol, overrides, seeds) -> tuple:
     return specs, starts, n_prep, n_rec
 
 
-def jaxgran_records(preset: str, protocol, overrides, seeds, starts, *, switches=(),
-                    zero_springs: bool = True) -> list:
+def jaxgran_records(preset: str, protocol, overrides, seeds, starts, *, switches=()) -> list:
     """jaxgran's records of ``protocol`` from ``starts`` (the LAMMPS runs'
     packings, not re-settled) at ``overrides`` plus ``switches`` (e.g.
     ``[("half_step_dashpot", True), ("dtype", "float64")]``), the tangential
-    springs zeroed where ``zero_springs`` (LAMMPS's data file has none); a
-    list of ``{signal: [T]}``, one per seed."""
+    springs zeroed where the protocol's ``zero_springs`` says (a LAMMPS
+    target's do: its data file has none); a list of ``{signal: [T]}``, one
+    per seed."""
     import jax
-    import jax.numpy as jnp
     specs = PR.protocol_specs(preset, protocol, len(seeds),
                               overrides=list(overrides) + list(switches))
     system = assemble(specs, list(seeds), list(starts), batched=True)
-    st = system.state
-    if zero_springs:
-        st = st.set(hist=jnp.zeros_like(st.hist), wall_hist=jnp.zeros_like(st.wall_hist))
-    sig, _ = PR.make_protocol(system, protocol)(system.params, st)
+    sig, _ = PR.make_protocol(system, protocol)(system.params)
     sig = jax.tree.map(np.asarray, sig)
     return PT.records_from_run(protocol, sig, range(len(seeds)))
 
@@ -278,6 +276,9 @@ def main(argv=None):
         check_protocols(protocols)
         if a.quick and a.protocols:
             protocols = [(lab, quick_version(p)) for lab, p in protocols]
+        # LAMMPS's data file carries no tangential springs: the target says
+        # so, and a fit's members start the same way (protocols.zero_springs).
+        protocols = [(lab, dataclasses.replace(p, zero_springs=True)) for lab, p in protocols]
         specs0 = [PR.protocol_specs(a.preset, p, 1, overrides=overrides)[0] for _, p in protocols]
         for sp in specs0:
             constants(sp)                       # what the deck cannot run: K, rotation, ...

@@ -93,6 +93,8 @@ def test_ringdown_trace_is_jaxgrans(quick):
     from jaxgran.calibration.protocol_targets import read_protocol_target
     e = read_protocol_target(out).experiments[0]
     assert e.protocol.kind == "ringdown"
+    # The target names its preparation: LAMMPS's packings have no springs.
+    assert all(x.protocol.zero_springs for x in read_protocol_target(out).experiments)
     seeds = list(mod.SEEDS[:2])
     ov = mod.default_constants()
     _, starts, _, _ = mod.record_counts("small", e.protocol, ov, seeds)
@@ -121,7 +123,7 @@ def test_relaxed_cover_under_a_load_is_jaxgrans(quick, tmp_path):
     seeds = [mod.SEEDS[1]]
     spec0 = PR.protocol_specs("small", PR.Ringdown(), 1, overrides=ov)[0]
     mg = spec0["cover_mass"] * spec0["gravity"]
-    prot = PR.Ringdown(record_s=0.002, load_dyn=mg)
+    prot = PR.Ringdown(record_s=0.002, load_dyn=mg, zero_springs=True)
     specs, starts, n_prep, n_rec = mod.record_counts("small", prot, ov, seeds)
     rl = mod.run_one(specs[0], starts[0], prot, n_prep, n_rec, tmp_path)["record"]
     rj = mod.jaxgran_records("small", prot, ov, seeds, starts, switches=SWITCHES)[0]

@@ -25,6 +25,14 @@ preparation, warm-up and record window -- and never another one.
   starts from its own equilibrium (its kick, not a re-equilibration,
   excites the mode); it is contracting, so derivatives go through it.
 
+Every protocol has ``zero_springs`` (default False): the tangential
+springs of the settled packing (pair and wall, ``State.hist`` and
+``wall_hist``) set to 0 before it starts, as a code whose packing file
+carries no contact history starts (LAMMPS's data file). It is part of the
+preparation: on the quick's packings it moves the ringdown's mode from
+54.2 / 106.3 Hz (springs kept) to 60.1 / 115.1 Hz (docs/performance.md
+1.2), so a target made that way must be fitted that way.
+
 Signals: ``[B, T]`` arrays per name (``time`` included), ``T`` records of
 ``record_every`` steps. Health: ``nbr_error [B]``, ``disp_ratio [B]``,
 ``overlap [B]`` (largest overlap / d) over the whole protocol.
@@ -53,6 +61,11 @@ SHEAR_SIGNALS = ("time", "cover_force_x", "cover_force_y", "cover_height")
 RINGDOWN_SIGNALS = ("time", "cover_height", "cover_force_y")
 
 
+def _flag(name, value):
+    if not isinstance(value, (bool, np.bool_)):
+        raise P.ParameterError(f"{name} must be true or false, got {value!r}")
+
+
 def _positive(name, value, strict=True):
     ok = value > 0 if strict else value >= 0
     if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
@@ -67,6 +80,7 @@ class SteadyShear:
     load_dyn: float = 0.0
     warmup_s: float = 0.05
     record_s: float = 0.1
+    zero_springs: bool = False
     kind = "steady"
     signals = SHEAR_SIGNALS
 
@@ -74,6 +88,7 @@ class SteadyShear:
         _positive("velocity_mm_s", self.velocity_mm_s)
         _positive("warmup_s", self.warmup_s, strict=False)
         _positive("record_s", self.record_s)
+        _flag("zero_springs", self.zero_springs)
 
     def overrides(self) -> list:
         return [("cover_velocity", self.velocity_mm_s / 10.0), ("cover_load", self.load_dyn)]
@@ -94,6 +109,7 @@ class VelocityStep:
     before_s: float = 0.02
     step_s: float = 0.05
     after_s: float = 0.05
+    zero_springs: bool = False
     kind = "velocity_step"
     signals = SHEAR_SIGNALS
 
@@ -103,6 +119,7 @@ class VelocityStep:
         for n in ("warmup_s", "before_s", "after_s"):
             _positive(n, getattr(self, n), strict=False)
         _positive("step_s", self.step_s)
+        _flag("zero_springs", self.zero_springs)
 
     def overrides(self) -> list:
         return [("cover_velocity", self.v1_mm_s / 10.0), ("cover_load", self.load_dyn),
@@ -127,6 +144,7 @@ class Ringdown:
     record_s: float = 0.1
     load_dyn: float = 0.0
     lag_s: float = 1.7e-3
+    zero_springs: bool = False
     kind = "ringdown"
     signals = RINGDOWN_SIGNALS
 
@@ -136,6 +154,7 @@ class Ringdown:
         _positive("relax_drag", self.relax_drag, strict=False)
         _positive("record_s", self.record_s)
         _positive("lag_s", self.lag_s)
+        _flag("zero_springs", self.zero_springs)
 
     def lag_samples(self, record_dt: float) -> int:
         """The mode fit's lag in samples of spacing ``record_dt`` (>= 1)."""
@@ -261,9 +280,13 @@ def make_protocol(system, protocol, *, policy=Forward()):
     window = make_window(system, lambda p, sig: {k: sig[k] for k in names}, policy=policy,
                          burn=getattr(protocol, "burn", None))
     state0 = system.state
+    zero = bool(getattr(protocol, "zero_springs", False))
 
     @jax.jit
     def program(params, state):
+        if zero:
+            state = state.set(hist=jnp.zeros_like(state.hist),
+                              wall_hist=jnp.zeros_like(state.wall_hist))
         _, sig, health = window(params, state, n_pre, n_rec)
         return sig, health
 
