@@ -48,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran.engine import system as S
+from jaxgran.engine.batching import batch_sharding
 from jaxgran.engine.windows import make_window
 from jaxgran.model import params as P
 from jaxgran.model.advance import Forward, records_multiple
@@ -173,8 +174,9 @@ class Ringdown:
         if n_relax:
             s, _ = advance(p.set(drag=jnp.asarray(self.relax_drag, p.drag.dtype)), s, n_relax)
         z = jnp.zeros_like
-        s = s.set(vel=z(s.vel), omega=z(s.omega),
-                  cover_vy=jnp.asarray(self.kick_cm_s, s.cover_vy.dtype))
+        # z(...) + kick keeps cover_vy a per-member value under the batch's
+        # shard_map (a bare constant is not, and the advance's loop refuses it).
+        s = s.set(vel=z(s.vel), omega=z(s.omega), cover_vy=z(s.cover_vy) + self.kick_cm_s)
         # The dashpots see the kick at once: the forces of the kicked state,
         # not the ones before it (else the first half kick misses half a step
         # of damping, an error of order c dt / M).
@@ -277,8 +279,12 @@ def make_protocol(system, protocol, *, policy=Forward()):
     rec_dt = cfg.record_every * float(system.spec["dt"])
     n_pre, n_rec = protocol_records(protocol, rec_dt, mult)
     names = protocol.signals
+    # Sharded over the devices as the driver's chunks and the sweeps'
+    # windows are: on one device the fit's members ran at 0.41 of the
+    # driver's speed on the same batch (benchmarks/members_speed.py).
     window = make_window(system, lambda p, sig: {k: sig[k] for k in names}, policy=policy,
-                         burn=getattr(protocol, "burn", None))
+                         burn=getattr(protocol, "burn", None),
+                         sharding=batch_sharding(system.size))
     state0 = system.state
     zero = bool(getattr(protocol, "zero_springs", False))
 
