@@ -54,21 +54,31 @@ PRESET = "small"
 NAMES = ("K", "gamma", "mu")
 
 
-def measure(protocol, seeds, prepared_at: dict, run_at: dict, dt, loads=(0.0,)):
-    """``{stat: (mean [L], se [L], values [L, n])}`` of ``protocol`` at
-    ``loads`` on ``seeds`` settled at ``prepared_at``, run at ``run_at``."""
+def _members(protocol, seeds, prepared_at: dict, run_at: dict, dt, loads):
+    """``(system, f, values)``: ``protocol`` at each of ``loads`` on
+    ``seeds`` (member ``l * n + s``) settled at ``prepared_at``, its
+    statistics function and the values of ``run_at`` with the loads."""
     members = [s for _ in loads for s in seeds]
     system, _ = PR.build_members(PRESET, protocol, members, overrides=list(prepared_at.items()),
                                  dt=dt)
-    f = statistics_fn(system, protocol)
     vals = {k: jax.numpy.asarray(v) for k, v in run_at.items()}
     vals["cover_load"] = jax.numpy.asarray(np.repeat(loads, len(seeds)))
+    return system, statistics_fn(system, protocol), vals
+
+
+def _summary(v, n_loads: int, n_seeds: int) -> dict:
+    """Mean, standard error and values per load of a statistic ``[L n]``."""
+    v = np.asarray(v, np.float64).reshape(n_loads, n_seeds)
+    return dict(mean=v.mean(1).tolist(), se=(v.std(1, ddof=1) / np.sqrt(n_seeds)).tolist(),
+                values=v.tolist())
+
+
+def measure(protocol, seeds, prepared_at: dict, run_at: dict, dt, loads=(0.0,)):
+    """``{stat: (mean [L], se [L], values [L, n])}`` of ``protocol`` at
+    ``loads`` on ``seeds`` settled at ``prepared_at``, run at ``run_at``."""
+    _, f, vals = _members(protocol, seeds, prepared_at, run_at, dt, loads)
     st, health = f(vals)
-    out = {}
-    for k, v in st.items():
-        v = np.asarray(v, np.float64).reshape(len(loads), len(seeds))
-        out[k] = dict(mean=v.mean(1).tolist(), se=(v.std(1, ddof=1) / np.sqrt(len(seeds))).tolist(),
-                      values=v.tolist())
+    out = {k: _summary(v, len(loads), len(seeds)) for k, v in st.items()}
     out["record_dt"] = f.run.record_dt
     out["max_overlap_d"] = float(np.max(health["overlap"]))
     return out
@@ -141,11 +151,7 @@ def windowed(protocol, seeds, at: dict, dt, loads, window_s):
     statistics over consecutive windows of ``window_s`` of the record (the
     whole record as ``"all"``), on ``seeds`` settled and run at ``at``."""
     from jaxgran.calibration.protocol_stats import protocol_statistics
-    members = [s for _ in loads for s in seeds]
-    system, _ = PR.build_members(PRESET, protocol, members, overrides=list(at.items()), dt=dt)
-    f = statistics_fn(system, protocol)
-    vals = {k: jax.numpy.asarray(v) for k, v in at.items()}
-    vals["cover_load"] = jax.numpy.asarray(np.repeat(loads, len(seeds)))
+    system, f, vals = _members(protocol, seeds, at, at, dt, loads)
     sig, health = f.run(P.substitute(system.params, vals))
     sig = {k: np.asarray(v, np.float64) for k, v in sig.items()}
     t = sig["time"][0] - sig["time"][0, 0] + f.run.record_dt
@@ -160,10 +166,7 @@ def windowed(protocol, seeds, at: dict, dt, loads, window_s):
         st = protocol_statistics(protocol, {k: v[:, keep] for k, v in sig.items()},
                                  f.run.record_dt)
         for k, v in st.items():
-            v = np.asarray(v, np.float64).reshape(len(loads), len(seeds))
-            out.setdefault(k, {})[name] = dict(
-                mean=v.mean(1).tolist(), se=(v.std(1, ddof=1) / np.sqrt(len(seeds))).tolist(),
-                values=v.tolist())
+            out.setdefault(k, {})[name] = _summary(v, len(loads), len(seeds))
     out["max_overlap_d"] = np.asarray(health["overlap"]).reshape(len(loads), len(seeds)).tolist()
     return out
 

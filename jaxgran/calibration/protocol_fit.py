@@ -219,8 +219,10 @@ class _Group:
             per, health = self._stats(logx, state)
         per = np.asarray(per, np.float64)
         points = [(np.asarray(logx, np.float64), per, np.asarray(health["overlap"], np.float64))]
+        mean = per.mean(-1)
+        se = per.std(-1, ddof=1) / math.sqrt(self.n)
         if not jacobian:
-            return per.mean(-1), per.std(-1, ddof=1) / math.sqrt(self.n), None, points
+            return mean, se, None, points
         if self.estimator != "jacfwd":
             x = np.asarray(logx)
             if self.jac is None or np.max(np.abs(x - self.jac_at)) > rejacobian:
@@ -238,8 +240,6 @@ class _Group:
                                    np.asarray(hi["overlap"], np.float64)))
                     cols.append((np.log(np.abs(pi)) - base).mean(-1) / h)
                 self.jac_at, self.jac = x.copy(), np.stack(cols, 1)     # d log s / d log x
-        mean = per.mean(-1)
-        se = per.std(-1, ddof=1) / math.sqrt(self.n)
         J = np.asarray(J, np.float64) if self.estimator == "jacfwd" else self.jac * mean[:, None]
         return mean, se, J, points
 

@@ -286,7 +286,7 @@ def make_protocol(system, protocol, *, policy=Forward()):
                          burn=getattr(protocol, "burn", None),
                          sharding=batch_sharding(system.size))
     state0 = system.state
-    zero = bool(getattr(protocol, "zero_springs", False))
+    zero = bool(protocol.zero_springs)
 
     @jax.jit
     def program(params, state):
