@@ -182,10 +182,12 @@ def test_cli_quick_is_a_protocol_fit_with_both_posteriors(capsys, tmp_path):
     target's own preparation these short records hardly move with it
     (docs/calibration.md 14.3), so where its estimate ends is noise. Each
     statistic names its estimator, and both posteriors' quantiles are
-    ordered."""
-    from jaxgran.calibration.quick import QUICK_PROTOCOLS
+    ordered. Two iterations of the quick's four (``--steps 2``): the first
+    two make most of gamma's way (4 iterations ran 274 s alone, more than
+    a fourth of the suite's time on its worker)."""
     out = tmp_path / "fit.json"
-    rc = cli_status(["calibrate", "--quick", "--json", "--quiet", "--out", str(out)])
+    rc = cli_status(["calibrate", "--quick", "--steps", "2", "--json", "--quiet", "--out",
+                     str(out)])
     assert rc == 0
     info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     names = ("K", "gamma")
@@ -202,5 +204,5 @@ def test_cli_quick_is_a_protocol_fit_with_both_posteriors(capsys, tmp_path):
     assert {v for r, v in info["estimators"].items() if r.startswith("shear")} == {"crn-difference"}
     assert info["posterior"]["emulator"]["r_hat"]["K"] < 1.1
     saved = json.loads(out.read_text())
-    assert len(saved["history"]) - 1 <= QUICK_PROTOCOLS["iterations"]
+    assert len(saved["history"]) - 1 <= 2
     assert saved["evaluations"] and saved["estimate"] == info["estimate"]

@@ -26,6 +26,9 @@ chaotic and use common-random-number differences over the batch.
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
 
 from jaxgran.analysis.ringdown import mode_fit
@@ -44,8 +47,18 @@ STATISTICS = {"ringdown": ("frequency_hz", "damping_ratio", "beta"),
 def protocol_statistics(protocol, sig: dict, record_dt: float) -> dict:
     """``{name: [B]}``, the statistics of ``protocol`` (module docstring)
     from its program's signals (``[B, T]`` each)."""
+    lag = protocol.lag_samples(record_dt) if protocol.kind == "ringdown" else 0
+    # One compiled program per protocol and shape: run op by op, the
+    # statistics compiled each operation anew for every new shape and
+    # tracer, about 6 s per ringdown fit (a --quick fit spent a fifth of
+    # its time here).
+    return _statistics(protocol, lag, sig, record_dt)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _statistics(protocol, lag, sig, record_dt):
     if protocol.kind == "ringdown":
-        fit = mode_fit(sig["cover_height"], record_dt, protocol.lag_samples(record_dt))
+        fit = mode_fit(sig["cover_height"], record_dt, lag)
         w = 2 * jnp.pi * fit["frequency_hz"]
         return dict(frequency_hz=fit["frequency_hz"], damping_ratio=fit["damping_ratio"],
                     beta=2 * fit["decay_rate"] / w ** 2)
