@@ -5,12 +5,14 @@ random-number differences through the sheared load series) from starts off
 by 2x in each parameter (issue 31; docs/calibration.md 14).
 
     python experiments/protocol_fit.py --out DIR [--truth K=..,gamma=..,mu=..]
-        [--target-seeds 6] [--seeds 6] [--starts 4] [--params K,gamma,mu]
+        [--target-seeds 6] [--target-first 100] [--seeds 6] [--starts 4]
+        [--params K,gamma,mu]
         [--prepare candidate|fixed] [--warmup-s S] [--record-s S]
         [--steady-stats force_x_mean,height_mean] [--design N] [--quick]
 
 The truth (default: the small preset with K x 1.3, gamma x 0.8, mu x 0.8)
-prepares the target: packings 100.. settled at the truth's constants, then
+prepares the target: packings 100.. (``--target-first``) settled at the
+truth's constants, then
 a ringdown (engine.protocols.Ringdown) and steady shear at 4 mm/s under
 the extra loads 0, 1 and 2 cover weights (0.1 s warm-up, 0.3 s recorded;
 ``--warmup-s`` and ``--record-s`` change them, 0.05 and 0.1 s before
@@ -79,6 +81,8 @@ def main(argv=None):
     ap.add_argument("--out", required=True)
     ap.add_argument("--truth", default=None, metavar="K=..,gamma=..,mu=..")
     ap.add_argument("--target-seeds", type=int, default=6)
+    ap.add_argument("--target-first", type=int, default=Q["target_seeds"],
+                    help="the target's first packing (another target: other packings)")
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--starts", type=int, default=4)
     ap.add_argument("--iterations", type=int, default=8)
@@ -118,12 +122,16 @@ def main(argv=None):
         print("protocol_fit.py: error: --target-seeds and --seeds must be >= 2, --starts 1-4",
               file=sys.stderr)
         return 2
+    if a.target_first < a.seeds:
+        print(f"protocol_fit.py: error: --target-first must be >= --seeds ({a.seeds}): the "
+              f"target's packings are not the members', got {a.target_first}", file=sys.stderr)
+        return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     box = {k: (base[k] * lo, base[k] * hi) for k, (lo, hi) in BOX.items()}
     known = {k: truth[k] for k in NAMES if k not in names}     # given to the fit, not fitted
     t0 = time.time()
-    tseeds = list(range(Q["target_seeds"], Q["target_seeds"] + a.target_seeds))
+    tseeds = list(range(a.target_first, a.target_first + a.target_seeds))
     qq = QUICK_PROTOCOLS
     series = protocol_series(base, scale=qq["scale"] if a.quick else 1.0,
                              shear_scale=qq["shear_scale"] if a.quick else 1.0,

@@ -102,8 +102,24 @@ def test_protocol_fit_refuses_bad_options(tmp_path, capsys):
                        (["--record-s", "0"], "--record-s"),
                        (["--warmup-s", "-1"], "--warmup-s"),
                        (["--params", "K,K"], "--params"),
-                       (["--design", "-2"], "--design")):
+                       (["--design", "-2"], "--design"),
+                       (["--target-first", "3"], "--target-first")):
         assert mod.main(["--out", str(tmp_path)] + argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and word in err[0], err
     assert not any(tmp_path.iterdir())
+
+
+def test_protocol_dt_refuses_bad_options(tmp_path, capsys):
+    """experiments/protocol_dt.py: too few packings, or a fit whose rows it
+    does not run, is one line, exit 2; nothing is written."""
+    mod = _load("protocol_dt")
+    bad_fit = tmp_path / "fit.json"
+    bad_fit.write_text('{"starts": [{"rows": ["ringdown:beta", "shear_12mm_s:force_x_mean"]}]}')
+    for argv, word in ((["--packings", "1"], "--packings"),
+                       (["--fit", str(tmp_path / "none.json")], "not a protocol_fit.json"),
+                       (["--fit", str(bad_fit)], "shear_12mm_s:force_x_mean")):
+        assert mod.main(["--out", str(tmp_path / "x.json")] + argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and word in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fit.json"]
