@@ -68,7 +68,7 @@ PROTOCOL_SERIES = dict(truth_factors={"K": 1.3, "gamma": 0.8, "mu": 0.8},
 # ``--quick``: PROTOCOL_SERIES with the ringdown at half length and the
 # shear at 0.1875 of it (0.01875 + 0.05625 s, the 0.075 s of the quick
 # before 14.6), three target and three member packings, the first start,
-# four iterations (about three minutes here).
+# four iterations (304.2 s alone here, docs/performance.md 9).
 QUICK_PROTOCOLS = dict(scale=0.5, shear_scale=0.1875, target_packings=3, packings=3,
                        iterations=4)
 
