@@ -77,6 +77,33 @@ def test_lm_rejects_points_that_cannot_be_run():
         _solve(evaluate, np.array([0.9, 0.0, 0.0]))
 
 
+def test_a_design_point_is_not_run_again_for_its_jacobian():
+    """A sheared group's statistics run at a design point (jacobian=False)
+    are kept: when the iteration starts there, only the three differences
+    run, and the Jacobian is that of the exact log-linear model s =
+    exp(A log theta) (forward differences of log s are exact for it)."""
+    from jaxgran.calibration import protocol_fit as PF
+    calls = []
+
+    def stats(lx, state):
+        calls.append(np.asarray(lx, np.float64).copy())
+        s = np.exp(A @ np.asarray(lx, np.float64))
+        return s[:, None] * np.array([1.0, 1.1, 0.9]), {"overlap": np.full(3, 0.1)}
+    g = object.__new__(PF._Group)
+    g.estimator, g.n, g.prepare, g._runs = "crn-difference", 3, "fixed", {}
+    g.jac_at = g.jac = None
+    g._stats, g.state = stats, lambda lx: None
+    x, kw = np.array([0.1, -0.2, 0.3]), dict(rejacobian=0.2, crn_step=0.1, upper=np.full(3, 5.0))
+    m0, _, J0, points0, _ = g.evaluate(x, jacobian=False, **kw)
+    assert len(calls) == 1 and J0 is None and len(points0) == 1
+    m, se, J, points, ov = g.evaluate(x, **kw)
+    assert len(calls) == 4 and len(points) == 3 and np.array_equal(m, m0)
+    np.testing.assert_allclose(J, A * m[:, None], rtol=1e-9)
+    assert np.all(ov == 0.1)
+    g.evaluate(x, **kw)                       # a point run with its Jacobian is run again
+    assert len(calls) == 5
+
+
 def test_interval_coverage_on_the_power_law_model():
     """200 truths drawn over the box, each observed with 3 % Gaussian noise
     on s = exp(A log theta): the (J^T J)^{-1} interval at the fit contains the

@@ -164,6 +164,9 @@ class _Group:
         self.f = statistics_fn(system, protocol)
         self.load_leaf = np.repeat(np.asarray(self.loads), self.n)
         self.jac_at, self.jac = None, None
+        # Statistics-only runs (design points) by point: the one the
+        # iteration starts from is not run again for its Jacobian.
+        self._runs = {}
 
         def mean_and_members(lx, state):
             per, health = self._stats(lx, state)
@@ -205,24 +208,38 @@ class _Group:
 
     def evaluate(self, logx, *, rejacobian: float, crn_step: float, upper,
                  jacobian: bool = True):
-        """``(mean [R], se [R], dmean/dlogx [R, P] | None, points)``: ``points``
-        every program run of this call, ``(logx, stats [R, n], overlap [B])``.
+        """``(mean [R], se [R], dmean/dlogx [R, P] | None, points, overlap
+        [B])``: ``points`` every program run of this call, ``(logx, stats [R,
+        n], overlap [B])``, and ``overlap`` the members' largest at ``logx``.
+        A point run before without its Jacobian (a design point) is not run
+        again: its statistics are kept.
         The differences of a sheared group re-settle at each shifted point
         when ``prepare`` is "candidate" (the derivative then carries the
         preparation's share); jacfwd holds the packing. ``jacobian=False``:
         the statistics only (a design point)."""
         logx = jnp.asarray(logx)
-        state = self.state(logx)
+        key = self._key(logx)
         if self.estimator == "jacfwd" and jacobian:
-            J, (per, health) = self._jacfwd(logx, state)
+            J, (per, health) = self._jacfwd(logx, self.state(logx))
+            points = None
+        elif key in self._runs:
+            per, health = self._runs.pop(key)
+            points = []                      # run before: not a new program run
         else:
-            per, health = self._stats(logx, state)
+            per, health = self._stats(logx, self.state(logx))
+            points = None
         per = np.asarray(per, np.float64)
-        points = [(np.asarray(logx, np.float64), per, np.asarray(health["overlap"], np.float64))]
+        if not jacobian and self.estimator != "jacfwd":
+            if len(self._runs) >= 64:
+                self._runs.pop(next(iter(self._runs)))
+            self._runs[key] = (per, health)
+        overlap = np.asarray(health["overlap"], np.float64)
+        if points is None:
+            points = [(np.asarray(logx, np.float64), per, overlap)]
         mean = per.mean(-1)
         se = per.std(-1, ddof=1) / math.sqrt(self.n)
         if not jacobian:
-            return mean, se, None, points
+            return mean, se, None, points, overlap
         if self.estimator != "jacfwd":
             x = np.asarray(logx)
             if self.jac is None or np.max(np.abs(x - self.jac_at)) > rejacobian:
@@ -241,7 +258,7 @@ class _Group:
                     cols.append((np.log(np.abs(pi)) - base).mean(-1) / h)
                 self.jac_at, self.jac = x.copy(), np.stack(cols, 1)     # d log s / d log x
         J = np.asarray(J, np.float64) if self.estimator == "jacfwd" else self.jac * mean[:, None]
-        return mean, se, J, points
+        return mean, se, J, points, overlap
 
 
 def design_points(lo, hi, n: int, *, seed: int = 0) -> np.ndarray:
@@ -407,7 +424,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
                                         member_stats=per.tolist(), overlap_d=ov.tolist()))
                 worst = max(worst, float(ov.max()))
                 n_runs += 1
-        overlap = max(float(np.max(o[3][0][2])) for o in out)
+        overlap = max(float(np.max(o[4])) for o in out)
         w = np.sqrt(t_se ** 2 + se ** 2)
         return (mean - t_mean) / w, None if J is None else J / w[:, None], mean, se, overlap
 
