@@ -5,7 +5,8 @@ random-number differences through the sheared load series) from starts off
 by 2x in each parameter (issue 31; docs/calibration.md 14).
 
     python experiments/protocol_fit.py --out DIR [--truth K=..,gamma=..,mu=..]
-        [--target-seeds 6] [--target-first 100] [--seeds 6] [--starts 4]
+        [--target-seeds 6] [--target-first 100] [--seeds 6] [--seeds-first 0]
+        [--starts 4]
         [--params K,gamma,mu]
         [--prepare candidate|fixed] [--warmup-s S] [--record-s S]
         [--steady-stats force_x_mean,height_mean] [--design N] [--quick]
@@ -23,7 +24,7 @@ statistics fitted (default the fit's, the force and the cover height;
 space-filling points over the box before each start's iteration
 (``fit_protocols(design=N)``, a design seed per start), which starts from
 the best of them and the start; only the recorded signals are written (DIR/target.h5) and read
-back before the fit. The fit runs on packings 0.. of its own (it does not
+back before the fit. The fit runs on packings 0.. (``--seeds-first``) of its own (it does not
 know the truth), settled at each candidate's constants (``--prepare
 candidate``, the target's own preparation) or once at the preset's
 (``fixed``); ``--params`` are fitted, the rest of K, gamma, mu given to
@@ -84,6 +85,8 @@ def main(argv=None):
     ap.add_argument("--target-first", type=int, default=Q["target_seeds"],
                     help="the target's first packing (another target: other packings)")
     ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--seeds-first", type=int, default=0,
+                    help="the members' first packing (other members: other packings)")
     ap.add_argument("--starts", type=int, default=4)
     ap.add_argument("--iterations", type=int, default=8)
     ap.add_argument("--params", default="K,gamma,mu")
@@ -122,16 +125,18 @@ def main(argv=None):
         print("protocol_fit.py: error: --target-seeds and --seeds must be >= 2, --starts 1-4",
               file=sys.stderr)
         return 2
-    if a.target_first < a.seeds:
-        print(f"protocol_fit.py: error: --target-first must be >= --seeds ({a.seeds}): the "
-              f"target's packings are not the members', got {a.target_first}", file=sys.stderr)
+    tseeds = list(range(a.target_first, a.target_first + a.target_seeds))
+    mseeds = list(range(a.seeds_first, a.seeds_first + a.seeds))
+    if min(tseeds + mseeds) < 0 or set(tseeds) & set(mseeds):
+        print(f"protocol_fit.py: error: --target-first and --seeds-first must give packings "
+              f">= 0 that the target and the members do not share, got {tseeds[0]}.."
+              f"{tseeds[-1]} and {mseeds[0]}..{mseeds[-1]}", file=sys.stderr)
         return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     box = {k: (base[k] * lo, base[k] * hi) for k, (lo, hi) in BOX.items()}
     known = {k: truth[k] for k in NAMES if k not in names}     # given to the fit, not fitted
     t0 = time.time()
-    tseeds = list(range(a.target_first, a.target_first + a.target_seeds))
     qq = QUICK_PROTOCOLS
     series = protocol_series(base, scale=qq["scale"] if a.quick else 1.0,
                              shear_scale=qq["shear_scale"] if a.quick else 1.0,
@@ -146,12 +151,12 @@ def main(argv=None):
         protocols={label: PR.as_dict(p) for label, p in series},
         stats=dict(DEFAULT_STATS, **({"steady": steady} if steady else {})),
         preset={k: base[k] for k in NAMES}, box=box, target_seeds=tseeds,
-        seeds=list(range(a.seeds)), target_wall_s=time.time() - t0, starts=[])
+        seeds=mseeds, target_wall_s=time.time() - t0, starts=[])
     for factors in START_FACTORS[:a.starts]:
         init = {k: truth[k] * f for k, f in zip(NAMES, factors) if k in names}
         r = fit_protocols(target, preset=PRESET, names=names, init=init,
                           box={k: box[k] for k in names}, overrides=list(known.items()),
-                          seeds=range(a.seeds), iterations=a.iterations, prepare=a.prepare,
+                          seeds=mseeds, iterations=a.iterations, prepare=a.prepare,
                           stats={"steady": steady} if steady else None, design=a.design,
                           design_seed=len(res["starts"]), verbose=True)
         row = dict(init_factors=dict(zip(NAMES, factors)), init=init, **r.as_json())

@@ -103,7 +103,8 @@ def test_protocol_fit_refuses_bad_options(tmp_path, capsys):
                        (["--warmup-s", "-1"], "--warmup-s"),
                        (["--params", "K,K"], "--params"),
                        (["--design", "-2"], "--design"),
-                       (["--target-first", "3"], "--target-first")):
+                       (["--target-first", "3"], "--target-first"),
+                       (["--seeds-first", "-1"], "--seeds-first")):
         assert mod.main(["--out", str(tmp_path)] + argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and word in err[0], err
