@@ -5,15 +5,16 @@ random-number differences through the sheared load series) from starts off
 by 2x in each parameter (issue 31; docs/calibration.md 14).
 
     python experiments/protocol_fit.py --out DIR [--truth K=..,gamma=..,mu=..]
-        [--target-seeds 6] [--target-first 100] [--seeds 6] [--seeds-first 0]
-        [--starts 4]
+        [--target-seeds 6] [--target-first 100] [--target-dt auto|fit]
+        [--seeds 6] [--seeds-first 0] [--starts 4]
         [--params K,gamma,mu]
         [--prepare candidate|fixed] [--warmup-s S] [--record-s S]
         [--steady-stats force_x_mean,height_mean] [--design N] [--quick]
 
 The truth (default: the small preset with K x 1.3, gamma x 0.8, mu x 0.8)
 prepares the target: packings 100.. (``--target-first``) settled at the
-truth's constants, then
+truth's constants (at its automatic step, or with ``--target-dt fit`` at
+the members' common step, settling and runs), then
 a ringdown (engine.protocols.Ringdown) and steady shear at 4 mm/s under
 the extra loads 0, 1 and 2 cover weights (0.1 s warm-up, 0.3 s recorded;
 ``--warmup-s`` and ``--record-s`` change them, 0.05 and 0.1 s before
@@ -50,7 +51,7 @@ import time
 from pathlib import Path
 
 from jaxgran.calibration.emulator import emulator_posterior, truth_inside
-from jaxgran.calibration.protocol_fit import DEFAULT_STATS, fit_protocols
+from jaxgran.calibration.protocol_fit import DEFAULT_STATS, fit_dt, fit_protocols
 from jaxgran.calibration.protocol_stats import STATISTICS
 from jaxgran.calibration.quick import (PROTOCOL_SERIES, QUICK_PROTOCOLS, make_protocol_target,
                                        protocol_series)
@@ -85,6 +86,8 @@ def main(argv=None):
     ap.add_argument("--target-first", type=int, default=Q["target_seeds"],
                     help="the target's first packing (another target: other packings)")
     ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--target-dt", default="auto", choices=("auto", "fit"),
+                    help="the target's step: the truth's automatic one, or the fit's")
     ap.add_argument("--seeds-first", type=int, default=0,
                     help="the members' first packing (other members: other packings)")
     ap.add_argument("--starts", type=int, default=4)
@@ -141,8 +144,13 @@ def main(argv=None):
     series = protocol_series(base, scale=qq["scale"] if a.quick else 1.0,
                              shear_scale=qq["shear_scale"] if a.quick else 1.0,
                              warmup_s=a.warmup_s, record_s=a.record_s)
+    # --target-dt fit: the target settled and run at the members' common
+    # step, which takes the step's share out of a bias (docs/calibration.md
+    # 14.9: the settling's step follows the run's).
+    target_dt = None if a.target_dt == "auto" else fit_dt(
+        PRESET, list(known.items()), {k: box[k] for k in names}, [p for _, p in series])
     target = make_protocol_target(
-        out / "target.h5", truth, series, tseeds,
+        out / "target.h5", truth, series, tseeds, dt=target_dt,
         preset=PRESET, source="experiments/protocol_fit.py",
         report=lambda label, ov: print(f"  target {label}: max overlap {ov:.3f} d", flush=True))
     res = dict(command="python experiments/protocol_fit.py " + " ".join(
@@ -151,7 +159,7 @@ def main(argv=None):
         protocols={label: PR.as_dict(p) for label, p in series},
         stats=dict(DEFAULT_STATS, **({"steady": steady} if steady else {})),
         preset={k: base[k] for k in NAMES}, box=box, target_seeds=tseeds,
-        seeds=mseeds, target_wall_s=time.time() - t0, starts=[])
+        seeds=mseeds, target_dt=target_dt, target_wall_s=time.time() - t0, starts=[])
     for factors in START_FACTORS[:a.starts]:
         init = {k: truth[k] * f for k, f in zip(NAMES, factors) if k in names}
         r = fit_protocols(target, preset=PRESET, names=names, init=init,

@@ -92,15 +92,18 @@ def protocol_series(base: dict, *, scale: float = 1.0, shear_scale: float | None
 
 
 def make_protocol_target(path, truth: dict, protocols, seeds, *, preset: str = "small",
-                         source: str = "", report=None) -> PT.ProtocolTarget:
+                         source: str = "", report=None, dt: float | None = None
+                         ) -> PT.ProtocolTarget:
     """Run the truth through each ``(label, protocol)`` on packings
     ``seeds`` (settled at the truth's constants), write only what the
     experiments record to ``path`` (HDF5) and read it back, as a user's
     target would be. ``report(label, max_overlap_d)`` is called per
-    experiment."""
+    experiment. ``dt``: the step of the runs and (times the settling's
+    factor) of the settling; None, the truth's automatic one."""
     exps = []
     for label, prot in protocols:
-        system, params = PR.build_members(preset, prot, seeds, overrides=list(truth.items()))
+        system, params = PR.build_members(preset, prot, seeds, overrides=list(truth.items()),
+                                          dt=dt)
         sig, health = PR.make_protocol(system, prot)(params)
         sig = jax.tree.map(np.asarray, sig)
         if report is not None:
