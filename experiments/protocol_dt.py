@@ -1,5 +1,5 @@
 """How much the time step moves the protocol target's statistics, and the
-bias in K, gamma and mu that this would give a fit (docs/calibration.md 14.9).
+bias in K, gamma and mu that this would give a fit (docs/calibration.md 14.8).
 
     python experiments/protocol_dt.py --out FILE.json [--packings 8]
         [--fit FILE] [--quick]
@@ -73,10 +73,11 @@ def main(argv=None):
     truth = {k: float(base[k] * f) for k, f in Q["truth_factors"].items()}
     n = 2 if a.quick else a.packings
     scale = 0.1 if a.quick else 1.0
-    protocols = protocol_series(S.make_spec(PRESET, list(truth.items())), scale=scale)
+    spec = S.make_spec(PRESET, list(truth.items()))
+    protocols = protocol_series(spec, scale=scale)
     box = {k: (base[k] * lo, base[k] * hi) for k, (lo, hi) in Q["box"].items()}
     dt_fit = fit_dt(PRESET, [], box, [p for _, p in protocols])
-    dt_truth = float(S.make_spec(PRESET, list(truth.items()))["dt"])
+    dt_truth = float(spec["dt"])
     dts = {"truth_auto": dt_truth, "fit": dt_fit, "half_fit": dt_fit / 2}
     seeds = list(range(Q["target_seeds"], Q["target_seeds"] + n))
     fit = None
