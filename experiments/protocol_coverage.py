@@ -3,7 +3,7 @@ box (issue 31, item 4): gamma from a ringdown (Y known), or K, gamma and
 mu together from the ringdown and load series (``--joint``).
 
     python experiments/protocol_coverage.py --out DIR [--joint] [--truths 10]
-        [--target-seeds 4] [--seeds 4] [--rng 0] [--quick]
+        [--target-seeds 4] [--seeds 4] [--shared-members] [--rng 0] [--quick]
 
 Each truth draws every fitted parameter log-uniformly over 0.6-1.7 x the
 small preset's (the fit's box: 0.3-2 x for gamma and mu, 0.3-3 x for K,
@@ -12,9 +12,13 @@ small preset's (the fit's box: 0.3-2 x for gamma and mu, 0.3-3 x for K,
 protocol target and read back. The target is a ringdown
 (engine.protocols.Ringdown, 0.05 s recorded) for gamma alone, and
 PROTOCOL_SERIES' ringdown and load series (0.1 s records) with
-``--joint``. The fit (calibration.protocol_fit.fit_protocols) runs on the
-calibrator's packings 0.. (settled at the preset's), from a start off the
-truth: 2x or 1/2 x for gamma alone, alternately; PROTOCOL_SERIES' starts
+``--joint``. The fit (calibration.protocol_fit.fit_protocols) runs on member packings
+of each truth's own (50000 + 10 i .., settled at each candidate;
+``packing_seeds``), so that the ten fits are independent draws: a member
+packing keeps its identity when it is re-settled at another candidate, and
+members shared by every truth (``--shared-members``: packings 0.., as in
+docs/calibration.md 14.5) put the same error into every fit (14.11). Its
+start is off the truth: 2x or 1/2 x for gamma alone, alternately; PROTOCOL_SERIES' starts
 in turn with ``--joint``; clipped into the box. Per truth: the estimate,
 the linearised 68 % and 95 % intervals, the emulator posterior's
 (calibration.emulator), and whether each holds the truth. The summary, per
@@ -45,6 +49,17 @@ from jaxgran.engine import system as S
 
 PRESET = "small"
 TRUTH_RANGE = (0.6, 1.7)
+
+
+def packing_seeds(i: int, n_target: int, n_members: int, *, shared: bool = False):
+    """``(target, members)``: the packings of truth ``i``, disjoint from
+    every other truth's (a stride of at least 10) and from each other;
+    ``shared``: the members 0.. for every truth."""
+    stride = max(10, n_target, n_members)
+    target = list(range(1000 + stride * i, 1000 + stride * i + n_target))
+    members = list(range(n_members)) if shared else list(
+        range(50000 + stride * i, 50000 + stride * i + n_members))
+    return target, members
 
 
 def coverage(flags) -> dict:
@@ -80,6 +95,8 @@ def main(argv=None):
     ap.add_argument("--truths", type=int, default=10)
     ap.add_argument("--target-seeds", type=int, default=4)
     ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--shared-members", action="store_true",
+                    help="the members on packings 0.. for every truth (14.5's set-up)")
     ap.add_argument("--rng", type=int, default=0)
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
@@ -107,24 +124,24 @@ def main(argv=None):
         argv if argv is not None else sys.argv[1:]), names=list(names),
         preset={k: base[k] for k in names}, box=box, truth_range=TRUTH_RANGE,
         protocols={label: PR.as_dict(p) for label, p in protocols},
-        seeds=list(range(a.seeds)), truths=[])
+        shared_members=a.shared_members, truths=[])
     t_all = time.time()
     for i, f in enumerate(draws):
         truth = {k: float(base[k] * x) for k, x in zip(names, f)}
         t0 = time.time()
-        tseeds = list(range(1000 + 10 * i, 1000 + 10 * i + a.target_seeds))
+        tseeds, mseeds = packing_seeds(i, a.target_seeds, a.seeds, shared=a.shared_members)
         target = make_protocol_target(out / f"target_{i}.h5", truth, protocols, tseeds,
                                       preset=PRESET, source="experiments/protocol_coverage.py")
         t_target = time.time() - t0
         start = starts[i % len(starts)]
         init = {k: min(max(truth[k] * start[k], box[k][0]), box[k][1]) for k in names}
         r = fit_protocols(target, preset=PRESET, names=names, init=init, box=box,
-                          seeds=range(a.seeds), iterations=8)
+                          seeds=mseeds, iterations=8)
         post = emulator_posterior(r, r.box)
         q = post["quantiles"]
         inside = truth_inside(q, truth)
         lg = {k: math.log(r.estimate[k] / truth[k]) for k in names}
-        row = dict(truth=truth, init=init, target_seeds=tseeds, estimate=r.estimate,
+        row = dict(truth=truth, init=init, target_seeds=tseeds, seeds=mseeds, estimate=r.estimate,
                    sd_log=r.sd_log, z={k: lg[k] / r.sd_log[k] for k in names},
                    error_rel={k: r.estimate[k] / truth[k] - 1 for k in names},
                    interval_68=r.interval_68, interval_95=r.interval_95,

@@ -233,3 +233,36 @@ def test_cli_quick_is_a_protocol_fit_with_both_posteriors(capsys, tmp_path):
     saved = json.loads(out.read_text())
     assert len(saved["history"]) - 1 <= 2
     assert saved["evaluations"] and saved["estimate"] == info["estimate"]
+
+
+def test_members_at_the_targets_constants_step_and_packings_reproduce_its_statistics(tmp_path):
+    """The calibrator's members run the target's own experiment: at the
+    target's constants, step and packings, ``member_statistics`` (what
+    every evaluation of the fit runs) gives the target's statistics read
+    back from its file, row by row. Not bit for bit: the simulation is in
+    float32 and the members run in other batches (the loads as a member
+    leaf, three times the packings), whose rounding differs; over these
+    short records that stays below 1e-3 of each statistic, where the
+    packings' own spread is 1-8 % (docs/calibration.md 14.11), so a
+    different preparation, protocol or record would show. And on the next
+    packings the same rows differ by far more than that."""
+    from jaxgran.calibration.protocol_fit import DEFAULT_STATS, member_statistics, \
+        target_statistics
+    from jaxgran.calibration.quick import PROTOCOL_SERIES, make_protocol_target, protocol_series
+    from jaxgran.model import params as P
+    base = P.preset("small")
+    # Constants as the fit uses them (exp of the log rounded to 12 digits).
+    truth = {k: float(np.exp(np.round(np.log(base[k] * f), 12)))
+             for k, f in PROTOCOL_SERIES["truth_factors"].items()}
+    series = protocol_series(base, scale=0.1)
+    seeds = [100, 101]
+    target = make_protocol_target(tmp_path / "t.h5", truth, series, seeds)
+    want = []
+    for e in target.experiments:
+        mean, _ = target_statistics(e, DEFAULT_STATS[e.protocol.kind])
+        want += list(mean.values())
+    rows, per, _ = member_statistics(target, truth, seeds=seeds)
+    assert rows == [f"{label}:{k}" for label, p in series for k in DEFAULT_STATS[p.kind]]
+    np.testing.assert_allclose(per.mean(1), want, rtol=1e-3)
+    _, other, _ = member_statistics(target, truth, seeds=[102, 103])
+    assert np.max(np.abs(other.mean(1) / np.asarray(want) - 1)) > 1e-2

@@ -124,3 +124,82 @@ def test_protocol_dt_refuses_bad_options(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and word in err[0], err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fit.json"]
+
+
+def test_protocol_packings_quick_and_its_bad_options(tmp_path, capsys):
+    """experiments/protocol_packings.py --quick: the truth on two packings
+    through the members' pipeline, every row finite and positive; the
+    linearised error is exact on a linear model; bad seeds, set sizes or
+    fit files are one line, exit 2."""
+    mod = _load("protocol_packings")
+    assert mod.parse_seeds("0-2,7") == [0, 1, 2, 7]
+    rng = np.random.default_rng(1)
+    J, w, t, d = rng.normal(size=(7, 3)), rng.uniform(1, 2, 7), rng.normal(size=7), rng.normal(size=3)
+    # members whose mean sits J d (in units of w) above the target: a fit moves by -d
+    np.testing.assert_allclose(mod.implied_error(J, w, t, t + w * (J @ d)), -d)
+    for argv, needle in ((["--seeds", "3-1"], "--seeds"), (["--seeds", "1,1"], "distinct"),
+                         (["--sets", "40"], "--sets"),
+                         (["--fit", str(tmp_path / "none.json")], "not a protocol_fit.json")):
+        assert mod.main(["--out", str(tmp_path / "x.json"), *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and needle in err, err
+    out = tmp_path / "p.json"
+    assert mod.main(["--out", str(out), "--quick"]) == 0
+    res = json.loads(out.read_text())
+    per = np.asarray(res["per_packing"])
+    assert per.shape == (7, 2) and np.all(np.isfinite(per)) and np.all(per > 0)
+    assert res["seeds"] == [0, 1] and res["rows"][0] == "ringdown:beta"
+
+
+def test_protocol_coverage_gives_each_truth_packings_of_its_own():
+    """experiments/protocol_coverage.py: every truth's target and members
+    on packings no other truth's fit uses (a member packing keeps its
+    identity when re-settled, docs/calibration.md 14.11); shared members on
+    request. Bad counts are one line, exit 2."""
+    mod = _load("protocol_coverage")
+    used = []
+    for i in range(10):
+        t, m = mod.packing_seeds(i, 12, 12)
+        assert len(t) == len(m) == 12 and not set(t) & set(m)
+        used += t + m
+    assert len(set(used)) == len(used)
+    assert mod.packing_seeds(3, 4, 4) == ([1030, 1031, 1032, 1033], [50030, 50031, 50032, 50033])
+    assert mod.packing_seeds(3, 4, 4, shared=True)[1] == [0, 1, 2, 3]
+    assert mod.main(["--out", "/nonexistent/x", "--seeds", "1"]) == 2
+
+
+def test_protocol_estimator_model_recovers_a_noiseless_truth_and_its_spread_law(tmp_path, capsys):
+    """experiments/protocol_estimator.py: with (almost) no packing noise the
+    fit's own iteration on the model ends at the truth from every start;
+    the spread's growth law is read back exactly from evaluations made
+    with it; bad inputs are one line, exit 2."""
+    mod = _load("protocol_estimator")
+    rng = np.random.default_rng(0)
+    R = 7
+    A = np.c_[rng.uniform(0.3, 1.0, R), rng.uniform(-0.5, 0.5, R), rng.uniform(0.2, 0.8, R)]
+    model = mod.Model(np.zeros(R), A, np.zeros((R, 3)), 1e-7 * rng.normal(size=(R, 40)), 0.35,
+                      rng)
+    lo, hi = np.full(3, -1.2), np.full(3, 1.2)
+    for s in np.log([(2, .5, 2), (.5, 2, .5), (2, 2, .5), (.5, .5, 2)]):
+        x, _ = mod.model_fit(model, np.ones(R), np.full(R, 1e-7), model.draw(6), s, lo, hi)
+        # from log 2 off to the fit's stop: a step shorter than its tol, 5e-3
+        np.testing.assert_allclose(x, 0, atol=1e-2)
+    B = rng.uniform(-1, 1, (R, 3))
+    truth = {"K": 1.0, "gamma": 2.0, "mu": 0.5}
+    evs = []
+    for _ in range(12):
+        x = rng.uniform(-0.3, 0.3, 3)
+        sd = 0.1 * np.exp(B @ x)
+        ms = np.array([[-1.0, 1.0, -1.0, 1.0]]) * sd[:, None] + 5    # sample sd = sd * 2 / sqrt(3)
+        vals = {k: truth[k] * np.exp(x[i]) for i, k in enumerate(truth)}
+        evs += [dict(group=0, values=vals, member_stats=ms[:1].tolist()),
+                dict(group=1, values=vals, member_stats=ms[1:].tolist())]
+    fit = {"truth": truth, "starts": [{"evaluations": evs}]}
+    np.testing.assert_allclose(mod.spread_growth(fit, list(range(R))), B, atol=1e-10)
+    for argv, needle in ((["--persistent", "2"], "--persistent"),
+                         (["--members", "1"], "must be >= 2"),
+                         ([], "--ensemble must be")):
+        rc = mod.main(["--ensemble", str(tmp_path / "no.json"), "--fit", str(tmp_path / "no.json"),
+                       "--out", str(tmp_path / "o.json"), *argv])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and "\n" not in err and needle in err, err

@@ -68,7 +68,7 @@ from jaxgran.model import params as P
 from jaxgran.model.health import MAX_OVERLAP
 
 __all__ = ["ProtocolFit", "DEFAULT_STATS", "target_statistics", "fit_protocols", "fit_dt",
-           "design_points", "levenberg_marquardt"]
+           "member_statistics", "design_points", "levenberg_marquardt"]
 
 DEFAULT_STATS = {"ringdown": ("beta",), "steady": ("force_x_mean", "height_mean"),
                  "velocity_step": ("force_before", "force_stepped")}
@@ -261,6 +261,52 @@ class _Group:
         return mean, se, J, points, overlap
 
 
+def _experiment_groups(target) -> list:
+    """``[[(label, experiment)]]``: the experiments of ``target`` that run as
+    one program (a ringdown alone; the shear experiments of one protocol at
+    their loads), in the target's order."""
+    keys = {}
+    for i, e in enumerate(target.experiments):
+        key = PR.as_dict(_load_free(e.protocol))
+        key = tuple(sorted(key.items())) if e.protocol.kind != "ringdown" else ("ringdown", i)
+        keys.setdefault(key, []).append((e.label or f"{e.protocol.kind}{i}", e))
+    return list(keys.values())
+
+
+def _groups(target, stats, names, *, init_logx, **kw) -> list:
+    return [_Group(_load_free(exps[0][1].protocol), exps, stats[exps[0][1].protocol.kind], names,
+                   init_logx=init_logx, **kw) for exps in _experiment_groups(target)]
+
+
+def member_statistics(target, values: dict, *, seeds, preset: str | None = None,
+                      dt: float | None = None, stats: dict | None = None, overrides=()):
+    """``(rows, per [R, n], overlap [B])``: the fit's members run at
+    ``values`` (``{name: value}``, settled and run there, as every
+    evaluation of :func:`fit_protocols` with ``prepare="candidate"``) on
+    packings ``seeds`` through every experiment of ``target``; ``per`` the
+    statistics per packing, in the fit's row order. ``dt``: the members'
+    step (None: the automatic one at ``values``, the target's default).
+    A value is used as ``exp(round(log value, 12))``, as the fit's are: with
+    the target's own constants so rounded, its step and its seeds, this
+    reproduces the target's statistics (tests/test_protocol_fit.py), and on
+    other packings it measures what the members' packings alone do to a fit
+    (experiments/protocol_packings.py)."""
+    preset = preset or target.preset
+    stats = dict(DEFAULT_STATS, **(stats or {}))
+    names = tuple(values)
+    x = np.round(np.log([float(values[k]) for k in names]), 12)
+    groups = _groups(target, stats, names, preset=preset, seeds=list(seeds), overrides=overrides,
+                     dt=dt, prepare="candidate", init_logx=x)
+    rows, per, overlap = [], [], []
+    for g in groups:
+        *_, points, ov = g.evaluate(x, rejacobian=math.inf, crn_step=0.0, upper=x,
+                                    jacobian=False)
+        rows += g.rows()
+        per.append(points[0][1])
+        overlap.append(ov)
+    return rows, np.concatenate(per), np.concatenate(overlap)
+
+
 def design_points(lo, hi, n: int, *, seed: int = 0) -> np.ndarray:
     """``[n, d]`` points of a Latin hypercube over the box ``[lo, hi]`` (log
     units), its centred discrepancy lowered by random coordinate swaps
@@ -377,21 +423,15 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     dt = fit_dt(preset, overrides, box, [e.protocol for e in target.experiments])
 
     # Groups, and the target's statistics in the groups' row order.
-    groups, keys = [], {}
-    for i, e in enumerate(target.experiments):
-        key = PR.as_dict(_load_free(e.protocol))
-        key = tuple(sorted(key.items())) if e.protocol.kind != "ringdown" else ("ringdown", i)
-        keys.setdefault(key, []).append((e.label or f"{e.protocol.kind}{i}", e))
     t_mean, t_se = [], []
-    for exps in keys.values():
-        kind = exps[0][1].protocol.kind
+    for exps in _experiment_groups(target):
         for _, e in exps:
+            kind = e.protocol.kind
             m, s = target_statistics(e, stats[kind])
             t_mean += [m[k] for k in stats[kind]]
             t_se += [s[k] for k in stats[kind]]
-        groups.append(_Group(_load_free(exps[0][1].protocol), exps, stats[kind], names,
-                             preset=preset, seeds=seeds, overrides=overrides, dt=dt,
-                             prepare=prepare, init_logx=np.log([init[k] for k in names])))
+    groups = _groups(target, stats, names, preset=preset, seeds=seeds, overrides=overrides,
+                     dt=dt, prepare=prepare, init_logx=np.log([init[k] for k in names]))
     t_mean, t_se = np.asarray(t_mean), np.asarray(t_se)
     rows = [r for g in groups for r in g.rows()]
     estimators = {r: g.estimator for g in groups for r in g.rows()}
