@@ -17,7 +17,7 @@ of each truth's own (50000 + 10 i .., settled at each candidate;
 ``packing_seeds``), so that the ten fits are independent draws: a member
 packing keeps its identity when it is re-settled at another candidate, and
 members shared by every truth (``--shared-members``: packings 0.., as in
-docs/calibration.md 14.5) put the same error into every fit (14.11). Its
+docs/calibration.md 14.5) put the same error into every fit (14.10). Its
 start is off the truth: 2x or 1/2 x for gamma alone, alternately; PROTOCOL_SERIES' starts
 in turn with ``--joint``; clipped into the box. Per truth: the estimate,
 the linearised 68 % and 95 % intervals, the emulator posterior's

@@ -1,6 +1,6 @@
 """The protocol fit's estimator on a stochastic model of its statistics: is
 it biased, and do its linearised intervals hold the truth as often as they
-say? (docs/calibration.md 14.11)
+say? (docs/calibration.md 14.10)
 
     python experiments/protocol_estimator.py --ensemble PACKINGS.json
         --fit FIT.json --out FILE.json [--members 6,12] [--experiments 100]

@@ -1,9 +1,10 @@
 """What the members' own packings do to a protocol fit: the truth's
 statistics on many packings, and the error each fit's member packings
-alone would give it (docs/calibration.md 14.11).
+alone would give it (docs/calibration.md 14.10).
 
     python experiments/protocol_packings.py --out FILE.json
-        [--seeds 0-23,200-211] [--fit FIT.json ...] [--sets 6,12] [--quick]
+        [--seeds 0-23,200-211] [--fit FIT.json ...] [--sets 6,12]
+        [--reanalyze PACKINGS.json] [--quick]
 
 The members of experiments/protocol_fit.py are settled at each candidate
 from the lattice of their seed. This runs the truth (quick.PROTOCOL_SERIES)
@@ -30,6 +31,8 @@ fit's common step) on the packings ``--seeds``, and from their statistics:
   evaluation and over those near the truth (experiments/protocol_estimator.py's
   ``--persistent``).
 
+``--reanalyze``: the packings' statistics from an earlier run's JSON (its
+seeds, rows and ``per_packing``), not run again, for other fits.
 ``--quick``: two packings, the series' records at 0.1 of their length (no
 fits or sets: the fits' rows are the full series').
 """
@@ -111,10 +114,20 @@ def main(argv=None):
     ap.add_argument("--seeds", default="0-23,200-211")
     ap.add_argument("--fit", nargs="*", default=[])
     ap.add_argument("--sets", default="6,12")
+    ap.add_argument("--reanalyze", default=None, metavar="PACKINGS.json")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
+    earlier = None
     try:
         seeds = [0, 1] if a.quick else parse_seeds(a.seeds)
+        if a.reanalyze:
+            try:
+                earlier = json.load(open(a.reanalyze))
+                seeds = earlier["seeds"]
+                earlier["per_packing"], earlier["rows"]
+            except (OSError, ValueError, KeyError) as e:
+                raise ValueError(f"--reanalyze {a.reanalyze}: not a protocol_packings.py JSON "
+                                 f"({type(e).__name__})") from None
         sets = [] if a.quick else [int(v) for v in a.sets.split(",")]
         if any(not 2 <= n < len(seeds) for n in sets):
             raise ValueError(f"--sets: sizes from 2 to {len(seeds) - 1} (fewer than --seeds), "
@@ -137,13 +150,18 @@ def main(argv=None):
     box = {k: (base[k] * lo, base[k] * hi) for k, (lo, hi) in Q["box"].items()}
     dt = fit_dt(PRESET, [], box, [p for _, p in series])
     target = ProtocolTarget([Experiment(p, [], label) for label, p in series], preset=PRESET)
-    rows, per, overlap = member_statistics(target, truth, seeds=seeds, dt=dt)
+    if earlier is None:
+        rows, per, overlap = member_statistics(target, truth, seeds=seeds, dt=dt)
+        overlap = float(np.max(overlap))
+    else:
+        rows, per = earlier["rows"], np.asarray(earlier["per_packing"], np.float64)
+        overlap = earlier["max_overlap_d"]
     col = {s: i for i, s in enumerate(seeds)}
     everyone = per.mean(1)
     res = dict(command="python experiments/protocol_packings.py " + " ".join(
         argv if argv is not None else sys.argv[1:]), truth=truth, dt=dt, seeds=seeds, rows=rows,
         per_packing=per.tolist(), mean=everyone.tolist(), sd=per.std(1, ddof=1).tolist(),
-        max_overlap_d=float(np.max(overlap)), implied=[], set_sd={}, persistence={})
+        max_overlap_d=overlap, reanalyzed=a.reanalyze, implied=[], set_sd={}, persistence={})
     rng = np.random.default_rng(0)
     for f, fit in fits.items():
         bad = [k for k in NAMES if not np.isclose(fit["truth"][k], truth[k], rtol=1e-9)]

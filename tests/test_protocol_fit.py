@@ -243,7 +243,7 @@ def test_members_at_the_targets_constants_step_and_packings_reproduce_its_statis
     float32 and the members run in other batches (the loads as a member
     leaf, three times the packings), whose rounding differs; over these
     short records that stays below 1e-3 of each statistic, where the
-    packings' own spread is 1-8 % (docs/calibration.md 14.11), so a
+    packings' own spread is 1-8 % (docs/calibration.md 14.10), so a
     different preparation, protocol or record would show. And on the next
     packings the same rows differ by far more than that."""
     from jaxgran.calibration.protocol_fit import DEFAULT_STATS, member_statistics, \

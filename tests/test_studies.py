@@ -154,7 +154,7 @@ def test_protocol_packings_quick_and_its_bad_options(tmp_path, capsys):
 def test_protocol_coverage_gives_each_truth_packings_of_its_own():
     """experiments/protocol_coverage.py: every truth's target and members
     on packings no other truth's fit uses (a member packing keeps its
-    identity when re-settled, docs/calibration.md 14.11); shared members on
+    identity when re-settled, docs/calibration.md 14.10); shared members on
     request. Bad counts are one line, exit 2."""
     mod = _load("protocol_coverage")
     used = []
