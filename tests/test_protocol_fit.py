@@ -243,9 +243,9 @@ def test_members_at_the_targets_constants_step_and_packings_reproduce_its_statis
     float32 and the members run in other batches (the loads as a member
     leaf, three times the packings), whose rounding differs; over these
     short records that stays below 1e-3 of each statistic, where the
-    packings' own spread is 1-8 % (docs/calibration.md 14.10), so a
-    different preparation, protocol or record would show. And on the next
-    packings the same rows differ by far more than that."""
+    packings' own spread is 0.5-8 % (docs/calibration.md 14.10), so a
+    different preparation, protocol or record would show. Packing by
+    packing: the target's two packings differ by far more than that."""
     from jaxgran.calibration.protocol_fit import DEFAULT_STATS, member_statistics, \
         target_statistics
     from jaxgran.calibration.quick import PROTOCOL_SERIES, make_protocol_target, protocol_series
@@ -257,12 +257,15 @@ def test_members_at_the_targets_constants_step_and_packings_reproduce_its_statis
     series = protocol_series(base, scale=0.1)
     seeds = [100, 101]
     target = make_protocol_target(tmp_path / "t.h5", truth, series, seeds)
+    # the target's statistics per record (packing), read back from its file
     want = []
     for e in target.experiments:
-        mean, _ = target_statistics(e, DEFAULT_STATS[e.protocol.kind])
-        want += list(mean.values())
+        per_record = [target_statistics(T.Experiment(e.protocol, [r]), DEFAULT_STATS[
+            e.protocol.kind])[0] for r in e.records]
+        want += [[m[k] for m in per_record] for k in DEFAULT_STATS[e.protocol.kind]]
+    want = np.asarray(want)
     rows, per, _ = member_statistics(target, truth, seeds=seeds)
     assert rows == [f"{label}:{k}" for label, p in series for k in DEFAULT_STATS[p.kind]]
-    np.testing.assert_allclose(per.mean(1), want, rtol=1e-3)
-    _, other, _ = member_statistics(target, truth, seeds=[102, 103])
-    assert np.max(np.abs(other.mean(1) / np.asarray(want) - 1)) > 1e-2
+    np.testing.assert_allclose(per, want, rtol=1e-3)
+    # while the two packings differ by far more than that
+    assert np.max(np.abs(want[:, 1] / want[:, 0] - 1)) > 1e-2
