@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from jaxgran.calibration.protocol_fit import DEFAULT_STATS, fit_dt
+from jaxgran.calibration.protocol_fit import DEFAULT_STATS, end_point, fit_dt
 from jaxgran.calibration.protocol_stats import statistics_fn
 from jaxgran.calibration.quick import PROTOCOL_SERIES as Q
 from jaxgran.calibration.quick import protocol_series
@@ -113,11 +113,8 @@ def main(argv=None):
     result = dict(command="python experiments/protocol_dt.py " + " ".join(argv or sys.argv[1:]),
                   truth=truth, dts=dts, seeds=seeds, rows=rows)
     if fit is not None:
-        end = fit["history"][-1]
-        J = np.asarray(end["jacobian"])                  # already divided by w
-        t_se = np.asarray(fit["statistics"]["target_se"])
-        w = np.sqrt(t_se ** 2 + np.asarray(end["member_se"]) ** 2)
-        names = list(end["values"])
+        J, w = end_point(fit)
+        names = list(fit["history"][-1]["values"])
         frows = fit["rows"]
         dm = np.array([diff[r][0] for r in frows]) / w
         ds = np.array([diff[r][1] for r in frows]) / w

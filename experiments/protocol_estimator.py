@@ -44,7 +44,7 @@ import time
 
 import numpy as np
 
-from jaxgran.calibration.protocol_fit import levenberg_marquardt
+from jaxgran.calibration.protocol_fit import end_point, levenberg_marquardt
 from jaxgran.calibration.quick import PROTOCOL_SERIES as Q
 
 NAMES = ("K", "gamma", "mu")
@@ -168,10 +168,8 @@ def main(argv=None):
         return 2
     t0 = time.time()
     experiments = 3 if a.quick else a.experiments
-    end = start["history"][-1]
-    w = np.sqrt(np.asarray(start["statistics"]["target_se"]) ** 2
-                + np.asarray(end["member_se"]) ** 2)
-    A = np.asarray(end["jacobian"]) * w[:, None] / np.asarray(end["member_mean"])[:, None]
+    J, w = end_point(start)
+    A = J * w[:, None] / np.asarray(start["history"][-1]["member_mean"])[:, None]
     B = spread_growth(fit, rows)
     logs = np.log(per)
     model = Model(np.log(per.mean(1)), A, B, logs - logs.mean(1, keepdims=True), a.persistent,

@@ -46,7 +46,7 @@ import time
 
 import numpy as np
 
-from jaxgran.calibration.protocol_fit import fit_dt, member_statistics
+from jaxgran.calibration.protocol_fit import end_point, fit_dt, member_statistics
 from jaxgran.calibration.protocol_targets import Experiment, ProtocolTarget
 from jaxgran.calibration.quick import PROTOCOL_SERIES as Q
 from jaxgran.calibration.quick import protocol_series
@@ -172,10 +172,8 @@ def main(argv=None):
         missing = [s for s in fit["seeds"] if s not in col]
         for i, st in enumerate(fit["starts"]):
             end = st["history"][-1]
-            J = np.asarray(end["jacobian"])                    # already divided by w
+            J, w = end_point(st)
             tm = np.asarray(st["statistics"]["target_mean"])
-            w = np.sqrt(np.asarray(st["statistics"]["target_se"]) ** 2
-                        + np.asarray(end["member_se"]) ** 2)
             row = dict(fit=f, start=i, members=fit["seeds"],
                        observed={k: st["estimate"][k] / truth[k] - 1 for k in end["values"]},
                        sd_log=st["sd_log"],

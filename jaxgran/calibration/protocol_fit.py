@@ -68,7 +68,7 @@ from jaxgran.model import params as P
 from jaxgran.model.health import MAX_OVERLAP
 
 __all__ = ["ProtocolFit", "DEFAULT_STATS", "target_statistics", "fit_protocols", "fit_dt",
-           "member_statistics", "design_points", "levenberg_marquardt"]
+           "member_statistics", "end_point", "design_points", "levenberg_marquardt"]
 
 DEFAULT_STATS = {"ringdown": ("beta",), "steady": ("force_x_mean", "height_mean"),
                  "velocity_step": ("force_before", "force_stepped")}
@@ -259,6 +259,18 @@ class _Group:
                 self.jac_at, self.jac = x.copy(), np.stack(cols, 1)     # d log s / d log x
         J = np.asarray(J, np.float64) if self.estimator == "jacfwd" else self.jac * mean[:, None]
         return mean, se, J, points, overlap
+
+
+def end_point(start: dict) -> tuple:
+    """``(J [R, P], w [R])`` of a fit's end point from its JSON
+    (``ProtocolFit.as_json()``): the Jacobian of the residual (already
+    divided by w) and the residual's weight ``w = sqrt(se_target^2 +
+    se_members^2)``, so that ``pinv(J) d / w`` is the parameters' move (log
+    units) for a shift ``d`` of the statistics."""
+    end = start["history"][-1]
+    w = np.sqrt(np.asarray(start["statistics"]["target_se"], np.float64) ** 2
+                + np.asarray(end["member_se"], np.float64) ** 2)
+    return np.asarray(end["jacobian"], np.float64), w
 
 
 def _experiment_groups(target) -> list:
