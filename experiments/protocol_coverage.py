@@ -3,7 +3,8 @@ box (issue 31, item 4): gamma from a ringdown (Y known), or K, gamma and
 mu together from the ringdown and load series (``--joint``).
 
     python experiments/protocol_coverage.py --out DIR [--joint] [--truths 10]
-        [--target-seeds 4] [--seeds 4] [--shared-members] [--rng 0] [--quick]
+        [--target-seeds 4] [--seeds 4] [--record-s S] [--shared-members] [--rng 0]
+        [--quick]
 
 Each truth draws every fitted parameter log-uniformly over 0.6-1.7 x the
 small preset's (the fit's box: 0.3-2 x for gamma and mu, 0.3-3 x for K,
@@ -11,8 +12,8 @@ small preset's (the fit's box: 0.3-2 x for gamma and mu, 0.3-3 x for K,
 (1000 + 10 i ..), settled at the truth's constants, and is written as a
 protocol target and read back. The target is a ringdown
 (engine.protocols.Ringdown, 0.05 s recorded) for gamma alone, and
-PROTOCOL_SERIES' ringdown and load series (0.1 s records) with
-``--joint``. The fit (calibration.protocol_fit.fit_protocols) runs on member packings
+PROTOCOL_SERIES' ringdown and load series with ``--joint`` (0.1 s of
+warm-up, ``--record-s`` recorded, default PROTOCOL_SERIES' 0.3 s). The fit (calibration.protocol_fit.fit_protocols) runs on member packings
 of each truth's own (50000 + 10 i .., settled at each candidate;
 ``packing_seeds``), so that the ten fits are independent draws: a member
 packing keeps its identity when it is re-settled at another candidate, and
@@ -20,12 +21,13 @@ members shared by every truth (``--shared-members``: packings 0.., as in
 docs/calibration.md 14.5) put the same error into every fit (14.10). Its
 start is off the truth: 2x or 1/2 x for gamma alone, alternately; PROTOCOL_SERIES' starts
 in turn with ``--joint``; clipped into the box. Per truth: the estimate,
-the linearised 68 % and 95 % intervals, the emulator posterior's
-(calibration.emulator), and whether each holds the truth. The summary, per
-parameter and pooled over them: the empirical coverage of each interval
-with its binomial standard error ``sqrt(p (1 - p) / n)``, and the
-distribution of ``z = log(estimate / truth) / sd_log`` (a calibrated
-interval gives mean 0, sd 1). Writes DIR/protocol_coverage.json after every
+the fit's 68 % and 95 % intervals (its bootstrap's, protocol_bootstrap),
+the linearised ones and the emulator posterior's (calibration.emulator),
+and whether each holds the truth. The summary, per parameter and pooled
+over them: the empirical coverage of each interval with its binomial
+standard error ``sqrt(p (1 - p) / n)``, and the distribution of ``z =
+log(estimate / truth) / sd`` under the bootstrap's and the linearised sd (a
+calibrated interval gives mean 0, sd 1). Writes DIR/protocol_coverage.json after every
 truth. ``--quick``: 2 truths, 2 + 2 packings (and half-length records with
 ``--joint``).
 """
@@ -73,11 +75,16 @@ def summary(rows, names) -> dict:
     def one(keys):
         pick = [(x, k) for x in rows for k in keys]
         z = np.array([x["z"][k] for x, k in pick])
+        zl = np.array([x["z_linearised"][k] for x, k in pick])
         err = [abs(x["error_rel"][k]) for x, k in pick]
         return dict(
             n=len(pick),
-            linearised_68=coverage([x["inside_68"][k] for x, k in pick]),
-            linearised_95=coverage([x["inside_95"][k] for x, k in pick]),
+            bootstrap_68=coverage([x["inside_68"][k] for x, k in pick]),
+            bootstrap_95=coverage([x["inside_95"][k] for x, k in pick]),
+            linearised_68=coverage([abs(v) <= 1 for v in zl]),
+            linearised_95=coverage([abs(v) <= 1.959964 for v in zl]),
+            z_linearised_mean=float(zl.mean()),
+            z_linearised_sd=float(zl.std(ddof=1)) if len(zl) > 1 else math.nan,
             emulator_68=coverage([x["emulator_inside_68"][k] for x, k in pick]),
             emulator_95=coverage([x["emulator_inside_95"][k] for x, k in pick]),
             z_mean=float(z.mean()), z_sd=float(z.std(ddof=1)) if len(z) > 1 else math.nan,
@@ -97,6 +104,7 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--shared-members", action="store_true",
                     help="the members on packings 0.. for every truth (14.5's set-up)")
+    ap.add_argument("--record-s", type=float, default=None)
     ap.add_argument("--rng", type=int, default=0)
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
@@ -106,6 +114,10 @@ def main(argv=None):
         print("protocol_coverage.py: error: --truths >= 1, --target-seeds and --seeds >= 2",
               file=sys.stderr)
         return 2
+    if a.record_s is not None and not (a.joint and a.record_s > 0):
+        print("protocol_coverage.py: error: --record-s is the load series' record (s > 0), "
+              "with --joint", file=sys.stderr)
+        return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     base = S.make_spec(PRESET)
@@ -113,7 +125,7 @@ def main(argv=None):
     box = {k: (base[k] * lo, base[k] * hi) for k, (lo, hi) in PROTOCOL_SERIES["box"].items()
            if k in names}
     if a.joint:
-        protocols = protocol_series(base, scale=0.5 if a.quick else 1.0)
+        protocols = protocol_series(base, scale=0.5 if a.quick else 1.0, record_s=a.record_s)
         starts = [dict(zip(names, f)) for f in PROTOCOL_SERIES["starts"]]
     else:
         protocols = [("ringdown", PR.Ringdown(record_s=0.05))]
@@ -143,6 +155,9 @@ def main(argv=None):
         lg = {k: math.log(r.estimate[k] / truth[k]) for k in names}
         row = dict(truth=truth, init=init, target_seeds=tseeds, seeds=mseeds, estimate=r.estimate,
                    sd_log=r.sd_log, z={k: lg[k] / r.sd_log[k] for k in names},
+                   linearised_sd_log=r.linearised_sd_log,
+                   z_linearised={k: lg[k] / r.linearised_sd_log[k] for k in names},
+                   bootstrap_far=r.bootstrap["far"] if r.bootstrap else None,
                    error_rel={k: r.estimate[k] / truth[k] - 1 for k in names},
                    interval_68=r.interval_68, interval_95=r.interval_95,
                    inside_68={k: bool(abs(lg[k]) <= r.sd_log[k]) for k in names},
@@ -163,9 +178,11 @@ def main(argv=None):
             for k in names) + f"; {t_target:.0f} + {r.wall_s:.0f} s"
             + (f"; {r.warnings}" if r.warnings else ""), flush=True)
     for k, s in res["summary"].items():
-        print(f"{k}: over {s['n']}: 68 % {s['linearised_68']['fraction']:.2f} +- "
-              f"{s['linearised_68']['se']:.2f}, 95 % {s['linearised_95']['fraction']:.2f} +- "
-              f"{s['linearised_95']['se']:.2f}; emulator 68 % {s['emulator_68']['fraction']:.2f},"
+        print(f"{k}: over {s['n']}: 68 % {s['bootstrap_68']['fraction']:.2f} +- "
+              f"{s['bootstrap_68']['se']:.2f}, 95 % {s['bootstrap_95']['fraction']:.2f} +- "
+              f"{s['bootstrap_95']['se']:.2f} (linearised {s['linearised_68']['fraction']:.2f}, "
+              f"{s['linearised_95']['fraction']:.2f}); emulator 68 % "
+              f"{s['emulator_68']['fraction']:.2f},"
               f" 95 % {s['emulator_95']['fraction']:.2f}; z {s['z_mean']:+.2f} +- "
               f"{s['z_sd']:.2f}")
     return 0

@@ -44,96 +44,89 @@ import time
 
 import numpy as np
 
-from jaxgran.calibration.protocol_fit import end_point, levenberg_marquardt
+from jaxgran.calibration.protocol_bootstrap import (StatisticsModel, basic_interval, bootstrap,
+                                                    model_fit, self_model, spread_growth)
+from jaxgran.calibration.protocol_fit import end_point
 from jaxgran.calibration.quick import PROTOCOL_SERIES as Q
 
 NAMES = ("K", "gamma", "mu")
-CRN_STEP = math.log(1.4)
 
 
-def spread_growth(fit: dict, rows: list) -> np.ndarray:
-    """``[R, P]``: d log(members' sd) / d log theta over every evaluation of ``fit``."""
+def fit_runs(fit: dict, rows: list) -> list:
+    """Every program run of ``fit``'s starts as ``(x, rows, s [r, n])``,
+    ``x`` the log offset from the truth, ``rows`` indices into ``rows``."""
     truth = fit["truth"]
-    B = []
-    for g in sorted({e["group"] for s in fit["starts"] for e in s["evaluations"]}):
-        ev = [e for s in fit["starts"] for e in s["evaluations"] if e["group"] == g]
-        X = np.array([[math.log(e["values"][k] / truth[k]) for k in NAMES] for e in ev])
-        sd = np.array([np.std(e["member_stats"], axis=-1, ddof=1) for e in ev])      # [E, R_g]
-        c, *_ = np.linalg.lstsq(np.c_[np.ones(len(X)), X], np.log(sd), rcond=None)
-        B += list(c[1:].T)
-    B = np.array(B)
-    if len(B) != len(rows):
-        raise ValueError("the fit's groups do not give one row per statistic")
-    return B
+    return [(np.array([math.log(e["values"][k] / truth[k]) for k in NAMES]),
+             np.array([rows.index(r) for r in e["rows"]]), np.asarray(e["member_stats"]))
+            for st in fit["starts"] for e in st["evaluations"]]
 
 
-class Model:
-    """The statistics' model (module docstring); ``rng`` draws every noise."""
-
-    def __init__(self, log_s0, A, B, dev, persistent, rng):
-        self.log_s0, self.A, self.B, self.dev = log_s0, A, B, dev
-        self.rho, self.rng = persistent, rng
-
-    def draw(self, n):
-        return self.dev[:, self.rng.integers(0, self.dev.shape[1], n)]
-
-    def packings(self, x, U):
-        """``[R, n]`` statistics at log offset ``x`` of members whose
-        persistent deviations are ``U``."""
-        noise = math.sqrt(self.rho) * U + math.sqrt(1 - self.rho) * self.draw(U.shape[1])
-        return np.exp(self.log_s0[:, None] + (self.A @ x)[:, None]
-                      + np.exp(self.B @ x)[:, None] * noise)
-
-
-def model_fit(model, t_mean, t_se, U, start, lo, hi):
-    """The fit's iteration on the model: ``(end point, linearised sd)`` in log units."""
-    n = U.shape[1]
-    jac = {"at": None}
-
-    def evaluate(x):
-        p = model.packings(x, U)
-        m, se = p.mean(1), p.std(1, ddof=1) / math.sqrt(n)
-        if jac["at"] is None or np.max(np.abs(x - jac["at"])) > 0.2:
-            cols = []
-            for i in range(len(x)):
-                h = CRN_STEP if x[i] + CRN_STEP <= hi[i] + 1e-12 else -CRN_STEP
-                xi = x.copy()
-                xi[i] += h
-                cols.append((np.log(model.packings(xi, U)) - np.log(p)).mean(1) / h)
-            jac["at"], jac["J"] = x.copy(), np.stack(cols, 1)
-        w = np.sqrt(t_se ** 2 + se ** 2)
-        return (m - t_mean) / w, jac["J"] * m[:, None] / w[:, None]
-
-    x, out = levenberg_marquardt(evaluate, np.asarray(start, np.float64), lo, hi, iterations=8,
-                                 max_step=0.5, tol=5e-3)
-    J = out[1]
-    return x, np.sqrt(np.diag(np.linalg.pinv(J.T @ J)))
-
-
-def study(model, n_target, n_members, experiments, lo, hi, starts) -> dict:
-    errs, sds, joint = [], [], []
-    for _ in range(experiments):
-        T = np.exp(model.log_s0[:, None] + model.draw(n_target))
-        t_mean, t_se = T.mean(1), T.std(1, ddof=1) / math.sqrt(n_target)
-        U = model.draw(n_members)
-        ok = True
-        for s in starts:
-            x, sd = model_fit(model, t_mean, t_se, U, s, lo, hi)
+def study(model, n_target, n_members, experiments, lo, hi, starts, *, rng,
+          replicates: int = 0, radius: float = 0.15) -> dict:
+    errs, sds, joint, boot_sd, boot_in68, boot_in95, boot_joint = [], [], [], [], [], [], []
+    boot_rsd = []
+    for i in range(experiments):
+        t_mean, t_se, T = model.target(rng, n_target)
+        U = model.draw(rng, n_members)
+        ok = okb = True
+        for j, s in enumerate(starts):
+            x, sd, end, runs = model_fit(model, rng, t_mean, t_se, U, s, lo, hi)
             errs.append(x)
             sds.append(sd)
-            ok &= bool(np.all(np.abs(np.expm1(x)) < 0.05) and np.all(np.abs(x) <= 2 * sd))
+            good = bool(np.all(np.abs(np.expm1(x)) < 0.05))
+            ok &= good and bool(np.all(np.abs(x) <= 2 * sd))
+            if replicates:
+                r, J, m, se = end
+                own = self_model(x_hat=x, J=J, w=np.sqrt(t_se ** 2 + se ** 2), member_mean=m,
+                                 target_records=T, runs=runs, exact=model.exact,
+                                 radius=radius)
+                b = bootstrap(own, start=s, lo=lo, hi=hi, n_target=n_target,
+                              n_members=n_members, replicates=replicates,
+                              seed=1000003 * i + j)
+                boot_sd.append(b["sd_log"])
+                q16, q84 = np.quantile(b["errors"], [0.16, 0.84], axis=0)
+                boot_rsd.append((q84 - q16) / 2)
+                for c, acc in ((0.6827, boot_in68), (0.9545, boot_in95)):
+                    blo, bhi = basic_interval(x, b["errors"], c)
+                    acc.append((blo <= 0) & (0 <= bhi))
+                okb &= good and bool(np.all(np.abs(x) <= 2 * b["sd_log"]))
+
         joint.append(ok)
+        boot_joint.append(okb)
     e, sd = np.array(errs), np.array(sds)
     z = e / sd
     per = lambda v: dict(zip(NAMES, np.asarray(v, np.float64).tolist()))    # noqa: E731
-    return dict(members=n_members, fits=len(e),
-                mean_error_log=per(e.mean(0)),
-                mean_error_se=per(e.std(0, ddof=1) / math.sqrt(experiments)),
-                error_sd_log=per(e.std(0, ddof=1)), median_sd_log=per(np.median(sd, 0)),
-                z_mean=per(z.mean(0)), z_sd=per(z.std(0, ddof=1)),
-                inside_68=per((np.abs(z) <= 1).mean(0)), inside_95=per((np.abs(z) <= 2).mean(0)),
-                within_5pc=per((np.abs(np.expm1(e)) < 0.05).mean(0)),
-                all_four_starts_pass=float(np.mean(joint)))
+    out = dict(members=n_members, fits=len(e),
+               mean_error_log=per(e.mean(0)),
+               mean_error_se=per(e.std(0, ddof=1) / math.sqrt(experiments)),
+               error_sd_log=per(e.std(0, ddof=1)), median_sd_log=per(np.median(sd, 0)),
+               z_mean=per(z.mean(0)), z_sd=per(z.std(0, ddof=1)),
+               inside_68=per((np.abs(z) <= 1).mean(0)), inside_95=per((np.abs(z) <= 2).mean(0)),
+               within_5pc=per((np.abs(np.expm1(e)) < 0.05).mean(0)),
+               all_four_starts_pass=float(np.mean(joint)))
+    if replicates:
+        bs = np.array(boot_sd)
+        zb = e / bs
+
+        def coverage(name, flags):
+            # The se over experiments: an experiment's four starts share its draws.
+            f = np.asarray(flags, np.float64).reshape(experiments, len(starts), -1).mean(1)
+            out["bootstrap"][name] = per(f.mean(0))
+            out["bootstrap"][name + "_se"] = per(f.std(0, ddof=1) / math.sqrt(experiments))
+        out["bootstrap"] = dict(replicates=replicates, radius=radius,
+                                median_sd_log=per(np.median(bs, 0)), z_sd=per(zb.std(0, ddof=1)),
+                                all_four_starts_pass=float(np.mean(boot_joint)))
+        coverage("basic_inside_68", boot_in68)
+        coverage("basic_inside_95", boot_in95)
+        coverage("sd_inside_68", np.abs(zb) <= 1)
+        coverage("sd_inside_95", np.abs(zb) <= 1.96)
+        coverage("inside_2sd", np.abs(zb) <= 2)
+        zr = e / np.array(boot_rsd)
+        out["bootstrap"]["median_robust_sd_log"] = per(np.median(boot_rsd, 0))
+        coverage("robust_sd_inside_68", np.abs(zr) <= 1)
+        coverage("robust_sd_inside_95", np.abs(zr) <= 1.96)
+        coverage("linearised_inside_2sd", np.abs(z) <= 2)
+    return out
 
 
 def main(argv=None):
@@ -146,12 +139,16 @@ def main(argv=None):
     ap.add_argument("--experiments", type=int, default=100)
     ap.add_argument("--persistent", type=float, default=0.35)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--bootstrap", type=int, default=0, metavar="N")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
     try:
         members = [3] if a.quick else [int(v) for v in a.members.split(",")]
         if any(n < 2 for n in members) or a.target_packings < 2 or a.experiments < 2:
             raise ValueError("--members, --target-packings and --experiments must be >= 2")
+        if a.bootstrap < 0 or 0 < a.bootstrap < 20:
+            raise ValueError(f"--bootstrap is 0 (none) or a replicate count >= 20, got "
+                             f"{a.bootstrap}")
         if not 0 <= a.persistent <= 1:
             raise ValueError(f"--persistent is a share of variance in [0, 1], got {a.persistent}")
         try:
@@ -170,10 +167,12 @@ def main(argv=None):
     experiments = 3 if a.quick else a.experiments
     J, w = end_point(start)
     A = J * w[:, None] / np.asarray(start["history"][-1]["member_mean"])[:, None]
-    B = spread_growth(fit, rows)
+    B = spread_growth(fit_runs(fit, rows), np.zeros(len(NAMES)), len(rows))
     logs = np.log(per)
-    model = Model(np.log(per.mean(1)), A, B, logs - logs.mean(1, keepdims=True), a.persistent,
-                  np.random.default_rng(a.seed))
+    model = StatisticsModel(centre=np.zeros(len(NAMES)), log_s0=np.log(per.mean(1)), A=A, B=B,
+                            pool=logs - logs.mean(1, keepdims=True), persistent=a.persistent,
+                            exact=np.array([start["estimators"][r] == "jacfwd" for r in rows]))
+    rng = np.random.default_rng(a.seed)
     f = np.array([Q["truth_factors"][k] for k in NAMES])
     lo = np.log(np.array([Q["box"][k][0] for k in NAMES]) / f)
     hi = np.log(np.array([Q["box"][k][1] for k in NAMES]) / f)
@@ -183,13 +182,18 @@ def main(argv=None):
         persistent=a.persistent, target_packings=a.target_packings, experiments=experiments,
         studies=[])
     for n in members:
-        r = study(model, a.target_packings, n, experiments, lo, hi, starts)
+        r = study(model, a.target_packings, n, experiments, lo, hi, starts, rng=rng,
+                  replicates=20 if a.quick and a.bootstrap else a.bootstrap)
         res["studies"].append(r)
         print(f"members {n}: mean error % " + ", ".join(
             f"{k} {100 * r['mean_error_log'][k]:+.2f} ± {100 * r['mean_error_se'][k]:.2f}"
             for k in NAMES) + "; sd % " + ", ".join(
             f"{k} {100 * r['error_sd_log'][k]:.2f} (linearised {100 * r['median_sd_log'][k]:.2f})"
-            for k in NAMES) + f"; all four starts pass {r['all_four_starts_pass']:.2f}", flush=True)
+            for k in NAMES) + f"; all four starts pass {r['all_four_starts_pass']:.2f}"
+            + ("" if "bootstrap" not in r else "; bootstrap sd inside 68/95 % " + ", ".join(
+                f"{k} {r['bootstrap']['sd_inside_68'][k]:.2f}/{r['bootstrap']['sd_inside_95'][k]:.2f}"
+                for k in NAMES) + f", all four pass {r['bootstrap']['all_four_starts_pass']:.2f}"),
+            flush=True)
     res["wall_s"] = time.time() - t0
     with open(a.out, "w") as fh:
         json.dump(res, fh, indent=1)

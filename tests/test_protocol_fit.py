@@ -221,9 +221,13 @@ def test_cli_quick_is_a_protocol_fit_with_both_posteriors(capsys, tmp_path):
     assert set(info["estimate"]) == set(names) and info["prepare"] == "candidate"
     t, e = info["true"]["gamma"], info["estimate"]["gamma"]
     assert abs(np.log(e / t)) < abs(np.log(info["init"]["gamma"] / t)) / 2, (e, t)
+    assert info["bootstrap"]["replicates"] == 200 and set(info["posterior"]) == {
+        "bootstrap", "laplace", "emulator"}
     for k in names:
         lo, hi = info["box"][k]
         assert lo <= info["estimate"][k] <= hi and info["sd_log"][k] > 0
+        assert info["sd_log"][k] == info["bootstrap"]["sd_log"][k]
+        assert info["linearised_sd_log"][k] > 0
         for post in info["posterior"].values():
             q = post["quantiles"][k]
             assert q["q02.5"] < q["q16"] < q["q50"] < q["q84"] < q["q97.5"], (k, q)

@@ -7,7 +7,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-EXP = Path(__file__).resolve().parents[1] / "experiments"
+ROOT = Path(__file__).resolve().parents[1]
+EXP = ROOT / "experiments"
 
 
 def _load(name):
@@ -170,38 +171,54 @@ def test_protocol_coverage_gives_each_truth_packings_of_its_own():
     assert mod.main(["--out", "/nonexistent/x", "--seeds", "1"]) == 2
 
 
-def test_protocol_estimator_model_recovers_a_noiseless_truth_and_its_spread_law(tmp_path, capsys):
-    """experiments/protocol_estimator.py: with (almost) no packing noise the
-    fit's own iteration on the model ends at the truth from every start;
-    the spread's growth law is read back exactly from evaluations made
-    with it; bad inputs are one line, exit 2."""
+def test_protocol_estimator_quick_with_the_bootstrap_and_its_bad_options(tmp_path, capsys):
+    """experiments/protocol_estimator.py --quick on the committed ensemble
+    and fit (docs/calibration/protocols), with the bootstrap: every
+    coverage is a share in [0, 1] with its se; the model's own laws are
+    tested in tests/test_protocol_bootstrap.py. Bad inputs are one line,
+    exit 2."""
     mod = _load("protocol_estimator")
-    rng = np.random.default_rng(0)
-    R = 7
-    A = np.c_[rng.uniform(0.3, 1.0, R), rng.uniform(-0.5, 0.5, R), rng.uniform(0.2, 0.8, R)]
-    model = mod.Model(np.zeros(R), A, np.zeros((R, 3)), 1e-7 * rng.normal(size=(R, 40)), 0.35,
-                      rng)
-    lo, hi = np.full(3, -1.2), np.full(3, 1.2)
-    for s in np.log([(2, .5, 2), (.5, 2, .5), (2, 2, .5), (.5, .5, 2)]):
-        x, _ = mod.model_fit(model, np.ones(R), np.full(R, 1e-7), model.draw(6), s, lo, hi)
-        # from log 2 off to the fit's stop: a step shorter than its tol, 5e-3
-        np.testing.assert_allclose(x, 0, atol=1e-2)
-    B = rng.uniform(-1, 1, (R, 3))
-    truth = {"K": 1.0, "gamma": 2.0, "mu": 0.5}
-    evs = []
-    for _ in range(12):
-        x = rng.uniform(-0.3, 0.3, 3)
-        sd = 0.1 * np.exp(B @ x)
-        ms = np.array([[-1.0, 1.0, -1.0, 1.0]]) * sd[:, None] + 5    # sample sd = sd * 2 / sqrt(3)
-        vals = {k: truth[k] * np.exp(x[i]) for i, k in enumerate(truth)}
-        evs += [dict(group=0, values=vals, member_stats=ms[:1].tolist()),
-                dict(group=1, values=vals, member_stats=ms[1:].tolist())]
-    fit = {"truth": truth, "starts": [{"evaluations": evs}]}
-    np.testing.assert_allclose(mod.spread_growth(fit, list(range(R))), B, atol=1e-10)
+    docs = ROOT / "docs" / "calibration" / "protocols"
+    out = tmp_path / "e.json"
+    assert mod.main(["--ensemble", str(docs / "protocol_packings.json"), "--fit",
+                     str(docs / "protocol_fit_target2.json"), "--out", str(out), "--quick",
+                     "--bootstrap", "20"]) == 0
+    st = json.loads(out.read_text())["studies"][0]
+    assert st["fits"] == 12 and st["bootstrap"]["replicates"] == 20
+    for k in ("K", "gamma", "mu"):
+        assert 0 <= st["bootstrap"]["sd_inside_95"][k] <= 1
+        assert st["bootstrap"]["median_sd_log"][k] > 0
+    capsys.readouterr()
     for argv, needle in ((["--persistent", "2"], "--persistent"),
+                         (["--bootstrap", "5"], "--bootstrap"),
                          (["--members", "1"], "must be >= 2"),
                          ([], "--ensemble must be")):
         rc = mod.main(["--ensemble", str(tmp_path / "no.json"), "--fit", str(tmp_path / "no.json"),
                        "--out", str(tmp_path / "o.json"), *argv])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and "\n" not in err and needle in err, err
+
+
+def test_protocol_intervals_quick_on_a_committed_fit_and_its_bad_options(tmp_path, capsys):
+    """experiments/protocol_intervals.py --quick: the bootstrap of a
+    committed fit's start from its target's records (a JSON of them,
+    docs/calibration/protocols/target2_records.json): the error and both
+    sds are read back, z is their ratio. Bad inputs are one line, exit 2."""
+    mod = _load("protocol_intervals")
+    docs = ROOT / "docs" / "calibration" / "protocols"
+    fit, rec = docs / "protocol_fit_target2_members6.json", docs / "target2_records.json"
+    out = tmp_path / "i.json"
+    assert mod.main(["--out", str(out), "--quick", "--fit", str(fit), str(rec)]) == 0
+    st = json.loads(out.read_text())["fits"][0]["starts"][0]
+    est = json.loads(fit.read_text())["starts"][0]
+    for k in ("K", "gamma", "mu"):
+        assert st["linearised_sd_log"][k] == est["sd_log"][k]
+        assert st["bootstrap_sd_log"][k] > 0 and st["bootstrap"]["replicates"] == 20
+        assert np.isclose(st["z_bootstrap"][k] * st["bootstrap_sd_log"][k], st["error_log"][k])
+    capsys.readouterr()
+    for argv, needle in ((["--replicates", "3"], "--replicates"),
+                         (["--fit", str(tmp_path / "no.json"), str(rec)], "need a protocol_fit")):
+        rc = mod.main(["--out", str(out), *(["--fit", str(fit), str(rec)] if "--fit" not in argv
+                                             else []), *argv])
         err = capsys.readouterr().err.strip()
         assert rc == 2 and "\n" not in err and needle in err, err

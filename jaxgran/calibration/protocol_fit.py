@@ -36,11 +36,14 @@ of each statistic comes from the estimator its protocol allows
   depends on J only through its weighting.
 
 Experiments of one shear protocol that differ only in their extra load run
-as one batch, the load a member leaf. The interval is the linearised
-``(J^T J)^{-1}`` at the last iterate, in log units (the target's and the
-members' packing-to-packing error both in it); ``interval_68`` and
-``interval_95`` are ``exp(+-1 sd)`` and ``exp(+-1.96 sd)`` around the
-estimate. Every evaluation (values, statistics, per-member overlap) is kept
+as one batch, the load a member leaf. The interval's sd (log units) is the
+bootstrap's (``bootstrap`` replicates, :mod:`protocol_bootstrap`): the fit's
+own iteration rerun on a model of its statistics built from its own
+evaluations, which carries the end point's selection among noisy
+evaluations and the tails of the packings that the linearised ``(J^T
+J)^{-1}`` at the last iterate (``linearised_sd_log``, ``bootstrap=0``)
+leaves out (docs/calibration.md 14.12); ``interval_68`` and ``interval_95``
+are ``exp(+-1 sd)`` and ``exp(+-1.96 sd)`` around the estimate. Every evaluation (values, statistics, per-member overlap) is kept
 in ``evaluations`` (one entry per program run, the common-random-number
 difference runs included: ``group``, its ``rows``, ``values``,
 ``member_stats [R, n]``, ``overlap_d``) for an emulator
@@ -57,7 +60,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran.calibration.least_squares import (crn_jacobian, jacobian_is_stale,
+                                               levenberg_marquardt)
 from jaxgran.calibration.oracle import check_allowed
+from jaxgran.calibration.protocol_bootstrap import end_point, fit_bootstrap
 from jaxgran.calibration.protocol_stats import (ESTIMATORS, STATISTICS, protocol_statistics,
                                                 statistics_fn)
 from jaxgran.calibration.protocol_targets import record_step
@@ -67,7 +73,8 @@ from jaxgran.engine.runner import SimulationError
 from jaxgran.model import params as P
 from jaxgran.model.health import MAX_OVERLAP
 
-__all__ = ["ProtocolFit", "DEFAULT_STATS", "target_statistics", "fit_protocols", "fit_dt",
+__all__ = ["ProtocolFit", "DEFAULT_STATS", "target_statistics", "target_records",
+           "target_table", "fit_protocols", "fit_dt",
            "member_statistics", "end_point", "design_points", "levenberg_marquardt"]
 
 DEFAULT_STATS = {"ringdown": ("beta",), "steady": ("force_x_mean", "height_mean"),
@@ -77,13 +84,17 @@ DEFAULT_STATS = {"ringdown": ("beta",), "steady": ("force_x_mean", "height_mean"
 @dataclasses.dataclass
 class ProtocolFit:
     """``estimate`` / intervals ``{name: value | [lo, hi]}``; ``sd_log`` the
-    1-sd error of ``log estimate``; ``rows`` the statistics fitted
+    1-sd error of ``log estimate`` (the bootstrap's, or the linearised
+    ``linearised_sd_log`` without one); ``bootstrap``: its summary
+    (:func:`protocol_bootstrap.fit_bootstrap`) or None; ``rows`` the statistics fitted
     (``experiment:statistic``) with their ``estimators``; ``statistics``:
     the target's mean and se and the members' at the estimate, per row."""
     estimate: dict
     interval_68: dict
     interval_95: dict
     sd_log: dict
+    linearised_sd_log: dict
+    bootstrap: dict | None
     covariance_log: list
     rows: list
     estimators: dict
@@ -103,17 +114,23 @@ class ProtocolFit:
         return dataclasses.asdict(self)
 
 
-def target_statistics(experiment, stats) -> tuple[dict, dict]:
-    """``(mean, se)`` of ``stats`` over the records of ``experiment``."""
+def target_records(experiment, stats) -> dict:
+    """``{statistic: [n]}``: ``stats`` of each record (packing) of ``experiment``."""
     pr = experiment.protocol
     rows = []
     for r in experiment.records:
         sig = {k: jnp.asarray(np.asarray(v, np.float64))[None] for k, v in r.items()}
         st = protocol_statistics(pr, sig, record_step(r["time"]))
         rows.append({k: float(st[k][0]) for k in stats})
-    n = len(rows)
-    mean = {k: float(np.mean([x[k] for x in rows])) for k in stats}
-    se = {k: float(np.std([x[k] for x in rows], ddof=1) / math.sqrt(n)) if n > 1 else math.nan
+    return {k: [x[k] for x in rows] for k in stats}
+
+
+def target_statistics(experiment, stats) -> tuple[dict, dict]:
+    """``(mean, se)`` of ``stats`` over the records of ``experiment``."""
+    rec = target_records(experiment, stats)
+    n = len(experiment.records)
+    mean = {k: float(np.mean(rec[k])) for k in stats}
+    se = {k: float(np.std(rec[k], ddof=1) / math.sqrt(n)) if n > 1 else math.nan
           for k in stats}
     return mean, se
 
@@ -242,35 +259,19 @@ class _Group:
             return mean, se, None, points, overlap
         if self.estimator != "jacfwd":
             x = np.asarray(logx)
-            if self.jac is None or np.max(np.abs(x - self.jac_at)) > rejacobian:
-                # Forward differences of log s on the same seeds (CRN).
-                base = np.log(np.abs(per))
-                cols = []
-                for i in range(len(x)):
-                    # Towards the inside of the box: a member is never
-                    # settled or run where the fit's step was not chosen.
-                    h = crn_step if x[i] + crn_step <= upper[i] + 1e-12 else -crn_step
+            if jacobian_is_stale(self.jac_at, x, rejacobian):
+                def shifted(i, h):
                     xi = logx.at[i].add(h)
                     pi, hi = self._stats(xi, self.state(xi))
                     pi = np.asarray(pi, np.float64)
                     points.append((np.asarray(xi, np.float64), pi,
                                    np.asarray(hi["overlap"], np.float64)))
-                    cols.append((np.log(np.abs(pi)) - base).mean(-1) / h)
-                self.jac_at, self.jac = x.copy(), np.stack(cols, 1)     # d log s / d log x
+                    return pi
+                self.jac = crn_jacobian(shifted, np.log(np.abs(per)), x, step=crn_step,
+                                        upper=upper)                     # d log s / d log x
+                self.jac_at = x.copy()
         J = np.asarray(J, np.float64) if self.estimator == "jacfwd" else self.jac * mean[:, None]
         return mean, se, J, points, overlap
-
-
-def end_point(start: dict) -> tuple:
-    """``(J [R, P], w [R])`` of a fit's end point from its JSON
-    (``ProtocolFit.as_json()``): the Jacobian of the residual (already
-    divided by w) and the residual's weight ``w = sqrt(se_target^2 +
-    se_members^2)``, so that ``pinv(J) d / w`` is the parameters' move (log
-    units) for a shift ``d`` of the statistics."""
-    end = start["history"][-1]
-    w = np.sqrt(np.asarray(start["statistics"]["target_se"], np.float64) ** 2
-                + np.asarray(end["member_se"], np.float64) ** 2)
-    return np.asarray(end["jacobian"], np.float64), w
 
 
 def _experiment_groups(target) -> list:
@@ -283,6 +284,18 @@ def _experiment_groups(target) -> list:
         key = tuple(sorted(key.items())) if e.protocol.kind != "ringdown" else ("ringdown", i)
         keys.setdefault(key, []).append((e.label or f"{e.protocol.kind}{i}", e))
     return list(keys.values())
+
+
+def target_table(target, stats: dict) -> list:
+    """``[R][n_e]``: the statistics ``stats`` (``{kind: statistics}``) of
+    each record of ``target``'s experiments, in the fit's row order (the
+    rows of :func:`fit_protocols` and :func:`member_statistics`)."""
+    out = []
+    for exps in _experiment_groups(target):
+        for _, e in exps:
+            rec = target_records(e, stats[e.protocol.kind])
+            out += [rec[k] for k in stats[e.protocol.kind]]
+    return out
 
 
 def _groups(target, stats, names, *, init_logx, **kw) -> list:
@@ -334,59 +347,12 @@ def design_points(lo, hi, n: int, *, seed: int = 0) -> np.ndarray:
     return lo + u * (hi - lo)
 
 
-def levenberg_marquardt(evaluate, x0, lo, hi, *, iterations: int, max_step: float, tol: float,
-                        on_accept=None):
-    """``(x, evaluate(x))`` at the least-squares point of ``r(x)`` inside
-    the box ``[lo, hi]``; ``evaluate(x) -> (r, J, *aux)``.
-
-    Marquardt's scaled damping; a step (capped at ``max_step`` in any
-    coordinate, clipped to the box) is kept only if it lowers ``|r|^2``,
-    else the damping grows fourfold and the step is retried (the members'
-    statistics are rough functions of the constants). Stops after
-    ``iterations`` kept steps, a step shorter than ``tol``, or a damping
-    above 1e3 (no lower point nearby). ``evaluate`` may return None for
-    a point that cannot be run (a member's settling or run failed): that
-    step is rejected like one that does not lower ``|r|``.
-    ``on_accept(i, x, out, damping)`` sees every kept point, the start as
-    ``i = 0``.
-    """
-    x = np.asarray(x0, np.float64)
-    out = evaluate(x)
-    if out is None:
-        raise P.ParameterError("the starting point cannot be run (a member failed; see the "
-                               "fit's failures): start elsewhere or narrow the box")
-    lam = 1e-3
-    if on_accept is not None:
-        on_accept(0, x, out, lam)
-    for it in range(1, iterations + 1):
-        r, J = out[0], out[1]
-        while True:
-            A = J.T @ J
-            step = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), J.T @ r)
-            big = np.max(np.abs(step))
-            if big > max_step:
-                step *= max_step / big
-            new = np.clip(x + step, lo, hi)
-            if np.max(np.abs(new - x)) < tol:
-                return x, out
-            trial = evaluate(new)
-            if trial is not None and trial[0] @ trial[0] < r @ r:
-                x, out = new, trial
-                lam = max(lam / 3.0, 1e-6)
-                break
-            lam *= 4.0
-            if lam > 1e3:
-                return x, out
-        if on_accept is not None:
-            on_accept(it, x, out, lam)
-    return x, out
-
-
 def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu"), init: dict,
                   seeds=range(6), stats: dict | None = None, overrides=(), box: dict | None = None,
                   iterations: int = 8, max_step: float = 0.5, tol: float = 5e-3,
                   crn_step: float = math.log(1.4), rejacobian: float = 0.2,
                   prepare: str = "candidate", design: int = 0, design_seed: int = 0,
+                  bootstrap: int = 200, bootstrap_seed: int = 0,
                   progress=None, verbose: bool = False) -> ProtocolFit:
     """Fit ``names`` to every experiment of ``target`` (module docstring).
 
@@ -401,6 +367,8 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     iteration, which then starts from the one of them with the least
     ``|r|``: they find the region without a derivative and give the
     emulator evaluations over the whole box (``design`` in the result);
+    ``bootstrap``: the interval's replicates (module docstring; 0: the
+    linearised interval), drawn with ``bootstrap_seed``;
     ``progress``: a callable ``(iteration, values, |r|)``.
     """
     t0 = time.time()
@@ -417,6 +385,9 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
         check_allowed(tuple(st), STATISTICS.get(kind, ()), f"{kind} statistic")
     if not (isinstance(design, int) and design >= 0):
         raise P.ParameterError(f"design must be a whole number >= 0, got {design!r}")
+    if not (isinstance(bootstrap, int) and (bootstrap == 0 or bootstrap >= 20)):
+        raise P.ParameterError(f"bootstrap must be 0 (the linearised interval) or a replicate "
+                               f"count >= 20, got {bootstrap!r}")
     if prepare not in ("candidate", "fixed"):
         raise P.ParameterError(f"prepare must be 'candidate' or 'fixed', got {prepare!r}")
     seeds = list(seeds)
@@ -434,14 +405,9 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
                                    f"({lo}, {hi}) around {init[k]}")
     dt = fit_dt(preset, overrides, box, [e.protocol for e in target.experiments])
 
-    # Groups, and the target's statistics in the groups' row order.
-    t_mean, t_se = [], []
-    for exps in _experiment_groups(target):
-        for _, e in exps:
-            kind = e.protocol.kind
-            m, s = target_statistics(e, stats[kind])
-            t_mean += [m[k] for k in stats[kind]]
-            t_se += [s[k] for k in stats[kind]]
+    t_rec = target_table(target, stats)
+    t_mean = [float(np.mean(v)) for v in t_rec]
+    t_se = [float(np.std(v, ddof=1) / math.sqrt(len(v))) for v in t_rec]
     groups = _groups(target, stats, names, preset=preset, seeds=seeds, overrides=overrides,
                      dt=dt, prepare=prepare, init_logx=np.log([init[k] for k in names]))
     t_mean, t_se = np.asarray(t_mean), np.asarray(t_se)
@@ -509,16 +475,35 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     ok = [d for d in designed if d["norm_r"] is not None]
     if ok:
         x0 = np.log([min(ok, key=lambda d: d["norm_r"])["values"][k] for k in names])
-    logx, (r, J, m, se_m, overlap) = levenberg_marquardt(
-        evaluate, x0, lo, hi, iterations=iterations,
-        max_step=max_step, tol=tol, on_accept=accepted)
+    lm = dict(iterations=iterations, max_step=max_step, tol=tol)
+    logx, (r, J, m, se_m, overlap) = levenberg_marquardt(evaluate, x0, lo, hi, on_accept=accepted,
+                                                         **lm)
     cov = np.linalg.pinv(J.T @ J)
-    sd = np.sqrt(np.diag(cov))
+    sd_lin = np.sqrt(np.diag(cov))
     est = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
+    n_min = min(len(v) for v in t_rec)
+    boot = None
+    if bootstrap:
+        # Records beyond the shortest experiment's count are left out of the
+        # pool's joint deviations (a target's experiments may differ in count).
+        boot = fit_bootstrap(names=names, x_hat=logx, start=x0, lo=lo, hi=hi, J=J,
+                             w=np.sqrt(t_se ** 2 + se_m ** 2), member_mean=m, rows=rows,
+                             estimators=estimators, evaluations=evaluations,
+                             target_records=np.array([v[:n_min] for v in t_rec]),
+                             lm=dict(lm, crn_step=crn_step, rejacobian=rejacobian),
+                             replicates=bootstrap, seed=bootstrap_seed)
+        sd = np.array([boot["sd_log"][k] for k in names])
+    else:
+        sd = sd_lin
     warnings = []
     if worst > MAX_OVERLAP:
         warnings.append(f"a member's overlap reached {worst:.3g} d in some evaluation (> "
                         f"{MAX_OVERLAP} d, where a run stops): its statistics are suspect")
+    if boot and boot["far"] > 0.05:
+        warnings.append(f"{100 * boot['far']:.0f} % of the bootstrap's refits ended more than "
+                        f"4 half-widths of their central 68 % from the estimate (another mode, "
+                        f"or a flat direction): the interval is wide for that reason; a fit from "
+                        f"another start, or more member packings, tells which")
     if failures:
         warnings.append(f"{len(failures)} trial point(s) could not be run (a member's "
                         f"settling or run failed) and were rejected: {failures[0]['error']}")
@@ -531,9 +516,11 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
                      for i, k in enumerate(names)},
         interval_95={k: [est[k] * math.exp(-1.96 * sd[i]), est[k] * math.exp(1.96 * sd[i])]
                      for i, k in enumerate(names)},
-        sd_log={k: float(sd[i]) for i, k in enumerate(names)}, covariance_log=cov.tolist(),
+        sd_log={k: float(sd[i]) for i, k in enumerate(names)},
+        linearised_sd_log={k: float(sd_lin[i]) for i, k in enumerate(names)}, bootstrap=boot,
+        covariance_log=cov.tolist(),
         rows=rows, estimators=estimators,
-        statistics=dict(target_mean=t_mean.tolist(), target_se=t_se.tolist(),
+        statistics=dict(target_mean=t_mean.tolist(), target_se=t_se.tolist(), target_records=t_rec,
                         member_mean=m.tolist(), member_se=se_m.tolist(), residuals=r.tolist()),
         history=history, evaluations=evaluations, design=designed, failures=failures,
         max_overlap_d=worst,

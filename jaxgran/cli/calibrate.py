@@ -248,14 +248,27 @@ def _oracle(args) -> int:
     return 0
 
 
-def _laplace(res) -> dict:
-    """The fit's posterior in the linearised (Laplace) form: log-normal
-    quantiles from ``sd_log``, and the estimator of each statistic."""
+def _lognormal(estimate: dict, sd_log: dict) -> dict:
     z = {"q02.5": -1.959964, "q16": -1.0, "q50": 0.0, "q84": 1.0, "q97.5": 1.959964}
-    return dict(method="laplace: Gauss-Newton (J^T J)^-1 in log space at the estimate",
-                quantiles={k: {q: v * math.exp(s * res.sd_log[k]) for q, s in z.items()}
-                           for k, v in res.estimate.items()},
-                estimators=res.estimators)
+    return {k: {q: v * math.exp(s * sd_log[k]) for q, s in z.items()}
+            for k, v in estimate.items()}
+
+
+def _fit_posteriors(res) -> dict:
+    """The fit's own posteriors, log-normal around the estimate: the
+    bootstrap's sd (the fit's interval, when it ran one) and the linearised
+    (Laplace) one, each with the estimator of every statistic."""
+    out = {}
+    if res.bootstrap:
+        out["bootstrap"] = dict(
+            method=f"bootstrap: the fit's iteration rerun {res.bootstrap['replicates']} times on "
+                   "a model of its statistics built from its own evaluations "
+                   "(protocol_bootstrap)",
+            quantiles=_lognormal(res.estimate, res.sd_log), estimators=res.estimators)
+    out["laplace"] = dict(method="laplace: Gauss-Newton (J^T J)^-1 in log space at the estimate",
+                          quantiles=_lognormal(res.estimate, res.linearised_sd_log),
+                          estimators=res.estimators)
+    return out
 
 
 def _protocols(args) -> int:
@@ -313,7 +326,7 @@ def _protocols(args) -> int:
     info.pop("evaluations")
     info.pop("history")
     info["init"] = init
-    post = dict(laplace=_laplace(res), emulator=emulator_posterior(res, res.box))
+    post = dict(_fit_posteriors(res), emulator=emulator_posterior(res, res.box))
     if true:
         info["true"] = {k: true[k] for k in names}
         info["error_rel"] = {k: res.estimate[k] / true[k] - 1 for k in names}
@@ -331,7 +344,8 @@ def _protocols(args) -> int:
         lo, hi = res.interval_68[k]
         q = post["emulator"]["quantiles"][k]
         line = (f"  {k:10s} initial {init[k]:12.6g}  estimate {res.estimate[k]:12.6g}  "
-                f"68 % [{lo:.6g}, {hi:.6g}]  (+- {100 * res.sd_log[k]:.1f} % in log)  "
+                f"68 % [{lo:.6g}, {hi:.6g}]  (+- {100 * res.sd_log[k]:.1f} % in log, "
+                f"{'bootstrap' if res.bootstrap else 'linearised'})  "
                 f"emulator 68 % [{q['q16']:.6g}, {q['q84']:.6g}]")
         if true:
             line += f"  true {true[k]:12.6g}  error {100 * info['error_rel'][k]:+.2f} %"
