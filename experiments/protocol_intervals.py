@@ -1,6 +1,6 @@
 """The bootstrap interval of protocol fits already run: for each start of
 each fit, the truth against its linearised and its bootstrap intervals
-(protocol_bootstrap; docs/calibration.md 14.12).
+(protocol_bootstrap; docs/calibration.md 14.11).
 
     python experiments/protocol_intervals.py --out FILE.json
         --fit FIT.json TARGET [--fit FIT.json TARGET ...]

@@ -1,6 +1,6 @@
 """The sampling distribution of a protocol fit's end point, from a model of
 its statistics built from the fit's own evaluations (docs/calibration.md
-14.12).
+14.11).
 
 The linearised interval ``(J^T J)^-1`` of :mod:`protocol_fit` leaves out
 two things that 14.10 measured: the end point is the best ``|r|`` among

@@ -42,7 +42,7 @@ own iteration rerun on a model of its statistics built from its own
 evaluations, which carries the end point's selection among noisy
 evaluations and the tails of the packings that the linearised ``(J^T
 J)^{-1}`` at the last iterate (``linearised_sd_log``, ``bootstrap=0``)
-leaves out (docs/calibration.md 14.12); ``interval_68`` and ``interval_95``
+leaves out (docs/calibration.md 14.11); ``interval_68`` and ``interval_95``
 are ``exp(+-1 sd)`` and ``exp(+-1.96 sd)`` around the estimate. Every evaluation (values, statistics, per-member overlap) is kept
 in ``evaluations`` (one entry per program run, the common-random-number
 difference runs included: ``group``, its ``rows``, ``values``,
