@@ -499,6 +499,10 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     if worst > MAX_OVERLAP:
         warnings.append(f"a member's overlap reached {worst:.3g} d in some evaluation (> "
                         f"{MAX_OVERLAP} d, where a run stops): its statistics are suspect")
+    if len(history) == 1:
+        warnings.append("no step from the start lowered |r|: the estimate is the start (a "
+                        "derivative near zero or of the wrong sign there); start elsewhere, or "
+                        "use design points (design=N)")
     if boot and boot["far"] > 0.05:
         warnings.append(f"{100 * boot['far']:.0f} % of the bootstrap's refits ended more than "
                         f"4 half-widths of their central 68 % from the estimate (another mode, "
