@@ -77,6 +77,24 @@ def test_lm_rejects_points_that_cannot_be_run():
         _solve(evaluate, np.array([0.9, 0.0, 0.0]))
 
 
+def test_lm_does_not_run_a_rejected_point_again():
+    """In one parameter (gamma from a ringdown, docs/calibration.md 14.11) a
+    step capped at max_step stays the same point while the damping grows;
+    once rejected (here: its members fail) it is not evaluated again (a
+    program run each in a fit), and the iteration still reaches the
+    least-squares point from the side that runs."""
+    tried = []
+
+    def evaluate(x):
+        tried.append(float(x[0]))
+        if x[0] > 0.3:
+            return None
+        return np.array([x[0] - 1.0]), np.ones((1, 1))
+    x, _ = levenberg_marquardt(evaluate, np.zeros(1), np.full(1, -2.0), np.full(1, 2.0),
+                               iterations=20, max_step=0.5, tol=1e-6)
+    assert 0.29 < x[0] <= 0.3 and len(tried) == len(set(tried)), tried
+
+
 def test_a_design_point_is_not_run_again_for_its_jacobian():
     """A sheared group's statistics run at a design point (jacobian=False)
     are kept: when the iteration starts there, only the three differences

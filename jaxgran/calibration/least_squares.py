@@ -51,7 +51,9 @@ def levenberg_marquardt(evaluate, x0, lo, hi, *, iterations: int, max_step: floa
     Marquardt's scaled damping; a step (capped at ``max_step`` in any
     coordinate, clipped to the box) is kept only if it lowers ``|r|^2``,
     else the damping grows fourfold and the step is retried (the members'
-    statistics are rough functions of the constants). Stops after
+    statistics are rough functions of the constants); a retried step that
+    lands on the point just rejected (capped or clipped the same) is not
+    evaluated again. Stops after
     ``iterations`` kept steps, a step shorter than ``tol``, or a damping
     above 1e3 (no lower point nearby). ``evaluate`` may return None for
     a point that cannot be run (a member's settling or run failed): that
@@ -69,6 +71,7 @@ def levenberg_marquardt(evaluate, x0, lo, hi, *, iterations: int, max_step: floa
         on_accept(0, x, out, lam)
     for it in range(1, iterations + 1):
         r, J = out[0], out[1]
+        rejected = None
         while True:
             A = J.T @ J
             step = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), J.T @ r)
@@ -78,11 +81,16 @@ def levenberg_marquardt(evaluate, x0, lo, hi, *, iterations: int, max_step: floa
             new = np.clip(x + step, lo, hi)
             if np.max(np.abs(new - x)) < tol:
                 return x, out
-            trial = evaluate(new)
-            if trial is not None and trial[0] @ trial[0] < r @ r:
-                x, out = new, trial
-                lam = max(lam / 3.0, 1e-6)
-                break
+            # A step capped at max_step (or clipped to the box) stays the
+            # same point while the damping grows: a point's statistics are
+            # the same on every run, so it is rejected again without one.
+            if rejected is None or not np.array_equal(new, rejected):
+                trial = evaluate(new)
+                if trial is not None and trial[0] @ trial[0] < r @ r:
+                    x, out = new, trial
+                    lam = max(lam / 3.0, 1e-6)
+                    break
+                rejected = new
             lam *= 4.0
             if lam > 1e3:
                 return x, out
