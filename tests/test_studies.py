@@ -222,3 +222,24 @@ def test_protocol_intervals_quick_on_a_committed_fit_and_its_bad_options(tmp_pat
                                              else []), *argv])
         err = capsys.readouterr().err.strip()
         assert rc == 2 and "\n" not in err and needle in err, err
+
+
+def test_candidate_cost_reads_a_fits_time_per_point_and_refuses_bad_options(tmp_path, capsys):
+    """benchmarks/candidate_cost.py: a committed fit's wall time over its
+    distinct member points (its timing runs are a benchmark, not run
+    here); bad options are one line, exit 2."""
+    spec = importlib.util.spec_from_file_location("candidate_cost",
+                                                  ROOT / "benchmarks" / "candidate_cost.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    fit = json.loads((ROOT / "docs" / "calibration" / "protocols"
+                      / "protocol_fit_target2.json").read_text())
+    rows = mod.per_point(fit)
+    assert [r["wall_s"] for r in rows] == [s["wall_s"] for s in fit["starts"]]
+    assert all(0 < r["points"] <= s["program_runs"] and r["members"] == 6
+               for r, s in zip(rows, fit["starts"]))
+    for argv, needle in ((["--members", "1"], "--members"),
+                         (["--fit", str(tmp_path / "no.json")], "not a protocol_fit")):
+        assert mod.main(["--out", str(tmp_path / "o.json"), *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and needle in err, err
