@@ -482,23 +482,28 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     sd_lin = np.sqrt(np.diag(cov))
     est = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
     n_min = min(len(v) for v in t_rec)
-    boot = None
+    boot, boot_error = None, None
     if bootstrap:
         # Records beyond the shortest experiment's count are left out of the
         # pool's joint deviations (a target's experiments may differ in count).
-        boot = fit_bootstrap(names=names, x_hat=logx, start=x0, lo=lo, hi=hi, J=J,
-                             w=np.sqrt(t_se ** 2 + se_m ** 2), member_mean=m, rows=rows,
-                             estimators=estimators, evaluations=evaluations,
-                             target_records=np.array([v[:n_min] for v in t_rec]),
-                             lm=dict(lm, crn_step=crn_step, rejacobian=rejacobian),
-                             replicates=bootstrap, seed=bootstrap_seed)
-        sd = np.array([boot["sd_log"][k] for k in names])
-    else:
-        sd = sd_lin
+        try:
+            boot = fit_bootstrap(names=names, x_hat=logx, start=x0, lo=lo, hi=hi, J=J,
+                                 w=np.sqrt(t_se ** 2 + se_m ** 2), member_mean=m, rows=rows,
+                                 estimators=estimators, evaluations=evaluations,
+                                 target_records=np.array([v[:n_min] for v in t_rec]),
+                                 lm=dict(lm, crn_step=crn_step, rejacobian=rejacobian),
+                                 replicates=bootstrap, seed=bootstrap_seed)
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError) as e:
+            # The fit's result is kept: its interval falls back to the linearised one.
+            boot_error = f"{type(e).__name__}: {e}"
+    sd = sd_lin if boot is None else np.array([boot["sd_log"][k] for k in names])
     warnings = []
     if worst > MAX_OVERLAP:
         warnings.append(f"a member's overlap reached {worst:.3g} d in some evaluation (> "
                         f"{MAX_OVERLAP} d, where a run stops): its statistics are suspect")
+    if boot_error:
+        warnings.append(f"the bootstrap failed ({boot_error}): the interval is the "
+                        "linearised one")
     if len(history) == 1:
         warnings.append("no step from the start lowered |r|: the estimate is the start (a "
                         "derivative near zero or of the wrong sign there); start elsewhere, or "
