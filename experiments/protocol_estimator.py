@@ -44,6 +44,7 @@ import time
 
 import numpy as np
 
+from jaxgran.calibration.protocol_bootstrap import fit_runs as library_fit_runs
 from jaxgran.calibration.protocol_bootstrap import (StatisticsModel, basic_interval, bootstrap,
                                                     model_fit, self_model, spread_growth)
 from jaxgran.calibration.protocol_fit import end_point
@@ -55,10 +56,9 @@ NAMES = ("K", "gamma", "mu")
 def fit_runs(fit: dict, rows: list) -> list:
     """Every program run of ``fit``'s starts as ``(x, rows, s [r, n])``,
     ``x`` the log offset from the truth, ``rows`` indices into ``rows``."""
-    truth = fit["truth"]
-    return [(np.array([math.log(e["values"][k] / truth[k]) for k in NAMES]),
-             np.array([rows.index(r) for r in e["rows"]]), np.asarray(e["member_stats"]))
-            for st in fit["starts"] for e in st["evaluations"]]
+    log_truth = np.log([fit["truth"][k] for k in NAMES])
+    return [(x - log_truth, r, s) for x, r, s in
+            library_fit_runs([e for st in fit["starts"] for e in st["evaluations"]], NAMES, rows)]
 
 
 def study(model, n_target, n_members, experiments, lo, hi, starts, *, rng,

@@ -50,7 +50,7 @@ import numpy as np
 from jaxgran.calibration.least_squares import (crn_jacobian, jacobian_is_stale,
                                                levenberg_marquardt)
 
-__all__ = ["end_point", "fit_bootstrap", "fit_runs", "StatisticsModel", "model_fit", "persistent_share", "spread_growth", "self_model",
+__all__ = ["end_point", "fit_bootstrap", "fit_runs", "StatisticsModel", "model_fit", "persistent_share", "spread_at", "spread_growth", "self_model",
            "bootstrap", "joined_runs", "basic_interval"]
 
 SPREAD_LIMIT = math.log(4.0)
@@ -85,10 +85,9 @@ class StatisticsModel:
                       + self.spread(dx)[:, None] * noise), noise
 
     def spread(self, dx) -> np.ndarray:
-        """``[R]``: ``exp(B dx)``, the deviations' scale at ``centre + dx``,
-        its exponent held within +-log 4 (a spread grown from a fit's
-        evaluations is a local fit, not a law for the whole box)."""
-        return np.exp(np.clip(self.B @ dx, -SPREAD_LIMIT, SPREAD_LIMIT))
+        """``[R]``: ``exp(B dx)``, the deviations' scale at ``centre + dx``
+        (:func:`spread_at`)."""
+        return spread_at(self.B, dx)
 
     def target(self, rng, n: int):
         """``(mean [R], se [R], s [R, n])`` of a target of ``n`` packings at ``centre``."""
@@ -169,6 +168,14 @@ def persistent_share(runs, n: int) -> float:
     return num / den if den else 0.0
 
 
+def spread_at(B, dx) -> np.ndarray:
+    """``[R]``: ``exp(B dx)``, its exponent held within +-log 4 (a spread
+    grown from a fit's evaluations is a local fit, not a law for the whole
+    box)."""
+    return np.exp(np.clip(np.asarray(B) @ np.asarray(dx, np.float64), -SPREAD_LIMIT,
+                          SPREAD_LIMIT))
+
+
 def spread_growth(runs, centre, n_rows: int) -> np.ndarray:
     """``[R, P]``: ``d log sd / d log theta`` of each row's members over the
     program runs ``runs`` (least squares of the log of the members' sd
@@ -220,10 +227,9 @@ def self_model(*, x_hat, J, w, member_mean, target_records, runs, exact,
     if not full:
         raise ValueError("no run of every row within the radius of the end point")
     n = full[0][1].shape[1]
-    sp = lambda x: np.exp(np.clip(B @ (np.asarray(x) - x_hat), -SPREAD_LIMIT,    # noqa: E731
-                                  SPREAD_LIMIT))[:, None]
     pool = np.concatenate([_deviations(target_records)]
-                          + [_deviations(s) / sp(x) for x, s in full], 1)
+                          + [_deviations(s) / spread_at(B, x - x_hat)[:, None] for x, s in full],
+                          1)
     return StatisticsModel(centre=x_hat, log_s0=np.log(member_mean), A=A, B=B, pool=pool,
                            persistent=persistent_share(runs, n), exact=np.asarray(exact, bool))
 
