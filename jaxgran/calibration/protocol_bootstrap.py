@@ -50,8 +50,9 @@ import numpy as np
 from jaxgran.calibration.least_squares import (crn_jacobian, jacobian_is_stale,
                                                levenberg_marquardt)
 
-__all__ = ["end_point", "fit_bootstrap", "fit_runs", "StatisticsModel", "model_fit", "persistent_share", "spread_at", "spread_growth", "self_model",
-           "bootstrap", "joined_runs", "basic_interval"]
+__all__ = ["end_point", "fit_bootstrap", "fit_runs", "StatisticsModel", "model_fit",
+           "persistent_share", "spread_at", "spread_growth", "self_model", "bootstrap",
+           "joined_runs", "basic_interval"]
 
 SPREAD_LIMIT = math.log(4.0)
 FAR = 4.0
