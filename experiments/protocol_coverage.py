@@ -4,7 +4,7 @@ mu together from the ringdown and load series (``--joint``).
 
     python experiments/protocol_coverage.py --out DIR [--joint] [--truths 10]
         [--target-seeds 4] [--seeds 4] [--record-s S] [--shared-members] [--rng 0]
-        [--quick]
+        [--resume] [--quick]
 
 Each truth draws every fitted parameter log-uniformly over 0.6-1.7 x the
 small preset's (the fit's box: 0.3-2 x for gamma and mu, 0.3-3 x for K,
@@ -28,7 +28,9 @@ over them: the empirical coverage of each interval with its binomial
 standard error ``sqrt(p (1 - p) / n)``, and the distribution of ``z =
 log(estimate / truth) / sd`` under the bootstrap's and the linearised sd (a
 calibrated interval gives mean 0, sd 1). Writes DIR/protocol_coverage.json after every
-truth. ``--quick``: 2 truths, 2 + 2 packings (and half-length records with
+truth; ``--resume`` keeps the truths that file already holds and goes on
+from the next (the same options and draws, checked; ``resumed``), so a
+study of hours can run over several sittings. ``--quick``: 2 truths, 2 + 2 packings (and half-length records with
 ``--joint``).
 """
 
@@ -62,6 +64,35 @@ def packing_seeds(i: int, n_target: int, n_members: int, *, shared: bool = False
     members = list(range(n_members)) if shared else list(
         range(50000 + stride * i, 50000 + stride * i + n_members))
     return target, members
+
+
+def truth_plan(base, names, n, *, rng, n_target, n_members, shared=False) -> list:
+    """The ``n`` truths of a study: each fitted parameter log-uniform over
+    TRUTH_RANGE x the preset's (generator ``rng``), with its packings."""
+    draws = np.exp(np.random.default_rng(rng).uniform(*np.log(TRUTH_RANGE), (n, len(names))))
+    return [dict(truth={k: float(base[k] * x) for k, x in zip(names, f)},
+                 **dict(zip(("target_seeds", "seeds"),
+                            packing_seeds(i, n_target, n_members, shared=shared))))
+            for i, f in enumerate(draws)]
+
+
+def resumed(prior: dict, res: dict) -> list:
+    """The rows of ``prior`` (a protocol_coverage.json) that this run would
+    have made: the same names, protocols, box and member policy, and each
+    row's truth and packings those of the same draw. Raises ValueError
+    naming the first difference, so a resumed study never mixes two set-ups."""
+    for key in ("names", "protocols", "box", "truth_range", "shared_members"):
+        if json.loads(json.dumps(prior.get(key))) != json.loads(json.dumps(res[key])):
+            raise ValueError(f"its {key} differ from this run's")
+    rows = prior.get("truths", [])
+    if len(rows) > len(res["draws"]):
+        raise ValueError(f"it holds {len(rows)} truths, more than --truths {len(res['draws'])}")
+    for i, (row, want) in enumerate(zip(rows, res["draws"])):
+        if any(not math.isclose(row["truth"][k], want["truth"][k], rel_tol=1e-12)
+               for k in res["names"]) or row["seeds"] != want["seeds"] \
+                or row["target_seeds"] != want["target_seeds"]:
+            raise ValueError(f"its truth {i} is not this run's (another --rng or packing count)")
+    return rows
 
 
 def coverage(flags) -> dict:
@@ -106,6 +137,8 @@ def main(argv=None):
                     help="the members on packings 0.. for every truth (14.5's set-up)")
     ap.add_argument("--record-s", type=float, default=None)
     ap.add_argument("--rng", type=int, default=0)
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the truths DIR/protocol_coverage.json holds, go on from the next")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
     if a.quick:
@@ -130,18 +163,41 @@ def main(argv=None):
     else:
         protocols = [("ringdown", PR.Ringdown(record_s=0.05))]
         starts = [{"gamma": 2.0}, {"gamma": 0.5}]
-    rng = np.random.default_rng(a.rng)
-    draws = np.exp(rng.uniform(*np.log(TRUTH_RANGE), (a.truths, len(names))))
-    res = dict(command="python experiments/protocol_coverage.py " + " ".join(
-        argv if argv is not None else sys.argv[1:]), names=list(names),
-        preset={k: base[k] for k in names}, box=box, truth_range=TRUTH_RANGE,
-        protocols={label: PR.as_dict(p) for label, p in protocols},
-        shared_members=a.shared_members, truths=[])
+    command = "python experiments/protocol_coverage.py " + " ".join(
+        argv if argv is not None else sys.argv[1:])
+    res = dict(command=command, names=list(names),
+               preset={k: base[k] for k in names}, box=box, truth_range=TRUTH_RANGE,
+               protocols={label: PR.as_dict(p) for label, p in protocols},
+               shared_members=a.shared_members, truths=[])
+    plan = truth_plan(base, names, a.truths, rng=a.rng, n_target=a.target_seeds,
+                      n_members=a.seeds, shared=a.shared_members)
+    path = out / "protocol_coverage.json"
+    wall_before = 0.0
+    if a.resume and path.exists():
+        try:
+            prior = json.loads(path.read_text())
+            res["truths"] = resumed(prior, dict(res, draws=plan))
+        except (ValueError, KeyError, TypeError, json.JSONDecodeError) as e:
+            print(f"protocol_coverage.py: error: --resume: {path} cannot be resumed: {e}",
+                  file=sys.stderr)
+            return 2
+        res["commands"] = prior.get("commands", [prior.get("command")]) + [command]
+        wall_before = float(prior.get("wall_s", 0.0))
+        print(f"resuming after {len(res['truths'])} truths", flush=True)
     t_all = time.time()
-    for i, f in enumerate(draws):
-        truth = {k: float(base[k] * x) for k, x in zip(names, f)}
+
+    def save():
+        res["summary"] = summary(res["truths"], names)
+        res["wall_s"] = wall_before + time.time() - t_all
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(res, indent=1))
+        tmp.replace(path)
+
+    for i, p in enumerate(plan):
+        if i < len(res["truths"]):
+            continue
+        truth, tseeds, mseeds = p["truth"], p["target_seeds"], p["seeds"]
         t0 = time.time()
-        tseeds, mseeds = packing_seeds(i, a.target_seeds, a.seeds, shared=a.shared_members)
         target = make_protocol_target(out / f"target_{i}.h5", truth, protocols, tseeds,
                                       preset=PRESET, source="experiments/protocol_coverage.py")
         t_target = time.time() - t0
@@ -169,14 +225,13 @@ def main(argv=None):
                    max_overlap_d=r.max_overlap_d, warnings=r.warnings,
                    target_wall_s=t_target, fit_wall_s=r.wall_s)
         res["truths"].append(row)
-        res["summary"] = summary(res["truths"], names)
-        res["wall_s"] = time.time() - t_all
-        (out / "protocol_coverage.json").write_text(json.dumps(res, indent=1))
+        save()
         print(f"truth {i}: " + ", ".join(
             f"{k} {truth[k]:.5g} -> {r.estimate[k]:.5g} ({100 * row['error_rel'][k]:+.1f} %, "
             f"z {row['z'][k]:+.2f}, emulator [{q[k]['q16']:.4g}, {q[k]['q84']:.4g}])"
             for k in names) + f"; {t_target:.0f} + {r.wall_s:.0f} s"
             + (f"; {r.warnings}" if r.warnings else ""), flush=True)
+    save()
     for k, s in res["summary"].items():
         print(f"{k}: over {s['n']}: 68 % {s['bootstrap_68']['fraction']:.2f} +- "
               f"{s['bootstrap_68']['se']:.2f}, 95 % {s['bootstrap_95']['fraction']:.2f} +- "

@@ -46,6 +46,7 @@ import time
 
 import numpy as np
 
+from jaxgran.calibration.protocol_bootstrap import packing_persistence
 from jaxgran.calibration.protocol_fit import end_point, fit_dt, member_statistics
 from jaxgran.calibration.protocol_targets import Experiment, ProtocolTarget
 from jaxgran.calibration.quick import PROTOCOL_SERIES as Q
@@ -87,13 +88,7 @@ def persistence(fit: dict, radius: float = 0.15) -> dict:
     evs = [e for s in fit["starts"] for e in s["evaluations"]]
 
     def share(ms):
-        E, n = ms.shape[0], ms.shape[-1]
-        if E < 3:
-            return None, None
-        z = (ms - ms.mean(-1, keepdims=True)) / ms.std(-1, ddof=1, keepdims=True)
-        m = z.mean(0)
-        rho = (np.mean(m ** 2) * n / (n - 1) - 1 / E) / (1 - 1 / E)
-        return m, float(rho)
+        return packing_persistence(ms) if ms.shape[0] >= 3 else (None, None)
     for g in sorted({e["group"] for e in evs}):
         ev = [e for e in evs if e["group"] == g]
         ms = np.array([e["member_stats"] for e in ev])    # [E, R, n]

@@ -171,6 +171,44 @@ def test_protocol_coverage_gives_each_truth_packings_of_its_own():
     assert mod.main(["--out", "/nonexistent/x", "--seeds", "1"]) == 2
 
 
+def test_protocol_coverage_resumes_only_its_own_study(tmp_path, capsys):
+    """--resume keeps the truths a protocol_coverage.json holds when they are
+    this run's draws and set-up (here all of them, so no fit runs: the
+    summary is recomputed from the kept rows), and refuses, one line, exit
+    2, a file from another --rng or another set-up."""
+    mod = _load("protocol_coverage")
+    plan = mod.truth_plan(mod.S.make_spec("small"), ("gamma",), 2, rng=0, n_target=2, n_members=2)
+    def row(p, z):
+        return dict(p, estimate=p["truth"], z={"gamma": z}, z_linearised={"gamma": z},
+                    error_rel={"gamma": 0.01 * z}, inside_68={"gamma": abs(z) <= 1},
+                    inside_95={"gamma": abs(z) <= 1.96}, emulator_inside_68={"gamma": True},
+                    emulator_inside_95={"gamma": True})
+    argv = ["--out", str(tmp_path), "--truths", "2", "--target-seeds", "2", "--seeds", "2"]
+    out = tmp_path / "protocol_coverage.json"
+
+    def prior(rows, **kw):
+        base = mod.S.make_spec("small")
+        box = {"gamma": [base["gamma"] * lo for lo in mod.PROTOCOL_SERIES["box"]["gamma"]]}
+        d = dict(command="first", names=["gamma"], box=box, truth_range=list(mod.TRUTH_RANGE),
+                 protocols={"ringdown": mod.PR.as_dict(mod.PR.Ringdown(record_s=0.05))},
+                 shared_members=False, truths=rows, wall_s=7.0)
+        out.write_text(json.dumps(dict(d, **kw)))
+
+    prior([row(plan[0], 0.5), row(plan[1], -1.5)])
+    assert mod.main([*argv, "--resume"]) == 0
+    res = json.loads(out.read_text())
+    s = res["summary"]["gamma"]
+    assert s["n"] == 2 and s["bootstrap_68"]["fraction"] == 0.5 and s["bootstrap_95"]["fraction"] == 1
+    assert res["commands"][0] == "first" and res["wall_s"] >= 7.0
+    capsys.readouterr()
+    for rows, kw, needle in (([row(plan[1], 0.0)], {}, "truth 0"),
+                             ([row(plan[0], 0.0)], {"shared_members": True}, "shared_members")):
+        prior(rows, **kw)
+        assert mod.main([*argv, "--resume"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and needle in err, err
+
+
 def test_protocol_estimator_quick_with_the_bootstrap_and_its_bad_options(tmp_path, capsys):
     """experiments/protocol_estimator.py --quick on the committed ensemble
     and fit (docs/calibration/protocols), with the bootstrap: every

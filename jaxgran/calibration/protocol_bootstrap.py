@@ -51,8 +51,8 @@ from jaxgran.calibration.least_squares import (crn_jacobian, jacobian_is_stale,
                                                levenberg_marquardt)
 
 __all__ = ["end_point", "fit_bootstrap", "fit_runs", "StatisticsModel", "model_fit",
-           "persistent_share", "spread_at", "spread_growth", "self_model", "bootstrap",
-           "joined_runs", "basic_interval"]
+           "packing_persistence", "persistent_share", "spread_at", "spread_growth",
+           "self_model", "bootstrap", "joined_runs", "basic_interval"]
 
 SPREAD_LIMIT = math.log(4.0)
 FAR = 4.0
@@ -157,16 +157,25 @@ def persistent_share(runs, n: int) -> float:
         sets.setdefault(tuple(int(r) for r in rows), []).append(np.log(np.abs(s)))
     num = den = 0.0
     for rows, ss in sets.items():
-        E = len(ss)
-        if E < 3:
+        if len(ss) < 3:
             continue
-        ms = np.array(ss)                                                    # [E, r, n]
-        z = (ms - ms.mean(-1, keepdims=True)) / ms.std(-1, ddof=1, keepdims=True)
-        m = z.mean(0)
-        rho = (np.mean(m ** 2) * n / (n - 1) - 1 / E) / (1 - 1 / E)
+        _, rho = packing_persistence(np.array(ss))
         num += len(rows) * min(max(rho, 0.0), 1.0)
         den += len(rows)
     return num / den if den else 0.0
+
+
+def packing_persistence(ms) -> tuple[np.ndarray, float]:
+    """``(m [r, n], rho)`` from one set of rows' statistics ``ms [E, r, n]``
+    over ``E >= 2`` program runs: ``m`` each packing's deviation from its
+    run's mean in units of the run's sd, averaged over the runs, and ``rho``
+    (not clipped) the share of its variance that persists, from ``E[m^2] =
+    (n - 1) / n (rho + (1 - rho) / E)``."""
+    ms = np.asarray(ms, np.float64)
+    E, n = ms.shape[0], ms.shape[-1]
+    z = (ms - ms.mean(-1, keepdims=True)) / ms.std(-1, ddof=1, keepdims=True)
+    m = z.mean(0)
+    return m, float((np.mean(m ** 2) * n / (n - 1) - 1 / E) / (1 - 1 / E))
 
 
 def spread_at(B, dx) -> np.ndarray:
