@@ -227,11 +227,12 @@ def test_cli_quick_is_a_protocol_fit_with_both_posteriors(capsys, tmp_path):
     target's own preparation these short records hardly move with it
     (docs/calibration.md 14.3), so where its estimate ends is noise. Each
     statistic names its estimator, and both posteriors' quantiles are
-    ordered. Two iterations of the quick's four (``--steps 2``): the first
-    two make most of gamma's way (4 iterations ran 274 s alone, more than
-    a fourth of the suite's time on its worker)."""
+    ordered. One iteration of the quick's four (``--steps 1``): the first
+    makes most of gamma's way (its log error 0.693 -> 0.193 at f787b8a, in
+    a run of two iterations that took 281.67 s of a fresh-clone suite, the
+    second about 110 s of it; docs/performance.md 9)."""
     out = tmp_path / "fit.json"
-    rc = cli_status(["calibrate", "--quick", "--steps", "2", "--json", "--quiet", "--out",
+    rc = cli_status(["calibrate", "--quick", "--steps", "1", "--json", "--quiet", "--out",
                      str(out)])
     assert rc == 0
     info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -253,7 +254,7 @@ def test_cli_quick_is_a_protocol_fit_with_both_posteriors(capsys, tmp_path):
     assert {v for r, v in info["estimators"].items() if r.startswith("shear")} == {"crn-difference"}
     assert info["posterior"]["emulator"]["r_hat"]["K"] < 1.1
     saved = json.loads(out.read_text())
-    assert len(saved["history"]) - 1 <= 2
+    assert len(saved["history"]) - 1 <= 1
     assert saved["evaluations"] and saved["estimate"] == info["estimate"]
 
 
