@@ -57,7 +57,7 @@ def _stamp(entry):
 def _stamped(entries, *, all_of_them=True):
     """Every entry a readable executable with the digest jaxgran wrote beside
     it. ``all_of_them=False``: an entry may be missing -- JAX writes only
-    programs whose compile took runtime.CACHE_MIN_COMPILE_S or more, and a
+    programs that took 0.5 s or more to compile (jaxgran.engine.runtime), and a
     recompile near that threshold can fall below it -- but one at least is
     there."""
     present = [p for p in entries if all_of_them or p.exists()]

@@ -20,11 +20,7 @@ called before or ``JAXGRAN_AUTO_CONFIGURE=0``. What each does:
   machine, a hash of the CPU's feature flags): a home folder shared across a
   cluster never serves an executable compiled for another CPU. Default on;
   ``JAXGRAN_XLA_CACHE=0`` turns it off. An unreadable entry is deleted when
-  read (JAX would recompile it at every run otherwise). Every program is
-  kept, however short its compile (``CACHE_MIN_COMPILE_S``): a run builds
-  hundreds of small ones, and a warm ``jaxgran run`` of the small default
-  took 5.57 s with them kept against 7.64 s with only those of 0.5 s or
-  more (docs/performance.md 5).
+  read (JAX would recompile it at every run otherwise).
 * XLA's C++ log: jaxlib 0.10 logs an ERROR line for every executable it
   loads from the cache ("Target machine feature +prefer-no-gather is not
   supported": a tuning flag, not an instruction set), and reads its level,
@@ -54,10 +50,6 @@ import platform
 import sys
 
 _state = {"configured": None}
-
-# Programs that took at least this long to compile go to the persistent
-# cache: all of them (module docstring, "cache").
-CACHE_MIN_COMPILE_S = 0.0
 
 
 def before_jax():
@@ -235,7 +227,7 @@ def configure(*, cpu_devices: int | None = None, cache: bool | None = None,
                                                   "xla"))
         folder = os.path.join(root, host_key())
         jax.config.update("jax_compilation_cache_dir", folder)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
         try:
             _evict_unreadable_entries()
         except (ImportError, AttributeError):  # a jax without these internals: its own handling
