@@ -183,6 +183,26 @@ def test_protocol_target_bad_input_one_line_exit_2(target_file, extra, needle, c
     assert line.startswith("jaxgran: error: ") and needle in line, line
 
 
+def test_a_record_without_a_statistic_is_refused_before_anything_runs(tmp_path, capsys,
+                                                                     no_build):
+    """A target record whose statistic is not finite (here a flat ringdown,
+    which has no mode; LAMMPS gave one whose bed sank mid-record,
+    docs/calibration.md 14.12) is one line naming the experiment, the
+    statistic and the record, exit 2, before any member is settled: the fit
+    would otherwise run its members and end on a NaN residual."""
+    t = np.arange(64) * 8.5e-5
+    rec = [dict(time=t, cover_height=0.22 + 1e-5 * np.exp(-9 * t) * np.cos(447 * t),
+                cover_force_y=540.0 + np.sin(447 * t)),
+           dict(time=t, cover_height=0.22 + 0 * t, cover_force_y=540.0 + 0 * t)]
+    path = tmp_path / "flat.h5"
+    T.write_protocol_target(path, T.ProtocolTarget(
+        [T.Experiment(PR.Ringdown(record_s=0.05), rec, "ringdown")], preset="small"))
+    rc = cli_status(["calibrate", "--target", str(path), "--params", "gamma"])
+    line = one_line(capsys.readouterr().err)
+    assert rc == 2 and "experiment ringdown (ringdown): its beta is not finite in record(s) [1] " \
+        "of 2" in line, line
+
+
 @pytest.mark.parametrize("flag", ["--packings", "--design"])
 def test_protocol_flags_are_refused_for_other_targets(flag, capsys, no_build):
     rc = cli_status(["calibrate", "--quick-signals", flag, "4"])

@@ -289,12 +289,23 @@ def _experiment_groups(target) -> list:
 def target_table(target, stats: dict) -> list:
     """``[R][n_e]``: the statistics ``stats`` (``{kind: statistics}``) of
     each record of ``target``'s experiments, in the fit's row order (the
-    rows of :func:`fit_protocols` and :func:`member_statistics`)."""
+    rows of :func:`fit_protocols` and :func:`member_statistics`). Raises
+    ParameterError naming the experiment, the statistic and the records
+    where a statistic is not finite (a ringdown whose bed rearranged during
+    its record has no mode to fit): a fit would otherwise run its members
+    and end on a NaN residual."""
     out = []
     for exps in _experiment_groups(target):
-        for _, e in exps:
+        for label, e in exps:
             rec = target_records(e, stats[e.protocol.kind])
-            out += [rec[k] for k in stats[e.protocol.kind]]
+            for k in stats[e.protocol.kind]:
+                bad = [j for j, v in enumerate(rec[k]) if not math.isfinite(v)]
+                if bad:
+                    raise P.ParameterError(
+                        f"experiment {label} ({e.protocol.kind}): its {k} is not finite "
+                        f"in record(s) {bad} of {len(rec[k])}; remove those records from the "
+                        "target (or that statistic with stats=)")
+                out.append(rec[k])
     return out
 
 
