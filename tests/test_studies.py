@@ -281,3 +281,29 @@ def test_candidate_cost_reads_a_fits_time_per_point_and_refuses_bad_options(tmp_
         assert mod.main(["--out", str(tmp_path / "o.json"), *argv]) == 2
         err = capsys.readouterr().err.strip()
         assert "\n" not in err and needle in err, err
+
+
+def test_dashpot_shift_is_the_first_order_gamma_move_and_refuses_bad_input(tmp_path, capsys):
+    """experiments/dashpot_shift.py: on statistics made with a known change
+    and a known power law in gamma, the shift is exactly -change / slope;
+    bad inputs are one line, exit 2, before anything runs."""
+    mod = _load("dashpot_shift")
+    rng = np.random.default_rng(1)
+    half = np.exp(rng.normal(size=(2, 6)))
+    full = half * np.exp([[0.05], [-0.02]])
+    stepped = half * np.exp(0.1 * np.array([[1.5], [-0.5]]))
+    s = mod.shift(full, half, stepped, 0.1)
+    np.testing.assert_allclose(s["change"], [0.05, -0.02], atol=1e-12)
+    np.testing.assert_allclose(s["slope"], [1.5, -0.5], atol=1e-12)
+    np.testing.assert_allclose(s["gamma_shift"], [-0.05 / 1.5, -0.02 / 0.5], atol=1e-12)
+    np.testing.assert_allclose(s["change_se"], 0, atol=1e-12)
+    for argv, needle in ((["--at", "mu=0.4"], "--at must give gamma"),
+                         (["--at", "gamma=-1"], "value > 0"),
+                         (["--at", "gamma=90", "--seeds", "3"], "--seeds"),
+                         (["--at", "gamma=90", "--step", "2"], "--step"),
+                         (["--at", "gamma=90", "--set", "half_step_dashpot=1"], "both ways"),
+                         (["--at", "gamma=90"], "no such file")):
+        rc = mod.main(["--target", str(tmp_path / "none.h5"), "--out", str(tmp_path / "o.json"),
+                       *argv])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and "\n" not in err and needle in err, err
