@@ -1,5 +1,5 @@
 """Where a protocol fit's time goes: settling the member packings of a
-candidate against the rest of its evaluation (docs/calibration.md 14.12).
+candidate against the rest of its evaluation (docs/calibration.md 14.13).
 
     python benchmarks/candidate_cost.py --fit FIT.json [--fit FIT.json ...]
         --out F.json [--members 6,12] [--points 3]
