@@ -31,20 +31,16 @@ import numpy as np
 
 from jaxgran.calibration.protocol_fit import member_statistics
 from jaxgran.calibration.protocol_targets import ProtocolTarget, read_protocol_target
+from jaxgran.calibration.quick import check_positive
+from jaxgran.cli import common
 from jaxgran.model import params as P
 
 
 def parse_values(text: str) -> dict:
-    """``{name: value}`` from ``NAME=VALUE[,NAME=VALUE]``."""
-    out = {}
-    for part in text.split(","):
-        k, eq, v = part.partition("=")
-        try:
-            out[k.strip()] = float(v)
-        except ValueError:
-            raise P.ParameterError(f"--at: {part!r} is not NAME=VALUE") from None
-        if not eq or not math.isfinite(out[k.strip()]) or out[k.strip()] <= 0:
-            raise P.ParameterError(f"--at: {part!r} is not NAME=VALUE with a value > 0")
+    """``{name: value}`` from ``NAME=VALUE[,NAME=VALUE]`` (the CLI's
+    ``--init`` reading and check), gamma among them."""
+    out = common.values(text, "at")
+    check_positive(out, "--at:")
     if "gamma" not in out:
         raise P.ParameterError("--at must give gamma (and the other calibrated constants)")
     return out
@@ -75,7 +71,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     try:
         values = parse_values(a.at)
-        seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
+        seeds = common.csv(a.seeds, "seeds", int)
         if len(seeds) < 2 or len(set(seeds)) != len(seeds):
             raise P.ParameterError(f"--seeds: at least 2 distinct packings, got {a.seeds!r}")
         if not 0 < abs(a.step) <= 0.5:

@@ -76,7 +76,7 @@ def truth_plan(base, names, n, *, rng, n_target, n_members, shared=False) -> lis
             for i, f in enumerate(draws)]
 
 
-def resumed(prior: dict, res: dict) -> list:
+def resumed(prior: dict, res: dict, plan: list) -> list:
     """The rows of ``prior`` (a protocol_coverage.json) that this run would
     have made: the same names, protocols, box and member policy, and each
     row's truth and packings those of the same draw. Raises ValueError
@@ -85,9 +85,9 @@ def resumed(prior: dict, res: dict) -> list:
         if json.loads(json.dumps(prior.get(key))) != json.loads(json.dumps(res[key])):
             raise ValueError(f"its {key} differ from this run's")
     rows = prior.get("truths", [])
-    if len(rows) > len(res["draws"]):
-        raise ValueError(f"it holds {len(rows)} truths, more than --truths {len(res['draws'])}")
-    for i, (row, want) in enumerate(zip(rows, res["draws"])):
+    if len(rows) > len(plan):
+        raise ValueError(f"it holds {len(rows)} truths, more than --truths {len(plan)}")
+    for i, (row, want) in enumerate(zip(rows, plan)):
         if any(not math.isclose(row["truth"][k], want["truth"][k], rel_tol=1e-12)
                for k in res["names"]) or row["seeds"] != want["seeds"] \
                 or row["target_seeds"] != want["target_seeds"]:
@@ -176,7 +176,7 @@ def main(argv=None):
     if a.resume and path.exists():
         try:
             prior = json.loads(path.read_text())
-            res["truths"] = resumed(prior, dict(res, draws=plan))
+            res["truths"] = resumed(prior, res, plan)
         except (ValueError, KeyError, TypeError, json.JSONDecodeError) as e:
             print(f"protocol_coverage.py: error: --resume: {path} cannot be resumed: {e}",
                   file=sys.stderr)

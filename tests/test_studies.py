@@ -298,7 +298,9 @@ def test_dashpot_shift_is_the_first_order_gamma_move_and_refuses_bad_input(tmp_p
     np.testing.assert_allclose(s["gamma_shift"], [-0.05 / 1.5, -0.02 / 0.5], atol=1e-12)
     np.testing.assert_allclose(s["change_se"], 0, atol=1e-12)
     for argv, needle in ((["--at", "mu=0.4"], "--at must give gamma"),
-                         (["--at", "gamma=-1"], "value > 0"),
+                         (["--at", "gamma=-1"], "--at: gamma must be > 0"),
+                         (["--at", "gamma=inf"], "--at: gamma must be > 0 and finite"),
+                         (["--at", "gamma=90", "--seeds", "0,x"], "--seeds: cannot read"),
                          (["--at", "gamma=90", "--seeds", "3"], "--seeds"),
                          (["--at", "gamma=90", "--step", "2"], "--step"),
                          (["--at", "gamma=90", "--set", "half_step_dashpot=1"], "both ways"),

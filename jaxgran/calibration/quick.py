@@ -18,6 +18,7 @@ never a calibration result (:func:`quick_oracle_problem`,
 
 from __future__ import annotations
 
+import math
 import tempfile
 from pathlib import Path
 from typing import NamedTuple
@@ -157,8 +158,9 @@ def check_positive(values: dict, what: str) -> None:
     """Refuse a value that is not > 0 (the calibrators fit in log space),
     in one line that starts with ``what`` (e.g. "--init:")."""
     for k, v in values.items():
-        if not v > 0:
-            raise P.ParameterError(f"{what} {k} must be > 0 (fitted in log space), got {v:g}")
+        if not (v > 0 and math.isfinite(v)):
+            raise P.ParameterError(f"{what} {k} must be > 0 and finite (fitted in log space), "
+                                   f"got {v:g}")
 
 
 def synthetic_truth(names, preset: str = "small", overrides=(), given=None) -> dict:
