@@ -291,14 +291,18 @@ def test_members_at_the_targets_constants_step_and_packings_reproduce_its_statis
     packing: the target's two packings differ by far more than that."""
     from jaxgran.calibration.protocol_fit import DEFAULT_STATS, member_statistics, \
         target_statistics
-    from jaxgran.calibration.quick import PROTOCOL_SERIES, make_protocol_target, protocol_series
+    from jaxgran.calibration.quick import (PROTOCOL_SERIES, QUICK_PROTOCOLS,
+                                           make_protocol_target, protocol_series)
     from jaxgran.model import params as P
     base = P.preset("small")
     # Constants as the fit uses them (exp of the log rounded to 12 digits).
     truth = {k: float(np.exp(np.round(np.log(base[k] * f), 12)))
              for k, f in PROTOCOL_SERIES["truth_factors"].items()}
-    series = protocol_series(base, scale=0.1)
-    seeds = [100, 101]
+    # --quick's protocols and packing count: the programs (shapes) of the
+    # test above, compiled once for both.
+    q = QUICK_PROTOCOLS
+    series = protocol_series(base, scale=q["scale"], shear_scale=q["shear_scale"])
+    seeds = list(range(100, 100 + q["target_packings"]))
     target = make_protocol_target(tmp_path / "t.h5", truth, series, seeds)
     # the target's statistics per record (packing), read back from its file
     want = []

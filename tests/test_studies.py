@@ -309,3 +309,29 @@ def test_dashpot_shift_is_the_first_order_gamma_move_and_refuses_bad_input(tmp_p
                        *argv])
         err = capsys.readouterr().err.strip()
         assert rc == 2 and "\n" not in err and needle in err, err
+
+
+def test_suite_compiles_sums_each_tests_compiles_and_refuses_an_empty_folder(tmp_path, capsys):
+    """benchmarks/suite_compiles.py: the summary adds each test's compiles,
+    hits and phase durations from the workers' logs, largest first; a folder
+    without a log is one line, exit 2."""
+    spec = importlib.util.spec_from_file_location("suite_compiles",
+                                                  ROOT / "benchmarks" / "suite_compiles.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (logs / "log.1").write_text("C\ta.py::t1\tjit(f)\t2.5\tCompiling jit(f) [3]\n"
+                                "C\ta.py::t1\tjit(add)\t0.25\t\nH\ta.py::t1\tjit_f\n"
+                                "D\ta.py::t1\tsetup\t1.0\nD\ta.py::t1\tcall\t4.0\n")
+    (logs / "log.2").write_text("C\tb.py::t2\tjit(g)\t1.5\t\nD\tb.py::t2\tcall\t9.0\n")
+    res = mod.summarise(logs)
+    assert res["total"] == dict(seconds=14.0, compile_s=4.25, compiles=3, hits=1)
+    assert list(res["tests"]) == ["b.py::t2", "a.py::t1"]
+    t1 = res["tests"]["a.py::t1"]
+    assert (t1["seconds"], t1["compile_s"], t1["compiles"], t1["hits"]) == (5.0, 2.75, 2, 1)
+    assert [p["program"] for p in t1["programs"]] == ["jit(f)"]
+    assert res["files"]["a.py"] == dict(seconds=5.0, compile_s=2.75)
+    assert mod.main(["--logs", str(tmp_path / "none"), "--out", str(tmp_path / "o.json")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "--logs" in err, err
