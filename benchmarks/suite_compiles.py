@@ -38,6 +38,7 @@ _COMPILED = re.compile(r"Finished XLA compilation of (.*) in ([\d.e+-]+) sec")
 _HIT = re.compile(r"Persistent compilation cache hit for '([^']*)'")
 _now = {"test": "collection", "shapes": ""}
 _log = None
+_durations = True
 
 
 class _Handler(logging.Handler):
@@ -55,8 +56,12 @@ class _Handler(logging.Handler):
 
 
 def pytest_configure(config):
-    global _log
+    global _log, _durations
     import jax
+    # Under pytest-xdist the controller sees every worker's reports again:
+    # durations from the workers only (and from a run without workers).
+    _durations = not (getattr(config.option, "numprocesses", None)
+                      and "PYTEST_XDIST_WORKER" not in os.environ)
     base = os.environ.get("SUITE_COMPILES")
     if not base:
         raise SystemExit("benchmarks.suite_compiles: set SUITE_COMPILES to the log's path prefix")
@@ -79,7 +84,7 @@ def pytest_runtest_logstart(nodeid, location):
 
 
 def pytest_runtest_logreport(report):
-    if _log is not None:
+    if _log is not None and _durations:
         _log.write(f"D\t{report.nodeid}\t{report.when}\t{report.duration:.3f}\n")
 
 

@@ -335,3 +335,29 @@ def test_suite_compiles_sums_each_tests_compiles_and_refuses_an_empty_folder(tmp
     assert mod.main(["--logs", str(tmp_path / "none"), "--out", str(tmp_path / "o.json")]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "--logs" in err, err
+
+
+def test_target_pair_is_the_log_ratio_per_packing_and_refuses_bad_input(tmp_path, capsys):
+    """experiments/target_pair.py: per row, the members' log ratio to the
+    target packing by packing, its mean and se over the finite pairs only
+    (a ringdown without a mode is NaN there), and the target's spread; bad
+    inputs are one line, exit 2, before anything runs."""
+    mod = _load("target_pair")
+    t = np.array([[1.0, 2.0, 4.0], [1.0, np.nan, 3.0]])
+    m = np.array([[2.0, 4.0, 8.0], [np.e, 5.0, 3.0 * np.e ** 3]])
+    res = mod.pair(t, m)
+    np.testing.assert_allclose(res["log_ratio"][0], [np.log(2)] * 3)
+    assert res["log_ratio"][1][1] is None and res["pairs"] == [3, 2]
+    np.testing.assert_allclose(res["mean_log_ratio"], [np.log(2), 2.0])
+    np.testing.assert_allclose(res["se_log_ratio"], [0.0, np.sqrt(2) / np.sqrt(2)], atol=1e-15)
+    np.testing.assert_allclose(res["target_sd_log"][0], np.std(np.log([1, 2, 4]), ddof=1))
+    np.testing.assert_allclose(res["target_sd_log"][1], np.std(np.log([1, 3]), ddof=1))
+    base = ["--target", str(tmp_path / "none.h5"), "--out", str(tmp_path / "o.json")]
+    for argv, needle in ((["--seeds", "1,2", "--at", "gamma=0"], "--at"),
+                         (["--seeds", "1", "--at", "gamma=1"], "--seeds"),
+                         (["--seeds", "1,1", "--at", "gamma=1"], "--seeds"),
+                         (["--seeds", "1,2", "--at", "gamma=1", "--dt", "-1"], "--dt"),
+                         (["--seeds", "1,x", "--at", "gamma=1"], "--seeds")):
+        assert mod.main(base + argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and needle in err, (argv, err)
