@@ -95,6 +95,26 @@ def test_lm_does_not_run_a_rejected_point_again():
     assert 0.29 < x[0] <= 0.3 and len(tried) == len(set(tried)), tried
 
 
+def test_lm_does_not_run_a_point_within_tol_of_a_rejected_one():
+    """The capped step of the test above, rejected, moves by less than the
+    fit's resolution ``tol`` while the damping grows (0.5 -> 0.494 here):
+    that retry would only redraw the members' noise at the same point, so
+    it is rejected without a run, and the iteration still ends at the edge
+    of the side that runs."""
+    tried, tol = [], 1e-2
+
+    def evaluate(x):
+        tried.append(float(x[0]))
+        if x[0] > 0.3:
+            return None
+        return np.array([x[0] - 1.0]), np.ones((1, 1))
+    x, _ = levenberg_marquardt(evaluate, np.zeros(1), np.full(1, -2.0), np.full(1, 2.0),
+                               iterations=20, max_step=0.5, tol=tol)
+    assert 0.3 - tol < x[0] <= 0.3, x
+    # after the rejected 0.5, the next point run is 0.196 (0.494 was not)
+    assert tried[:2] == [0.0, 0.5] and tried[2] < 0.5 - tol, tried
+
+
 def test_a_design_point_is_not_run_again_for_its_jacobian():
     """A sheared group's statistics run at a design point (jacobian=False)
     are kept: when the iteration starts there, only the three differences

@@ -52,8 +52,9 @@ def levenberg_marquardt(evaluate, x0, lo, hi, *, iterations: int, max_step: floa
     coordinate, clipped to the box) is kept only if it lowers ``|r|^2``,
     else the damping grows fourfold and the step is retried (the members'
     statistics are rough functions of the constants); a retried step that
-    lands on the point just rejected (capped or clipped the same) is not
-    evaluated again. Stops after
+    lands within ``tol`` of the point just rejected (capped or clipped the
+    same, or moved less than the fit resolves) is rejected again without
+    being evaluated. Stops after
     ``iterations`` kept steps, a step shorter than ``tol``, or a damping
     above 1e3 (no lower point nearby). ``evaluate`` may return None for
     a point that cannot be run (a member's settling or run failed): that
@@ -82,9 +83,12 @@ def levenberg_marquardt(evaluate, x0, lo, hi, *, iterations: int, max_step: floa
             if np.max(np.abs(new - x)) < tol:
                 return x, out
             # A step capped at max_step (or clipped to the box) stays the
-            # same point while the damping grows: a point's statistics are
-            # the same on every run, so it is rejected again without one.
-            if rejected is None or not np.array_equal(new, rejected):
+            # same point while the damping grows, and a small damping moves
+            # it by less than tol: to this fit (a step shorter than tol
+            # ends it) that is the point just rejected, and a second run
+            # there would only redraw the members' noise, so it is
+            # rejected again without one.
+            if rejected is None or np.max(np.abs(new - rejected)) >= tol:
                 trial = evaluate(new)
                 if trial is not None and trial[0] @ trial[0] < r @ r:
                     x, out = new, trial
