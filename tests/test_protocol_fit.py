@@ -77,12 +77,10 @@ def test_lm_rejects_points_that_cannot_be_run():
         _solve(evaluate, np.array([0.9, 0.0, 0.0]))
 
 
-def test_lm_does_not_run_a_rejected_point_again():
-    """In one parameter (gamma from a ringdown, docs/calibration.md 14.11) a
-    step capped at max_step stays the same point while the damping grows;
-    once rejected (here: its members fail) it is not evaluated again (a
-    program run each in a fit), and the iteration still reaches the
-    least-squares point from the side that runs."""
+def _capped_lm(tol):
+    """LM on r = x - 1 in one parameter, from 0 with steps capped at 0.5,
+    where every point above 0.3 fails (its members cannot run): ``(x,
+    tried)``, the end point and every point evaluated, in order."""
     tried = []
 
     def evaluate(x):
@@ -91,7 +89,17 @@ def test_lm_does_not_run_a_rejected_point_again():
             return None
         return np.array([x[0] - 1.0]), np.ones((1, 1))
     x, _ = levenberg_marquardt(evaluate, np.zeros(1), np.full(1, -2.0), np.full(1, 2.0),
-                               iterations=20, max_step=0.5, tol=1e-6)
+                               iterations=20, max_step=0.5, tol=tol)
+    return x, tried
+
+
+def test_lm_does_not_run_a_rejected_point_again():
+    """In one parameter (gamma from a ringdown, docs/calibration.md 14.11) a
+    step capped at max_step stays the same point while the damping grows;
+    once rejected (here: its members fail) it is not evaluated again (a
+    program run each in a fit), and the iteration still reaches the
+    least-squares point from the side that runs."""
+    x, tried = _capped_lm(1e-6)
     assert 0.29 < x[0] <= 0.3 and len(tried) == len(set(tried)), tried
 
 
@@ -101,18 +109,13 @@ def test_lm_does_not_run_a_point_within_tol_of_a_rejected_one():
     that retry would only redraw the members' noise at the same point, so
     it is rejected without a run, and the iteration still ends at the edge
     of the side that runs."""
-    tried, tol = [], 1e-2
-
-    def evaluate(x):
-        tried.append(float(x[0]))
-        if x[0] > 0.3:
-            return None
-        return np.array([x[0] - 1.0]), np.ones((1, 1))
-    x, _ = levenberg_marquardt(evaluate, np.zeros(1), np.full(1, -2.0), np.full(1, 2.0),
-                               iterations=20, max_step=0.5, tol=tol)
+    tol = 1e-2
+    x, tried = _capped_lm(tol)
     assert 0.3 - tol < x[0] <= 0.3, x
     # after the rejected 0.5, the next point run is 0.196 (0.494 was not)
     assert tried[:2] == [0.0, 0.5] and tried[2] < 0.5 - tol, tried
+    # with the resolution finer than that move, 0.494 runs
+    assert _capped_lm(1e-6)[1][2] > 0.5 - tol
 
 
 def test_a_design_point_is_not_run_again_for_its_jacobian():
