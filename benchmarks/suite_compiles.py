@@ -19,7 +19,9 @@ compile time and count, its persistent-cache hits, its largest programs)::
 
 A log line is ``C<TAB>test<TAB>program<TAB>seconds<TAB>shapes`` (a compile),
 ``H<TAB>test<TAB>program`` (a persistent-cache hit) or
-``D<TAB>test<TAB>phase<TAB>seconds`` (pytest's duration of a phase). A test
+``D<TAB>test<TAB>phase<TAB>seconds`` (pytest's duration of a phase); JAX
+logs a hit's load as a compile as well, so the compile line right after a
+hit is counted as its load (``load_s``), not as a compile. A test
 that runs a subprocess (the CLI's fresh-process tests, notebooks) compiles in
 that process: its compiles are not in the log, only its duration.
 """
@@ -88,15 +90,26 @@ def pytest_runtest_logreport(report):
         _log.write(f"D\t{report.nodeid}\t{report.when}\t{report.duration:.3f}\n")
 
 
+def _logs(folder) -> list:
+    """The plugin's logs in ``folder``: ``<prefix>.<pid>``."""
+    return sorted(p for p in Path(folder).iterdir() if re.fullmatch(r".+\.\d+", p.name))
+
+
 def summarise(folder) -> dict:
     """The JSON of the module docstring from every log under ``folder``."""
     tests = collections.defaultdict(lambda: dict(seconds=0.0, compile_s=0.0, compiles=0,
-                                                 hits=0, programs=[]))
-    for path in sorted(Path(folder).glob("*.*")):
+                                                 hits=0, load_s=0.0, programs=[]))
+    for path in _logs(folder):
+        hit = False
         for line in path.read_text().splitlines():
             p = line.split("\t")
             t = tests[p[1]]
-            if p[0] == "C":
+            if p[0] == "C" and hit:
+                # JAX times a persistent-cache hit as a compile too (the
+                # timer wraps compile_or_get_cached): the load, not a compile
+                hit = False
+                t["load_s"] += float(p[3])
+            elif p[0] == "C":
                 s = float(p[3])
                 t["compile_s"] += s
                 t["compiles"] += 1
@@ -105,6 +118,7 @@ def summarise(folder) -> dict:
                                               shapes=p[4] if len(p) > 4 else ""))
             elif p[0] == "H":
                 t["hits"] += 1
+                hit = True
             elif p[0] == "D":
                 t["seconds"] += float(p[3])
     for t in tests.values():
@@ -115,7 +129,7 @@ def summarise(folder) -> dict:
         f["seconds"] += t["seconds"]
         f["compile_s"] += t["compile_s"]
     total = {k: sum(t[k] for t in tests.values()) for k in ("seconds", "compile_s", "compiles",
-                                                             "hits")}
+                                                             "hits", "load_s")}
     order = lambda d: dict(sorted(d.items(), key=lambda kv: -kv[1]["seconds"]))
     return dict(total=total, files=order(files), tests=order(tests))
 
@@ -125,14 +139,15 @@ def main(argv=None) -> int:
     ap.add_argument("--logs", required=True, help="the folder of the plugin's logs")
     ap.add_argument("--out", required=True, help="the summary (JSON)")
     args = ap.parse_args(argv)
-    if not any(Path(args.logs).glob("*.*")):
+    if not (Path(args.logs).is_dir() and _logs(args.logs)):
         print(f"--logs: no plugin log in {args.logs}", file=sys.stderr)
         return 2
     res = summarise(args.logs)
     Path(args.out).write_text(json.dumps(res, indent=1))
     tot = res["total"]
     print(f"{tot['seconds']:.1f} s of tests, {tot['compile_s']:.1f} s of it XLA compiles "
-          f"({tot['compiles']} programs, {tot['hits']} persistent-cache hits)")
+          f"({tot['compiles']} programs; {tot['hits']} persistent-cache hits, loaded in "
+          f"{tot['load_s']:.1f} s)")
     for name, t in list(res["tests"].items())[:15]:
         print(f"  {t['seconds']:7.1f} s  compile {t['compile_s']:6.1f} s  {name}")
     return 0

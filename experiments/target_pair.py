@@ -25,8 +25,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -59,6 +61,21 @@ def pair(target_rows: np.ndarray, member_rows: np.ndarray) -> dict:
     return out
 
 
+def target_rows(target, stats: dict, rows) -> list:
+    """``[R][n]``: the target's statistic of each record for each of
+    ``rows`` (``experiment:statistic``, in member_statistics' order, which
+    groups the shear experiments of one protocol, not the target's
+    order)."""
+    by_row = {}
+    for i, e in enumerate(target.experiments):
+        rec = target_records(e, stats[e.protocol.kind])
+        by_row.update({f"{e.label or f'{e.protocol.kind}{i}'}:{k}": rec[k]
+                       for k in stats[e.protocol.kind]})
+    if sorted(by_row) != sorted(rows):
+        raise ValueError(f"the members' rows {rows} are not the target's {sorted(by_row)}")
+    return [by_row[r] for r in rows]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--target", required=True)
@@ -77,7 +94,14 @@ def main(argv=None):
             raise P.ParameterError(f"--seeds: at least 2 distinct packings, got {a.seeds!r}")
         if a.dt is not None and not (a.dt > 0 and math.isfinite(a.dt)):
             raise P.ParameterError(f"--dt must be > 0 s, got {a.dt}")
+        out_dir = Path(a.out).resolve().parent
+        if not (out_dir.is_dir() and os.access(out_dir, os.W_OK)):
+            raise P.ParameterError(f"--out: {out_dir} is not a folder this process can write")
         target = read_protocol_target(a.target)
+        # the members' cell: a name or override that it does not take is
+        # refused here, before anything runs
+        P.apply_overrides(P.preset(target.preset), list(P.override_items(a.overrides))
+                          + list(values.items()))
         bad = [e.label for e in target.experiments if len(e.records) != len(seeds)]
         if bad:
             raise P.ParameterError(f"--seeds gives {len(seeds)} packings; experiment {bad[0]} "
@@ -89,10 +113,7 @@ def main(argv=None):
     stats = {k: tuple(v) for k, v in STATISTICS.items()}
     rows, per, overlap = member_statistics(target, values, seeds=seeds, dt=a.dt, stats=stats,
                                            overrides=a.overrides)
-    want = []
-    for e in target.experiments:
-        rec = target_records(e, stats[e.protocol.kind])
-        want += [rec[k] for k in stats[e.protocol.kind]]
+    want = target_rows(target, stats, rows)
     res = dict(command="python experiments/target_pair.py " + " ".join(
         argv if argv is not None else sys.argv[1:]), target=a.target, source=target.source,
         at=values, overrides=a.overrides, dt=a.dt, seeds=seeds, rows=rows,

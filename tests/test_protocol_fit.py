@@ -116,6 +116,8 @@ def test_lm_does_not_run_a_point_within_tol_of_a_rejected_one():
     assert tried[:2] == [0.0, 0.5] and tried[2] < 0.5 - tol, tried
     # with the resolution finer than that move, 0.494 runs
     assert _capped_lm(1e-6)[1][2] > 0.5 - tol
+    with pytest.raises(Exception, match="tol must be > 0"):
+        _capped_lm(0.0)
 
 
 def test_a_design_point_is_not_run_again_for_its_jacobian():

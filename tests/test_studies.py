@@ -6,6 +6,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 EXP = ROOT / "experiments"
@@ -323,10 +324,13 @@ def test_suite_compiles_sums_each_tests_compiles_and_refuses_an_empty_folder(tmp
     logs.mkdir()
     (logs / "log.1").write_text("C\ta.py::t1\tjit(f)\t2.5\tCompiling jit(f) [3]\n"
                                 "C\ta.py::t1\tjit(add)\t0.25\t\nH\ta.py::t1\tjit_f\n"
+                                "C\ta.py::t1\tjit(f)\t0.5\t\n"
                                 "D\ta.py::t1\tsetup\t1.0\nD\ta.py::t1\tcall\t4.0\n")
+    (logs / "summary.json").write_text("{}")            # not a log: left alone
     (logs / "log.2").write_text("C\tb.py::t2\tjit(g)\t1.5\t\nD\tb.py::t2\tcall\t9.0\n")
     res = mod.summarise(logs)
-    assert res["total"] == dict(seconds=14.0, compile_s=4.25, compiles=3, hits=1)
+    # the compile line after a hit is its load
+    assert res["total"] == dict(seconds=14.0, compile_s=4.25, compiles=3, hits=1, load_s=0.5)
     assert list(res["tests"]) == ["b.py::t2", "a.py::t1"]
     t1 = res["tests"]["a.py::t1"]
     assert (t1["seconds"], t1["compile_s"], t1["compiles"], t1["hits"]) == (5.0, 2.75, 2, 1)
@@ -352,8 +356,38 @@ def test_target_pair_is_the_log_ratio_per_packing_and_refuses_bad_input(tmp_path
     np.testing.assert_allclose(res["se_log_ratio"], [0.0, np.sqrt(2) / np.sqrt(2)], atol=1e-15)
     np.testing.assert_allclose(res["target_sd_log"][0], np.std(np.log([1, 2, 4]), ddof=1))
     np.testing.assert_allclose(res["target_sd_log"][1], np.std(np.log([1, 3]), ddof=1))
+    # rows in member_statistics' order (the shear experiments of one
+    # protocol together) from a target that interleaves them
+    from jaxgran.calibration import protocol_targets as PT
+    from jaxgran.engine import protocols as PR
+    t = np.arange(20) * 1e-3
+
+    def shear(f):
+        return [dict(time=t, cover_force_x=np.full(20, f * j), cover_force_y=np.full(20, 1.0),
+                     cover_height=np.full(20, 0.2)) for j in (1, 2)]
+    ring = [dict(time=t, cover_force_y=np.cos(300 * t) * np.exp(-5 * t) + 1.0,
+                 cover_height=0.2 + 1e-4 * np.cos(300 * t) * np.exp(-5 * t)) for _ in (1, 2)]
+    exps = [PT.Experiment(PR.SteadyShear(velocity_mm_s=4.0, load_dyn=0.0, record_s=0.02), shear(3.0),
+                          "s0"),
+            PT.Experiment(PR.Ringdown(record_s=0.02), ring, "r"),
+            PT.Experiment(PR.SteadyShear(velocity_mm_s=4.0, load_dyn=5.0, record_s=0.02), shear(7.0),
+                          "s1")]
+    path = tmp_path / "t.h5"
+    PT.write_protocol_target(path, PT.ProtocolTarget(exps, preset="small"))
+    tgt = PT.read_protocol_target(path)
+    st = {"steady": ("force_x_mean",), "ringdown": ("frequency_hz",)}
+    got = mod.target_rows(tgt, st, ["r:frequency_hz", "s0:force_x_mean", "s1:force_x_mean"])
+    # force_x_mean is -<F_x> (protocol_stats)
+    np.testing.assert_allclose(got[1:], [[-3.0, -6.0], [-7.0, -14.0]])
+    with pytest.raises(ValueError, match="not the target's"):
+        mod.target_rows(tgt, st, ["s0:force_x_mean", "s1:force_x_mean"])
     base = ["--target", str(tmp_path / "none.h5"), "--out", str(tmp_path / "o.json")]
-    for argv, needle in ((["--seeds", "1,2", "--at", "gamma=0"], "--at"),
+    for argv, needle in ((["--target", str(path), "--seeds", "1,2", "--at", "foo=1"], "foo"),
+                         (["--target", str(path), "--seeds", "1,2", "--at", "gamma=1",
+                           "--set", "K"], "malformed"),
+                         (["--seeds", "1,2", "--at", "gamma=1", "--out", "/nonexistent/o.json"],
+                          "--out"),
+                         (["--seeds", "1,2", "--at", "gamma=0"], "--at"),
                          (["--seeds", "1", "--at", "gamma=1"], "--seeds"),
                          (["--seeds", "1,1", "--at", "gamma=1"], "--seeds"),
                          (["--seeds", "1,2", "--at", "gamma=1", "--dt", "-1"], "--dt"),

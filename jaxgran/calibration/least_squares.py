@@ -62,6 +62,8 @@ def levenberg_marquardt(evaluate, x0, lo, hi, *, iterations: int, max_step: floa
     ``on_accept(i, x, out, damping)`` sees every kept point, the start as
     ``i = 0``.
     """
+    if not tol > 0:
+        raise P.ParameterError(f"tol must be > 0 (the fit's resolution in log units), got {tol}")
     x = np.asarray(x0, np.float64)
     out = evaluate(x)
     if out is None:
