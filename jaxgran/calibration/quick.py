@@ -18,7 +18,6 @@ never a calibration result (:func:`quick_oracle_problem`,
 
 from __future__ import annotations
 
-import math
 import tempfile
 from pathlib import Path
 from typing import NamedTuple
@@ -35,6 +34,7 @@ from jaxgran.engine import protocols as PR
 from jaxgran.engine import system as S
 from jaxgran.engine.api import run
 from jaxgran.model import params as P
+from jaxgran.model.params import check_positive
 
 __all__ = ["QUICK_OVERRIDES", "QUICK_SIGNALS", "PROTOCOL_SERIES", "QUICK_PROTOCOLS",
            "protocol_series", "make_protocol_target", "ProtocolProblem",
@@ -152,15 +152,6 @@ def quick_protocol_problem(names, true=None, *, path, report=None) -> ProtocolPr
                            box={k: (base[k] * lo, base[k] * hi)
                                 for k, (lo, hi) in q["box"].items() if k in names},
                            preset="small", packings=qq["packings"], iterations=qq["iterations"])
-
-
-def check_positive(values: dict, what: str) -> None:
-    """Refuse a value that is not > 0 (the calibrators fit in log space),
-    in one line that starts with ``what`` (e.g. "--init:")."""
-    for k, v in values.items():
-        if not (v > 0 and math.isfinite(v)):
-            raise P.ParameterError(f"{what} {k} must be > 0 and finite (fitted in log space), "
-                                   f"got {v:g}")
 
 
 def synthetic_truth(names, preset: str = "small", overrides=(), given=None) -> dict:

@@ -698,9 +698,7 @@ def fit(target: SignalTarget, *, preset: str, names=("K", "gamma"), init: dict,
                                f"{', '.join(FITTABLE)}")
     if set(init) != set(names):
         raise P.ParameterError(f"init must give exactly {', '.join(names)}")
-    for k, v in init.items():
-        if not v > 0:
-            raise P.ParameterError(f"init: {k} must be > 0 (fitted in log space), got {v}")
+    P.check_positive(init, "init:")
     c = config
     method, iterations, statistics, replicas = c.method, c.iterations, c.statistics, c.replicas
     block_seconds, burn_seconds = c.block_seconds, c.burn_seconds

@@ -40,6 +40,15 @@ class ParameterError(ValueError):
     """Bad user input. The message names the parameter and the allowed range."""
 
 
+def check_positive(values: dict, what: str) -> None:
+    """Refuse a value that is not > 0 and finite (the calibrators fit in
+    log space), in one line that starts with ``what`` (e.g. "--init:")."""
+    for k, v in values.items():
+        if not (v > 0 and math.isfinite(v)):
+            raise ParameterError(f"{what} {k} must be > 0 and finite (fitted in log space), "
+                                 f"got {v:g}")
+
+
 def check_velocity(v_mm_s, option: str = "--velocity"):
     """A cover velocity asked for in mm/s: >= 0 (the one check of every
     front end's velocities)."""
