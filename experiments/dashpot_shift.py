@@ -31,7 +31,6 @@ import numpy as np
 
 from jaxgran.calibration.protocol_fit import member_statistics
 from jaxgran.calibration.protocol_targets import ProtocolTarget, read_protocol_target
-from jaxgran.calibration.quick import check_positive
 from jaxgran.cli import common
 from jaxgran.model import params as P
 
@@ -40,7 +39,7 @@ def parse_values(text: str) -> dict:
     """``{name: value}`` from ``NAME=VALUE[,NAME=VALUE]`` (the CLI's
     ``--init`` reading and check), gamma among them."""
     out = common.values(text, "at")
-    check_positive(out, "--at:")
+    P.check_positive(out, "--at:")
     if "gamma" not in out:
         raise P.ParameterError("--at must give gamma (and the other calibrated constants)")
     return out
@@ -71,9 +70,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     try:
         values = parse_values(a.at)
-        seeds = common.csv(a.seeds, "seeds", int)
-        if len(seeds) < 2 or len(set(seeds)) != len(seeds):
-            raise P.ParameterError(f"--seeds: at least 2 distinct packings, got {a.seeds!r}")
+        seeds = common.check_packings(common.csv(a.seeds, "seeds", int), a.seeds)
         if not 0 < abs(a.step) <= 0.5:
             raise P.ParameterError(f"--step must be in 0 < |step| <= 0.5 (log units), got {a.step}")
         if any(o.split("=", 1)[0].strip() == "half_step_dashpot" for o in a.overrides):

@@ -51,6 +51,7 @@ from jaxgran.calibration.protocol_fit import end_point, fit_dt, member_statistic
 from jaxgran.calibration.protocol_targets import Experiment, ProtocolTarget
 from jaxgran.calibration.quick import PROTOCOL_SERIES as Q
 from jaxgran.calibration.quick import protocol_series
+from jaxgran.cli import common
 from jaxgran.engine import system as S
 
 PRESET = "small"
@@ -66,9 +67,7 @@ def parse_seeds(text: str) -> list:
         if lo < 0 or hi < lo:
             raise ValueError(f"--seeds: {part!r} is not a packing or a range lo-hi of them")
         out += range(lo, hi + 1)
-    if len(set(out)) != len(out) or len(out) < 2:
-        raise ValueError(f"--seeds: at least 2 distinct packings, got {text!r}")
-    return out
+    return common.check_packings(out, text)
 
 
 def implied_error(J, w, target_mean, members_mean):

@@ -35,7 +35,6 @@ import numpy as np
 from jaxgran.calibration.protocol_fit import member_statistics, target_records
 from jaxgran.calibration.protocol_stats import STATISTICS
 from jaxgran.calibration.protocol_targets import read_protocol_target
-from jaxgran.calibration.quick import check_positive
 from jaxgran.cli import common
 from jaxgran.model import params as P
 
@@ -88,10 +87,8 @@ def main(argv=None):
     a = ap.parse_args(argv)
     try:
         values = common.values(a.at, "at")
-        check_positive(values, "--at:")
-        seeds = common.csv(a.seeds, "seeds", int)
-        if len(seeds) < 2 or len(set(seeds)) != len(seeds):
-            raise P.ParameterError(f"--seeds: at least 2 distinct packings, got {a.seeds!r}")
+        P.check_positive(values, "--at:")
+        seeds = common.check_packings(common.csv(a.seeds, "seeds", int), a.seeds)
         if a.dt is not None and not (a.dt > 0 and math.isfinite(a.dt)):
             raise P.ParameterError(f"--dt must be > 0 s, got {a.dt}")
         out_dir = Path(a.out).resolve().parent

@@ -38,7 +38,7 @@ from jaxgran.model.params import check_positive
 
 __all__ = ["QUICK_OVERRIDES", "QUICK_SIGNALS", "PROTOCOL_SERIES", "QUICK_PROTOCOLS",
            "protocol_series", "make_protocol_target", "ProtocolProblem",
-           "quick_protocol_problem", "check_positive", "synthetic_truth",
+           "quick_protocol_problem", "synthetic_truth",
            "starting_point", "SignalsProblem", "quick_signals_problem", "quick_oracle_problem"]
 
 # The cell of the oracle's synthetic targets (--quick-oracle, and

@@ -23,9 +23,8 @@ from jaxgran.calibration import oracle as C
 from jaxgran.calibration import protocol_targets as PT
 from jaxgran.calibration import signals as F
 from jaxgran.calibration import targets
-from jaxgran.calibration.quick import (check_positive, quick_oracle_problem,
-                                       quick_protocol_problem, quick_signals_problem,
-                                       synthetic_truth)
+from jaxgran.calibration.quick import (quick_oracle_problem, quick_protocol_problem,
+                                       quick_signals_problem, synthetic_truth)
 from jaxgran.cli import common
 from jaxgran.io.hdf5 import OutputExistsError, open_hdf5
 from jaxgran.io.progress import Progress
@@ -95,7 +94,7 @@ def _common_checks(args):
         raise P.ParameterError(f"--params must be distinct, got {args.params}")
     given = common.values(args.init, "init") if args.init else {}
     C.check_allowed(given, names, "--init:")
-    check_positive(given, "--init:")
+    P.check_positive(given, "--init:")
     velocities = None
     if args.velocities:
         velocities = common.csv(args.velocities, "velocities", float)
@@ -127,7 +126,7 @@ def _signals(args) -> int:
         if args.preset is not None or args.overrides:
             raise P.ParameterError("--preset and --set do not apply to --quick-signals: it uses "
                                    "the small cell")
-        check_positive(true, "--true:")
+        P.check_positive(true, "--true:")
         target, init, true, preset, overrides, config = quick_signals_problem(
             names, true, velocities)
     else:
@@ -197,7 +196,7 @@ def _oracle(args) -> int:
                                "--quick-signals or --quick-oracle")
     if quick or args.make_target:
         C.check_allowed(true, names, "--true:")
-        check_positive(true, "--true:")
+        P.check_positive(true, "--true:")
         if args.make_target and Path(args.make_target).exists() and not args.overwrite:
             raise OutputExistsError(f"{args.make_target} exists; pass --overwrite")
         if args.make_target:
@@ -295,7 +294,7 @@ def _protocols(args) -> int:
         if args.preset is not None or args.overrides:
             raise P.ParameterError("--preset and --set do not apply to --quick: it uses the "
                                    "small cell")
-        check_positive(true, "--true:")
+        P.check_positive(true, "--true:")
         common.check_history_out(args.out, args.overwrite)
         say = (lambda label, ov: None) if args.quiet else (lambda label, ov: print(
             f"target {label}: written (max overlap {ov:.3f} d)", file=sys.stderr, flush=True))

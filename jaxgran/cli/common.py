@@ -27,6 +27,14 @@ def csv(text, name, conv=str) -> list:
             from None
 
 
+def check_packings(seeds, text, name="seeds") -> list:
+    """``seeds`` (read from ``--name text``) if they are at least 2 distinct
+    packings (an error bar over packings), else one line naming them."""
+    if len(seeds) < 2 or len(set(seeds)) != len(seeds):
+        raise P.ParameterError(f"--{name}: at least 2 distinct packings, got {text!r}")
+    return seeds
+
+
 def values(text, name) -> dict:
     """``K=1e6,gamma=120`` -> {"K": 1e6, "gamma": 120.0}."""
     out = {}
