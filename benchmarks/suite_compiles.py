@@ -72,10 +72,10 @@ def pytest_configure(config):
     jax.config.update("jax_log_compiles", True)
     handler = _Handler(level=logging.DEBUG)
     # JAX logs compiles under jax._src.*: one handler on their parent, so
-    # that each record is seen once.
-    lg = logging.getLogger("jax")
-    lg.addHandler(handler)
-    lg.setLevel(logging.DEBUG)
+    # that each record is seen once; DEBUG only where the compile and
+    # cache-hit records come from (on the parent it would turn on every
+    # JAX module's debug records)
+    logging.getLogger("jax").addHandler(handler)
     for name in ("jax._src.dispatch", "jax._src.interpreters.pxla", "jax._src.compiler",
                  "jax._src.compilation_cache"):
         logging.getLogger(name).setLevel(logging.DEBUG)
