@@ -64,11 +64,23 @@ def make_window(system, reduce, *, policy=Forward(), sample=None, sharding=None,
 
     def member(p, s, n_burn, n_meas):
         s = H.reset(s)
-        if burn is not None:
-            s = burn(adv, stages, p, s, n_burn)
-        elif n_burn:
-            s, _ = adv(p, s, n_burn)
-        s, sig = measure(p, s, n_meas)
+        if burn is None and n_burn <= n_meas:
+            # One advance of burn and measure, its burn records dropped: the
+            # same steps with the same lists as two advances (advance.py: a
+            # chunked run and an uninterrupted one agree bit for bit), and
+            # one copy of the step in the graph instead of two, which XLA
+            # compiles in less time (docs/performance.md 9.6). The dropped
+            # records are held until the slice, so a burn longer than the
+            # measure (more memory than the measure's own records) keeps
+            # its own advance.
+            s, sig = measure(p, s, n_burn + n_meas)
+            sig = {k: v[n_burn:] for k, v in sig.items()}
+        else:
+            if burn is not None:
+                s = burn(adv, stages, p, s, n_burn)
+            elif n_burn:
+                s, _ = adv(p, s, n_burn)
+            s, sig = measure(p, s, n_meas)
         return s, reduce(p, sig), (s.nbr_error, s.disp_ratio, s.ov_max)
 
     def run(params, state, n_burn, n_meas):

@@ -208,30 +208,35 @@ def _on_demand_record(st: Stages, cfg: Config, p, c):
 
 def _on_demand_record_loops(st: Stages, cfg: Config, p, c, n_steps):
     """The first ``n_steps`` steps of a record (``record_every`` or 0) as
-    while loops: the steps up to the first rebuild due or the record's end;
-    then, while steps are left, a rebuild (one is due: that is why the steps
-    stopped), one step (always, as in ``_on_demand_step``: a single drift
-    past the trigger cannot stall the loop) and the steps up to the next
-    rebuild due. No rebuild conditional is left."""
+    while loops: segments, each a rebuild if one is due (then one step
+    always, as in ``_on_demand_step``: a single drift past the trigger
+    cannot stall the loop) and the steps up to the next rebuild due or the
+    record's end. The rebuild's conditional is taken once a segment, not
+    once a step, and the step is traced once: a form that traced it three
+    times (the first segment, the forced step, the later segments) took
+    twice as long to compile (docs/performance.md 9.6)."""
     rec = cfg.record_every
     s, lists = c
     # (Made from the state: under shard_map they must vary over the devices.)
     zeros = jnp.full((rec,), s.step * 0, s.cover_fx.dtype)
 
     def one(c):
-        s, lists, ahead, k, fx, fy = c
+        s, lists, ahead, k, fx, fy, _ = c
         s, _ = st.integrate(p, s, lists, ahead)
         return (s, lists, st.look_ahead(p, s), k + 1, fx.at[k].set(s.cover_fx),
-                fy.at[k].set(s.cover_fy))
+                fy.at[k].set(s.cover_fy), False)
 
-    def until_due(c):
-        return jax.lax.while_loop(lambda c: (c[3] < n_steps) & ~_due(cfg, c[0], c[2]), one, c)
+    def renew(c):
+        return _renew(st, p, c[0]) + c[2:6] + (True,)
 
-    def rebuilt(c):
-        return until_due(one(_renew(st, p, c[0]) + c[2:]))
+    def segment(c):
+        c = jax.lax.cond(_due(cfg, c[0], c[2]), renew, lambda c: c, c)
+        # c[6]: the step after a rebuild is taken whatever the trigger says.
+        return jax.lax.while_loop(lambda c: (c[3] < n_steps) & (c[6] | ~_due(cfg, c[0], c[2])),
+                                  one, c)
 
-    c = until_due((s, lists, st.look_ahead(p, s), 0, zeros, zeros))
-    s, lists, _, _, fx, fy = jax.lax.while_loop(lambda c: c[3] < n_steps, rebuilt, c)
+    c = (s, lists, st.look_ahead(p, s), 0, zeros, zeros, False)
+    s, lists, _, _, fx, fy, _ = jax.lax.while_loop(lambda c: c[3] < n_steps, segment, c)
     # A record that runs no step leaves the state as it was.
     s = s.set(disp_ratio=jnp.where(n_steps > 0, st.check_skin(p, s).disp_ratio, s.disp_ratio))
     return (s, lists), _window_signals(st, p, s, lists, fx, fy)
