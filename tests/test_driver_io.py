@@ -607,3 +607,16 @@ def test_runners_of_one_set_up_share_their_programs(monkeypatch):
     mapped = Runner(pair, verbose=False)._fn(10)
     monkeypatch.setenv("JAXGRAN_BATCH", "vmap")
     assert Runner(pair, verbose=False)._fn(10) is not mapped
+
+
+def test_the_dashpot_form_does_not_change_the_settled_bed():
+    """half_step_dashpot is a run's switch: a spec with it settles the same
+    bed, bit for bit, as the preset's (packing._NOT_SETTLING), so that the
+    two dashpot forms, and a LAMMPS run from jaxgran's packing, start from
+    one bed."""
+    half = dict(SPEC, half_step_dashpot=True)
+    assert packing._settle_key(half, 3) == packing._settle_key(SPEC, 3)
+    a = packing.settle(SPEC, 3, verbose=False)
+    b = packing.settle(half, 3, verbose=False)
+    assert a["cover_y"] == b["cover_y"]
+    np.testing.assert_array_equal(a["pos"], b["pos"])

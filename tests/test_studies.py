@@ -395,3 +395,58 @@ def test_target_pair_is_the_log_ratio_per_packing_and_refuses_bad_input(tmp_path
         assert mod.main(base + argv) == 2, argv
         err = capsys.readouterr().err.strip()
         assert "\n" not in err and needle in err, (argv, err)
+
+
+def test_ringdown_linearity_is_superposition_against_the_smallest_kick(tmp_path, capsys):
+    """experiments/ringdown_linearity.py: exact damped oscillations whose
+    amplitude is proportional to the kick have a defect of 0 (to rounding)
+    and the mode fit's beta = 2 sigma / omega_d^2; a record whose kick also
+    sinks the bed has its defect and is not linear, and its packing leaves
+    beta's mean at that load; beta's log ratio between two analyses per
+    packing; bad input is one line, exit 2."""
+    mod = _load("ringdown_linearity")
+    from jaxgran.engine import protocols as PR
+    dt, T = 1e-4, 1000
+    t = np.arange(T) * dt
+    sig, wd = 8.0, 2 * np.pi * 90.0
+    mode = np.exp(-sig * t) * np.sin(wd * t) / wd
+    table = {}
+    for k in (0.001, 0.003, 0.01):
+        h = 0.2 + np.stack([k * mode, 1.3 * k * mode])
+        if k == 0.01:
+            # packing 1 sinks by twice the mode's amplitude over the record
+            h[1] -= 2 * 1.3 * k / wd * (1 - np.exp(-t / 0.01))
+        table[f"r{k:g}"] = dict(protocol=PR.Ringdown(kick_cm_s=k, lag_s=3e-3), h=h, dt=dt)
+    res = mod.analyse(table, threshold=0.1)
+    e = res["experiments"]
+    assert e["r0.001"]["defect"] is None and e["r0.001"]["reference"] == "r0.001"
+    np.testing.assert_allclose(e["r0.003"]["defect"], 0.0, atol=1e-9)
+    assert e["r0.01"]["defect"][0] < 1e-9 < 0.1 < e["r0.01"]["defect"][1]
+    assert e["r0.01"]["linear"] == [True, False] and e["r0.01"]["share_linear"] == 0.5
+    assert res["loads"]["0"]["linear_at_every_kick"] == [True, False]
+    np.testing.assert_allclose(e["r0.003"]["beta"], 2 * sig / wd ** 2, rtol=1e-6)
+    assert e["r0.01"]["n_linear_packings"] == 1
+    np.testing.assert_allclose(e["r0.01"]["beta_linear_mean"], 2 * sig / wd ** 2, rtol=1e-6)
+    assert abs(e["r0.003"]["set"][0]) < 0.1 and e["r0.01"]["set"][1] < -0.5
+    other = mod.analyse({k: dict(v, h=0.2 + (v["h"] - 0.2) * np.exp(
+        -0.5 * np.arange(T) * dt)[None]) for k, v in table.items()})
+    cmp = mod.compare(res, other)
+    # packing 1 is left out at every kick of its load: it is not linear at one
+    assert cmp["r0.003"]["linear_both"]["n"] == 1 and cmp["r0.003"]["all"]["n"] == 2
+    # the other decays faster: sigma + 0.5 / s
+    np.testing.assert_allclose(cmp["r0.003"]["linear_both"]["mean"],
+                               np.log(sig / (sig + 0.5)), rtol=1e-4)
+    p = tmp_path / "p.json"
+    p.write_text(json.dumps([dict(kind="steady", velocity_mm_s=4.0, label="s")]))
+    r = tmp_path / "r.json"
+    r.write_text(json.dumps([dict(kind="ringdown", label="r")]))
+    for argv, needle in ((["--protocols", str(p), "--seeds", "1,2"], "ringdowns only"),
+                         (["--protocols", str(r), "--seeds", "1,2", "--switch", "foo=1"], "foo"),
+                         (["--protocols", str(r), "--seeds", "1,2", "--threshold", "0"],
+                          "--threshold"),
+                         (["--protocols", str(tmp_path / "none.json"), "--seeds", "1,2"],
+                          "not a JSON file"),
+                         (["--protocols", str(r), "--seeds", "1"], "--seeds")):
+        assert mod.main(argv + ["--out", str(tmp_path / "o.json")]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and needle in err, (argv, err)
