@@ -1,15 +1,19 @@
 """Compile and run time of one protocol program: what the step's copies in
 a compiled graph cost.
 
-    python benchmarks/program_compile.py [--reps 3] [--record-s 0.3] [--out F.json]
+    python benchmarks/program_compile.py [--protocol steady|ringdown] [--reps 3]
+        [--record-s 0.3] [--out F.json] [--quick]
 
-A steady-shear protocol (4 mm/s, 0.01 s warm-up, 0.02 s recorded) on three
-packings of the small preset, lowered and compiled once with the
-persistent compilation cache off (its compile time), run once, and its
-records summed (two builds of the program that take the same steps give
-the same sums); then the same protocol with no warm-up and ``--record-s``
-recorded, run ``--reps`` times after a first run (its run time). Prints
-and writes one JSON object (``--out``).
+A protocol on three packings of the small preset -- steady shear at 4 mm/s
+after 0.01 s of warm-up, or the ringdown after 0.01 s of relaxation, 0.02 s
+recorded -- lowered and compiled once with the persistent compilation
+cache off (its compile time), run once, and its records summed (two builds
+of the program that take the same steps give the same sums); then the same
+protocol with ``--record-s`` recorded (and no warm-up for the shear), run
+``--reps`` times after a first run (its run time; the persistent cache on,
+as a user runs). Prints
+and writes one JSON object (``--out``). ``--quick``: 0.005 s recorded,
+one repetition (tests/test_studies.py).
 """
 
 from __future__ import annotations
@@ -25,31 +29,44 @@ from pathlib import Path
 import jax
 import numpy as np
 
-jax.config.update("jax_enable_compilation_cache", False)
-
-import jaxgran  # noqa: E402
-from jaxgran.engine import protocols as PR  # noqa: E402
+import jaxgran
+from jaxgran.engine import protocols as PR
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--protocol", choices=("steady", "ringdown"), default="steady")
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--record-s", type=float, default=0.3)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
+    if a.quick:
+        a.reps, a.record_s = 1, 0.005
     if a.reps < 1 or not a.record_s > 0:
         ap.error("--reps must be >= 1 and --record-s > 0")
     seeds = [0, 1, 2]
-    prot = PR.SteadyShear(4.0, warmup_s=0.01, record_s=0.02)
+    if a.protocol == "steady":
+        prot = PR.SteadyShear(4.0, warmup_s=0.01, record_s=0.02)
+        long = PR.SteadyShear(4.0, warmup_s=0.0, record_s=a.record_s)
+    else:
+        prot = PR.Ringdown(relax_s=0.01, record_s=0.02)
+        long = PR.Ringdown(record_s=a.record_s)
     system, params = PR.build_members("small", prot, seeds)
     run = PR.make_protocol(system, prot)
-    t = time.perf_counter()
-    compiled = jax.jit(lambda p, s: run(p, s)).lower(params, system.state).compile()
-    compile_s = time.perf_counter() - t
+    # The persistent cache off for this compile only (jaxgran's defaults,
+    # applied by the first build, turn it on; a test process keeps it).
+    cached = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        t = time.perf_counter()
+        compiled = jax.jit(lambda p, s: run(p, s)).lower(params, system.state).compile()
+        compile_s = time.perf_counter() - t
+    finally:
+        jax.config.update("jax_enable_compilation_cache", cached)
     sig, _ = compiled(params, system.state)
-    sums = {k: float(np.asarray(sig[k], np.float64).sum()) for k in ("cover_force_x",
-                                                                        "cover_height")}
-    long = PR.SteadyShear(4.0, warmup_s=0.0, record_s=a.record_s)
+    sums = {k: float(np.asarray(sig[k], np.float64).sum()) for k in prot.signals
+            if k != "time"}
     system, params = PR.build_members("small", long, seeds)
     run = PR.make_protocol(system, long)
     jax.block_until_ready(run(params))
@@ -62,7 +79,8 @@ def main(argv=None):
     commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
                             capture_output=True, text=True).stdout.strip()
     res = dict(command="python benchmarks/program_compile.py " + " ".join(
-        argv if argv is not None else sys.argv[1:]), jaxgran=str(root), commit=commit,
+        argv if argv is not None else sys.argv[1:]), protocol=a.protocol, jaxgran=str(root),
+        commit=commit,
         cpu=platform.processor() or platform.machine(), compile_s=compile_s, sums=sums,
         run_records=run.n_records, run_s=times, run_median_s=float(np.median(times)))
     print(json.dumps(res))

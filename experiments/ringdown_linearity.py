@@ -37,10 +37,12 @@ so another threshold can be read off). Also per record: the mode fit's
 frequency, damping ratio and beta (protocol_stats, the fit's own
 statistics), and ``set``, the cover's mean displacement over the record's
 last quarter over its largest displacement (a permanent sink or rise of the
-bed; a decaying linear mode has a small one). Per experiment and code: the
-share of linear records and beta's mean and spread over the packings that
-are linear at every kick of that load; between the codes, beta's log ratio
-packing by packing.
+bed; a decaying linear mode has a small one; ``end_displacement_cm``, that
+mean itself). Per experiment and code: the
+share of linear records, and beta's mean and spread (sd of its log) over
+the packings that are linear at every kick of that load and over all with a
+mode; between the codes, beta's log ratio packing by packing, and its mean
+and se over the packings linear in both and over all.
 """
 
 from __future__ import annotations
@@ -96,11 +98,15 @@ def defect(u, u_ref):
     return np.sqrt(np.mean((u - u_ref) ** 2, 1) / np.mean(u_ref ** 2, 1))
 
 
-def permanent_set(h):
-    """``[n]``: mean displacement over the last quarter / largest |displacement|."""
+def end_displacement(h):
+    """``[n]``: the cover's mean displacement over the last quarter [cm]."""
     d = h - h[:, :1]
-    q = max(1, d.shape[1] // 4)
-    return d[:, -q:].mean(1) / np.abs(d).max(1)
+    return d[:, -max(1, d.shape[1] // 4):].mean(1)
+
+
+def permanent_set(h):
+    """``[n]``: :func:`end_displacement` / largest |displacement|."""
+    return end_displacement(h) / np.abs(h - h[:, :1]).max(1)
 
 
 def analyse(table: dict, threshold: float = THRESHOLD) -> dict:
@@ -135,15 +141,18 @@ def analyse(table: dict, threshold: float = THRESHOLD) -> dict:
                             linear=None if lin is None else lin.tolist(),
                             share_linear=None if lin is None else float(lin.mean()),
                             set=permanent_set(e["h"]).tolist(),
+                            end_displacement_cm=end_displacement(e["h"]).tolist(),
                             **{k: v.tolist() for k, v in st.items()})
         loads[load] = dict(experiments=labs, linear_at_every_kick=all_linear.tolist(),
                            share=float(all_linear.mean()))
         for lab in labs:
-            b = np.asarray(out[lab]["beta"])[all_linear]
-            b = b[np.isfinite(b)]
-            out[lab]["beta_linear_mean"] = float(b.mean()) if b.size else None
-            out[lab]["beta_linear_sd_log"] = float(np.log(b).std(ddof=1)) if b.size > 1 else None
-            out[lab]["n_linear_packings"] = int(b.size)
+            beta = np.asarray(out[lab]["beta"])
+            for name, keep in (("linear", all_linear), ("all", np.ones(n, bool))):
+                b = beta[keep & np.isfinite(beta)]
+                out[lab][f"beta_{name}_mean"] = float(b.mean()) if b.size else None
+                out[lab][f"beta_{name}_sd_log"] = (float(np.log(b).std(ddof=1)) if b.size > 1
+                                                   else None)
+                out[lab][f"n_{name}_packings"] = int(b.size)
     return dict(experiments=out, loads={f"{k:g}": v for k, v in loads.items()})
 
 
@@ -231,9 +240,12 @@ def main(argv=None):
             for lab in v["experiments"]:
                 e = res[code]["experiments"][lab]
                 sh = "ref" if e["share_linear"] is None else f"{e['share_linear']:.2f}"
-                bm = e["beta_linear_mean"]
+                bm, sl, sa = (e["beta_linear_mean"], e["beta_linear_sd_log"],
+                              e["beta_all_sd_log"])
                 print(f"   {lab:32s} linear {sh}  beta over linear packings "
-                      f"{'-' if bm is None else f'{bm:.4g}'} (n={e['n_linear_packings']})")
+                      f"{'-' if bm is None else f'{bm:.4g}'} (n={e['n_linear_packings']}, sd log "
+                      f"{'-' if sl is None else f'{sl:.3f}'}; over all "
+                      f"{'-' if sa is None else f'{sa:.3f}'})")
     for lab, row in res.get("jaxgran_over_other", {}).items():
         m = row["linear_both"]
         mean = "-" if m["mean"] is None else f"{100 * m['mean']:+.1f}"

@@ -425,9 +425,13 @@ def test_ringdown_linearity_is_superposition_against_the_smallest_kick(tmp_path,
     assert e["r0.01"]["linear"] == [True, False] and e["r0.01"]["share_linear"] == 0.5
     assert res["loads"]["0"]["linear_at_every_kick"] == [True, False]
     np.testing.assert_allclose(e["r0.003"]["beta"], 2 * sig / wd ** 2, rtol=1e-6)
-    assert e["r0.01"]["n_linear_packings"] == 1
+    assert e["r0.01"]["n_linear_packings"] == 1 and e["r0.003"]["n_all_packings"] == 2
+    np.testing.assert_allclose(e["r0.003"]["beta_all_sd_log"], 0.0, atol=1e-6)
     np.testing.assert_allclose(e["r0.01"]["beta_linear_mean"], 2 * sig / wd ** 2, rtol=1e-6)
     assert abs(e["r0.003"]["set"][0]) < 0.1 and e["r0.01"]["set"][1] < -0.5
+    q = T // 4
+    np.testing.assert_allclose(e["r0.01"]["end_displacement_cm"][1],
+                               (table["r0.01"]["h"][1, -q:] - 0.2).mean(), rtol=1e-12)
     other = mod.analyse({k: dict(v, h=0.2 + (v["h"] - 0.2) * np.exp(
         -0.5 * np.arange(T) * dt)[None]) for k, v in table.items()})
     cmp = mod.compare(res, other)
@@ -450,3 +454,18 @@ def test_ringdown_linearity_is_superposition_against_the_smallest_kick(tmp_path,
         assert mod.main(argv + ["--out", str(tmp_path / "o.json")]) == 2, argv
         err = capsys.readouterr().err.strip()
         assert "\n" not in err and needle in err, (argv, err)
+
+
+def test_program_compile_quick(tmp_path):
+    """benchmarks/program_compile.py --quick writes its JSON: a compile
+    time, finite record sums, one timed run of the records asked for."""
+    spec = importlib.util.spec_from_file_location("program_compile",
+                                                  ROOT / "benchmarks" / "program_compile.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "pc.json"
+    assert mod.main(["--quick", "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["compile_s"] > 0 and len(res["run_s"]) == 1
+    assert all(np.isfinite(v) for v in res["sums"].values())
+    assert res["run_records"] > 0

@@ -167,12 +167,14 @@ class Ringdown:
     def phases(self):
         return self.relax_s, self.record_s
 
-    def burn(self, advance, stages, p, s, n_relax):
-        """The preparation (``windows.make_window``'s ``burn``): ``n_relax``
-        records at ``p`` with the drag ``relax_drag``, then the velocities
-        set to 0 and the cover kicked."""
-        if n_relax:
-            s, _ = advance(p.set(drag=jnp.asarray(self.relax_drag, p.drag.dtype)), s, n_relax)
+    def burn_params(self, p):
+        """The relaxation's parameters (``windows.make_window``'s
+        preparation): ``p`` with the drag ``relax_drag``."""
+        return p.set(drag=jnp.asarray(self.relax_drag, p.drag.dtype))
+
+    def start(self, stages, p, s):
+        """The record's start after the relaxation: the velocities set to 0
+        and the cover kicked."""
         z = jnp.zeros_like
         # z(...) + kick keeps cover_vy a per-member value under the batch's
         # shard_map (a bare constant is not, and the advance's loop refuses it).
@@ -269,8 +271,9 @@ def make_protocol(system, protocol, *, policy=Forward()):
     the settled states of ``system`` (batched; ``state``: other states of
     the same shapes) with the members' parameters ``params``
     (``system.params`` or values substituted into it), jitted (module
-    docstring): ``windows.make_window`` with the protocol's preparation as
-    its burn and the protocol's signals as its reduction. The record counts
+    docstring): ``windows.make_window`` with the protocol's preparation
+    (Ringdown's relaxation and kick) and the protocol's signals as its
+    reduction. The record counts
     are fixed here from the system's record interval."""
     cfg = system.config
     if not system.batched:
@@ -283,7 +286,7 @@ def make_protocol(system, protocol, *, policy=Forward()):
     # windows are: on one device the fit's members ran at 0.41 of the
     # driver's speed on the same batch (benchmarks/members_speed.py).
     window = make_window(system, lambda p, sig: {k: sig[k] for k in names}, policy=policy,
-                         burn=getattr(protocol, "burn", None),
+                         preparation=protocol if hasattr(protocol, "start") else None,
                          sharding=batch_sharding(system.size))
     state0 = system.state
     zero = bool(protocol.zero_springs)

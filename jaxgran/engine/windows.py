@@ -32,7 +32,8 @@ from jaxgran.model import health as H
 from jaxgran.model.advance import Forward, make_advance, records_multiple
 
 
-def make_window(system, reduce, *, policy=Forward(), sample=None, sharding=None, burn=None):
+def make_window(system, reduce, *, policy=Forward(), sample=None, sharding=None,
+                preparation=None):
     """``run(params, state, n_burn, n_meas) -> (state, out, health)`` for the
     members of ``system`` (module docstring); ``n_burn`` and ``n_meas`` are
     static, multiples of ``records_multiple(system.config)``.
@@ -43,13 +44,26 @@ def make_window(system, reduce, *, policy=Forward(), sample=None, sharding=None,
     ``records_multiple`` records, given to ``reduce`` as signals of their
     own, each held over its records. ``policy``: how the records are built
     (:mod:`jaxgran.model.advance`). ``sharding``: the batch's device
-    sharding (``batching.batch_sharding``), or None. ``burn(advance, stages,
-    p, s, n_burn) -> s`` (optional): what the burn does instead of
-    advancing ``n_burn`` records at ``p`` -- a preparation of a protocol
-    (engine.protocols.Ringdown.burn); called also for ``n_burn = 0``.
+    sharding (``batching.batch_sharding``), or None. ``preparation``
+    (optional; a protocol's, engine.protocols.Ringdown): the burn runs at
+    ``preparation.burn_params(p)`` instead of ``p``, and
+    ``preparation.start(stages, p, s) -> s`` makes the state the measure
+    starts from (also for ``n_burn = 0``; no ``sample``).
+
+    The burn and the measure are one advance in the graph, so that XLA
+    compiles the step once (docs/performance.md 9.6): without a
+    preparation, one advance of ``n_burn + n_meas`` records whose burn
+    records are dropped (they are held until the slice, so a burn longer
+    than the measure keeps an advance of its own); with one, a scan of the
+    two phases over one advance of ``max(n_burn, n_meas)`` records, each
+    phase running only its own count of them (``n_active``) at its own
+    parameters, the second after ``start``. The steps, and the lists they
+    use, are those of separate advances.
     """
     adv, stages = make_advance(system.config, system.builder, policy)
     mult = records_multiple(system.config)
+    if preparation is not None and sample is not None:
+        raise ValueError("a window with a preparation takes no sample")
     d = jnp.asarray(np.array([sp["d"] for sp in system.specs]))
 
     def measure(p, s, n_meas):
@@ -62,24 +76,28 @@ def make_window(system, reduce, *, policy=Forward(), sample=None, sharding=None,
         s, sig = jax.lax.scan(body, s, None, length=n_meas // mult)
         return s, {k: v.reshape(-1) for k, v in sig.items()}
 
+    def phases(p, s, n_burn, n_meas):
+        n = max(n_burn, n_meas)
+        pb = preparation.burn_params(p)
+
+        def phase(s, i):
+            q = jax.tree.map(lambda a, b: jnp.where(i == 0, a, b), pb, p)
+            s = jax.lax.cond(i == 1, lambda s: preparation.start(stages, p, s), lambda s: s, s)
+            return adv(q, s, n, jnp.where(i == 0, n_burn, n_meas))
+        s, sig = jax.lax.scan(phase, s, jnp.arange(2))
+        return s, {k: v[1, :n_meas] for k, v in sig.items()}
+
     def member(p, s, n_burn, n_meas):
         s = H.reset(s)
-        if burn is None and n_burn <= n_meas:
-            # One advance of burn and measure, its burn records dropped: the
-            # same steps with the same lists as two advances (advance.py: a
-            # chunked run and an uninterrupted one agree bit for bit), and
-            # one copy of the step in the graph instead of two, which XLA
-            # compiles in less time (docs/performance.md 9.6). The dropped
-            # records are held until the slice, so a burn longer than the
-            # measure (more memory than the measure's own records) keeps
-            # its own advance.
+        if preparation is not None:
+            s, sig = phases(p, s, n_burn, n_meas)
+        elif n_burn <= n_meas:
+            # (advance.py: a chunked run and an uninterrupted one agree bit
+            # for bit, so the burn's records can simply be dropped.)
             s, sig = measure(p, s, n_burn + n_meas)
             sig = {k: v[n_burn:] for k, v in sig.items()}
         else:
-            if burn is not None:
-                s = burn(adv, stages, p, s, n_burn)
-            elif n_burn:
-                s, _ = adv(p, s, n_burn)
+            s, _ = adv(p, s, n_burn)
             s, sig = measure(p, s, n_meas)
         return s, reduce(p, sig), (s.nbr_error, s.disp_ratio, s.ov_max)
 
