@@ -6,12 +6,12 @@ a compiled graph cost.
 
 A protocol on three packings of the small preset -- steady shear at 4 mm/s
 after 0.01 s of warm-up, or the ringdown after 0.01 s of relaxation, 0.02 s
-recorded -- lowered and compiled once with the persistent compilation
-cache off (its compile time), run once, and its records summed (two builds
+recorded -- lowered and compiled once (its compile time; the persistent
+compilation cache is off in this process, ``JAXGRAN_XLA_CACHE=0``, unless
+the environment sets it), run once, and its records summed (two builds
 of the program that take the same steps give the same sums); then the same
 protocol with ``--record-s`` recorded (and no warm-up for the shear), run
-``--reps`` times after a first run (its run time; the persistent cache on,
-as a user runs). Prints
+``--reps`` times after a first run (its run time). Prints
 and writes one JSON object (``--out``). ``--quick``: 0.005 s recorded,
 one repetition (tests/test_studies.py).
 """
@@ -26,11 +26,20 @@ import sys
 import time
 from pathlib import Path
 
-import jax
-import numpy as np
+import os
 
-import jaxgran
-from jaxgran.engine import protocols as PR
+# Before JAX loads: no persistent compilation cache in this process, so
+# that the compile timed is a compile (jax decides once per process whether
+# the cache is used). Not when imported (a test process, whose children
+# would inherit it).
+if __name__ == "__main__":
+    os.environ.setdefault("JAXGRAN_XLA_CACHE", "0")
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxgran  # noqa: E402
+from jaxgran.engine import protocols as PR  # noqa: E402
 
 
 def main(argv=None):
@@ -54,16 +63,9 @@ def main(argv=None):
         long = PR.Ringdown(record_s=a.record_s)
     system, params = PR.build_members("small", prot, seeds)
     run = PR.make_protocol(system, prot)
-    # The persistent cache off for this compile only (jaxgran's defaults,
-    # applied by the first build, turn it on; a test process keeps it).
-    cached = jax.config.jax_enable_compilation_cache
-    jax.config.update("jax_enable_compilation_cache", False)
-    try:
-        t = time.perf_counter()
-        compiled = jax.jit(lambda p, s: run(p, s)).lower(params, system.state).compile()
-        compile_s = time.perf_counter() - t
-    finally:
-        jax.config.update("jax_enable_compilation_cache", cached)
+    t = time.perf_counter()
+    compiled = jax.jit(lambda p, s: run(p, s)).lower(params, system.state).compile()
+    compile_s = time.perf_counter() - t
     sig, _ = compiled(params, system.state)
     sums = {k: float(np.asarray(sig[k], np.float64).sum()) for k in prot.signals
             if k != "time"}

@@ -87,7 +87,9 @@ def record_table(target) -> dict:
 
 
 def displacement(h, kick):
-    """``u [n, T] = (h - h[:, :1]) / kick``."""
+    """``u [n, T] = (h - h[:, :1]) / kick`` (from the record's first sample,
+    one record interval after the kick; superposition holds from any common
+    origin)."""
     return (h - h[:, :1]) / kick
 
 
@@ -120,6 +122,9 @@ def analyse(table: dict, threshold: float = THRESHOLD) -> dict:
         by_load.setdefault(float(e["protocol"].load_dyn), []).append(lab)
     out, loads = {}, {}
     for load, labs in sorted(by_load.items()):
+        if len({table[lab]["protocol"].kick_cm_s for lab in labs}) < 2:
+            raise ValueError(f"load {load:.9g} dyn: ringdowns at two kicks or more are needed "
+                             f"to test superposition, got {labs}")
         labs = sorted(labs, key=lambda lab: table[lab]["protocol"].kick_cm_s)
         ref = table[labs[0]]
         u_ref = displacement(ref["h"], ref["protocol"].kick_cm_s)
@@ -150,10 +155,10 @@ def analyse(table: dict, threshold: float = THRESHOLD) -> dict:
             for name, keep in (("linear", all_linear), ("all", np.ones(n, bool))):
                 b = beta[keep & np.isfinite(beta)]
                 out[lab][f"beta_{name}_mean"] = float(b.mean()) if b.size else None
-                out[lab][f"beta_{name}_sd_log"] = (float(np.log(b).std(ddof=1)) if b.size > 1
-                                                   else None)
+                out[lab][f"beta_{name}_sd_log"] = (float(np.log(np.abs(b)).std(ddof=1))
+                                                   if b.size > 1 else None)
                 out[lab][f"n_{name}_packings"] = int(b.size)
-    return dict(experiments=out, loads={f"{k:g}": v for k, v in loads.items()})
+    return dict(experiments=out, loads={f"{k:.9g}": v for k, v in loads.items()})
 
 
 def compare(a: dict, b: dict) -> dict:
@@ -163,8 +168,11 @@ def compare(a: dict, b: dict) -> dict:
     out = {}
     for lab in sorted(set(a["experiments"]) & set(b["experiments"])):
         ea, eb = a["experiments"][lab], b["experiments"][lab]
-        la = np.asarray(a["loads"][f"{ea['load_dyn']:g}"]["linear_at_every_kick"])
-        lb = np.asarray(b["loads"][f"{eb['load_dyn']:g}"]["linear_at_every_kick"])
+        if len(ea["beta"]) != len(eb["beta"]):
+            raise ValueError(f"experiment {lab}: {len(ea['beta'])} records against "
+                             f"{len(eb['beta'])}; the two codes must run the same packings")
+        la = np.asarray(a["loads"][f"{ea['load_dyn']:.9g}"]["linear_at_every_kick"])
+        lb = np.asarray(b["loads"][f"{eb['load_dyn']:.9g}"]["linear_at_every_kick"])
         with np.errstate(invalid="ignore", divide="ignore"):
             lr = np.log(np.abs(ea["beta"])) - np.log(np.abs(np.asarray(eb["beta"], float)))
         row = dict(log_ratio=[float(x) if np.isfinite(x) else None for x in lr])
@@ -209,6 +217,13 @@ def main(argv=None):
         if not (out_dir.is_dir() and os.access(out_dir, os.W_OK)):
             raise P.ParameterError(f"--out: {out_dir} is not a folder this process can write")
         other = read_protocol_target(a.other) if a.other else None
+        if other is not None:
+            labels = {lab for lab, _ in protocols}
+            bad = [e.label for e in other.experiments
+                   if e.label in labels and len(e.records) != len(seeds)]
+            if bad:
+                raise P.ParameterError(f"--other: experiment {bad[0]} has another record count "
+                                       f"than the {len(seeds)} --seeds (record j is packing j)")
     except ValueError as e:                    # ParameterError is one
         print(f"ringdown_linearity.py: error: {e}", file=sys.stderr)
         return 2

@@ -191,3 +191,34 @@ def test_sheared_derivative_against_crn_differences():
                    for e in np.eye(3)], 1)
     assert np.all(np.isfinite(J)) and np.abs(J[0]).max() > 1e-3      # the force moves
     assert np.abs(fd - J).max() < 1e-6, (J, fd)
+
+
+def test_ringdown_phases_are_the_separate_advances(row):
+    """make_window's two phases over one advance (a relaxation longer than
+    the record, so the record's phase idles most of its records) give what
+    the relaxation's advance at the settling drag, the kick and the record's
+    advance give separately, from a cover lifted off its equilibrium (so
+    that the relaxation's drag matters)."""
+    from jaxgran.model import health as H
+    from jaxgran.model.advance import Forward, make_advance, records_multiple
+    system, _, _, _, _, _ = row
+    prot = PR.Ringdown(kick_cm_s=0.01, relax_s=0.009, record_s=0.006, lag_s=1e-3)
+    run = PR.make_protocol(system, prot)
+    k = system.specs[0]["Y"] * system.specs[0]["d"] / 2
+    lifted = system.state.set(cover_y=system.state.cover_y + 0.5 * LOAD / (N_ROW * k))
+    sig = jax.tree.map(np.asarray, run(system.params, lifted)[0])
+    n_burn, n_meas = PR.protocol_records(prot, run.record_dt, records_multiple(system.config))
+    assert n_burn > n_meas > 0
+    adv, stages = make_advance(system.config, system.builder, Forward())
+
+    def apart(p, s, w):
+        pb = prot.burn_params(p)
+        s, _ = adv(pb.set(drag=w * pb.drag), H.reset(s), n_burn)
+        return adv(p, prot.start(stages, p, s), n_meas)[1]
+    f = jax.jit(lambda P_, S_, w: jax.lax.map(lambda a: apart(*a, w), (P_, S_)))
+    ref = jax.tree.map(np.asarray, f(system.params, lifted, 1.0))
+    for name in prot.signals:
+        np.testing.assert_allclose(sig[name], ref[name], rtol=1e-10,
+                                   atol=1e-12 * float(np.max(np.abs(ref[name]))), err_msg=name)
+    undamped = np.asarray(f(system.params, lifted, 0.0)["cover_height"])
+    assert np.max(np.abs(undamped - ref["cover_height"])) > 1e-3 * np.ptp(ref["cover_height"])

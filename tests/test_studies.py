@@ -435,6 +435,12 @@ def test_ringdown_linearity_is_superposition_against_the_smallest_kick(tmp_path,
     other = mod.analyse({k: dict(v, h=0.2 + (v["h"] - 0.2) * np.exp(
         -0.5 * np.arange(T) * dt)[None]) for k, v in table.items()})
     cmp = mod.compare(res, other)
+    with pytest.raises(ValueError, match="two kicks"):
+        mod.analyse({"r": table["r0.01"]})
+    short = dict(other, experiments={k: dict(v, beta=v["beta"][:1])
+                                     for k, v in other["experiments"].items()})
+    with pytest.raises(ValueError, match="same packings"):
+        mod.compare(res, short)
     # packing 1 is left out at every kick of its load: it is not linear at one
     assert cmp["r0.003"]["linear_both"]["n"] == 1 and cmp["r0.003"]["all"]["n"] == 2
     # the other decays faster: sigma + 0.5 / s

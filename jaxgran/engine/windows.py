@@ -58,7 +58,9 @@ def make_window(system, reduce, *, policy=Forward(), sample=None, sharding=None,
     two phases over one advance of ``max(n_burn, n_meas)`` records, each
     phase running only its own count of them (``n_active``) at its own
     parameters, the second after ``start``. The steps, and the lists they
-    use, are those of separate advances.
+    use, are those of separate advances. (The phases' form holds records
+    for ``2 max(n_burn, n_meas)``, which ``jax.grad`` keeps residuals of:
+    about 1.5 times the separate advances' for the default ringdown.)
     """
     adv, stages = make_advance(system.config, system.builder, policy)
     mult = records_multiple(system.config)
