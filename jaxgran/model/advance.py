@@ -239,31 +239,18 @@ def _on_demand_record_loops(st: Stages, cfg: Config, p, c, n_steps):
     s, lists, _, _, fx, fy, _ = jax.lax.while_loop(lambda c: c[3] < n_steps, segment, c)
     # A record that runs no step leaves the state as it was.
     s = s.set(disp_ratio=jnp.where(n_steps > 0, st.check_skin(p, s).disp_ratio, s.disp_ratio))
-    return (s, lists), (fx, fy)
+    return (s, lists), _window_signals(st, p, s, lists, fx, fy)
 
 
 def _on_demand_loops(st: Stages, cfg: Config, p, s, n_records: int, n_active=None):
     """On-demand rebuilds, :class:`Forward`: a scan of records, each record's
-    steps as while loops (``_on_demand_record_loops``). A record past
-    ``n_active`` runs no step and its signals are zeros, not evaluated (a
-    conditional on the record's index, which every member shares): a
-    protocol's phases run most of their records so (engine.windows)."""
+    steps as while loops (``_on_demand_record_loops``)."""
     c = st.contact_lists(p, s)
 
-    def signals(c, f):
-        return _window_signals(st, p, c[0], c[1], *f)
-
     def body(c, r):
-        if n_active is None:
-            c, f = _on_demand_record_loops(st, cfg, p, c, cfg.record_every)
-            return c, signals(c, f)
-        active = r < n_active
-        c, f = _on_demand_record_loops(st, cfg, p, c, jnp.where(active, cfg.record_every, 0))
-        shapes = jax.eval_shape(signals, c, f)
-        # (Made from the state: under shard_map they must vary over the devices.)
-        zero = c[0].step * 0
-        return c, jax.lax.cond(active, signals, lambda c, f: jax.tree.map(
-            lambda a: jnp.full(a.shape, zero, a.dtype), shapes), c, f)
+        active = True if n_active is None else r < n_active
+        c, out = _on_demand_record_loops(st, cfg, p, c, jnp.where(active, cfg.record_every, 0))
+        return c, jax.tree.map(lambda a: jnp.where(active, a, jnp.zeros_like(a)), out)
     (s, _), obs = jax.lax.scan(body, c, jnp.arange(n_records))
     return s, obs
 
