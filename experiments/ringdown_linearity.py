@@ -51,7 +51,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -205,17 +204,12 @@ def main(argv=None):
         # as LAMMPS's data file starts, and lammps_protocol_target.py runs
         protocols = [(lab, dataclasses.replace(p, zero_springs=True)) for lab, p in protocols]
         seeds = common.check_packings(common.csv(a.seeds, "seeds", int), a.seeds)
-        if a.preset not in P.PRESETS:
-            raise P.ParameterError(f"--preset must be one of {', '.join(P.PRESETS)}, "
-                                   f"got {a.preset!r}")
         overrides = default_constants(a.preset) + parse_sets(a.overrides)
         switches = list(P.override_items(a.switches))
         P.apply_overrides(P.preset(a.preset), list(P.override_items(overrides)) + switches)
         if not (0 < a.threshold and math.isfinite(a.threshold)):
             raise P.ParameterError(f"--threshold must be > 0, got {a.threshold}")
-        out_dir = Path(a.out).resolve().parent
-        if not (out_dir.is_dir() and os.access(out_dir, os.W_OK)):
-            raise P.ParameterError(f"--out: {out_dir} is not a folder this process can write")
+        common.check_out_folder(a.out)
         other = read_protocol_target(a.other) if a.other else None
         if other is not None:
             labels = {lab for lab, _ in protocols}

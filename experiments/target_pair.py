@@ -25,10 +25,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -91,9 +89,7 @@ def main(argv=None):
         seeds = common.check_packings(common.csv(a.seeds, "seeds", int), a.seeds)
         if a.dt is not None and not (a.dt > 0 and math.isfinite(a.dt)):
             raise P.ParameterError(f"--dt must be > 0 s, got {a.dt}")
-        out_dir = Path(a.out).resolve().parent
-        if not (out_dir.is_dir() and os.access(out_dir, os.W_OK)):
-            raise P.ParameterError(f"--out: {out_dir} is not a folder this process can write")
+        common.check_out_folder(a.out)
         target = read_protocol_target(a.target)
         # the members' cell: a name or override that it does not take is
         # refused here, before anything runs

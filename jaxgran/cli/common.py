@@ -5,6 +5,7 @@ command line, strict JSON."""
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 from jaxgran.cli.parser import DEFAULT_VELOCITY, DEFAULT_WARMUP
@@ -47,6 +48,14 @@ def values(text, name) -> dict:
         except ValueError:
             raise P.ParameterError(f"--{name}: {k.strip()} must be a number, got {v!r}") from None
     return out
+
+
+def check_out_folder(path, name: str = "--out") -> None:
+    """ParameterError unless the folder of ``path`` exists and this process
+    can write there (a study's output checked before it runs)."""
+    folder = Path(path).resolve().parent
+    if not (folder.is_dir() and os.access(folder, os.W_OK)):
+        raise P.ParameterError(f"{name}: {folder} is not a folder this process can write")
 
 
 def json_safe(x):
