@@ -38,7 +38,8 @@ the iterations, every evaluation, the wall time, and the emulator posterior
 (calibration.emulator: GP per statistic over the start's evaluations, NUTS)
 with its quantiles. The set-up is ``jaxgran.calibration.quick``'s
 PROTOCOL_SERIES; ``--quick`` is QUICK_PROTOCOLS (3 target and 3 member
-packings, shorter records, one start, 4 iterations), the set-up of
+packings, shorter records, the loads 0 and 2 cover weights, one start, 4
+iterations), the set-up of
 ``jaxgran calibrate --quick``.
 """
 
@@ -143,7 +144,8 @@ def main(argv=None):
     qq = QUICK_PROTOCOLS
     series = protocol_series(base, scale=qq["scale"] if a.quick else 1.0,
                              shear_scale=qq["shear_scale"] if a.quick else 1.0,
-                             warmup_s=a.warmup_s, record_s=a.record_s)
+                             warmup_s=a.warmup_s, record_s=a.record_s,
+                             loads_mg=qq["loads_mg"] if a.quick else None)
     # --target-dt fit: the target settled and run at the members' common
     # step, which takes the step's share out of a bias (docs/calibration.md
     # 14.9: the settling's step follows the run's).

@@ -60,6 +60,7 @@ import numpy as np
 from jaxgran.calibration import protocol_targets as PT
 from jaxgran.calibration.protocol_stats import protocol_statistics
 from jaxgran.calibration.protocol_targets import read_protocol_target, record_step
+from jaxgran.calibration.screen import THRESHOLD, defect, displacement
 from jaxgran.cli import common
 from jaxgran.model import params as P
 
@@ -68,9 +69,6 @@ sys.path.insert(0, str(ROOT))
 from experiments.lammps_protocol_target import (  # noqa: E402
     PRESET, check_protocols, default_constants, jaxgran_records, parse_sets, read_protocols,
     record_counts)
-
-THRESHOLD = 0.1
-
 
 def record_table(target) -> dict:
     """``{label: dict(protocol, h [n, T], dt)}`` of the ringdowns of
@@ -83,20 +81,6 @@ def record_table(target) -> dict:
         h = np.stack([np.asarray(r["cover_height"][:T], np.float64) for r in e.records])
         out[e.label] = dict(protocol=e.protocol, h=h, dt=record_step(e.records[0]["time"]))
     return out
-
-
-def displacement(h, kick):
-    """``u [n, T] = (h - h[:, :1]) / kick`` (from the record's first sample,
-    one record interval after the kick; superposition holds from any common
-    origin)."""
-    return (h - h[:, :1]) / kick
-
-
-def defect(u, u_ref):
-    """``[n]``: rms(u - u_ref) / rms(u_ref) per record (module docstring)."""
-    T = min(u.shape[1], u_ref.shape[1])
-    u, u_ref = u[:, :T], u_ref[:, :T]
-    return np.sqrt(np.mean((u - u_ref) ** 2, 1) / np.mean(u_ref ** 2, 1))
 
 
 def end_displacement(h):

@@ -123,14 +123,18 @@ def test_cli_signals_target_needs_its_cell(run_file, tmp_path, capsys):
 
 
 def test_cli_quick_is_signals_only(capsys, tmp_path):
+    """``--quick-signals`` end to end, two of its four iterations
+    (``--steps 2``): each is a full evaluation of the ensemble, and the
+    first already moves K."""
     out = tmp_path / "hist.h5"
-    rc = cli.main(["calibrate", "--quick-signals", "--json", "--quiet", "--out", str(out)])
+    rc = cli.main(["calibrate", "--quick-signals", "--steps", "2", "--json", "--quiet",
+                   "--out", str(out)])
     assert rc == 0
     info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("recovered", "uncertainty", "iterations", "wall_s", "true", "identifiable"):
         assert key in info, key
     assert set(info["uncertainty"]) == {"K", "gamma"}
-    assert info["iterations"] == QUICK_SIGNALS["iterations"]
+    assert info["iterations"] == 2 < QUICK_SIGNALS["iterations"]
     # Started 2x off: K, the identifiable one, moves towards the truth.
     K0, Kt, Ke = info["initial"]["K"], info["true"]["K"], info["estimate"]["K"]
     assert abs(np.log(Ke / Kt)) < abs(np.log(K0 / Kt))

@@ -197,6 +197,8 @@ def target_file(tmp_path_factory):
     (["--preset", "small", "--init", "mu=-1"], "--init: mu must be > 0"),
     (["--steps", "0"], "--steps must be >= 1"),
     (["--design", "-1"], "--design must be >= 0"),
+    (["--preset", "small", "--screen", "0"], "--screen must be a threshold > 0"),
+    (["--preset", "small", "--screen", "0.1"], "the screen needs ringdowns that differ only"),
     ([], "does not name its cell: give --preset"),
     (["--preset", "small", "--set", "K=1e6"], "--set K=... : K is being calibrated"),
 ])
@@ -228,7 +230,7 @@ def test_a_record_without_a_statistic_is_refused_before_anything_runs(tmp_path, 
         "of 2" in line, line
 
 
-@pytest.mark.parametrize("flag", ["--packings", "--design"])
+@pytest.mark.parametrize("flag", ["--packings", "--design", "--screen"])
 def test_protocol_flags_are_refused_for_other_targets(flag, capsys, no_build):
     rc = cli_status(["calibrate", "--quick-signals", flag, "4"])
     line = one_line(capsys.readouterr().err)
@@ -326,7 +328,8 @@ def test_members_at_the_targets_constants_step_and_packings_reproduce_its_statis
     # --quick's protocols and packing count: the programs (shapes) of the
     # test above, compiled once for both.
     q = QUICK_PROTOCOLS
-    series = protocol_series(base, scale=q["scale"], shear_scale=q["shear_scale"])
+    series = protocol_series(base, scale=q["scale"], shear_scale=q["shear_scale"],
+                             loads_mg=q["loads_mg"])
     seeds = list(range(100, 100 + q["target_packings"]))
     target = make_protocol_target(tmp_path / "t.h5", truth, series, seeds)
     # the target's statistics per record (packing), read back from its file

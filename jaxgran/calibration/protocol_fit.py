@@ -67,6 +67,7 @@ from jaxgran.calibration.protocol_bootstrap import end_point, fit_bootstrap
 from jaxgran.calibration.protocol_stats import (ESTIMATORS, STATISTICS, protocol_statistics,
                                                 statistics_fn)
 from jaxgran.calibration.protocol_targets import record_step
+from jaxgran.calibration.screen import choose_members, pair_defects, screen_pairs, screen_target
 from jaxgran.engine import protocols as PR
 from jaxgran.engine import system as S
 from jaxgran.engine.runner import SimulationError
@@ -88,7 +89,9 @@ class ProtocolFit:
     ``linearised_sd_log`` without one); ``bootstrap``: its summary
     (:func:`protocol_bootstrap.fit_bootstrap`) or None; ``rows`` the statistics fitted
     (``experiment:statistic``) with their ``estimators``; ``statistics``:
-    the target's mean and se and the members' at the estimate, per row."""
+    the target's mean and se and the members' at the estimate, per row;
+    ``screen``: the superposition screen's packings and defects
+    (:func:`fit_protocols`' ``screen``) or None."""
     estimate: dict
     interval_68: dict
     interval_95: dict
@@ -109,6 +112,7 @@ class ProtocolFit:
     box: dict
     prepare: str
     wall_s: float
+    screen: dict | None = None
 
     def as_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -274,6 +278,21 @@ class _Group:
         return mean, se, J, points, overlap
 
 
+def _member_heights(protocol, seeds, logx, *, names, preset, overrides, dt, prepare):
+    """``[n, T]``: the cover's height in ``protocol`` (a ringdown) of the
+    members ``seeds`` at ``logx``, settled as a :class:`_Group` settles them
+    (the load a member leaf), for the screen."""
+    pr = _load_free(protocol)
+    key = _Group._key(logx)
+    prep = [(k, float(np.exp(v))) for k, v in zip(names, key)] if prepare == "candidate" else []
+    system = PR.build_members(preset, pr, list(seeds), overrides=list(overrides) + prep,
+                              dt=dt)[0]
+    vals = {k: jnp.exp(jnp.asarray(v)) for k, v in zip(names, key)}
+    vals["cover_load"] = jnp.full(len(seeds), float(protocol.load_dyn))
+    sig, _ = statistics_fn(system, pr).run(P.substitute(system.params, vals), None)
+    return np.asarray(sig["cover_height"], np.float64)
+
+
 def _experiment_groups(target) -> list:
     """``[[(label, experiment)]]``: the experiments of ``target`` that run as
     one program (a ringdown alone; the shear experiments of one protocol at
@@ -364,6 +383,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
                   crn_step: float = math.log(1.4), rejacobian: float = 0.2,
                   prepare: str = "candidate", design: int = 0, design_seed: int = 0,
                   bootstrap: int = 200, bootstrap_seed: int = 0,
+                  screen: float | None = None, screen_pool: int | None = None,
                   progress=None, verbose: bool = False) -> ProtocolFit:
     """Fit ``names`` to every experiment of ``target`` (module docstring).
 
@@ -380,6 +400,15 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     emulator evaluations over the whole box (``design`` in the result);
     ``bootstrap``: the interval's replicates (module docstring; 0: the
     linearised interval), drawn with ``bootstrap_seed``;
+    ``screen``: the superposition screen's threshold
+    (:mod:`jaxgran.calibration.screen`; None: no screen): the target's
+    ringdowns that differ only in their kick screen its packings, the
+    smallest kick of each pair is not fitted, and the packings that fail
+    are left out of every experiment; the members are the first
+    ``len(seeds)`` of ``screen_pool`` packings (default twice as many,
+    ``seeds`` then the next ones) that pass at ``init``, and the pool is
+    screened again at the estimate (``screen`` in the result; a warning
+    where a member then fails);
     ``progress``: a callable ``(iteration, values, |r|)``.
     """
     t0 = time.time()
@@ -415,12 +444,39 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
             raise P.ParameterError(f"box for {k}: need 0 < lo <= init <= hi, got "
                                    f"({lo}, {hi}) around {init[k]}")
     dt = fit_dt(preset, overrides, box, [e.protocol for e in target.experiments])
+    x_init = np.log([init[k] for k in names])
+    screen_info = None
+    if screen is not None:
+        protocols = [e.protocol for e in target.experiments]
+        target, screen_info = screen_target(target, screen)
+        pairs = screen_pairs(protocols)
+        n_pool = 2 * len(seeds) if screen_pool is None else int(screen_pool)
+        if n_pool < len(seeds):
+            raise P.ParameterError(f"screen_pool must be >= the {len(seeds)} seeds, got "
+                                   f"{n_pool}")
+        pool = seeds + [max(seeds) + 1 + k for k in range(n_pool - len(seeds))]
+
+        def pool_defects(logx):
+            heights = {}
+            for ref, others in pairs:
+                for i in (ref, *others):
+                    heights[i] = _member_heights(protocols[i], pool, logx, names=names,
+                                                 preset=preset, overrides=overrides, dt=dt,
+                                                 prepare=prepare)
+            return pair_defects(protocols, heights, pairs)
+        d0 = pool_defects(x_init)
+        seeds, _ = choose_members(d0, pool, len(seeds), screen)
+        screen_info = dict(threshold=float(screen), target=screen_info,
+                           members=dict(pool=pool, defect_init=d0.tolist(), chosen=seeds))
+        if verbose:
+            print(f"  screen: target packings {screen_info['target']['passed']} passed, "
+                  f"members {seeds}", flush=True)
 
     t_rec = target_table(target, stats)
     t_mean = [float(np.mean(v)) for v in t_rec]
     t_se = [float(np.std(v, ddof=1) / math.sqrt(len(v))) for v in t_rec]
     groups = _groups(target, stats, names, preset=preset, seeds=seeds, overrides=overrides,
-                     dt=dt, prepare=prepare, init_logx=np.log([init[k] for k in names]))
+                     dt=dt, prepare=prepare, init_logx=x_init)
     t_mean, t_se = np.asarray(t_mean), np.asarray(t_se)
     rows = [r for g in groups for r in g.rows()]
     estimators = {r: g.estimator for g in groups for r in g.rows()}
@@ -527,6 +583,16 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     if failures:
         warnings.append(f"{len(failures)} trial point(s) could not be run (a member's "
                         f"settling or run failed) and were rejected: {failures[0]['error']}")
+    if screen_info is not None:
+        d1 = pool_defects(logx)
+        mem = screen_info["members"]
+        mem["defect_estimate"] = d1.tolist()
+        mem["failing_at_estimate"] = [s for s in mem["chosen"]
+                                      if d1[mem["pool"].index(s)] >= screen]
+        if mem["failing_at_estimate"]:
+            warnings.append(f"the screen fails member packing(s) {mem['failing_at_estimate']} "
+                            f"at the estimate (they passed at init): their ringdown is not "
+                            f"linear there, and the members' beta is suspect")
     at_edge = [k for i, k in enumerate(names) if logx[i] <= lo[i] + 1e-9 or logx[i] >= hi[i] - 1e-9]
     if at_edge:
         warnings.append(f"estimate on the edge of the box for {', '.join(at_edge)}")
@@ -546,4 +612,4 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
         max_overlap_d=worst,
         warnings=warnings,
         program_runs=n_runs, box={k: list(v) for k, v in box.items()}, prepare=prepare,
-        wall_s=time.time() - t0)
+        wall_s=time.time() - t0, screen=screen_info)

@@ -68,19 +68,23 @@ PROTOCOL_SERIES = dict(truth_factors={"K": 1.3, "gamma": 0.8, "mu": 0.8},
 
 # ``--quick``: PROTOCOL_SERIES with the ringdown at half length and the
 # shear at 0.1875 of it (0.01875 + 0.05625 s, the 0.075 s of the quick
-# before 14.6), three target and three member packings, the first start,
-# four iterations (304.2 s alone here, docs/performance.md 9).
-QUICK_PROTOCOLS = dict(scale=0.5, shear_scale=0.1875, target_packings=3, packings=3,
-                       iterations=4)
+# before 14.6) under the lightest and the heaviest of its loads only (it
+# fits K and gamma with mu known: the load series' middle load serves mu,
+# and costs a third of the shear's members), three target and three member
+# packings, the first start, four iterations.
+QUICK_PROTOCOLS = dict(scale=0.5, shear_scale=0.1875, loads_mg=(0.0, 2.0), target_packings=3,
+                       packings=3, iterations=4)
 
 
 def protocol_series(base: dict, *, scale: float = 1.0, shear_scale: float | None = None,
-                    warmup_s: float | None = None, record_s: float | None = None) -> list:
+                    warmup_s: float | None = None, record_s: float | None = None,
+                    loads_mg=None) -> list:
     """``[(label, protocol)]`` of PROTOCOL_SERIES for the cell ``base``
     (its cover weight sets the loads), the ringdown's duration times
     ``scale``, the shear's times ``shear_scale`` (default ``scale``) from
-    PROTOCOL_SERIES' ``warmup_s`` and ``record_s`` or the ones given."""
-    q = PROTOCOL_SERIES
+    PROTOCOL_SERIES' ``warmup_s`` and ``record_s`` or the ones given, at its
+    ``loads_mg`` (in cover weights) or the ones given."""
+    q = dict(PROTOCOL_SERIES, **({} if loads_mg is None else {"loads_mg": tuple(loads_mg)}))
     mg = base["cover_mass"] * base["gravity"]
     v = q["velocity_mm_s"]
     ss = scale if shear_scale is None else shear_scale
@@ -143,7 +147,8 @@ def quick_protocol_problem(names, true=None, *, path, report=None) -> ProtocolPr
     start = dict(zip(("K", "gamma", "mu"), q["starts"][0]))
     seeds = range(q["target_seeds"], q["target_seeds"] + qq["target_packings"])
     target = make_protocol_target(path, truth, protocol_series(base, scale=qq["scale"],
-                                                               shear_scale=qq["shear_scale"]),
+                                                               shear_scale=qq["shear_scale"],
+                                                               loads_mg=qq["loads_mg"]),
                                   seeds,
                                   source="jaxgran calibrate --quick", report=report)
     fitted = {k: truth[k] for k in names}

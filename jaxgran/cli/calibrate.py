@@ -36,7 +36,7 @@ def command(args) -> int:
     oracle)."""
     if args.quick or (args.target and PT.is_protocol_target(common.csv(args.target, "target"))):
         return _protocols(args)
-    for flag in ("packings", "design"):
+    for flag in ("packings", "design", "screen"):
         if getattr(args, flag, None) is not None:
             raise P.ParameterError(f"--{flag} applies to protocol targets and --quick only")
     args.params = args.params or "K,gamma"
@@ -289,6 +289,8 @@ def _protocols(args) -> int:
         raise P.ParameterError(f"--packings must be >= 2 (an error bar), got {args.packings}")
     if args.design is not None and args.design < 0:
         raise P.ParameterError(f"--design must be >= 0, got {args.design}")
+    if args.screen is not None and not (math.isfinite(args.screen) and args.screen > 0):
+        raise P.ParameterError(f"--screen must be a threshold > 0 (e.g. 0.1), got {args.screen}")
     box = None
     if args.quick:
         if args.preset is not None or args.overrides:
@@ -316,7 +318,7 @@ def _protocols(args) -> int:
     bar = Progress(steps, "calibrate", enabled=not args.quiet)
     res = fit_protocols(target, preset=preset, names=names, init=init, overrides=overrides,
                         box=box, seeds=range(n_pack), iterations=steps,
-                        design=args.design or 0,
+                        design=args.design or 0, screen=args.screen,
                         progress=lambda it, v, r: bar.update(it + 1, f"|r| = {r:.3g}"))
     bar.close()
     info = res.as_json()
@@ -351,6 +353,11 @@ def _protocols(args) -> int:
         print(line)
     for row in res.rows:
         print(f"  statistic {row}: {res.estimators[row]}")
+    if res.screen:
+        sc, tg = res.screen, res.screen["target"]
+        print(f"  screen (defect < {sc['threshold']:g}, by {', '.join(tg['screening'])}): target "
+              f"packings {len(tg['passed'])} of {len(tg['defect'])} kept, members "
+              f"{sc['members']['chosen']} of the pool {sc['members']['pool']}")
     for w in res.warnings:
         print(f"  WARNING: {w}")
     if out:

@@ -239,6 +239,11 @@ def build_parser():
                     help="protocol targets: N space-filling points over the box evaluated before "
                          "the iteration, which starts from the best of them and the initial "
                          "values (default 0)")
+    ca.add_argument("--screen", type=float, default=None, metavar="THRESHOLD",
+                    help="protocol targets: the superposition screen of ringdowns that differ "
+                         "only in their kick; packings whose displacement-per-kick defect is "
+                         "THRESHOLD or more (e.g. 0.1) are left out, in the target and the "
+                         "members (docs/calibration.md 14.17; default: no screen)")
     ca.add_argument("--window", default=None, metavar="T0,T1",
                     help="signals targets: use only the records with T0 <= time <= T1 (s, the "
                          "target's own time axis)")

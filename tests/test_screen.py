@@ -1,0 +1,161 @@
+"""The superposition screen (jaxgran/calibration/screen.py) and its place in
+the protocol fit: exact damped oscillations, whose displacement per unit
+kick is one curve, pass; a kick that also sinks the bed fails; the fit
+drops the failing target packings from every experiment, fits without the
+screening kick, takes its members from the packings that pass, and screens
+them again at its estimate. No simulation: the members' groups and
+heights are stand-ins (the programs themselves are tested in
+tests/test_protocol_fit.py)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from jaxgran.calibration import protocol_fit as PF
+from jaxgran.calibration import screen as SC
+from jaxgran.calibration.protocol_targets import Experiment, ProtocolTarget
+from jaxgran.engine import protocols as PR
+from jaxgran.model import params as P
+
+DT, T = 1e-4, 1000
+SIGMA, WD = 8.0, 2 * np.pi * 90.0
+_t = np.arange(T) * DT
+MODE = np.exp(-SIGMA * _t) * np.sin(WD * _t) / WD
+BETA = 2 * SIGMA / WD ** 2          # the mode fit's beta of MODE (tests/test_studies.py)
+
+
+def heights(kick, n, sink=()):
+    """``[n, T]``: packing j rings as (1 + 0.3 j) kick MODE; those in
+    ``sink`` also sink by twice the mode's amplitude over the record."""
+    h = 0.2 + np.stack([(1 + 0.3 * j) * kick * MODE for j in range(n)])
+    for j in sink:
+        h[j] -= 2 * (1 + 0.3 * j) * kick / WD * (1 - np.exp(-_t / 0.01))
+    return h
+
+
+def target(n=4, sink_at_large=(1,)):
+    """Ringdowns at 0.003 and 0.01 cm/s (one load) and a steady shear, on
+    ``n`` packings aligned by record index."""
+    small, large = (PR.Ringdown(kick_cm_s=k, lag_s=3e-3, record_s=T * DT) for k in (0.003, 0.01))
+    exps = []
+    for label, p, h in (("small", small, heights(0.003, n)),
+                        ("large", large, heights(0.01, n, sink_at_large))):
+        exps.append(Experiment(p, [dict(time=_t + DT, cover_height=row) for row in h], label))
+    steady = PR.SteadyShear(velocity_mm_s=4.0, warmup_s=0.01, record_s=0.01)
+    exps.append(Experiment(steady, [dict(time=_t[:10] + DT, cover_force_x=np.full(10, -1.0 - j),
+                                         cover_force_y=np.full(10, 2.0),
+                                         cover_height=np.full(10, 0.2))
+                                    for j in range(n)], "shear"))
+    return ProtocolTarget(exps, preset="small")
+
+
+def test_displacement_per_kick_is_one_curve_for_a_linear_mode():
+    d = SC.defect(SC.displacement(heights(0.01, 3), 0.01), SC.displacement(heights(0.003, 3),
+                                                                           0.003))
+    np.testing.assert_allclose(d, 0.0, atol=1e-9)
+    d = SC.defect(SC.displacement(heights(0.01, 3, sink=(2,)), 0.01),
+                  SC.displacement(heights(0.003, 3), 0.003))
+    assert d[0] < 1e-9 and d[1] < 1e-9 and d[2] > 1.0
+
+
+def test_pairs_are_ringdowns_that_differ_only_in_the_kick():
+    r = PR.Ringdown
+    ps = [r(kick_cm_s=0.01), r(kick_cm_s=0.003), r(kick_cm_s=0.01, load_dyn=5.0),
+          PR.SteadyShear(velocity_mm_s=4.0), r(kick_cm_s=0.001, load_dyn=5.0),
+          r(kick_cm_s=0.003, load_dyn=5.0), r(kick_cm_s=0.01, relax_s=0.01)]
+    assert SC.screen_pairs(ps) == [(1, [0]), (4, [5, 2])]
+
+
+def test_screen_target_drops_failing_packings_from_every_experiment():
+    screened, info = SC.screen_target(target(), 0.1)
+    assert [e.label for e in screened.experiments] == ["large", "shear"]
+    assert info["passed"] == [0, 2, 3] and info["screening"] == ["small"]
+    assert info["defect"][1] > 1.0 and max(info["defect"][j] for j in (0, 2, 3)) < 1e-9
+    kept = [float(r["cover_force_x"][0]) for r in screened.experiments[1].records]
+    assert kept == [-1.0, -3.0, -4.0]
+    np.testing.assert_array_equal(screened.experiments[0].records[1]["cover_height"],
+                                  heights(0.01, 4)[2])
+
+
+def test_screen_target_refuses_what_it_cannot_screen():
+    t = target()
+    with pytest.raises(P.ParameterError, match="differ only in their kick"):
+        SC.screen_target(ProtocolTarget(t.experiments[1:], "small"))
+    short = ProtocolTarget([t.experiments[0], t.experiments[1],
+                            Experiment(t.experiments[2].protocol, t.experiments[2].records[:3])])
+    with pytest.raises(P.ParameterError, match="record counts differ"):
+        SC.screen_target(short)
+    with pytest.raises(P.ParameterError, match="passed 1 of the target's 4"):
+        SC.screen_target(target(sink_at_large=(0, 1, 2)))
+    with pytest.raises(P.ParameterError, match="threshold must be > 0"):
+        SC.screen_target(t, 0.0)
+
+
+def test_choose_members_takes_the_first_that_pass():
+    chosen, passed = SC.choose_members([0.01, 0.5, 0.02, 0.03, 0.0], [0, 1, 2, 3, 4], 3)
+    assert chosen == [0, 2, 3] and passed.tolist() == [True, False, True, True, True]
+    assert SC.choose_members([0.01, 0.5, 0.02], [0, 1, 2], 3)[0] == [0, 2]
+    with pytest.raises(P.ParameterError, match="passed 1 of the members' 3"):
+        SC.choose_members([0.01, 0.5, 0.2], [0, 1, 2], 2)
+
+
+class _Beta:
+    """A stand-in for a ringdown group: members' beta = BETA gamma / 100,
+    each packing off by a fixed share, derivative exact."""
+    estimator = "jacfwd"
+
+    def __init__(self, experiments, seeds):
+        self.labels = [label for label, _ in experiments]
+        self.n = len(seeds)
+        self.off = 1 + 0.01 * (np.arange(self.n) - (self.n - 1) / 2)
+
+    def rows(self):
+        return [f"{lab}:beta" for lab in self.labels]
+
+    def evaluate(self, logx, **kw):
+        x = np.asarray(logx, np.float64)
+        per = (BETA * np.exp(x[0]) / 100 * self.off)[None]
+        overlap = np.zeros(self.n)
+        mean, se = per.mean(-1), per.std(-1, ddof=1) / math.sqrt(self.n)
+        return mean, se, mean[:, None] * np.ones((1, 1)), [(x, per, overlap)], overlap
+
+
+def test_the_fit_screens_its_target_and_members(monkeypatch):
+    """fit_protocols(screen=0.1): the failing target packing leaves every
+    experiment, the smallest kick is not a row, the members are the first
+    len(seeds) of the pool that pass at init, and a member that fails at
+    the estimate is a warning. The members' beta is BETA at gamma = 100,
+    so that is where the fit ends."""
+    seen = {}
+
+    def groups(target, stats, names, *, init_logx, seeds, **kw):
+        seen["labels"] = [e.label for e in target.experiments]
+        seen["records"] = [len(e.records) for e in target.experiments]
+        seen["seeds"] = list(seeds)
+        return [_Beta([(e.label, e) for e in target.experiments if e.protocol.kind == "ringdown"],
+                      seeds)]
+
+    def member_heights(protocol, seeds, logx, **kw):
+        at_init = abs(float(logx[0]) - math.log(60.0)) < 1e-9
+        sink = [j for j, s in enumerate(seeds) if s in ((1, 4) if at_init else (1, 2, 4))]
+        return heights(protocol.kick_cm_s, len(seeds),
+                       sink if protocol.kick_cm_s == 0.01 else ())
+    monkeypatch.setattr(PF, "_groups", groups)
+    monkeypatch.setattr(PF, "_member_heights", member_heights)
+    t = target()
+    t.experiments = t.experiments[:2]
+    res = PF.fit_protocols(t, names=("gamma",), init={"gamma": 60.0}, box={"gamma": (30, 200)},
+                           seeds=range(3), iterations=6, bootstrap=0, screen=0.1)
+    assert seen == dict(labels=["large"], records=[3], seeds=[0, 2, 3])
+    assert res.rows == ["large:beta"]
+    np.testing.assert_allclose(res.estimate["gamma"], 100.0, rtol=1e-3)
+    m = res.screen["members"]
+    assert m["pool"] == [0, 1, 2, 3, 4, 5] and m["chosen"] == [0, 2, 3]
+    assert m["defect_init"][1] > 1 and m["defect_init"][4] > 1 and m["defect_init"][2] < 1e-9
+    assert m["failing_at_estimate"] == [2]
+    assert any("fails member packing(s) [2]" in w for w in res.warnings), res.warnings
+    assert res.screen["target"]["passed"] == [0, 2, 3]
+    with pytest.raises(P.ParameterError, match="screen_pool must be >="):
+        PF.fit_protocols(t, names=("gamma",), init={"gamma": 60.0}, seeds=range(3),
+                         bootstrap=0, screen=0.1, screen_pool=2)
