@@ -36,7 +36,10 @@ of each statistic comes from the estimator its protocol allows
   depends on J only through its weighting.
 
 Experiments of one shear protocol that differ only in their extra load run
-as one batch, the load a member leaf. The interval's sd (log units) is the
+as one batch, the load a member leaf. With ``screen``, ringdowns at two
+kicks screen the packings by superposition (:mod:`screen`): the target's
+failing packings leave every experiment, and the members are packings
+that pass. The interval's sd (log units) is the
 bootstrap's (``bootstrap`` replicates, :mod:`protocol_bootstrap`): the fit's
 own iteration rerun on a model of its statistics built from its own
 evaluations, which carries the end point's selection among noisy
