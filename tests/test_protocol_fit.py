@@ -259,6 +259,7 @@ def test_design_points_fill_the_box():
     (["--true", "K=0"], "--true: K must be > 0"),
     (["--params", "K,foo"], "--params: 'foo' is not one of"),
     (["--packings", "1"], "--packings must be >= 2"),
+    (["--screen", "0.1"], "--screen does not apply to --quick"),
 ])
 def test_quick_protocol_bad_input_one_line_exit_2(extra, needle, capsys, no_build):
     rc = cli_status(["calibrate", "--quick", *extra])

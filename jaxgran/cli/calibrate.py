@@ -293,6 +293,9 @@ def _protocols(args) -> int:
         raise P.ParameterError(f"--screen must be a threshold > 0 (e.g. 0.1), got {args.screen}")
     box = None
     if args.quick:
+        if args.screen is not None:
+            raise P.ParameterError("--screen does not apply to --quick: its target has one "
+                                   "ringdown, no pair of kicks to screen with")
         if args.preset is not None or args.overrides:
             raise P.ParameterError("--preset and --set do not apply to --quick: it uses the "
                                    "small cell")
