@@ -346,13 +346,20 @@ def test_members_at_the_targets_constants_step_and_packings_reproduce_its_statis
     # while the two packings differ by far more than that
     assert np.max(np.abs(want[:, 1] / want[:, 0] - 1)) > 1e-2
     # The superposition screen's heights (protocol_fit._member_heights) are
-    # the same members' ringdowns: the target's records at its truth.
+    # the same members' ringdowns: the target's records at its truth, with
+    # the program kept from a call on other packings (``runs``) running
+    # from these packings' states.
     from jaxgran.calibration.protocol_fit import _member_heights
     ring = target.experiments[0]
     names = tuple(truth)
-    h = _member_heights(ring.protocol, seeds, np.log([truth[k] for k in names]), names=names,
-                        preset="small", overrides=(), dt=None, prepare="candidate")
+    kw = dict(names=names, preset="small", overrides=(), dt=None, prepare="candidate",
+              runs={})
+    x = np.log([truth[k] for k in names])
+    other = _member_heights(ring.protocol, [s + len(seeds) for s in seeds], x, **kw)
+    h = _member_heights(ring.protocol, seeds, x, **kw)
+    assert len(kw["runs"]) == 1
     h_t = np.stack([np.asarray(r["cover_height"], np.float64) for r in ring.records])
     assert h.shape == h_t.shape
     np.testing.assert_allclose(h - h_t[:, :1], h_t - h_t[:, :1],
                                atol=1e-3 * np.abs(h_t - h_t[:, :1]).max())
+    assert np.abs(other - h).max() > 1e-2 * np.abs(h_t - h_t[:, :1]).max()

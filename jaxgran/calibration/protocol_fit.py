@@ -281,18 +281,24 @@ class _Group:
         return mean, se, J, points, overlap
 
 
-def _member_heights(protocol, seeds, logx, *, names, preset, overrides, dt, prepare):
+def _member_heights(protocol, seeds, logx, *, names, preset, overrides, dt, prepare,
+                    runs=None):
     """``[n, T]``: the cover's height in ``protocol`` (a ringdown) of the
     members ``seeds`` at ``logx``, settled as a :class:`_Group` settles them
-    (the load a member leaf), for the screen."""
+    (the load a member leaf), for the screen. ``runs``: a dict that keeps
+    each protocol's program between calls, which then run from the newly
+    settled states (as a group's does), not compiled again."""
     pr = _load_free(protocol)
     key = _Group._key(logx)
     prep = [(k, float(np.exp(v))) for k, v in zip(names, key)] if prepare == "candidate" else []
     system = PR.build_members(preset, pr, list(seeds), overrides=list(overrides) + prep,
                               dt=dt)[0]
+    runs = {} if runs is None else runs
+    if pr not in runs:
+        runs[pr] = statistics_fn(system, pr).run
     vals = {k: jnp.exp(jnp.asarray(v)) for k, v in zip(names, key)}
     vals["cover_load"] = jnp.full(len(seeds), float(protocol.load_dyn))
-    sig, _ = statistics_fn(system, pr).run(P.substitute(system.params, vals), None)
+    sig, _ = runs[pr](P.substitute(system.params, vals), system.state)
     return np.asarray(sig["cover_height"], np.float64)
 
 
@@ -459,13 +465,15 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
                                    f"{n_pool}")
         pool = seeds + [max(seeds) + 1 + k for k in range(n_pool - len(seeds))]
 
+        screen_runs = {}
+
         def pool_defects(logx):
             heights = {}
             for ref, others in pairs:
                 for i in (ref, *others):
                     heights[i] = _member_heights(protocols[i], pool, logx, names=names,
                                                  preset=preset, overrides=overrides, dt=dt,
-                                                 prepare=prepare)
+                                                 prepare=prepare, runs=screen_runs)
             return pair_defects(protocols, heights, pairs)
         d0 = pool_defects(x_init)
         seeds, _ = choose_members(d0, pool, len(seeds), screen)
