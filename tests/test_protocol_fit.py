@@ -199,6 +199,12 @@ def target_file(tmp_path_factory):
     (["--design", "-1"], "--design must be >= 0"),
     (["--preset", "small", "--screen", "0"], "--screen must be a threshold > 0"),
     (["--preset", "small", "--screen", "0.1"], "the screen needs ringdowns that differ only"),
+    (["--preset", "small", "--stats", "ringdown"], "--stats 'ringdown' names no statistic"),
+    (["--preset", "small", "--stats", "shear=beta"], "--stats 'shear=beta': the kind must be one"),
+    (["--preset", "small", "--stats", "ringdown=force_x_mean"],
+     "--stats ringdown: statistic 'force_x_mean' is not one of: frequency_hz"),
+    (["--preset", "small", "--stats", "ringdown=beta", "--stats", "ringdown=frequency_hz"],
+     "--stats: ringdown given twice"),
     ([], "does not name its cell: give --preset"),
     (["--preset", "small", "--set", "K=1e6"], "--set K=... : K is being calibrated"),
 ])
@@ -228,9 +234,14 @@ def test_a_record_without_a_statistic_is_refused_before_anything_runs(tmp_path, 
     line = one_line(capsys.readouterr().err)
     assert rc == 2 and "experiment ringdown (ringdown): its beta is not finite in record(s) [1] " \
         "of 2" in line, line
+    # --stats replaces the kind's default statistic: the refusal names the one asked for.
+    rc = cli_status(["calibrate", "--target", str(path), "--params", "gamma",
+                     "--stats", "ringdown=frequency_hz"])
+    line = one_line(capsys.readouterr().err)
+    assert rc == 2 and "its frequency_hz is not finite in record(s) [1] of 2" in line, line
 
 
-@pytest.mark.parametrize("flag", ["--packings", "--design", "--screen"])
+@pytest.mark.parametrize("flag", ["--packings", "--design", "--screen", "--stats"])
 def test_protocol_flags_are_refused_for_other_targets(flag, capsys, no_build):
     rc = cli_status(["calibrate", "--quick-signals", flag, "4"])
     line = one_line(capsys.readouterr().err)

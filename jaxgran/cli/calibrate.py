@@ -21,6 +21,7 @@ from pathlib import Path
 
 from jaxgran.calibration import oracle as C
 from jaxgran.calibration import protocol_targets as PT
+from jaxgran.calibration.protocol_stats import STATISTICS
 from jaxgran.calibration import signals as F
 from jaxgran.calibration import targets
 from jaxgran.calibration.quick import (quick_oracle_problem, quick_protocol_problem,
@@ -36,7 +37,7 @@ def command(args) -> int:
     oracle)."""
     if args.quick or (args.target and PT.is_protocol_target(common.csv(args.target, "target"))):
         return _protocols(args)
-    for flag in ("packings", "design", "screen"):
+    for flag in ("packings", "design", "screen", "stats"):
         if getattr(args, flag, None) is not None:
             raise P.ParameterError(f"--{flag} applies to protocol targets and --quick only")
     args.params = args.params or "K,gamma"
@@ -46,6 +47,29 @@ def command(args) -> int:
         raise P.ParameterError(f"--method {args.method} applies to signals targets (run, sweep "
                                "or CSV files) and --quick-signals")
     return _oracle(args)
+
+
+def _stats(given) -> dict | None:
+    """``{kind: (statistic, ...)}`` from ``--stats KIND=S1,S2`` (repeatable),
+    checked against ``protocol_stats.STATISTICS``; None when not given."""
+    if not given:
+        return None
+    out = {}
+    for item in given:
+        kind, _, names = item.partition("=")
+        kind = kind.strip()
+        if kind not in STATISTICS:
+            raise P.ParameterError(f"--stats {item!r}: the kind must be one of: "
+                                   f"{', '.join(STATISTICS)} (KIND=STAT,STAT)")
+        if kind in out:
+            raise P.ParameterError(f"--stats: {kind} given twice")
+        picked = tuple(n.strip() for n in names.split(",") if n.strip())
+        if not picked:
+            raise P.ParameterError(f"--stats {item!r} names no statistic; allowed for {kind}: "
+                                   f"{', '.join(STATISTICS[kind])}")
+        C.check_allowed(picked, STATISTICS[kind], f"--stats {kind}: statistic")
+        out[kind] = picked
+    return out
 
 
 def _is_oracle_target(path) -> bool:
@@ -291,6 +315,7 @@ def _protocols(args) -> int:
         raise P.ParameterError(f"--design must be >= 0, got {args.design}")
     if args.screen is not None and not (math.isfinite(args.screen) and args.screen > 0):
         raise P.ParameterError(f"--screen must be a threshold > 0 (e.g. 0.1), got {args.screen}")
+    stats = _stats(args.stats)
     box = None
     if args.quick:
         if args.screen is not None:
@@ -321,7 +346,7 @@ def _protocols(args) -> int:
     bar = Progress(steps, "calibrate", enabled=not args.quiet)
     res = fit_protocols(target, preset=preset, names=names, init=init, overrides=overrides,
                         box=box, seeds=range(n_pack), iterations=steps,
-                        design=args.design or 0, screen=args.screen,
+                        design=args.design or 0, screen=args.screen, stats=stats,
                         progress=lambda it, v, r: bar.update(it + 1, f"|r| = {r:.3g}"))
     bar.close()
     info = res.as_json()

@@ -244,6 +244,12 @@ def build_parser():
                          "only in their kick; packings whose displacement-per-kick defect is "
                          "THRESHOLD or more (e.g. 0.1) are left out, in the target and the "
                          "members (docs/calibration.md 14.17; default: no screen)")
+    ca.add_argument("--stats", action="append", default=None, metavar="KIND=STAT,STAT",
+                    help="protocol targets: the statistics fitted for one protocol kind "
+                         "(ringdown, steady, velocity_step), repeatable, replacing that kind's "
+                         "default (ringdown=beta, steady=force_x_mean,height_mean, "
+                         "velocity_step=force_before,force_stepped); e.g. "
+                         "--stats steady=force_x_mean fits the shear force alone")
     ca.add_argument("--window", default=None, metavar="T0,T1",
                     help="signals targets: use only the records with T0 <= time <= T1 (s, the "
                          "target's own time axis)")
