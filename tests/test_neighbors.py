@@ -1,6 +1,7 @@
 """Neighbour builder: the error code of a rebuild reflects that rebuild only."""
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -104,3 +105,29 @@ def test_until_it_fits_grows_only_a_finite_overflow():
     with pytest.raises(RuntimeError, match="gave up"):
         until_it_fits(lambda: (1, over, True), grown.append, lambda c: RuntimeError("gave up"))
     assert len(grown) == MAX_REALLOCATIONS
+
+
+def test_boxes_of_other_heights_share_one_function_and_interchangeable_programs():
+    """Two packings of one cell differ in their box's height (the cover's):
+    their builders share the jax-md function and the program key, and the
+    first's build, given the second's positions and box, gives the second's
+    own list, complete against brute force (so a settle or a candidate's
+    members reuse the compiled programs instead of tracing their own). A
+    narrower box (another cell size) keys another program."""
+    pos, _, d = _lattice()
+    rc = 1.3 * d
+    pos2 = pos + np.random.default_rng(1).uniform(-1e-3, 1e-3, pos.shape)
+    box_a, box_b = np.array([1.0, 1.2]), np.array([1.0, 1.35])
+    a = NB.NeighborBuilder(rc, box_a[None], pos[None])
+    b = NB.NeighborBuilder(rc, box_b[None], pos2[None])
+    assert a.fn is b.fn and a.program_key() == b.program_key()
+    ia, ea = jax.jit(a.build)(jnp.asarray(pos2), jnp.asarray(box_b))
+    ib, eb = jax.jit(b.build)(jnp.asarray(pos2), jnp.asarray(box_b))
+    assert int(ea) == int(eb) == 0 and np.array_equal(np.asarray(ia), np.asarray(ib))
+    mask = np.ones(len(pos), bool)
+    assert NB.brute_force_pairs(pos2, 1.0, rc * (1 - 1e-9), mask) <= NB.list_pairs(ia, mask)
+    c = NB.NeighborBuilder(rc, np.array([[0.9, 1.2]]), pos[None] * [0.9, 1.0])
+    assert c.program_key() != a.program_key()
+    # Made with a NaN box: a call that forgets box= finds no pair.
+    frac = NB.fractional(jnp.asarray(pos), jnp.asarray(box_a))
+    assert not np.any(np.asarray(a.fn.allocate(frac).idx) < len(pos))

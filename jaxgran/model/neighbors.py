@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses as _dc
 import functools
-import hashlib
 import math
 
 import jax.numpy as jnp
@@ -70,22 +69,27 @@ GROWABLE = int(partition.PEC.NEIGHBOR_LIST_OVERFLOW | partition.PEC.CELL_LIST_OV
 REBUILD_AT = 0.9
 
 
-def make_neighbor_fn(cutoff: float, box_alloc, *, cell_list: bool = True,
+def make_neighbor_fn(cutoff: float, *, cell_list: bool = True,
                      capacity_multiplier: float = 1.25):
-    """jax-md neighbour function in fractional coordinates (box at call time).
+    """jax-md neighbour function in fractional coordinates; every call
+    (``allocate``, ``update``) must pass ``box=`` (the box is data).
 
     One function per set of arguments, kept for the process: jax-md's
     ``allocate`` runs jitted pieces that close over the function's own
     displacement, so a new function recompiles them (0.28 s per allocation
     on the small cell, against 5 ms for the same function again), and every
-    system built would pay it."""
-    return _neighbor_fn(float(cutoff), tuple(float(b) for b in np.ravel(box_alloc)),
-                        bool(cell_list), float(capacity_multiplier))
+    system built would pay it. With fractional coordinates jax-md's
+    displacement and cell list take the box of the call's ``box=`` keyword,
+    never the one the function was made with, so the function does not
+    depend on a box: packings whose boxes differ in height share it. It is
+    made with a NaN box, so that a call without ``box=`` finds no pair (NaN
+    distances) instead of silently listing the pairs of some other box."""
+    return _neighbor_fn(float(cutoff), bool(cell_list), float(capacity_multiplier))
 
 
 @functools.lru_cache(maxsize=64)
-def _neighbor_fn(cutoff, box_alloc, cell_list, capacity_multiplier):
-    box = jnp.asarray(np.asarray(box_alloc, np.float64))
+def _neighbor_fn(cutoff, cell_list, capacity_multiplier):
+    box = jnp.full((2,), jnp.nan)
     displacement, _ = space.periodic_general(box, fractional_coordinates=True)
     return partition.neighbor_list(
         displacement, box, r_cutoff=cutoff, dr_threshold=0.0,
@@ -119,7 +123,7 @@ class NeighborBuilder:
         # CELL_SIZE_TOO_SMALL, which no reallocation of capacity can cure.
         box_min = boxes.min(axis=0) * (1.0 - 1e-5)
         self.box_alloc = box_min
-        self.fn = make_neighbor_fn(cutoff, box_min, cell_list=cell_list)
+        self.fn = make_neighbor_fn(cutoff, cell_list=cell_list)
         dtype = positions.dtype
         # jaxgran's own cell grid, one cell size per dimension (jax-md's
         # fractional cell list uses cutoff / min(L, Y) for both, so the cells
@@ -245,21 +249,29 @@ class NeighborBuilder:
 
     def program_key(self) -> tuple:
         """What ``build`` depends on besides its arguments, as a hashable
-        value: the cutoff, the allocation box, the grid and the capacities,
-        and the template's arrays (they are constants of a compiled program).
-        Two builders with equal keys build the same list from the same
-        positions, so their programs are interchangeable (driver.Runner
-        shares them)."""
+        value. Two builders with equal keys build the same list from the
+        same positions and box, so their programs are interchangeable
+        (driver.Runner and system.assemble share them, programs.py).
+
+        The own grid: the cutoff, the grid and the capacities (the box comes
+        at call time). jax-md's cells: the cutoff, the capacities, the
+        format and the fractional cell size fixed at allocation (from the
+        smallest box side; its value is a constant of the program, so its
+        bytes, not its printout). Not the allocation box's other side or the
+        template's positions: jax-md's update with ``dr_threshold = 0``
+        rebuilds every call from the positions and the box passed at call
+        time (its ``_always_rebuild``), never reading the template's
+        ``reference_position``, so packings of one cell that differ only in
+        their height share their programs instead of each tracing its own
+        (a settle, a candidate's members: docs/performance.md 5)."""
         t = self.template
-        digest = hashlib.sha256()
-        for a in (t.idx, t.reference_position):
-            a = np.asarray(a)
-            digest.update(f"{a.shape}{a.dtype}".encode())
-            digest.update(a.tobytes())
-        return (self.cutoff, bool(self.cell_list), bool(self.own_cells), self.grid,
-                int(self.capacity), np.asarray(self.box_alloc, np.float64).tobytes(),
-                t.cell_list_capacity, int(t.max_occupancy), str(t.format), str(t.cell_size),
-                digest.hexdigest())
+        if self.own_cells:
+            return (self.cutoff, True, True, self.grid, int(self.capacity),
+                    int(t.cell_list_capacity))
+        cs = None if t.cell_size is None else (str(np.asarray(t.cell_size).dtype),
+                                             np.asarray(t.cell_size).tobytes())
+        return (self.cutoff, bool(self.cell_list), False, int(self.capacity),
+                tuple(t.idx.shape), t.cell_list_capacity, int(t.max_occupancy), str(t.format), cs)
 
     def grown(self, code: int | None = None) -> "NeighborBuilder":
         """A builder with more capacity, after an overflow with jax-md error ``code``.
