@@ -26,6 +26,7 @@ from jaxgran.model.state import State
 from jaxgran.model.step import OBS_INST, OBS_MEAN
 from cli_helpers import one_line
 from jaxgran.engine import packing
+from jaxgran.engine.programs import clear_programs
 
 V_MM_S = 8.0
 SPEC = S.make_spec("small", [("dtype", "float64"), ("cover_velocity", V_MM_S / 10.0)])
@@ -582,9 +583,11 @@ def test_safety_checks_name_the_step_and_cause_and_keep_the_data(fault, needle, 
 
 def test_runners_of_one_set_up_share_their_programs(monkeypatch):
     """A second Runner of an equal system runs the first one's compiled
-    program, and so does one at another velocity (parameters are arguments,
-    not constants: its records differ); another packing, a grown list,
-    another record interval or another batch mode gets a program of its own."""
+    program, and so do one at another velocity (parameters are arguments,
+    not constants: its records differ) and one of another packing of the
+    cell (the neighbour builder's key holds no packing: its records equal
+    those of its own program, compiled anew); a grown list, another record
+    interval or another batch mode gets a program of its own."""
     a, b = fresh(), fresh()
     ra, rb = Runner(a, verbose=False), Runner(b, verbose=False)
     assert rb._fn(10) is ra._fn(10)
@@ -595,13 +598,22 @@ def test_runners_of_one_set_up_share_their_programs(monkeypatch):
     rf = Runner(fast, verbose=False)
     assert rf._fn(10) is ra._fn(10)
     assert not np.allclose(rf.chunk(10)["cover_x"], sa["cover_x"])
-    loose = packing.build_from_specs([SPEC], [0], settle_packing=False, batched=False)
+    loose = lambda: packing.build_from_specs([SPEC], [0], settle_packing=False, batched=False)
+    r_loose = Runner(loose(), verbose=False)
+    assert r_loose._fn(10) is ra._fn(10)
+    shared = r_loose.chunk(10)
     grown = fresh()
     grown.builder = grown.builder.grown()
     other_rate = packing.build_from_specs([{**SPEC, "record_every": 2 * SPEC["record_every"]}], [0],
                                batched=False)
-    for sysm in (loose, grown, other_rate):
+    for sysm in (grown, other_rate):
         assert Runner(sysm, verbose=False)._fn(10) is not ra._fn(10)
+    clear_programs()
+    r_own = Runner(loose(), verbose=False)
+    assert r_own._fn(10) is not ra._fn(10)
+    own = r_own.chunk(10)
+    for k in own:
+        np.testing.assert_array_equal(shared[k], own[k])
     pair = packing.build_from_specs([SPEC, SPEC], [0, 0])
     monkeypatch.setenv("JAXGRAN_BATCH", "map")
     mapped = Runner(pair, verbose=False)._fn(10)
