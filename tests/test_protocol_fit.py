@@ -199,6 +199,9 @@ def target_file(tmp_path_factory):
     (["--design", "-1"], "--design must be >= 0"),
     (["--preset", "small", "--screen", "0"], "--screen must be a threshold > 0"),
     (["--preset", "small", "--screen", "0.1"], "the screen needs ringdowns that differ only"),
+    (["--preset", "small", "--screen-swaps", "1"], "--screen-swaps applies with --screen"),
+    (["--preset", "small", "--screen", "0.1", "--screen-swaps", "-1"],
+     "--screen-swaps must be >= 0"),
     (["--preset", "small", "--stats", "ringdown"], "--stats 'ringdown' names no statistic"),
     (["--preset", "small", "--stats", "shear=beta"], "--stats 'shear=beta': the kind must be one"),
     (["--preset", "small", "--stats", "ringdown=force_x_mean"],
@@ -241,7 +244,8 @@ def test_a_record_without_a_statistic_is_refused_before_anything_runs(tmp_path, 
     assert rc == 2 and "its frequency_hz is not finite in record(s) [1] of 2" in line, line
 
 
-@pytest.mark.parametrize("flag", ["--packings", "--design", "--screen", "--stats"])
+@pytest.mark.parametrize("flag", ["--packings", "--design", "--screen", "--screen-swaps",
+                                  "--stats"])
 def test_protocol_flags_are_refused_for_other_targets(flag, capsys, no_build):
     rc = cli_status(["calibrate", "--quick-signals", flag, "4"])
     line = one_line(capsys.readouterr().err)

@@ -124,15 +124,17 @@ class _Beta:
 def test_the_fit_screens_its_target_and_members(monkeypatch):
     """fit_protocols(screen=0.1): the failing target packing leaves every
     experiment, the smallest kick is not a row, the members are the first
-    len(seeds) of the pool that pass at init, and a member that fails at
-    the estimate is a warning. The members' beta is BETA at gamma = 100,
-    so that is where the fit ends."""
-    seen = {}
+    len(seeds) of the pool that pass at init. A member that fails at the
+    estimate is replaced by the next pool packing that passes there, and
+    the fit goes on from the estimate with the new members (a second
+    round); with screen_swaps=0 it is a warning. The members' beta is BETA
+    at gamma = 100, so that is where the fit ends."""
+    seen = {"seeds": []}
 
     def groups(target, stats, names, *, init_logx, seeds, **kw):
         seen["labels"] = [e.label for e in target.experiments]
         seen["records"] = [len(e.records) for e in target.experiments]
-        seen["seeds"] = list(seeds)
+        seen["seeds"].append(list(seeds))
         return [_Beta([(e.label, e) for e in target.experiments if e.protocol.kind == "ringdown"],
                       seeds)]
 
@@ -145,17 +147,32 @@ def test_the_fit_screens_its_target_and_members(monkeypatch):
     monkeypatch.setattr(PF, "_member_heights", member_heights)
     t = target()
     t.experiments = t.experiments[:2]
-    res = PF.fit_protocols(t, names=("gamma",), init={"gamma": 60.0}, box={"gamma": (30, 200)},
-                           seeds=range(3), iterations=6, bootstrap=0, screen=0.1)
-    assert seen == dict(labels=["large"], records=[3], seeds=[0, 2, 3])
+    kw = dict(names=("gamma",), init={"gamma": 60.0}, box={"gamma": (30, 200)}, seeds=range(3),
+              iterations=6, bootstrap=0, screen=0.1)
+    res = PF.fit_protocols(t, **kw)
+    assert seen == dict(labels=["large"], records=[3], seeds=[[0, 2, 3], [0, 3, 5]])
     assert res.rows == ["large:beta"]
     np.testing.assert_allclose(res.estimate["gamma"], 100.0, rtol=1e-3)
     m = res.screen["members"]
     assert m["pool"] == [0, 1, 2, 3, 4, 5] and m["chosen"] == [0, 2, 3]
     assert m["defect_init"][1] > 1 and m["defect_init"][4] > 1 and m["defect_init"][2] < 1e-9
-    assert m["failing_at_estimate"] == [2]
-    assert any("fails member packing(s) [2]" in w for w in res.warnings), res.warnings
+    assert [r["members"] for r in m["rounds"]] == [[0, 2, 3], [0, 3, 5]]
+    assert [r["failing_at_estimate"] for r in m["rounds"]] == [[2], []]
+    assert m["members"] == [0, 3, 5] and m["failing_at_estimate"] == []
+    assert not any("fails member" in w for w in res.warnings), res.warnings
+    rounds = [h["round"] for h in res.history]
+    assert rounds[0] == 0 and rounds[-1] == 1 and rounds == sorted(rounds)
+    first = next(h for h in res.history if h["round"] == 1)
+    assert first["values"] == m["rounds"][0]["estimate"]      # round 1 starts at the estimate
+    assert {e["round"] for e in res.evaluations} == {0, 1}
     assert res.screen["target"]["passed"] == [0, 2, 3]
+    seen["seeds"] = []
+    res0 = PF.fit_protocols(t, **kw, screen_swaps=0)
+    assert seen["seeds"] == [[0, 2, 3]] and res0.screen["members"]["failing_at_estimate"] == [2]
+    assert any("fails member packing(s) [2] at the estimate after 0 swap(s)" in w
+               for w in res0.warnings), res0.warnings
+    with pytest.raises(P.ParameterError, match="screen_swaps must be a whole number"):
+        PF.fit_protocols(t, **kw, screen_swaps=-1)
     with pytest.raises(P.ParameterError, match="screen_pool must be >="):
         PF.fit_protocols(t, names=("gamma",), init={"gamma": 60.0}, seeds=range(3),
                          bootstrap=0, screen=0.1, screen_pool=2)

@@ -166,19 +166,23 @@ def posterior_samples(gps, t, tau2, lo, hi, *, member_var=None, num_warmup: int 
 def emulator_posterior(fit, box: dict, *, num_warmup: int = 500, num_samples: int = 2000,
                        seed: int = 0) -> dict:
     """The emulator posterior of a :class:`~jaxgran.calibration.protocol_fit.ProtocolFit`
-    over ``box`` (``{name: (lo, hi)}``, the fit's): every evaluation in
-    ``fit.evaluations`` trains the GP of each of its rows. Returns, per
+    over ``box`` (``{name: (lo, hi)}``, the fit's): every evaluation of the
+    last ``round`` of ``fit.evaluations`` trains the GP of each of its rows. Returns, per
     parameter, the posterior median and the 2.5/16/84/97.5 % quantiles, the
     samples' ``r_hat`` and ``n_eff``, and per row the GP's ``amp``, ``ell``
     and ``alpha``."""
     names = list(fit.estimate)
     rows = fit.rows
+    # The last round's members only (a screen's swap starts a round): the
+    # estimate fits their statistics, and other members' differ by their packings.
+    final = max((e.get("round", 0) for e in fit.evaluations), default=0)
+    last = [e for e in fit.evaluations if e.get("round", 0) == final]
     gps, t, tau2, mvar = [], [], [], []
     tm = np.asarray(fit.statistics["target_mean"])
     ts = np.asarray(fit.statistics["target_se"])
     for j, row in enumerate(rows):
         X, y, v = [], [], []
-        for e in fit.evaluations:
+        for e in last:
             if row not in e["rows"]:
                 continue
             per = np.asarray(e["member_stats"][e["rows"].index(row)], np.float64)

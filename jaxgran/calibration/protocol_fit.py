@@ -393,7 +393,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
                   prepare: str = "candidate", design: int = 0, design_seed: int = 0,
                   bootstrap: int = 200, bootstrap_seed: int = 0,
                   screen: float | None = None, screen_pool: int | None = None,
-                  progress=None, verbose: bool = False) -> ProtocolFit:
+                  screen_swaps: int = 1, progress=None, verbose: bool = False) -> ProtocolFit:
     """Fit ``names`` to every experiment of ``target`` (module docstring).
 
     ``init``: the starting values; ``box``: ``{name: (lo, hi)}`` (default
@@ -416,8 +416,13 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     are left out of every experiment; the members are the first
     ``len(seeds)`` of ``screen_pool`` packings (default twice as many,
     ``seeds`` then the next ones) that pass at ``init``, and the pool is
-    screened again at the estimate (``screen`` in the result; a warning
-    where a member then fails);
+    screened again at the estimate (``screen`` in the result). A member
+    that fails there is replaced by the next pool packing that passes there
+    and the iteration goes on from the estimate with the new members, at
+    most ``screen_swaps`` times (each a ``round`` of the result's history
+    and evaluations; the interval and the emulator use the last round's,
+    the members whose statistics the estimate fits); a member still
+    failing after them is a warning;
     ``progress``: a callable ``(iteration, values, |r|)``.
     """
     t0 = time.time()
@@ -432,6 +437,8 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     stats = dict(DEFAULT_STATS, **(stats or {}))
     for kind, st in stats.items():
         check_allowed(tuple(st), STATISTICS.get(kind, ()), f"{kind} statistic")
+    if not (isinstance(screen_swaps, int) and screen_swaps >= 0):
+        raise P.ParameterError(f"screen_swaps must be a whole number >= 0, got {screen_swaps!r}")
     if not (isinstance(design, int) and design >= 0):
         raise P.ParameterError(f"design must be a whole number >= 0, got {design!r}")
     if not (isinstance(bootstrap, int) and (bootstrap == 0 or bootstrap >= 20)):
@@ -488,6 +495,8 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     t_se = [float(np.std(v, ddof=1) / math.sqrt(len(v))) for v in t_rec]
     groups = _groups(target, stats, names, preset=preset, seeds=seeds, overrides=overrides,
                      dt=dt, prepare=prepare, init_logx=x_init)
+    # The members' round: a swap of members at the estimate (screen) starts the next.
+    rnd = {"groups": groups, "round": 0}
     t_mean, t_se = np.asarray(t_mean), np.asarray(t_se)
     rows = [r for g in groups for r in g.rows()]
     estimators = {r: g.estimator for g in groups for r in g.rows()}
@@ -501,7 +510,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
         nonlocal n_runs, worst
         try:
             out = [g.evaluate(logx, rejacobian=rejacobian, crn_step=crn_step, upper=hi,
-                              jacobian=jacobian) for g in groups]
+                              jacobian=jacobian) for g in rnd["groups"]]
         except SimulationError as e:
             failures.append(dict(values={k: float(np.exp(logx[i])) for i, k in
                                          enumerate(names)}, error=str(e).splitlines()[0]))
@@ -514,7 +523,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
         J = np.concatenate([o[2] for o in out]) if jacobian else None
         for gi, o in enumerate(out):
             for x, per, ov in o[3]:
-                evaluations.append(dict(group=gi, rows=groups[gi].rows(),
+                evaluations.append(dict(group=gi, round=rnd["round"], rows=rnd["groups"][gi].rows(),
                                         values={k: float(np.exp(x[i])) for i, k in
                                                 enumerate(names)},
                                         member_stats=per.tolist(), overlap_d=ov.tolist()))
@@ -527,7 +536,8 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     def accepted(it, logx, out, lam):
         r, J, m, se_m, overlap = out
         values = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
-        history.append(dict(iteration=it, values=values, residuals=r.tolist(),
+        history.append(dict(iteration=it, round=rnd["round"], values=values,
+                            residuals=r.tolist(),
                             jacobian=J.tolist(), damping=lam, member_mean=m.tolist(),
                             member_se=se_m.tolist(), max_overlap_d=overlap,
                             wall_s=time.time() - t0))
@@ -556,6 +566,33 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     lm = dict(iterations=iterations, max_step=max_step, tol=tol)
     logx, (r, J, m, se_m, overlap) = levenberg_marquardt(evaluate, x0, lo, hi, on_accept=accepted,
                                                          **lm)
+    x_start = x0                             # the last round's start (the bootstrap's)
+    if screen_info is not None:
+        mem = screen_info["members"]
+        mem["rounds"] = []
+        while True:
+            d1 = pool_defects(logx)
+            failing = [s for s in seeds if d1[pool.index(s)] >= screen]
+            mem["rounds"].append(dict(members=list(seeds), defect_estimate=d1.tolist(),
+                                      failing_at_estimate=failing,
+                                      estimate={k: float(np.exp(logx[i]))
+                                                for i, k in enumerate(names)}))
+            if not failing or len(mem["rounds"]) > screen_swaps:
+                break
+            spare = [s for s, d in zip(pool, d1) if d < screen and s not in seeds]
+            if not spare:
+                break
+            keep = [s for s in seeds if s not in failing]
+            seeds = keep + spare[:len(seeds) - len(keep)]
+            if verbose:
+                print(f"  screen: members {failing} fail at the estimate; members now {seeds}",
+                      flush=True)
+            rnd["round"] += 1
+            rnd["groups"] = _groups(target, stats, names, preset=preset, seeds=seeds,
+                                    overrides=overrides, dt=dt, prepare=prepare, init_logx=logx)
+            x_start = logx
+            logx, (r, J, m, se_m, overlap) = levenberg_marquardt(
+                evaluate, x_start, lo, hi, on_accept=accepted, **lm)
     cov = np.linalg.pinv(J.T @ J)
     sd_lin = np.sqrt(np.diag(cov))
     est = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
@@ -564,10 +601,11 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     if bootstrap:
         # Records beyond the shortest experiment's count are left out of the
         # pool's joint deviations (a target's experiments may differ in count).
+        last = [e for e in evaluations if e["round"] == rnd["round"]]
         try:
-            boot = fit_bootstrap(names=names, x_hat=logx, start=x0, lo=lo, hi=hi, J=J,
+            boot = fit_bootstrap(names=names, x_hat=logx, start=x_start, lo=lo, hi=hi, J=J,
                                  w=np.sqrt(t_se ** 2 + se_m ** 2), member_mean=m, rows=rows,
-                                 estimators=estimators, evaluations=evaluations,
+                                 estimators=estimators, evaluations=last,
                                  target_records=np.array([v[:n_min] for v in t_rec]),
                                  lm=dict(lm, crn_step=crn_step, rejacobian=rejacobian),
                                  replicates=bootstrap, seed=bootstrap_seed)
@@ -595,14 +633,15 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
         warnings.append(f"{len(failures)} trial point(s) could not be run (a member's "
                         f"settling or run failed) and were rejected: {failures[0]['error']}")
     if screen_info is not None:
-        d1 = pool_defects(logx)
         mem = screen_info["members"]
-        mem["defect_estimate"] = d1.tolist()
-        mem["failing_at_estimate"] = [s for s in mem["chosen"]
-                                      if d1[mem["pool"].index(s)] >= screen]
+        final = mem["rounds"][-1]
+        mem["members"] = final["members"]
+        mem["defect_estimate"] = final["defect_estimate"]
+        mem["failing_at_estimate"] = final["failing_at_estimate"]
         if mem["failing_at_estimate"]:
             warnings.append(f"the screen fails member packing(s) {mem['failing_at_estimate']} "
-                            f"at the estimate (they passed at init): their ringdown is not "
+                            f"at the estimate after {len(mem['rounds']) - 1} swap(s) of "
+                            f"members (screen_swaps={screen_swaps}): their ringdown is not "
                             f"linear there, and the members' beta is suspect")
     at_edge = [k for i, k in enumerate(names) if logx[i] <= lo[i] + 1e-9 or logx[i] >= hi[i] - 1e-9]
     if at_edge:

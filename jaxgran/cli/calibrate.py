@@ -37,9 +37,10 @@ def command(args) -> int:
     oracle)."""
     if args.quick or (args.target and PT.is_protocol_target(common.csv(args.target, "target"))):
         return _protocols(args)
-    for flag in ("packings", "design", "screen", "stats"):
+    for flag in ("packings", "design", "screen", "screen_swaps", "stats"):
         if getattr(args, flag, None) is not None:
-            raise P.ParameterError(f"--{flag} applies to protocol targets and --quick only")
+            raise P.ParameterError(f"--{flag.replace('_', '-')} applies to protocol "
+                                   "targets and --quick only")
     args.params = args.params or "K,gamma"
     if args.quick_signals or (args.target and not _is_oracle_target(args.target)):
         return _signals(args)
@@ -315,6 +316,10 @@ def _protocols(args) -> int:
         raise P.ParameterError(f"--design must be >= 0, got {args.design}")
     if args.screen is not None and not (math.isfinite(args.screen) and args.screen > 0):
         raise P.ParameterError(f"--screen must be a threshold > 0 (e.g. 0.1), got {args.screen}")
+    if args.screen_swaps is not None and args.screen is None:
+        raise P.ParameterError("--screen-swaps applies with --screen")
+    if args.screen_swaps is not None and args.screen_swaps < 0:
+        raise P.ParameterError(f"--screen-swaps must be >= 0, got {args.screen_swaps}")
     stats = _stats(args.stats)
     box = None
     if args.quick:
@@ -347,6 +352,7 @@ def _protocols(args) -> int:
     res = fit_protocols(target, preset=preset, names=names, init=init, overrides=overrides,
                         box=box, seeds=range(n_pack), iterations=steps,
                         design=args.design or 0, screen=args.screen, stats=stats,
+                        screen_swaps=1 if args.screen_swaps is None else args.screen_swaps,
                         progress=lambda it, v, r: bar.update(it + 1, f"|r| = {r:.3g}"))
     bar.close()
     info = res.as_json()
@@ -386,6 +392,12 @@ def _protocols(args) -> int:
         print(f"  screen (defect < {sc['threshold']:g}, by {', '.join(tg['screening'])}): target "
               f"packings {len(tg['passed'])} of {len(tg['defect'])} kept, members "
               f"{sc['members']['chosen']} of the pool {sc['members']['pool']}")
+        for r in sc["members"]["rounds"][:-1]:
+            print(f"  screen: members {r['failing_at_estimate']} failed at "
+                  + ", ".join(f"{k} = {v:.6g}" for k, v in r["estimate"].items())
+                  + "; replaced, and the fit went on from there")
+        if len(sc["members"]["rounds"]) > 1:
+            print(f"  screen: final members {sc['members']['members']}")
     for w in res.warnings:
         print(f"  WARNING: {w}")
     if out:

@@ -244,6 +244,10 @@ def build_parser():
                          "only in their kick; packings whose displacement-per-kick defect is "
                          "THRESHOLD or more (e.g. 0.1) are left out, in the target and the "
                          "members (docs/calibration.md 14.17; default: no screen)")
+    ca.add_argument("--screen-swaps", type=int, default=None, metavar="N",
+                    help="with --screen: how many times members failing the screen at the "
+                         "estimate are replaced by pool packings that pass there, the fit "
+                         "going on from the estimate (default 1; 0: a warning only)")
     ca.add_argument("--stats", action="append", default=None, metavar="KIND=STAT,STAT",
                     help="protocol targets: the statistics fitted for one protocol kind "
                          "(ringdown, steady, velocity_step), repeatable, replacing that kind's "
