@@ -94,7 +94,9 @@ class ProtocolFit:
     (``experiment:statistic``) with their ``estimators``; ``statistics``:
     the target's mean and se and the members' at the estimate, per row;
     ``screen``: the superposition screen's packings and defects
-    (:func:`fit_protocols`' ``screen``) or None."""
+    (:func:`fit_protocols`' ``screen``) or None; ``history`` and
+    ``evaluations`` entries carry their ``round`` (a screen's swap of
+    members starts the next)."""
     estimate: dict
     interval_68: dict
     interval_95: dict
