@@ -176,3 +176,71 @@ def test_the_fit_screens_its_target_and_members(monkeypatch):
     with pytest.raises(P.ParameterError, match="screen_pool must be >="):
         PF.fit_protocols(t, names=("gamma",), init={"gamma": 60.0}, seeds=range(3),
                          bootstrap=0, screen=0.1, screen_pool=2)
+
+
+def _swap_fit(monkeypatch, sink_at_estimate, group=None, **kw):
+    """The stand-in fit of the test above, with the packings that fail at
+    the estimate and the group class given."""
+    seen = []
+
+    def groups(target, stats, names, *, init_logx, seeds, **k):
+        seen.append(list(seeds))
+        ring = [(e.label, e) for e in target.experiments if e.protocol.kind == "ringdown"]
+        return [(group or _Beta)(ring, seeds)]
+
+    def member_heights(protocol, seeds, logx, **k):
+        at_init = abs(float(logx[0]) - math.log(60.0)) < 1e-9
+        sink = [j for j, s in enumerate(seeds) if s in ((1, 4) if at_init else sink_at_estimate)]
+        return heights(protocol.kick_cm_s, len(seeds),
+                       sink if protocol.kick_cm_s == 0.01 else ())
+    monkeypatch.setattr(PF, "_groups", groups)
+    monkeypatch.setattr(PF, "_member_heights", member_heights)
+    t = target()
+    t.experiments = t.experiments[:2]
+    res = PF.fit_protocols(t, names=("gamma",), init={"gamma": 60.0}, box={"gamma": (30, 200)},
+                           seeds=range(3), iterations=6, bootstrap=0, screen=0.1, **kw)
+    return res, seen
+
+
+def test_a_swap_short_of_passing_packings_keeps_the_member_count(monkeypatch):
+    """Members 0 and 2 fail at the estimate and only packing 5 of the pool
+    passes there unused: the swap takes it and keeps failing member 0 (the
+    count stays 3), the next round has no spare left, and the warning
+    names member 0 and the pool's shortage."""
+    res, seen = _swap_fit(monkeypatch, (0, 1, 2, 4), screen_swaps=3)
+    assert seen == [[0, 2, 3], [3, 5, 0]]
+    m = res.screen["members"]
+    assert [r["failing_at_estimate"] for r in m["rounds"]] == [[0, 2], [0]]
+    assert m["members"] == [3, 5, 0] and m["failing_at_estimate"] == [0]
+    assert any("fails member packing(s) [0] at the estimate after 1 swap(s)" in w
+               and "too few pool packings pass there" in w for w in res.warnings), res.warnings
+
+
+class _Unrunnable(_Beta):
+    """A ringdown stand-in whose members cannot run when packing 5 is one."""
+
+    def __init__(self, experiments, seeds):
+        super().__init__(experiments, seeds)
+        self.bad = 5 in list(seeds)
+
+    def evaluate(self, logx, **kw):
+        from jaxgran.engine.runner import SimulationError
+        if self.bad:
+            raise SimulationError("stand-in: packing 5 does not settle")
+        return super().evaluate(logx, **kw)
+
+
+def test_a_swap_whose_members_cannot_run_keeps_the_last_round(monkeypatch):
+    """The swap's new members cannot be run at the estimate: the first
+    round's estimate, members and statistics stand, and the warning says
+    why the failing member is still one."""
+    res, seen = _swap_fit(monkeypatch, (1, 2, 4), group=_Unrunnable)
+    assert seen == [[0, 2, 3], [0, 3, 5]]
+    m = res.screen["members"]
+    assert m["members"] == [0, 2, 3] and m["failing_at_estimate"] == [2]
+    assert "could not be run" in m["rounds"][-1]["swap_failed"]
+    np.testing.assert_allclose(res.estimate["gamma"], 100.0, rtol=1e-3)
+    assert {h["round"] for h in res.history} == {0}
+    assert any("fails member packing(s) [2]" in w and "could not be run" in w
+               for w in res.warnings), res.warnings
+    assert res.failures and "packing 5 does not settle" in res.failures[0]["error"]

@@ -423,8 +423,12 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     and the iteration goes on from the estimate with the new members, at
     most ``screen_swaps`` times (each a ``round`` of the result's history
     and evaluations; the interval and the emulator use the last round's,
-    the members whose statistics the estimate fits); a member still
-    failing after them is a warning;
+    the members whose statistics the estimate fits, so design points, of
+    round 0, no longer train the emulator after a swap); the member count
+    is kept (where fewer pool packings pass than members fail, the rest
+    stay), and a member still failing after the swaps is a warning, as is
+    a swap whose new members cannot be run there (the previous round's
+    result then stands);
     ``progress``: a callable ``(iteration, values, |r|)``.
     """
     t0 = time.time()
@@ -585,16 +589,30 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
             if not spare:
                 break
             keep = [s for s in seeds if s not in failing]
-            seeds = keep + spare[:len(seeds) - len(keep)]
+            new = keep + spare[:len(seeds) - len(keep)]
+            # Fewer spares than failures: the rest of the failing members stay
+            # (still failing, so warned), the member count does not shrink.
+            new += [s for s in failing if s not in new][:len(seeds) - len(new)]
             if verbose:
-                print(f"  screen: members {failing} fail at the estimate; members now {seeds}",
+                print(f"  screen: members {failing} fail at the estimate; members now {new}",
                       flush=True)
+            saved = (dict(rnd), seeds, logx, (r, J, m, se_m, overlap), x_start)
             rnd["round"] += 1
-            rnd["groups"] = _groups(target, stats, names, preset=preset, seeds=seeds,
+            rnd["groups"] = _groups(target, stats, names, preset=preset, seeds=new,
                                     overrides=overrides, dt=dt, prepare=prepare, init_logx=logx)
-            x_start = logx
-            logx, (r, J, m, se_m, overlap) = levenberg_marquardt(
-                evaluate, x_start, lo, hi, on_accept=accepted, **lm)
+            seeds, x_start = new, logx
+            try:
+                logx, (r, J, m, se_m, overlap) = levenberg_marquardt(
+                    evaluate, x_start, lo, hi, on_accept=accepted, **lm)
+            except P.ParameterError:
+                # The new members cannot be run at the estimate: the last
+                # round's result stands (its members still failing, so warned).
+                old, seeds, logx, (r, J, m, se_m, overlap), x_start = saved
+                rnd.clear()
+                rnd.update(old)
+                mem["rounds"][-1]["swap_failed"] = (f"the members {new} could not be run at "
+                                                    f"the estimate (see failures)")
+                break
     cov = np.linalg.pinv(J.T @ J)
     sd_lin = np.sqrt(np.diag(cov))
     est = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
@@ -622,7 +640,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     if boot_error:
         warnings.append(f"the bootstrap failed ({boot_error}): the interval is the "
                         "linearised one")
-    if len(history) == 1:
+    if np.array_equal(np.asarray(logx), np.asarray(x0)):
         warnings.append("no step from the start lowered |r|: the estimate is the start (a "
                         "derivative near zero or of the wrong sign there); start elsewhere, or "
                         "use design points (design=N)")
@@ -644,7 +662,11 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
             warnings.append(f"the screen fails member packing(s) {mem['failing_at_estimate']} "
                             f"at the estimate after {len(mem['rounds']) - 1} swap(s) of "
                             f"members (screen_swaps={screen_swaps}): their ringdown is not "
-                            f"linear there, and the members' beta is suspect")
+                            f"linear there, and the members' beta is suspect"
+                            + (f"; {final['swap_failed']}" if "swap_failed" in final else "")
+                            + (" (too few pool packings pass there: give more with "
+                               "screen_pool)" if "swap_failed" not in final
+                               and len(mem["rounds"]) <= screen_swaps else ""))
     at_edge = [k for i, k in enumerate(names) if logx[i] <= lo[i] + 1e-9 or logx[i] >= hi[i] - 1e-9]
     if at_edge:
         warnings.append(f"estimate on the edge of the box for {', '.join(at_edge)}")

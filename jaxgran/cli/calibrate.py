@@ -373,7 +373,8 @@ def _protocols(args) -> int:
         print(json.dumps(common.json_safe(info), allow_nan=False))
         return 0
     print(f"calibration from a protocol target ({', '.join(sorted(set(target.kinds())))}): "
-          f"{len(res.history) - 1} iterations, {res.program_runs} program runs, "
+          f"{sum(1 for h in res.history if h['iteration'] > 0)} iterations, "
+          f"{res.program_runs} program runs, "
           f"{res.wall_s:.1f} s")
     for k in names:
         lo, hi = res.interval_68[k]
