@@ -244,3 +244,18 @@ def test_a_swap_whose_members_cannot_run_keeps_the_last_round(monkeypatch):
     assert any("fails member packing(s) [2]" in w and "could not be run" in w
                for w in res.warnings), res.warnings
     assert res.failures and "packing 5 does not settle" in res.failures[0]["error"]
+
+
+class _Flat(_Beta):
+    """A ringdown stand-in whose beta does not move with gamma and sits
+    away from the target's: no step can lower |r|."""
+
+    def evaluate(self, logx, **kw):
+        mean, se, J, points, overlap = super().evaluate(np.zeros_like(np.asarray(logx)), **kw)
+        return 2 * mean, se, 0 * J, points, overlap
+
+
+def test_a_fit_that_never_leaves_its_start_says_so(monkeypatch):
+    res, _ = _swap_fit(monkeypatch, (1, 4), group=_Flat)
+    assert res.estimate["gamma"] == pytest.approx(60.0)
+    assert any("no step from the start lowered |r|" in w for w in res.warnings), res.warnings
