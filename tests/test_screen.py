@@ -121,6 +121,35 @@ class _Beta:
         return mean, se, mean[:, None] * np.ones((1, 1)), [(x, per, overlap)], overlap
 
 
+def _swap_fit(monkeypatch, sink_at_estimate, group=None, *, seen=None, **kw):
+    """fit_protocols(screen=0.1) of target()'s two ringdowns on stand-in
+    groups (``group``, default _Beta) and heights: packings 1 and 4 fail
+    at init, ``sink_at_estimate`` elsewhere. ``seen`` (a dict) gets the
+    fitted target's labels and record counts and each round's seeds."""
+    seen = {} if seen is None else seen
+    seen.setdefault("seeds", [])
+
+    def groups(target, stats, names, *, init_logx, seeds, **k):
+        seen["labels"] = [e.label for e in target.experiments]
+        seen["records"] = [len(e.records) for e in target.experiments]
+        seen["seeds"].append(list(seeds))
+        ring = [(e.label, e) for e in target.experiments if e.protocol.kind == "ringdown"]
+        return [(group or _Beta)(ring, seeds)]
+
+    def member_heights(protocol, seeds, logx, **k):
+        at_init = abs(float(logx[0]) - math.log(60.0)) < 1e-9
+        sink = [j for j, s in enumerate(seeds) if s in ((1, 4) if at_init else sink_at_estimate)]
+        return heights(protocol.kick_cm_s, len(seeds),
+                       sink if protocol.kick_cm_s == 0.01 else ())
+    monkeypatch.setattr(PF, "_groups", groups)
+    monkeypatch.setattr(PF, "_member_heights", member_heights)
+    t = target()
+    t.experiments = t.experiments[:2]
+    res = PF.fit_protocols(t, names=("gamma",), init={"gamma": 60.0}, box={"gamma": (30, 200)},
+                           seeds=range(3), iterations=6, bootstrap=0, screen=0.1, **kw)
+    return res, seen["seeds"]
+
+
 def test_the_fit_screens_its_target_and_members(monkeypatch):
     """fit_protocols(screen=0.1): the failing target packing leaves every
     experiment, the smallest kick is not a row, the members are the first
@@ -129,27 +158,8 @@ def test_the_fit_screens_its_target_and_members(monkeypatch):
     the fit goes on from the estimate with the new members (a second
     round); with screen_swaps=0 it is a warning. The members' beta is BETA
     at gamma = 100, so that is where the fit ends."""
-    seen = {"seeds": []}
-
-    def groups(target, stats, names, *, init_logx, seeds, **kw):
-        seen["labels"] = [e.label for e in target.experiments]
-        seen["records"] = [len(e.records) for e in target.experiments]
-        seen["seeds"].append(list(seeds))
-        return [_Beta([(e.label, e) for e in target.experiments if e.protocol.kind == "ringdown"],
-                      seeds)]
-
-    def member_heights(protocol, seeds, logx, **kw):
-        at_init = abs(float(logx[0]) - math.log(60.0)) < 1e-9
-        sink = [j for j, s in enumerate(seeds) if s in ((1, 4) if at_init else (1, 2, 4))]
-        return heights(protocol.kick_cm_s, len(seeds),
-                       sink if protocol.kick_cm_s == 0.01 else ())
-    monkeypatch.setattr(PF, "_groups", groups)
-    monkeypatch.setattr(PF, "_member_heights", member_heights)
-    t = target()
-    t.experiments = t.experiments[:2]
-    kw = dict(names=("gamma",), init={"gamma": 60.0}, box={"gamma": (30, 200)}, seeds=range(3),
-              iterations=6, bootstrap=0, screen=0.1)
-    res = PF.fit_protocols(t, **kw)
+    seen = {}
+    res, _ = _swap_fit(monkeypatch, (1, 2, 4), seen=seen)
     assert seen == dict(labels=["large"], records=[3], seeds=[[0, 2, 3], [0, 3, 5]])
     assert res.rows == ["large:beta"]
     np.testing.assert_allclose(res.estimate["gamma"], 100.0, rtol=1e-3)
@@ -166,40 +176,14 @@ def test_the_fit_screens_its_target_and_members(monkeypatch):
     assert first["values"] == m["rounds"][0]["estimate"]      # round 1 starts at the estimate
     assert {e["round"] for e in res.evaluations} == {0, 1}
     assert res.screen["target"]["passed"] == [0, 2, 3]
-    seen["seeds"] = []
-    res0 = PF.fit_protocols(t, **kw, screen_swaps=0)
-    assert seen["seeds"] == [[0, 2, 3]] and res0.screen["members"]["failing_at_estimate"] == [2]
+    res0, seeds0 = _swap_fit(monkeypatch, (1, 2, 4), screen_swaps=0)
+    assert seeds0 == [[0, 2, 3]] and res0.screen["members"]["failing_at_estimate"] == [2]
     assert any("fails member packing(s) [2] at the estimate after 0 swap(s)" in w
                for w in res0.warnings), res0.warnings
     with pytest.raises(P.ParameterError, match="screen_swaps must be a whole number"):
-        PF.fit_protocols(t, **kw, screen_swaps=-1)
+        _swap_fit(monkeypatch, (1, 2, 4), screen_swaps=-1)
     with pytest.raises(P.ParameterError, match="screen_pool must be >="):
-        PF.fit_protocols(t, names=("gamma",), init={"gamma": 60.0}, seeds=range(3),
-                         bootstrap=0, screen=0.1, screen_pool=2)
-
-
-def _swap_fit(monkeypatch, sink_at_estimate, group=None, **kw):
-    """The stand-in fit of the test above, with the packings that fail at
-    the estimate and the group class given."""
-    seen = []
-
-    def groups(target, stats, names, *, init_logx, seeds, **k):
-        seen.append(list(seeds))
-        ring = [(e.label, e) for e in target.experiments if e.protocol.kind == "ringdown"]
-        return [(group or _Beta)(ring, seeds)]
-
-    def member_heights(protocol, seeds, logx, **k):
-        at_init = abs(float(logx[0]) - math.log(60.0)) < 1e-9
-        sink = [j for j, s in enumerate(seeds) if s in ((1, 4) if at_init else sink_at_estimate)]
-        return heights(protocol.kick_cm_s, len(seeds),
-                       sink if protocol.kick_cm_s == 0.01 else ())
-    monkeypatch.setattr(PF, "_groups", groups)
-    monkeypatch.setattr(PF, "_member_heights", member_heights)
-    t = target()
-    t.experiments = t.experiments[:2]
-    res = PF.fit_protocols(t, names=("gamma",), init={"gamma": 60.0}, box={"gamma": (30, 200)},
-                           seeds=range(3), iterations=6, bootstrap=0, screen=0.1, **kw)
-    return res, seen
+        _swap_fit(monkeypatch, (1, 2, 4), screen_pool=2)
 
 
 def test_a_swap_short_of_passing_packings_keeps_the_member_count(monkeypatch):
