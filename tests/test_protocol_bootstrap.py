@@ -114,3 +114,14 @@ def test_bootstrap_spread_is_the_estimators_exact_sampling_spread():
     np.testing.assert_allclose(b["sd_log"], exact, rtol=0.15)
     lo, hi = PB.basic_interval(np.zeros(2), b["errors"], 0.9545)
     assert np.all(lo < 0) and np.all(hi > 0)
+
+
+def test_last_round_keeps_the_estimates_members_only():
+    """protocol_bootstrap.last_round: a fit's evaluations of its last round
+    (the bootstrap's and the emulator's); ones saved without a round are
+    round 0."""
+    from jaxgran.calibration.protocol_bootstrap import last_round
+    old = [dict(values=1), dict(values=2)]
+    assert last_round(old) == old and last_round([]) == []
+    ev = [dict(round=0, values=1), dict(round=1, values=2), dict(round=1, values=3)]
+    assert last_round(ev) == ev[1:]

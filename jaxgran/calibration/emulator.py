@@ -46,6 +46,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran.calibration.protocol_bootstrap import last_round
+
 __all__ = ["GP", "fit_gp", "posterior_samples", "emulator_posterior", "truth_inside"]
 
 LINEAR_SCALE = 10.0        # c: the power law's coefficients are O(1) in log units
@@ -173,10 +175,8 @@ def emulator_posterior(fit, box: dict, *, num_warmup: int = 500, num_samples: in
     and ``alpha``."""
     names = list(fit.estimate)
     rows = fit.rows
-    # The last round's members only (a screen's swap starts a round): the
-    # estimate fits their statistics, and other members' differ by their packings.
-    final = max((e.get("round", 0) for e in fit.evaluations), default=0)
-    last = [e for e in fit.evaluations if e.get("round", 0) == final]
+    # Other rounds' members differ from the estimate's by their packings.
+    last = last_round(fit.evaluations)
     gps, t, tau2, mvar = [], [], [], []
     tm = np.asarray(fit.statistics["target_mean"])
     ts = np.asarray(fit.statistics["target_se"])

@@ -50,7 +50,7 @@ import numpy as np
 from jaxgran.calibration.least_squares import (crn_jacobian, jacobian_is_stale,
                                                levenberg_marquardt)
 
-__all__ = ["end_point", "fit_bootstrap", "fit_runs", "StatisticsModel", "model_fit",
+__all__ = ["end_point", "fit_bootstrap", "fit_runs", "last_round", "StatisticsModel", "model_fit",
            "packing_persistence", "persistent_share", "spread_at", "spread_growth",
            "self_model", "bootstrap", "joined_runs", "basic_interval"]
 
@@ -293,6 +293,14 @@ def end_point(start: dict) -> tuple:
     w = np.sqrt(np.asarray(start["statistics"]["target_se"], np.float64) ** 2
                 + np.asarray(end["member_se"], np.float64) ** 2)
     return np.asarray(end["jacobian"], np.float64), w
+
+
+def last_round(evaluations) -> list:
+    """The evaluations of a fit's last ``round`` (a screen's swap of members
+    starts one; an evaluation without a round, as saved before rounds
+    existed, is round 0): the members whose statistics its estimate fits."""
+    final = max((e.get("round", 0) for e in evaluations), default=0)
+    return [e for e in evaluations if e.get("round", 0) == final]
 
 
 def fit_runs(evaluations, names, rows) -> list:

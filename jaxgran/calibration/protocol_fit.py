@@ -66,7 +66,7 @@ import numpy as np
 from jaxgran.calibration.least_squares import (crn_jacobian, jacobian_is_stale,
                                                levenberg_marquardt)
 from jaxgran.calibration.oracle import check_allowed
-from jaxgran.calibration.protocol_bootstrap import end_point, fit_bootstrap
+from jaxgran.calibration.protocol_bootstrap import end_point, fit_bootstrap, last_round
 from jaxgran.calibration.protocol_stats import (ESTIMATORS, STATISTICS, protocol_statistics,
                                                 statistics_fn)
 from jaxgran.calibration.protocol_targets import record_step
@@ -596,23 +596,21 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
             if verbose:
                 print(f"  screen: members {failing} fail at the estimate; members now {new}",
                       flush=True)
-            saved = (dict(rnd), seeds, logx, (r, J, m, se_m, overlap), x_start)
-            rnd["round"] += 1
-            rnd["groups"] = _groups(target, stats, names, preset=preset, seeds=new,
-                                    overrides=overrides, dt=dt, prepare=prepare, init_logx=logx)
-            seeds, x_start = new, logx
+            previous = dict(rnd)
+            rnd.update(round=rnd["round"] + 1, groups=_groups(
+                target, stats, names, preset=preset, seeds=new, overrides=overrides, dt=dt,
+                prepare=prepare, init_logx=logx))
             try:
-                logx, (r, J, m, se_m, overlap) = levenberg_marquardt(
-                    evaluate, x_start, lo, hi, on_accept=accepted, **lm)
+                result = levenberg_marquardt(evaluate, logx, lo, hi, on_accept=accepted, **lm)
             except P.ParameterError:
                 # The new members cannot be run at the estimate: the last
                 # round's result stands (its members still failing, so warned).
-                old, seeds, logx, (r, J, m, se_m, overlap), x_start = saved
-                rnd.clear()
-                rnd.update(old)
+                rnd.update(previous)
                 mem["rounds"][-1]["swap_failed"] = (f"the members {new} could not be run at "
                                                     f"the estimate (see failures)")
                 break
+            seeds, x_start = new, logx
+            logx, (r, J, m, se_m, overlap) = result
     cov = np.linalg.pinv(J.T @ J)
     sd_lin = np.sqrt(np.diag(cov))
     est = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
@@ -621,11 +619,10 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     if bootstrap:
         # Records beyond the shortest experiment's count are left out of the
         # pool's joint deviations (a target's experiments may differ in count).
-        last = [e for e in evaluations if e["round"] == rnd["round"]]
         try:
             boot = fit_bootstrap(names=names, x_hat=logx, start=x_start, lo=lo, hi=hi, J=J,
                                  w=np.sqrt(t_se ** 2 + se_m ** 2), member_mean=m, rows=rows,
-                                 estimators=estimators, evaluations=last,
+                                 estimators=estimators, evaluations=last_round(evaluations),
                                  target_records=np.array([v[:n_min] for v in t_rec]),
                                  lm=dict(lm, crn_step=crn_step, rejacobian=rejacobian),
                                  replicates=bootstrap, seed=bootstrap_seed)
