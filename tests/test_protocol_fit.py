@@ -208,6 +208,11 @@ def target_file(tmp_path_factory):
      "--stats ringdown: statistic 'force_x_mean' is not one of: frequency_hz"),
     (["--preset", "small", "--stats", "ringdown=beta", "--stats", "ringdown=frequency_hz"],
      "--stats: ringdown given twice"),
+    (["--preset", "small", "--experiments", "shear"],
+     "experiment 'shear' is not in the target; its experiments are: ringdown"),
+    (["--preset", "small", "--experiments", "ringdown,ringdown"],
+     "experiment 'ringdown' selected twice"),
+    (["--preset", "small", "--experiments", ","], "--experiments needs at least one value"),
     ([], "does not name its cell: give --preset"),
     (["--preset", "small", "--set", "K=1e6"], "--set K=... : K is being calibrated"),
 ])
@@ -245,7 +250,7 @@ def test_a_record_without_a_statistic_is_refused_before_anything_runs(tmp_path, 
 
 
 @pytest.mark.parametrize("flag", ["--packings", "--design", "--screen", "--screen-swaps",
-                                  "--stats"])
+                                  "--stats", "--experiments"])
 def test_protocol_flags_are_refused_for_other_targets(flag, capsys, no_build):
     rc = cli_status(["calibrate", "--quick-signals", flag, "4"])
     line = one_line(capsys.readouterr().err)
@@ -275,6 +280,7 @@ def test_design_points_fill_the_box():
     (["--params", "K,foo"], "--params: 'foo' is not one of"),
     (["--packings", "1"], "--packings must be >= 2"),
     (["--screen", "0.1"], "--screen does not apply to --quick"),
+    (["--experiments", "ringdown"], "--experiments does not apply to --quick"),
 ])
 def test_quick_protocol_bad_input_one_line_exit_2(extra, needle, capsys, no_build):
     rc = cli_status(["calibrate", "--quick", *extra])
@@ -301,6 +307,7 @@ def test_cli_quick_is_a_protocol_fit_with_both_posteriors(capsys, tmp_path):
     info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     names = ("K", "gamma")
     assert set(info["estimate"]) == set(names) and info["prepare"] == "candidate"
+    assert set(info["identifiable"]) == set(names)
     t, e = info["true"]["gamma"], info["estimate"]["gamma"]
     assert abs(np.log(e / t)) < abs(np.log(info["init"]["gamma"] / t)) / 2, (e, t)
     assert info["bootstrap"]["replicates"] == 200 and set(info["posterior"]) == {

@@ -109,3 +109,17 @@ def test_version_1_ringdown_lag_in_samples_becomes_seconds(tmp_path):
     (exp,) = T.read_protocol_target([p]).experiments
     assert exp.protocol.lag_s == pytest.approx(7e-4)
     assert exp.protocol.lag_samples(1e-4) == 7
+
+
+def test_select_experiments_keeps_the_named_ones_in_the_targets_order():
+    t = _target()
+    sub = T.select_experiments(t, ["shs", "load1"])
+    assert [e.label for e in sub.experiments] == ["load1", "shs"]
+    assert sub.experiments[0] is t.experiments[1] and sub.preset == "small"
+    assert len(t.experiments) == 3                      # the target itself is unchanged
+    for labels, message in ((["ring"], "experiment 'ring' is not in the target; its "
+                             "experiments are: ringdown, load1, shs"),
+                            (["load1", "load1"], "experiment 'load1' selected twice"),
+                            ([], "no experiment selected")):
+        with pytest.raises(ParameterError, match=message):
+            T.select_experiments(t, labels)

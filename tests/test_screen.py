@@ -145,8 +145,8 @@ def _swap_fit(monkeypatch, sink_at_estimate, group=None, *, seen=None, **kw):
     monkeypatch.setattr(PF, "_member_heights", member_heights)
     t = target()
     t.experiments = t.experiments[:2]
-    res = PF.fit_protocols(t, names=("gamma",), init={"gamma": 60.0}, box={"gamma": (30, 200)},
-                           seeds=range(3), iterations=6, bootstrap=0, screen=0.1, **kw)
+    kw = dict(dict(names=("gamma",), init={"gamma": 60.0}, box={"gamma": (30, 200)}), **kw)
+    res = PF.fit_protocols(t, seeds=range(3), iterations=6, bootstrap=0, screen=0.1, **kw)
     return res, seen["seeds"]
 
 
@@ -170,6 +170,7 @@ def test_the_fit_screens_its_target_and_members(monkeypatch):
     assert [r["failing_at_estimate"] for r in m["rounds"]] == [[2], []]
     assert m["members"] == [0, 3, 5] and m["failing_at_estimate"] == []
     assert not any("fails member" in w for w in res.warnings), res.warnings
+    assert res.identifiable == {"gamma": True}
     rounds = [h["round"] for h in res.history]
     assert rounds[0] == 0 and rounds[-1] == 1 and rounds == sorted(rounds)
     first = next(h for h in res.history if h["round"] == 1)
@@ -243,3 +244,37 @@ def test_a_fit_that_never_leaves_its_start_says_so(monkeypatch):
     res, _ = _swap_fit(monkeypatch, (1, 4), group=_Flat)
     assert res.estimate["gamma"] == pytest.approx(60.0)
     assert any("no step from the start lowered |r|" in w for w in res.warnings), res.warnings
+
+
+class _BetaOfGamma(_Beta):
+    """The ringdown stand-in fitted for gamma and mu: its beta does not
+    move with mu (an exact zero column of J)."""
+
+    def evaluate(self, logx, **kw):
+        mean, se, J, points, overlap = super().evaluate(logx, **kw)
+        return mean, se, np.concatenate([J, np.zeros_like(J)], 1), points, overlap
+
+
+def test_a_parameter_the_statistics_do_not_move_is_not_pinned(monkeypatch):
+    """gamma is pinned by beta, mu (which beta does not see) is not: the
+    linearised sd along J's null direction is infinite, not the
+    pseudo-inverse's confident 0, and the warning names mu."""
+    res, _ = _swap_fit(monkeypatch, (1, 4), group=_BetaOfGamma, names=("gamma", "mu"),
+                       init={"gamma": 60.0, "mu": 0.3},
+                       box={"gamma": (30, 200), "mu": (0.05, 0.8)})
+    np.testing.assert_allclose(res.estimate["gamma"], 100.0, rtol=1e-3)
+    assert res.estimate["mu"] == pytest.approx(0.3)
+    assert res.identifiable == {"gamma": True, "mu": False}
+    assert math.isinf(res.linearised_sd_log["mu"]) and res.linearised_sd_log["gamma"] < 0.01
+    assert [w for w in res.warnings if "not pinned down" in w][0].startswith("mu is not pinned")
+    assert not any(w.startswith("gamma is not pinned") for w in res.warnings), res.warnings
+
+
+@pytest.mark.parametrize("sd, est, pinned", [
+    (0.2, 1.0, True),                       # inside, narrow
+    (0.25, 1.0, False),                     # at the threshold: not below it
+    (0.2, 0.3, False),                      # 0.3 exp(-0.392) = 0.203 < lo = 0.25
+    (0.2, 3.0, False),                      # 3 exp(0.392) = 4.44 > hi = 4
+    (float("inf"), 1.0, False)])
+def test_pinned_needs_a_narrow_interval_inside_the_box(sd, est, pinned):
+    assert PF.pinned(sd, est, 0.25, 4.0) is pinned

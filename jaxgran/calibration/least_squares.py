@@ -7,7 +7,9 @@ a residual: one copy for the fit (``protocol_fit``) and for its model
 * :func:`crn_jacobian`: ``d mean(log s) / d log x`` [R, P] by forward
   differences on the same member packings (common random numbers);
 * :func:`jacobian_is_stale`: the rule that re-takes it after the iterate
-  has moved more than ``rejacobian`` (log units) in any parameter.
+  has moved more than ``rejacobian`` (log units) in any parameter;
+* :func:`linearised_sd`: each parameter's 1-sd error ``sqrt((J^T
+  J)^{-1}_kk)``, infinite along a direction that J does not resolve.
 """
 
 from __future__ import annotations
@@ -16,7 +18,28 @@ import numpy as np
 
 from jaxgran.model import params as P
 
-__all__ = ["levenberg_marquardt", "crn_jacobian", "jacobian_is_stale"]
+__all__ = ["levenberg_marquardt", "crn_jacobian", "jacobian_is_stale", "linearised_sd",
+           "IDENTIFIABLE_SD"]
+
+# sd of log(theta) above which a parameter counts as not identifiable from
+# the statistics fitted (a factor exp(0.25) = 1.28 at one standard
+# deviation): one threshold for the signals fit and the protocol fit.
+IDENTIFIABLE_SD = 0.25
+
+
+def linearised_sd(J, *, rcond: float = 1e-12) -> np.ndarray:
+    """``[P]``: ``sqrt(diag((J^T J)^{-1}))`` of the residual's Jacobian ``J [R,
+    P]`` (residuals in units of their sd): the Gauss-Newton (Laplace) 1-sd
+    error of each parameter. An eigen-direction of ``J^T J`` below ``rcond``
+    times the largest is one the statistics do not resolve: a parameter
+    with weight on it gets ``inf``, where a pseudo-inverse would give it a
+    confident 0."""
+    A = np.asarray(J, np.float64).T @ np.asarray(J, np.float64)
+    s, V = np.linalg.eigh(A)
+    flat = s <= rcond * max(float(s.max()), 1e-300)
+    w = V ** 2
+    var = (w[:, ~flat] / s[~flat]).sum(1)
+    return np.sqrt(np.where((w[:, flat] > rcond).any(1), np.inf, var))
 
 
 def jacobian_is_stale(jac_at, x, rejacobian: float) -> bool:

@@ -47,7 +47,7 @@ import time
 
 import numpy as np
 
-from jaxgran.calibration.least_squares import (crn_jacobian, jacobian_is_stale,
+from jaxgran.calibration.least_squares import (crn_jacobian, jacobian_is_stale, linearised_sd,
                                                levenberg_marquardt)
 
 __all__ = ["end_point", "fit_bootstrap", "fit_runs", "last_round", "StatisticsModel", "model_fit",
@@ -141,7 +141,7 @@ def model_fit(model: StatisticsModel, rng, t_mean, t_se, U, start, lo, hi, *,
     x, out = levenberg_marquardt(evaluate, np.asarray(start, np.float64), lo, hi,
                                  iterations=iterations, max_step=max_step, tol=tol)
     J = out[1]
-    return x, np.sqrt(np.diag(np.linalg.pinv(J.T @ J))), out, runs
+    return x, linearised_sd(J), out, runs
 
 
 def persistent_share(runs, n: int) -> float:

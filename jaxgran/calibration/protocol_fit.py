@@ -63,8 +63,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran.calibration.least_squares import (crn_jacobian, jacobian_is_stale,
-                                               levenberg_marquardt)
+from jaxgran.calibration.least_squares import (IDENTIFIABLE_SD, crn_jacobian,
+                                               jacobian_is_stale, levenberg_marquardt,
+                                               linearised_sd)
 from jaxgran.calibration.oracle import check_allowed
 from jaxgran.calibration.protocol_bootstrap import end_point, fit_bootstrap, last_round
 from jaxgran.calibration.protocol_stats import (ESTIMATORS, STATISTICS, protocol_statistics,
@@ -77,7 +78,7 @@ from jaxgran.engine.runner import SimulationError
 from jaxgran.model import params as P
 from jaxgran.model.health import MAX_OVERLAP
 
-__all__ = ["ProtocolFit", "DEFAULT_STATS", "target_statistics", "target_records",
+__all__ = ["ProtocolFit", "DEFAULT_STATS", "pinned", "target_statistics", "target_records",
            "target_table", "fit_protocols", "fit_dt",
            "member_statistics", "end_point", "design_points", "levenberg_marquardt"]
 
@@ -96,7 +97,9 @@ class ProtocolFit:
     ``screen``: the superposition screen's packings and defects
     (:func:`fit_protocols`' ``screen``) or None; ``history`` and
     ``evaluations`` entries carry their ``round`` (a screen's swap of
-    members starts the next)."""
+    members starts the next); ``identifiable``: whether the statistics pin
+    each parameter down (:func:`pinned`), those they do not named in a
+    warning."""
     estimate: dict
     interval_68: dict
     interval_95: dict
@@ -118,9 +121,20 @@ class ProtocolFit:
     prepare: str
     wall_s: float
     screen: dict | None = None
+    identifiable: dict | None = None
 
     def as_json(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def pinned(sd_log: float, estimate: float, lo: float, hi: float) -> bool:
+    """Whether a parameter is pinned down by the statistics fitted: its sd
+    of ``log theta`` below ``IDENTIFIABLE_SD`` (the signals fit's threshold)
+    and its 95 % interval, ``estimate * exp(+-1.96 sd)``, inside the box
+    ``[lo, hi]`` (else the data do not exclude the box's edge, and the
+    interval says only where the box ends)."""
+    return bool(sd_log < IDENTIFIABLE_SD and lo < estimate * math.exp(-1.96 * sd_log)
+                and estimate * math.exp(1.96 * sd_log) < hi)
 
 
 def target_records(experiment, stats) -> dict:
@@ -612,7 +626,7 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
             seeds, x_start = new, logx
             logx, (r, J, m, se_m, overlap) = result
     cov = np.linalg.pinv(J.T @ J)
-    sd_lin = np.sqrt(np.diag(cov))
+    sd_lin = linearised_sd(J)
     est = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
     n_min = min(len(v) for v in t_rec)
     boot, boot_error = None, None
@@ -667,6 +681,16 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     at_edge = [k for i, k in enumerate(names) if logx[i] <= lo[i] + 1e-9 or logx[i] >= hi[i] - 1e-9]
     if at_edge:
         warnings.append(f"estimate on the edge of the box for {', '.join(at_edge)}")
+    ident = {k: pinned(float(sd[i]), est[k], float(np.exp(lo[i])), float(np.exp(hi[i])))
+             for i, k in enumerate(names)}
+    for i, k in enumerate(names):
+        if not ident[k]:
+            warnings.append(
+                f"{k} is not pinned down by these statistics: its sd is {sd[i]:.3g} in log "
+                f"({'>=' if sd[i] >= IDENTIFIABLE_SD else '<'} {IDENTIFIABLE_SD})"
+                + (", and its 95 % interval reaches the box's edge" if sd[i] < IDENTIFIABLE_SD
+                   else "") + f"; its estimate says where the fit stopped, not what the "
+                f"data say (add an experiment that carries {k}: docs/calibration.md 12)")
     return ProtocolFit(
         estimate=est,
         interval_68={k: [est[k] * math.exp(-sd[i]), est[k] * math.exp(sd[i])]
@@ -683,4 +707,4 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
         max_overlap_d=worst,
         warnings=warnings,
         program_runs=n_runs, box={k: list(v) for k, v in box.items()}, prepare=prepare,
-        wall_s=time.time() - t0, screen=screen_info)
+        wall_s=time.time() - t0, screen=screen_info, identifiable=ident)

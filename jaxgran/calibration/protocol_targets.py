@@ -39,7 +39,7 @@ from jaxgran.model.params import ParameterError
 from jaxgran.calibration.targets import check_signals, parse_csv
 
 __all__ = ["Experiment", "ProtocolTarget", "read_protocol_target", "write_protocol_target",
-           "write_protocol_csv", "record_step", "FORMAT", "FORMAT_VERSION"]
+           "write_protocol_csv", "select_experiments", "record_step", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "jaxgran-protocol-target"
 FORMAT_VERSION = 2
@@ -210,6 +210,26 @@ def read_protocol_target(paths) -> ProtocolTarget:
     if any(p.suffix.lower() != ".csv" for p in paths):
         raise ParameterError("several target files must all be CSV files (one per record)")
     return _read_csvs(paths)
+
+
+def select_experiments(target: ProtocolTarget, labels) -> ProtocolTarget:
+    """``target`` with only the experiments named in ``labels`` (their
+    ``label`` s, in the target's order): what a subset of the experiments
+    pins, e.g. a steady-shear-only target from one that also holds
+    ringdowns. An unknown, repeated or empty selection raises
+    ``ParameterError`` naming the labels allowed."""
+    labels = list(labels)
+    have = [e.label for e in target.experiments]
+    if not labels:
+        raise ParameterError(f"no experiment selected; the target's are: {', '.join(have)}")
+    for lab in labels:
+        if lab not in have:
+            raise ParameterError(f"experiment {lab!r} is not in the target; its experiments "
+                                 f"are: {', '.join(have)}")
+        if labels.count(lab) > 1:
+            raise ParameterError(f"experiment {lab!r} selected twice")
+    return dataclasses.replace(target, experiments=[e for e in target.experiments
+                                                    if e.label in labels])
 
 
 def is_protocol_target(paths) -> bool:

@@ -60,6 +60,7 @@ import numpy as np
 from jaxgran.model import params as P
 from jaxgran.engine import system as S
 from jaxgran.calibration.history import CalibrationError, read_history, write_history
+from jaxgran.calibration.least_squares import IDENTIFIABLE_SD
 from jaxgran.engine.batching import batch_sharding, place
 from jaxgran.io.progress import Progress
 from jaxgran.engine.runner import grow_capacity
@@ -79,9 +80,6 @@ __all__ = ["DEFAULT_STATISTICS", "FITTABLE", "Population", "FitResult", "FitErro
 DEFAULT_STATISTICS = ("force_x_mean", "height_mean", "force_y_std", "height_std",
                       "band_x_300_1000", "band_y_1000_3000")
 FITTABLE = ("K", "gamma", "mu", "Y", "kt_ratio", "cover_mass")
-# sd of log(theta) above which a parameter counts as not identifiable (a
-# factor exp(0.25) = 1.28 at one standard deviation).
-IDENTIFIABLE_SD = 0.25
 
 
 class FitError(CalibrationError):

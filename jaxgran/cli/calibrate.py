@@ -37,7 +37,7 @@ def command(args) -> int:
     oracle)."""
     if args.quick or (args.target and PT.is_protocol_target(common.csv(args.target, "target"))):
         return _protocols(args)
-    for flag in ("packings", "design", "screen", "screen_swaps", "stats"):
+    for flag in ("packings", "design", "screen", "screen_swaps", "stats", "experiments"):
         if getattr(args, flag, None) is not None:
             raise P.ParameterError(f"--{flag.replace('_', '-')} applies to protocol "
                                    "targets and --quick only")
@@ -329,6 +329,9 @@ def _protocols(args) -> int:
         if args.preset is not None or args.overrides:
             raise P.ParameterError("--preset and --set do not apply to --quick: it uses the "
                                    "small cell")
+        if args.experiments is not None:
+            raise P.ParameterError("--experiments does not apply to --quick: its target's "
+                                   "experiments are all fitted")
         P.check_positive(true, "--true:")
         common.check_history_out(args.out, args.overwrite)
         say = (lambda label, ov: None) if args.quiet else (lambda label, ov: print(
@@ -341,6 +344,8 @@ def _protocols(args) -> int:
     else:
         paths = common.csv(args.target, "target")
         target = PT.read_protocol_target(paths if len(paths) > 1 else paths[0])
+        if args.experiments is not None:
+            target = PT.select_experiments(target, common.csv(args.experiments, "experiments"))
         preset, overrides, init = _target_cell(args, target, names)
         true, n_pack, steps = None, 6, 8
         out = args.out or str(Path(paths[0]).with_suffix("")) + ".calibration.json"
@@ -385,6 +390,8 @@ def _protocols(args) -> int:
                 f"emulator 68 % [{q['q16']:.6g}, {q['q84']:.6g}]")
         if true:
             line += f"  true {true[k]:12.6g}  error {100 * info['error_rel'][k]:+.2f} %"
+        if not res.identifiable[k]:
+            line += "  NOT PINNED DOWN (see the warning)"
         print(line)
     for row in res.rows:
         print(f"  statistic {row}: {res.estimators[row]}")

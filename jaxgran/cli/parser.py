@@ -176,9 +176,9 @@ def build_parser():
                         "derivative and an emulator posterior (docs/calibration.md, Part C); or "
                         "the cover forces and height against time at each velocity (a run or "
                         "sweep file, of which only /signals and /systems are read, or CSV files, "
-                        "one per velocity), with the cell given by --preset and --set; the result "
-                        "has error bars and says which parameter the statistics cannot pin down "
-                        "(Part B). --quick: a protocol fit on the small cell; --quick-signals: a "
+                        "one per velocity), with the cell given by --preset and --set (Part B). "
+                        "Either result has error bars and says which parameter the statistics "
+                        "cannot pin down. --quick: a protocol fit on the small cell; --quick-signals: a "
                         "signals-only recovery. --make-target / --quick-oracle: "
                         "the oracle check of the window-gradient optimiser (windows restarted from "
                         "the truth's own states; never a calibration result).")
@@ -254,6 +254,9 @@ def build_parser():
                          "default (ringdown=beta, steady=force_x_mean,height_mean, "
                          "velocity_step=force_before,force_stepped); e.g. "
                          "--stats steady=force_x_mean fits the shear force alone")
+    ca.add_argument("--experiments", default=None, metavar="LABEL,LABEL",
+                    help="protocol targets: fit only these of the target's experiments (their "
+                         "labels), e.g. its steady shears alone: what they pin and what not")
     ca.add_argument("--window", default=None, metavar="T0,T1",
                     help="signals targets: use only the records with T0 <= time <= T1 (s, the "
                          "target's own time axis)")
