@@ -146,7 +146,8 @@ def _swap_fit(monkeypatch, sink_at_estimate, group=None, *, seen=None, **kw):
     t = target()
     t.experiments = t.experiments[:2]
     kw = dict(dict(names=("gamma",), init={"gamma": 60.0}, box={"gamma": (30, 200)}), **kw)
-    res = PF.fit_protocols(t, seeds=range(3), iterations=6, bootstrap=0, screen=0.1, **kw)
+    kw.setdefault("bootstrap", 0)
+    res = PF.fit_protocols(t, seeds=range(3), iterations=6, screen=0.1, **kw)
     return res, seen["seeds"]
 
 
@@ -255,17 +256,20 @@ class _BetaOfGamma(_Beta):
         return mean, se, np.concatenate([J, np.zeros_like(J)], 1), points, overlap
 
 
-def test_a_parameter_the_statistics_do_not_move_is_not_pinned(monkeypatch):
+@pytest.mark.parametrize("bootstrap", [0, 20])
+def test_a_parameter_the_statistics_do_not_move_is_not_pinned(monkeypatch, bootstrap):
     """gamma is pinned by beta, mu (which beta does not see) is not: the
     linearised sd along J's null direction is infinite, not the
-    pseudo-inverse's confident 0, and the warning names mu."""
+    pseudo-inverse's confident 0, and the warning names mu; so also with a
+    bootstrap, whose refits never move mu."""
     res, _ = _swap_fit(monkeypatch, (1, 4), group=_BetaOfGamma, names=("gamma", "mu"),
                        init={"gamma": 60.0, "mu": 0.3},
-                       box={"gamma": (30, 200), "mu": (0.05, 0.8)})
+                       box={"gamma": (30, 200), "mu": (0.05, 0.8)}, bootstrap=bootstrap)
     np.testing.assert_allclose(res.estimate["gamma"], 100.0, rtol=1e-3)
     assert res.estimate["mu"] == pytest.approx(0.3)
     assert res.identifiable == {"gamma": True, "mu": False}
     assert math.isinf(res.linearised_sd_log["mu"]) and res.linearised_sd_log["gamma"] < 0.01
+    assert math.isinf(res.sd_log["mu"]) and res.interval_95["mu"] == [0.0, math.inf]
     assert [w for w in res.warnings if "not pinned down" in w][0].startswith("mu is not pinned")
     assert not any(w.startswith("gamma is not pinned") for w in res.warnings), res.warnings
 

@@ -90,7 +90,8 @@ DEFAULT_STATS = {"ringdown": ("beta",), "steady": ("force_x_mean", "height_mean"
 class ProtocolFit:
     """``estimate`` / intervals ``{name: value | [lo, hi]}``; ``sd_log`` the
     1-sd error of ``log estimate`` (the bootstrap's, or the linearised
-    ``linearised_sd_log`` without one); ``bootstrap``: its summary
+    ``linearised_sd_log`` without one; infinite along a direction that J
+    does not resolve); ``bootstrap``: its summary
     (:func:`protocol_bootstrap.fit_bootstrap`) or None; ``rows`` the statistics fitted
     (``experiment:statistic``) with their ``estimators``; ``statistics``:
     the target's mean and se and the members' at the estimate, per row;
@@ -129,7 +130,8 @@ class ProtocolFit:
 
 def pinned(sd_log: float, estimate: float, lo: float, hi: float) -> bool:
     """Whether a parameter is pinned down by the statistics fitted: its sd
-    of ``log theta`` below ``IDENTIFIABLE_SD`` (the signals fit's threshold)
+    of ``log theta`` (the fit's: the larger of the bootstrap's and the
+    linearised one) below ``IDENTIFIABLE_SD`` (the signals fit's threshold)
     and its 95 % interval, ``estimate * exp(+-1.96 sd)``, inside the box
     ``[lo, hi]`` (else the data do not exclude the box's edge, and the
     interval says only where the box ends)."""
@@ -644,6 +646,9 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
             # The fit's result is kept: its interval falls back to the linearised one.
             boot_error = f"{type(e).__name__}: {e}"
     sd = sd_lin if boot is None else np.array([boot["sd_log"][k] for k in names])
+    # Along a direction the statistics do not resolve the bootstrap's refits
+    # never move (sd 0): the interval there is unbounded, as the linearised one.
+    sd = np.where(np.isinf(sd_lin), np.inf, sd)
     warnings = []
     if worst > MAX_OVERLAP:
         warnings.append(f"a member's overlap reached {worst:.3g} d in some evaluation (> "
@@ -681,16 +686,20 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     at_edge = [k for i, k in enumerate(names) if logx[i] <= lo[i] + 1e-9 or logx[i] >= hi[i] - 1e-9]
     if at_edge:
         warnings.append(f"estimate on the edge of the box for {', '.join(at_edge)}")
-    ident = {k: pinned(float(sd[i]), est[k], float(np.exp(lo[i])), float(np.exp(hi[i])))
+    # The larger of the two sds: a bootstrap built on a Jacobian column that
+    # is zero never moves that parameter, and would call it pinned.
+    sd_id = np.fmax(sd, sd_lin)
+    ident = {k: pinned(float(sd_id[i]), est[k], float(np.exp(lo[i])), float(np.exp(hi[i])))
              for i, k in enumerate(names)}
     for i, k in enumerate(names):
         if not ident[k]:
             warnings.append(
-                f"{k} is not pinned down by these statistics: its sd is {sd[i]:.3g} in log "
-                f"({'>=' if sd[i] >= IDENTIFIABLE_SD else '<'} {IDENTIFIABLE_SD})"
-                + (", and its 95 % interval reaches the box's edge" if sd[i] < IDENTIFIABLE_SD
-                   else "") + f"; its estimate says where the fit stopped, not what the "
-                f"data say (add an experiment that carries {k}: docs/calibration.md 12)")
+                f"{k} is not pinned down by these statistics: its sd is {sd_id[i]:.3g} in log "
+                f"({'>=' if sd_id[i] >= IDENTIFIABLE_SD else '<'} {IDENTIFIABLE_SD})"
+                + (", and its 95 % interval reaches the box's edge"
+                   if sd_id[i] < IDENTIFIABLE_SD else "")
+                + f"; its estimate says where the fit stopped, not what the data say (add an "
+                f"experiment that carries {k}: docs/calibration.md 12)")
     return ProtocolFit(
         estimate=est,
         interval_68={k: [est[k] * math.exp(-sd[i]), est[k] * math.exp(sd[i])]
