@@ -125,3 +125,24 @@ def test_last_round_keeps_the_estimates_members_only():
     assert last_round(old) == old and last_round([]) == []
     ev = [dict(round=0, values=1), dict(round=1, values=2), dict(round=1, values=3)]
     assert last_round(ev) == ev[1:]
+
+
+def test_linearised_sd_is_the_inverse_where_J_resolves_and_the_box_where_not():
+    """least_squares.linearised_cov: (J^T J + diag(span^-2))^-1. A full-rank
+    J with a wide box gives the plain inverse's sds; a zero column gives
+    that parameter the box's width; one statistic for two parameters
+    strongly coupled, [[1000, 1]], pins the first (it moves 1e-3 per unit
+    of the second) and not the second; a zero J gives the box."""
+    from jaxgran.calibration.least_squares import linearised_cov, linearised_sd
+    J = np.random.default_rng(3).normal(size=(6, 3))
+    np.testing.assert_allclose(linearised_sd(J, np.full(3, 1e8)),
+                               np.sqrt(np.diag(np.linalg.inv(J.T @ J))), rtol=1e-9)
+    cov = linearised_cov(J, np.full(3, 1e8))
+    np.testing.assert_allclose(cov, cov.T, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(linearised_sd(np.array([[2.0, 0.0], [1.0, 0.0]]), [3.0, 2.0]),
+                               [1 / np.sqrt(5 + 1 / 9), 2.0], rtol=1e-12)
+    sd = linearised_sd(np.array([[1000.0, 1.0]]), [2.8, 2.8])
+    # (var_0 = (1 + q) / (1e6 q + q + q^2), q = 2.8^-2: about 2.8e-3 sqrt(1 + q).)
+    assert sd[0] == pytest.approx(2.8e-3 * math.sqrt(1 + 2.8 ** -2), rel=1e-5)
+    assert sd[1] == pytest.approx(2.8, rel=1e-6)
+    np.testing.assert_allclose(linearised_sd(np.zeros((3, 2)), [1.5, 2.5]), [1.5, 2.5])

@@ -259,17 +259,20 @@ class _BetaOfGamma(_Beta):
 @pytest.mark.parametrize("bootstrap", [0, 20])
 def test_a_parameter_the_statistics_do_not_move_is_not_pinned(monkeypatch, bootstrap):
     """gamma is pinned by beta, mu (which beta does not see) is not: the
-    linearised sd along J's null direction is infinite, not the
-    pseudo-inverse's confident 0, and the warning names mu; so also with a
-    bootstrap, whose refits never move mu."""
+    linearised sd along J's null direction is the box's width (its prior,
+    least_squares.linearised_cov), not the pseudo-inverse's confident 0,
+    and the warning names mu; so also with a bootstrap, whose refits never
+    move mu (sd 0), and the interval is the wider one."""
     res, _ = _swap_fit(monkeypatch, (1, 4), group=_BetaOfGamma, names=("gamma", "mu"),
                        init={"gamma": 60.0, "mu": 0.3},
                        box={"gamma": (30, 200), "mu": (0.05, 0.8)}, bootstrap=bootstrap)
     np.testing.assert_allclose(res.estimate["gamma"], 100.0, rtol=1e-3)
     assert res.estimate["mu"] == pytest.approx(0.3)
     assert res.identifiable == {"gamma": True, "mu": False}
-    assert math.isinf(res.linearised_sd_log["mu"]) and res.linearised_sd_log["gamma"] < 0.01
-    assert math.isinf(res.sd_log["mu"]) and res.interval_95["mu"] == [0.0, math.inf]
+    span = math.log(0.8 / 0.05)
+    assert res.linearised_sd_log["mu"] == pytest.approx(span, rel=1e-9)
+    assert res.linearised_sd_log["gamma"] < 0.01 and res.sd_log["mu"] == pytest.approx(span)
+    np.testing.assert_allclose(res.interval_95["mu"], 0.3 * np.exp([-1.96 * span, 1.96 * span]))
     assert [w for w in res.warnings if "not pinned down" in w][0].startswith("mu is not pinned")
     assert not any(w.startswith("gamma is not pinned") for w in res.warnings), res.warnings
 
@@ -277,7 +280,7 @@ def test_a_parameter_the_statistics_do_not_move_is_not_pinned(monkeypatch, boots
 @pytest.mark.parametrize("sd, est, pinned", [
     (0.2, 1.0, True),                       # inside, narrow
     (0.25, 1.0, False),                     # at the threshold: not below it
-    (0.2, 0.3, False),                      # 0.3 exp(-0.392) = 0.203 < lo = 0.25
+    (0.2, 0.35, False),                     # 0.35 exp(-0.392) = 0.237 < lo (exp(-0.2): 0.287)
     (0.2, 3.0, False),                      # 3 exp(0.392) = 4.44 > hi = 4
     (float("inf"), 1.0, False)])
 def test_pinned_needs_a_narrow_interval_inside_the_box(sd, est, pinned):

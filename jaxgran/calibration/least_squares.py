@@ -8,8 +8,9 @@ a residual: one copy for the fit (``protocol_fit``) and for its model
   differences on the same member packings (common random numbers);
 * :func:`jacobian_is_stale`: the rule that re-takes it after the iterate
   has moved more than ``rejacobian`` (log units) in any parameter;
-* :func:`linearised_sd`: each parameter's 1-sd error ``sqrt((J^T
-  J)^{-1}_kk)``, infinite along a direction that J does not resolve.
+* :func:`linearised_cov`, :func:`linearised_sd`: the Gauss-Newton
+  covariance of ``log theta`` and its sds, the search box a wide prior (a
+  direction J does not resolve gets the box's width).
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ import numpy as np
 
 from jaxgran.model import params as P
 
-__all__ = ["levenberg_marquardt", "crn_jacobian", "jacobian_is_stale", "linearised_sd",
-           "IDENTIFIABLE_SD"]
+__all__ = ["levenberg_marquardt", "crn_jacobian", "jacobian_is_stale", "linearised_cov",
+           "linearised_sd", "IDENTIFIABLE_SD"]
 
 # sd of log(theta) above which a parameter counts as not identifiable from
 # the statistics fitted (a factor exp(0.25) = 1.28 at one standard
@@ -27,19 +28,24 @@ __all__ = ["levenberg_marquardt", "crn_jacobian", "jacobian_is_stale", "linearis
 IDENTIFIABLE_SD = 0.25
 
 
-def linearised_sd(J, *, rcond: float = 1e-12) -> np.ndarray:
-    """``[P]``: ``sqrt(diag((J^T J)^{-1}))`` of the residual's Jacobian ``J [R,
-    P]`` (residuals in units of their sd): the Gauss-Newton (Laplace) 1-sd
-    error of each parameter. An eigen-direction of ``J^T J`` below ``rcond``
-    times the largest is one the statistics do not resolve: a parameter
-    with weight on it gets ``inf``, where a pseudo-inverse would give it a
-    confident 0."""
-    A = np.asarray(J, np.float64).T @ np.asarray(J, np.float64)
-    s, V = np.linalg.eigh(A)
-    flat = s <= rcond * max(float(s.max()), 1e-300)
-    w = V ** 2
-    var = (w[:, ~flat] / s[~flat]).sum(1)
-    return np.sqrt(np.where((w[:, flat] > rcond).any(1), np.inf, var))
+def linearised_cov(J, span) -> np.ndarray:
+    """``[P, P]``: ``(J^T J + diag(span^-2))^{-1}``, the Gauss-Newton
+    (Laplace) covariance of ``log theta`` from the residual's Jacobian ``J
+    [R, P]`` (residuals in units of their sd), with the search box as a
+    wide prior: a normal of sd ``span [P]`` (the box's width in log units)
+    per parameter. Where J resolves a parameter the prior changes its
+    variance by a share of about ``1 / (span^2 J^T J)``; along a direction
+    J does not resolve, the parameter's sd is the box's width, where
+    ``pinv(J^T J)`` gave it a confident 0 and the plain inverse an infinite
+    or undefined one."""
+    J = np.asarray(J, np.float64)
+    prior = np.diag(1.0 / np.asarray(span, np.float64) ** 2)
+    return np.linalg.inv(J.T @ J + prior)
+
+
+def linearised_sd(J, span) -> np.ndarray:
+    """``[P]``: the sds of :func:`linearised_cov` (log units)."""
+    return np.sqrt(np.diag(linearised_cov(J, span)))
 
 
 def jacobian_is_stale(jac_at, x, rejacobian: float) -> bool:

@@ -141,7 +141,7 @@ def model_fit(model: StatisticsModel, rng, t_mean, t_se, U, start, lo, hi, *,
     x, out = levenberg_marquardt(evaluate, np.asarray(start, np.float64), lo, hi,
                                  iterations=iterations, max_step=max_step, tol=tol)
     J = out[1]
-    return x, linearised_sd(J), out, runs
+    return x, linearised_sd(J, np.asarray(hi, np.float64) - np.asarray(lo, np.float64)), out, runs
 
 
 def persistent_share(runs, n: int) -> float:

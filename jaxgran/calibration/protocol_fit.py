@@ -65,7 +65,7 @@ import numpy as np
 
 from jaxgran.calibration.least_squares import (IDENTIFIABLE_SD, crn_jacobian,
                                                jacobian_is_stale, levenberg_marquardt,
-                                               linearised_sd)
+                                               linearised_cov)
 from jaxgran.calibration.oracle import check_allowed
 from jaxgran.calibration.protocol_bootstrap import end_point, fit_bootstrap, last_round
 from jaxgran.calibration.protocol_stats import (ESTIMATORS, STATISTICS, protocol_statistics,
@@ -90,8 +90,8 @@ DEFAULT_STATS = {"ringdown": ("beta",), "steady": ("force_x_mean", "height_mean"
 class ProtocolFit:
     """``estimate`` / intervals ``{name: value | [lo, hi]}``; ``sd_log`` the
     1-sd error of ``log estimate`` (the bootstrap's, or the linearised
-    ``linearised_sd_log`` without one; infinite along a direction that J
-    does not resolve); ``bootstrap``: its summary
+    ``linearised_sd_log`` without one; for a parameter not pinned down,
+    the larger of the two); ``bootstrap``: its summary
     (:func:`protocol_bootstrap.fit_bootstrap`) or None; ``rows`` the statistics fitted
     (``experiment:statistic``) with their ``estimators``; ``statistics``:
     the target's mean and se and the members' at the estimate, per row;
@@ -627,8 +627,8 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
                 break
             seeds, x_start = new, logx
             logx, (r, J, m, se_m, overlap) = result
-    cov = np.linalg.pinv(J.T @ J)
-    sd_lin = linearised_sd(J)
+    cov = linearised_cov(J, hi - lo)
+    sd_lin = np.sqrt(np.diag(cov))
     est = {k: float(np.exp(logx[i])) for i, k in enumerate(names)}
     n_min = min(len(v) for v in t_rec)
     boot, boot_error = None, None
@@ -646,9 +646,6 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
             # The fit's result is kept: its interval falls back to the linearised one.
             boot_error = f"{type(e).__name__}: {e}"
     sd = sd_lin if boot is None else np.array([boot["sd_log"][k] for k in names])
-    # Along a direction the statistics do not resolve the bootstrap's refits
-    # never move (sd 0): the interval there is unbounded, as the linearised one.
-    sd = np.where(np.isinf(sd_lin), np.inf, sd)
     warnings = []
     if worst > MAX_OVERLAP:
         warnings.append(f"a member's overlap reached {worst:.3g} d in some evaluation (> "
@@ -687,17 +684,19 @@ def fit_protocols(target, *, preset: str | None = None, names=("K", "gamma", "mu
     if at_edge:
         warnings.append(f"estimate on the edge of the box for {', '.join(at_edge)}")
     # The larger of the two sds: a bootstrap built on a Jacobian column that
-    # is zero never moves that parameter, and would call it pinned.
+    # is zero never moves that parameter (sd 0), and would call it pinned.
+    # A parameter that is not pinned gets the wider interval.
     sd_id = np.fmax(sd, sd_lin)
     ident = {k: pinned(float(sd_id[i]), est[k], float(np.exp(lo[i])), float(np.exp(hi[i])))
              for i, k in enumerate(names)}
+    sd = np.where([ident[k] for k in names], sd, sd_id)
     for i, k in enumerate(names):
         if not ident[k]:
+            narrow = bool(sd[i] < IDENTIFIABLE_SD)
             warnings.append(
-                f"{k} is not pinned down by these statistics: its sd is {sd_id[i]:.3g} in log "
-                f"({'>=' if sd_id[i] >= IDENTIFIABLE_SD else '<'} {IDENTIFIABLE_SD})"
-                + (", and its 95 % interval reaches the box's edge"
-                   if sd_id[i] < IDENTIFIABLE_SD else "")
+                f"{k} is not pinned down by these statistics: its sd is {sd[i]:.3g} in log ("
+                + ("< " if narrow else "not < ") + f"{IDENTIFIABLE_SD})"
+                + (", and its 95 % interval reaches the box's edge" if narrow else "")
                 + f"; its estimate says where the fit stopped, not what the data say (add an "
                 f"experiment that carries {k}: docs/calibration.md 12)")
     return ProtocolFit(

@@ -274,7 +274,7 @@ def _oracle(args) -> int:
 
 def _lognormal(estimate: dict, sd_log: dict) -> dict:
     z = {"q02.5": -1.959964, "q16": -1.0, "q50": 0.0, "q84": 1.0, "q97.5": 1.959964}
-    return {k: {q: v * math.exp(s * sd_log[k]) for q, s in z.items()}
+    return {k: {q: v * math.exp(s * sd_log[k]) if s else v for q, s in z.items()}
             for k, v in estimate.items()}
 
 

@@ -256,7 +256,8 @@ def build_parser():
                          "--stats steady=force_x_mean fits the shear force alone")
     ca.add_argument("--experiments", default=None, metavar="LABEL,LABEL",
                     help="protocol targets: fit only these of the target's experiments (their "
-                         "labels), e.g. its steady shears alone: what they pin and what not")
+                         "labels), e.g. its steady shears alone: what they pin and what not "
+                         "(--screen then sees only these)")
     ca.add_argument("--window", default=None, metavar="T0,T1",
                     help="signals targets: use only the records with T0 <= time <= T1 (s, the "
                          "target's own time axis)")
