@@ -47,13 +47,16 @@ SETTLE_DT_FACTOR = 3.0
 # The drive schedule's steps are off while settling (settle), so they do not
 # change the packing either.
 _NOT_SETTLING = {"cover_velocity", "drag", "dt", "record_every", "rebuild_every",
-                 "capacity", "cell_list", "ramp_time", "half_step_dashpot", *P.SCHEDULE}
+                 "capacity", "cell_list", "ramp_time", "half_step_dashpot", *P.SCHEDULE,
+                 "compliant_drive", "k_drive", "c_drive"}
 # The dashpot's form (half_step_dashpot, LAMMPS's) is a run's switch, not
 # the bed's: packings settle with the preset's (settle), so that the two
 # forms of a comparison, and a LAMMPS run, which starts from jaxgran's
 # packing of its spec, start from one bed. (Settled with it, the half-step
 # members of docs/calibration.md 14.14 stood on beds slightly other than
 # the LAMMPS target's they were paired with: 14.16.)
+# The drive's compliance (compliant_drive, k_drive, c_drive) is the run's
+# too: a packing settles with the cover held in x, as under the rigid drive.
 
 
 def settling_load(spec: dict) -> float:
@@ -125,6 +128,7 @@ def settle(spec: dict, seed: int, *, max_time: float = 0.3, drag: float = 100.0,
     sspec["drag"] = drag
     sspec["cover_load"] = settling_load(spec)     # at most the weight (_NOT_SETTLING)
     sspec["half_step_dashpot"] = P.CONFIG_DEFAULTS["half_step_dashpot"]   # (_NOT_SETTLING)
+    sspec["compliant_drive"] = False                                      # (_NOT_SETTLING)
     # Settling only has to reach a static equilibrium, which does not depend
     # on dt: use 3x the run's step; the warm-up then relaxes the packing at
     # the run's dt.

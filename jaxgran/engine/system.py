@@ -117,7 +117,9 @@ def _make_state(arr, cfg, nbr_idx, extra, dtype):
         pos_lo=z(n, 2), cover_x=jnp.zeros((), dtype), cover_x_lo=jnp.zeros((), dtype),
         cover_y_lo=jnp.zeros((), dtype),
         path=jnp.zeros((), dtype), ov_max=jnp.zeros((), dtype),
-        cover_x_ref=jnp.zeros((), dtype), cover_y_ref=jnp.asarray(arr["cover_y"], dtype))
+        cover_x_ref=jnp.zeros((), dtype), cover_y_ref=jnp.asarray(arr["cover_y"], dtype),
+        cover_vx=jnp.asarray(extra.get("cover_vx", 0.0), dtype),
+        drive_stretch=jnp.asarray(extra.get("drive_stretch", 0.0), dtype))
     return st
 
 
@@ -194,7 +196,8 @@ def assemble(specs: list, seeds: list, starts: list, *, batched: bool | None = N
                         wall_capacity=max(P.wall_capacity(sp) for sp in specs),
                         rebuild_on_demand=on_demand,
                         half_step_dashpot=bool(s0["half_step_dashpot"]),
-                        cover_blade_wrap_reset=bool(s0["cover_blade_wrap_reset"]))
+                        cover_blade_wrap_reset=bool(s0["cover_blade_wrap_reset"]),
+                        compliant_drive=bool(s0["compliant_drive"]))
     cfg = config(builder)
     # Common column count of the starting per-contact arrays: a saved
     # packing may have more columns than this builder's capacity (its list

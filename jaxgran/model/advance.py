@@ -38,7 +38,7 @@ import jax.numpy as jnp
 
 from jaxgran.model.neighbors import REBUILD_AT
 from jaxgran.model.params import Config
-from jaxgran.model.step import OBS_INST, OBS_MEAN, Stages, make_step
+from jaxgran.model.step import Stages, make_step, obs_names
 
 
 @dataclasses.dataclass(frozen=True)
@@ -321,8 +321,9 @@ def _blocks_per_record(st: Stages, cfg: Config, remat: bool, p, s, n_records: in
     def record(s):
         s, obs = jax.lax.scan(lambda s, _: block(p, s), s, None,
                               length=cfg.record_every // cfg.rebuild_every)
-        out = {k: obs[k].mean(0) for k in OBS_MEAN}
-        out.update({k: obs[k][-1] for k in OBS_INST})
+        mean, inst = obs_names(cfg)
+        out = {k: obs[k].mean(0) for k in mean}
+        out.update({k: obs[k][-1] for k in inst})
         return s, out
 
     return jax.lax.scan(_gated(record, n_active, lambda s: s.step), s, jnp.arange(n_records))

@@ -23,6 +23,20 @@ harder than the start does.
 The extra load is the vertical force on the cover beside its weight: the
 cover's equation is ``M dv_y/dt = F_y - M g - F(t)`` (``cover_accel``).
 
+Horizontally the drive is rigid (the presets: the cover moves as ``x(t)``)
+or, with ``Config.compliant_drive``, a spring of stiffness ``k =
+k_drive`` and a dashpot ``c = c_drive`` from an anchor that moves as
+``x(t)`` to the cover, a free body in x (the loading system of a
+spring-slider, e.g. Nasuno, Kudrolli and Gollub, PRL 79, 949, 1997):
+
+.. math::
+
+    M \\ddot x_c = F_x + k\\,e + c\\,(v(t) - \\dot x_c), \\qquad
+    \\dot e = v(t) - \\dot x_c
+
+with ``F_x`` the disks' force on the cover and ``e`` the spring's stretch
+(``spring_force``); its energy is ``k e^2 / 2``.
+
 Every function takes times as arrays of the run's dtype; after the last
 change the mean velocity over a step is ``v1`` exactly (no cancellation of
 large times), as it is after the start-up ramp.
@@ -109,6 +123,13 @@ def cover_vx_mid(p: Params, step):
     incr = (_ramp_path(tr, t1) - _ramp_path(tr, jnp.maximum(t0, 0.0))) / dt
     base = jnp.where(during, incr, 1.0)
     return _with_step(p, p.cover_velocity * base, lambda a: _mean_ramp(tr, t0 - a, t1 - a))
+
+
+def spring_force(p: Params, stretch, cover_vx, t):
+    """The compliant drive's force on the cover [dyn]: ``k e + c (v(t) -
+    v_c)``, ``k = k_drive``, ``c = c_drive``, ``e = stretch`` (the anchor's
+    travel less the cover's), ``v_c = cover_vx`` (module docstring)."""
+    return p.k_drive * stretch + p.c_drive * (velocity(p, t) - cover_vx)
 
 
 def extra_load(p: Params, t):

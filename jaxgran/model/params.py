@@ -111,6 +111,11 @@ class Params:
         the end [dyn] (0: none; ``cover_load`` before, ``cover_load +
         load_step`` after).
       load_step_start: when the load step acts [s].
+      k_drive: stiffness of the spring that pulls the cover horizontally
+        from a point moving with the drive schedule [dyn/cm]; read only
+        with ``Config.compliant_drive`` (the rigid drive imposes the
+        cover's motion itself; ``jaxgran.model.drive.spring_force``).
+      c_drive: the dashpot beside that spring [g/s] (0: none).
 
     The drive schedule (``jaxgran.model.drive``) is made of the last seven:
     horizontal velocity against time (start-up ramp, one velocity step and
@@ -142,6 +147,8 @@ class Params:
     step_duration: Any
     load_step: Any
     load_step_start: Any
+    k_drive: Any
+    c_drive: Any
 
 
 PARAM_DOC = {
@@ -169,12 +176,15 @@ PARAM_DOC = {
     "step_duration": ("s", "length of the velocity step (0 = steady drive)", (0.0, None)),
     "load_step": ("dyn", "change of the extra cover load at load_step_start", (None, None)),
     "load_step_start": ("s", "time of the load step", (0.0, None)),
+    "k_drive": ("dyn/cm", "drive spring stiffness (compliant_drive)", (0.0, None)),
+    "c_drive": ("g/s", "drive spring's dashpot (compliant_drive)", (0.0, None)),
 }
 # Parameters added after files and packings were written with the others:
 # their value where a stored spec lacks them (``fill_defaults``); at these
 # values they are left out of the packing cache's key (packing._settle_key).
 PARAM_DEFAULTS = {"cover_load": 0.0, "step_velocity": 0.0, "step_start": 0.0,
-                  "step_duration": 0.0, "load_step": 0.0, "load_step_start": 0.0}
+                  "step_duration": 0.0, "load_step": 0.0, "load_step_start": 0.0,
+                  "k_drive": 0.0, "c_drive": 0.0}
 # The drive schedule's parameters (jaxgran.model.drive): a steady drive at
 # their defaults.
 SCHEDULE = ("step_velocity", "step_start", "step_duration", "load_step", "load_step_start")
@@ -240,6 +250,12 @@ class Config:
         steps 420 and 440 and its x force jumped from -58 to +28 dyn). It
         exists for the cross-code comparisons (experiments/lammps_matched.py,
         variant wrap_reset); it is not physics.
+      compliant_drive: False (the presets) -- the cover's horizontal motion
+        is imposed (the drive schedule's, rigid). True -- the cover is a
+        free body in x, pulled by a spring of stiffness ``k_drive`` (and a
+        dashpot ``c_drive``) from a point that moves with the drive
+        schedule: the loading system of a spring-slider
+        (``jaxgran.model.drive.spring_force``).
     """
 
     n: int = dataclasses.static_field()
@@ -255,6 +271,7 @@ class Config:
     rebuild_on_demand: bool = dataclasses.static_field(default=False)
     half_step_dashpot: bool = dataclasses.static_field(default=False)
     cover_blade_wrap_reset: bool = dataclasses.static_field(default=False)
+    compliant_drive: bool = dataclasses.static_field(default=False)
 
 
 CONFIG_DOC = {
@@ -271,13 +288,17 @@ CONFIG_DOC = {
                           None),
     "cover_blade_wrap_reset": ("bool", "a disk wrapped across x = 0 loses its cover-blade "
                                "spring, as LAMMPS's in.shear (0/1)", None),
+    "compliant_drive": ("bool", "the cover pulled through a spring k_drive (0/1; 0: rigid)",
+                        None),
 }
 # Switches added after files and packings were written without them: their
 # value where a stored spec lacks them (``fill_defaults``), today's
 # behaviour; at these values they are left out of the packing cache's key
 # (packing._settle_key), as PARAM_DEFAULTS.
-CONFIG_DEFAULTS = {"half_step_dashpot": False, "cover_blade_wrap_reset": False}
-_SWITCHES = ("rotation", "cell_list", "half_step_dashpot", "cover_blade_wrap_reset")
+CONFIG_DEFAULTS = {"half_step_dashpot": False, "cover_blade_wrap_reset": False,
+                   "compliant_drive": False}
+_SWITCHES = ("rotation", "cell_list", "half_step_dashpot", "cover_blade_wrap_reset",
+             "compliant_drive")
 
 # ---------------------------------------------------------------------------
 # Presets
@@ -680,6 +701,30 @@ def cover_weight(spec: dict) -> float:
     return spec["cover_mass"] * spec["gravity"] + spec.get("cover_load", 0.0)
 
 
+# The compliant drive's spring and dashpot on the cover's mass, resolved by
+# the step: at least DRIVE_STEPS_PER_PERIOD steps per period of the spring
+# (Verlet's frequency error (w dt)^2 / 24 = 0.4 % there), and a dashpot whose
+# explicit, half-step form stays within DRIVE_DASHPOT_DT of c dt / M.
+DRIVE_STEPS_PER_PERIOD = 20
+DRIVE_DASHPOT_DT = 0.2
+
+
+def _check_drive_spring(spec: dict) -> None:
+    M, dt = spec["cover_mass"], spec["dt"]
+    k_max = M * (2.0 * math.pi / (DRIVE_STEPS_PER_PERIOD * dt)) ** 2
+    if spec["k_drive"] > k_max:
+        raise ParameterError(
+            f"k_drive must be <= {k_max:.4g} dyn/cm for cover_mass = {M:.4g} g and dt = "
+            f"{dt:.4g} s, got {spec['k_drive']:.4g}: the drive spring's period 2 pi sqrt(M / "
+            f"k) must span at least {DRIVE_STEPS_PER_PERIOD} steps")
+    c_max = DRIVE_DASHPOT_DT * M / dt
+    if spec["c_drive"] > c_max:
+        raise ParameterError(
+            f"c_drive must be <= {c_max:.4g} g/s for cover_mass = {M:.4g} g and dt = {dt:.4g} "
+            f"s, got {spec['c_drive']:.4g}: the explicit dashpot needs c dt / M <= "
+            f"{DRIVE_DASHPOT_DT}")
+
+
 def validate(spec: dict, *, allow_sparse: bool = False) -> None:
     """Raise ParameterError naming the parameter and the allowed range."""
     fill_defaults(spec)
@@ -734,6 +779,8 @@ def validate(spec: dict, *, allow_sparse: bool = False) -> None:
             f"got {spec['dt']}: a close-packed disk has {MAX_CONTACTS} damped contacts, and the "
             "explicit step would explode on their collective mode (leave dt unset to get a "
             "stable one)")
+    if spec["compliant_drive"]:
+        _check_drive_spring(spec)
     step = blade_step(spec)
     if step > MAX_OVERLAP:
         v_max = MAX_OVERLAP * d / spec["dt"]
@@ -876,7 +923,8 @@ def split(spec: dict) -> tuple[Params, Config]:
                dtype=dtype, capacity=int(spec["capacity"]), cell_list=bool(spec["cell_list"]),
                wall_capacity=wall_capacity(spec),
                half_step_dashpot=bool(spec["half_step_dashpot"]),
-               cover_blade_wrap_reset=bool(spec["cover_blade_wrap_reset"]))
+               cover_blade_wrap_reset=bool(spec["cover_blade_wrap_reset"]),
+               compliant_drive=bool(spec["compliant_drive"]))
     return p, c
 
 

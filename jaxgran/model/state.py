@@ -58,6 +58,11 @@ class State:
         cover_y_lo [] cm.
       cover_vy [] cm/s: vertical velocity.
       cover_fx, cover_fy [] dyn: force of the disks on the cover, last step.
+      cover_vx [] cm/s: horizontal velocity (the drive schedule's under the
+        rigid drive; with ``Config.compliant_drive`` the cover's own, at the
+        end of the last step).
+      drive_stretch [] cm: the drive spring's stretch, the anchor's travel
+        less the cover's since the start (0 under the rigid drive).
 
     Bookkeeping and checks:
 
@@ -102,17 +107,24 @@ class State:
     cover_y_lo: Any
     cover_x_ref: Any
     cover_y_ref: Any
+    cover_vx: Any
+    drive_stretch: Any
 
 
 def state_from_arrays(arrays: dict) -> State:
     """A State from stored arrays (a checkpoint, a file's final state, an
     oracle target); a field that files written before it existed lack is
     filled: ``cover_y_lo`` (the cover height's rounding error) with 0, the
-    cover's position at the last rebuild with its present one."""
+    cover's position at the last rebuild with its present one, ``cover_vx``
+    and ``drive_stretch`` (a rigid drive's) with 0."""
     a = {k: jnp.asarray(v) for k, v in arrays.items()}
     a.setdefault("cover_y_lo", jnp.zeros_like(a["cover_y"]))
     # (A cover position after the last rebuild lists the walls validly too:
     # advance.make_advance.)
     a.setdefault("cover_x_ref", a["cover_x"])
     a.setdefault("cover_y_ref", a["cover_y"])
+    # (Written before the compliant drive: a rigid drive's cover, whose
+    # velocity the schedule gives; the next step sets it.)
+    a.setdefault("cover_vx", jnp.zeros_like(a["cover_y"]))
+    a.setdefault("drive_stretch", jnp.zeros_like(a["cover_y"]))
     return State(**a)

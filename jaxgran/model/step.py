@@ -52,7 +52,7 @@ import jax.numpy as jnp
 
 from jaxgran.model import cell
 from jaxgran.model import contact
-from jaxgran.model.drive import cover_accel, cover_vx_mid, extra_load
+from jaxgran.model.drive import cover_accel, cover_vx_mid, extra_load, spring_force
 from jaxgran.model.neighbors import WALL_LIST_OVERFLOW, max_displacement, remap
 from jaxgran.model.params import Config, Params
 from jaxgran.model.state import State
@@ -61,6 +61,16 @@ from jaxgran.model.state import State
 OBS_MEAN = ("cover_force_x", "cover_force_y")
 OBS_INST = ("time", "cover_height", "cover_x", "cover_vy", "kinetic_energy",
             "potential_energy", "n_contacts", "n_bonds", "max_overlap")
+# With Config.compliant_drive, also: the drive spring's force on the cover,
+# the cover's horizontal velocity and the spring's stretch, at the record's
+# end (the spring's force is smooth where the disks' is not).
+DRIVE_INST = ("drive_force", "cover_vx", "drive_stretch")
+
+
+def obs_names(cfg: Config) -> tuple:
+    """``(mean, inst)``: the observables of a step for ``cfg``, those
+    averaged over a record and those sampled at its end."""
+    return OBS_MEAN, OBS_INST + (DRIVE_INST if cfg.compliant_drive else ())
 
 
 def _dist(r2):
@@ -234,8 +244,9 @@ class Stages(NamedTuple):
         of the largest displacement or path since the last rebuild.
       initial_forces: ``(p, s) -> s'``: the forces and torques of a fresh
         state, no history advanced (before its first half kick).
-      look_ahead: ``(p, s) -> ((vel, cover_vy), increment)``: the next
-        step's first half kick and what its drift adds to the path bound
+      look_ahead: ``(p, s) -> ((vel, cover_vy, cover_vx), increment)``: the
+        next step's first half kick (``cover_vx``: the cover's horizontal
+        velocity over the step) and what its drift adds to the path bound
         (on-demand rebuilds decide with it).
     """
     step: Callable
@@ -403,7 +414,7 @@ def make_step(cfg: Config, builder=None) -> Stages:
         hist = s.wall_hist if dense else s.wall_hist[wl.ig, slots[:, None]]
         take, cov, dx, dy, dist = wall_contact_geometry(p, kin, wl, cover_x, cover_y)
         nx, ny = -dx / dist, -dy / dist                 # disk -> wall
-        wvx = jnp.where(cov, cover_vx_mid(p, s.step), 0.0)
+        wvx = jnp.where(cov, s.cover_vx if cfg.compliant_drive else cover_vx_mid(p, s.step), 0.0)
         wvy, wvy_damp = jnp.where(cov, cover_vy, 0.0), jnp.where(cov, cover_vy_damp, 0.0)
         k = contact_law(p, xi=wl.reach - dist, nx=nx, ny=ny,
                         dvx=take(kin.vx) - wvx, dvy=take(kin.vy) - wvy,
@@ -464,21 +475,32 @@ def make_step(cfg: Config, builder=None) -> Stages:
     def inertia(s):
         return 0.5 * s.mass * s.radius ** 2
 
+    def cover_x_accel(p: Params, s: State, t):
+        """The compliant drive's cover: ``(F_x + F_spring) / M`` at time
+        ``t`` (drive.spring_force)."""
+        return (s.cover_fx + spring_force(p, s.drive_stretch, s.cover_vx, t)) / p.cover_mass
+
     def half_kick(p: Params, s: State):
         """The first half kick of a step: the disks' velocities (0 on padded
-        slots) and the cover's vertical velocity at t + dt/2."""
+        slots), the cover's vertical velocity at t + dt/2 and its horizontal
+        one over the step (the drive schedule's mean over it under the
+        rigid drive)."""
         half = 0.5 * p.dt
         vel = jnp.where(s.mask[:, None], s.vel + half * s.force / s.mass[:, None], 0.0)
         t = s.step.astype(p.dt.dtype) * p.dt
         cvy = s.cover_vy + half * (cover_accel(p, s.cover_fy, t) - p.drag * s.cover_vy)
-        return vel, cvy
+        if cfg.compliant_drive:
+            cvx = s.cover_vx + half * cover_x_accel(p, s, t)
+        else:
+            cvx = cover_vx_mid(p, s.step + 1)
+        return vel, cvy, cvx
 
-    def path_increment(p: Params, s: State, vel, cvy):
+    def path_increment(p: Params, s: State, vel, cvy, cvx):
         """What the coming drift adds to the path bound: dt times the largest
         speed of a disk or of the cover (the wall candidates hold while the
         cover, too, moves less than skin/2)."""
         vmax = jnp.sqrt(jnp.max(jnp.where(s.mask, jnp.sum(vel * vel, -1), 0.0)))
-        vmax = jnp.maximum(vmax, jnp.sqrt(cover_vx_mid(p, s.step + 1) ** 2 + cvy * cvy))
+        vmax = jnp.maximum(vmax, jnp.sqrt(cvx * cvx + cvy * cvy))
         return p.dt * vmax
 
     def look_ahead(p: Params, s: State):
@@ -499,7 +521,7 @@ def make_step(cfg: Config, builder=None) -> Stages:
         dt = p.dt
         half = 0.5 * dt
         m = s.mass[:, None]
-        (vel, cvy), increment = look_ahead(p, s) if ahead is None else ahead
+        (vel, cvy, cvx), increment = look_ahead(p, s) if ahead is None else ahead
         path = s.path + increment
         omega = s.omega + half * s.torque / inertia(s) if rot else s.omega
         pos, pos_lo = kahan_add(s.pos, s.pos_lo, dt * vel)
@@ -514,8 +536,14 @@ def make_step(cfg: Config, builder=None) -> Stages:
         pos_lo = jnp.where(s.mask[:, None], pos_lo, 0.0)
         cy, cy_lo = kahan_add(s.cover_y, s.cover_y_lo, dt * cvy)
         stp = s.step + 1
-        cx, cx_lo = kahan_add(s.cover_x, s.cover_x_lo, cover_vx_mid(p, stp) * dt)
+        cx, cx_lo = kahan_add(s.cover_x, s.cover_x_lo, cvx * dt)
         cx = wrap_periodic(cx, p.L)
+        if cfg.compliant_drive:
+            # The anchor's exact travel over the step less the cover's; the
+            # cover's blades move at its half-step velocity in this step's
+            # forces, as the disks' tangential springs see theirs.
+            s = s.set(cover_vx=cvx,
+                      drive_stretch=s.drive_stretch + (cover_vx_mid(p, stp) - cvx) * dt)
         if cfg.half_step_dashpot:
             # LAMMPS's: the force call between the half kicks sees v_{n+1/2}.
             vel_damp = jnp.where(s.mask[:, None], vel, 0.0)
@@ -534,6 +562,10 @@ def make_step(cfg: Config, builder=None) -> Stages:
             omega = jnp.where(s.mask, omega + half * s.torque / inertia(s), 0.0)
         cvy = (cvy + half * cover_accel(p, s.cover_fy, stp.astype(dt.dtype) * dt)) / (
             1.0 + half * p.drag)
+        if cfg.compliant_drive:
+            # (The drive's dashpot sees the half-step velocity: first order
+            # in c_drive dt, as LAMMPS's dashpots.)
+            s = s.set(cover_vx=cvx + half * cover_x_accel(p, s, stp.astype(dt.dtype) * dt))
         return s.set(vel=vel, omega=omega, cover_vy=cvy,
                      ov_max=jnp.maximum(s.ov_max, aux["max_overlap"])), aux
 
@@ -551,11 +583,19 @@ def make_step(cfg: Config, builder=None) -> Stages:
         # gravity_x is not included in the potential energy (x is periodic).
         pe = aux["pe"] + p.gravity * (jnp.sum(jnp.where(mk, s.mass * s.pos[:, 1], 0.0))
                                       + M * s.cover_y) + extra_load(p, t) * s.cover_y
+        out = {}
+        if cfg.compliant_drive:
+            # The cover's horizontal motion and the spring's energy.
+            ke = ke + 0.5 * M * s.cover_vx ** 2
+            pe = pe + 0.5 * p.k_drive * s.drive_stretch ** 2
+            out = dict(drive_force=spring_force(p, s.drive_stretch, s.cover_vx, t),
+                       cover_vx=s.cover_vx, drive_stretch=s.drive_stretch)
         return dict(cover_force_x=s.cover_fx, cover_force_y=s.cover_fy,
                     time=t, cover_height=s.cover_y,
                     cover_x=s.cover_x, cover_vy=s.cover_vy, kinetic_energy=ke,
                     potential_energy=pe, n_contacts=aux["n_contacts"].astype(dt.dtype),
-                    n_bonds=aux["n_bonds"].astype(dt.dtype), max_overlap=aux["max_overlap"])
+                    n_bonds=aux["n_bonds"].astype(dt.dtype), max_overlap=aux["max_overlap"],
+                    **out)
 
     def step(p: Params, s: State):
         """One step and all its observables (``obs``: see OBS_MEAN, OBS_INST)."""

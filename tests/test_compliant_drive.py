@@ -1,0 +1,157 @@
+"""The compliant drive (``Config.compliant_drive``, ``drive.spring_force``):
+the cover pulled horizontally through a spring ``k_drive`` and a dashpot
+``c_drive`` from an anchor moving with the drive schedule.
+
+Exact results: a cover that touches nothing (every disk slot masked, no
+gravity) and is pulled from rest by an anchor at constant velocity ``V`` is
+a damped oscillator in the spring's stretch, ``e'' + 2 zeta w0 e' + w0^2 e
+= 0`` with ``e(0) = 0``, ``e'(0) = V``:
+
+    e(t) = V / wd exp(-zeta w0 t) sin(wd t),  v_c = V - e'
+
+and without the dashpot the anchor's work equals the energy of cover and
+spring, ``M v_c^2 / 2 + k e^2 / 2 = V M v_c`` (the anchor's work ``V int k e
+dt`` is ``V`` times the cover's momentum). Velocity Verlet is second order
+in ``w0 dt``; the drive's dashpot sees the half-step velocity, first order
+in ``c dt / M`` (drive.py). On a real bed the drive is run against the
+rigid one: a stiff spring holds the cover to the anchor's path."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgran as jg
+from jaxgran.engine.runner import Runner
+
+V = 1.2                       # cm/s
+PERIOD_STEPS = 400            # the spring's period in time steps
+RECORDS = 40                  # 800 steps: two periods
+
+
+def _free_cover(zeta: float, period_steps: int = PERIOD_STEPS):
+    """A small-cell system whose cover touches nothing and feels no gravity,
+    pulled from rest at ``V`` through a spring of period ``period_steps``
+    dt and damping ratio ``zeta``; ``(runner, M, k, c)``."""
+    s = jg.build_system("small", overrides=[("dtype", "float64"), ("compliant_drive", 1),
+                                            ("k_drive", 1.0), ("ramp_time", 0.0),
+                                            ("cover_velocity", V)])
+    M, dt = s.spec["cover_mass"], s.spec["dt"]
+    w0 = 2 * np.pi / (period_steps * dt)
+    k, c = M * w0 ** 2, 2 * zeta * M * w0
+    p = s.params.set(k_drive=jnp.asarray(k, jnp.float64), c_drive=jnp.asarray(c, jnp.float64),
+                     gravity=jnp.zeros_like(s.params.gravity))
+    # (The forces at t = 0 too: the state carries the settled bed's, which
+    # the first half kick reads.)
+    z = jnp.zeros_like
+    st = s.state.set(mask=z(s.state.mask), vel=z(s.state.vel), cover_vy=z(s.state.cover_vy),
+                     force=z(s.state.force), cover_fx=z(s.state.cover_fx),
+                     cover_fy=z(s.state.cover_fy))
+    return Runner(dataclasses.replace(s, params=p, state=st), verbose=False), M, k, c
+
+
+@pytest.fixture(scope="module")
+def undamped():
+    r, M, k, c = _free_cover(0.0)
+    return r.chunk(RECORDS), M, k
+
+
+def _exact(t, M, k, c):
+    w0 = np.sqrt(k / M)
+    zeta = c / (2 * M * w0)
+    wd = w0 * np.sqrt(1 - zeta ** 2)
+    env = np.exp(-zeta * w0 * t)
+    e = V / wd * env * np.sin(wd * t)
+    de = V * env * (np.cos(wd * t) - zeta * w0 / wd * np.sin(wd * t))
+    return e, V - de
+
+
+def test_a_free_cover_pulled_through_a_spring_is_the_exact_oscillator(undamped):
+    sig, M, k = undamped
+    t = np.asarray(sig["time"])
+    e, vc = _exact(t, M, k, 0.0)
+    amp = V / np.sqrt(k / M)
+    # Second order: Verlet's frequency error (w0 dt)^2 / 24 makes a phase
+    # error of 1.3e-4 after two periods (w0 dt = 2 pi / 400); measured
+    # 1.29e-4 of the amplitude in e, 1.13e-4 of V in v_c.
+    np.testing.assert_allclose(sig["drive_stretch"], e, rtol=0, atol=2e-4 * amp)
+    np.testing.assert_allclose(sig["cover_vx"], vc, rtol=0, atol=2e-4 * V)
+    # The spring's force is k e (no dashpot), and nothing else acts on the cover.
+    np.testing.assert_allclose(sig["drive_force"], k * e, rtol=0, atol=2e-4 * k * amp)
+    assert np.all(np.asarray(sig["cover_force_x"]) == 0.0)
+    # The cover's position follows its velocity (wrapped into [0, L)).
+    assert np.all((np.asarray(sig["cover_x"]) >= 0) & (np.asarray(sig["cover_x"]) < 0.4))
+
+
+def test_the_error_is_second_order_in_dt(undamped):
+    """Half the step over one period (the same records): the error falls by
+    (1/2)^2 for the step and 1/2 for the time, 1/8 (1/4 if it were first
+    order); measured 1/8.0."""
+    sig, M, k = undamped
+    r, M, k2, _ = _free_cover(0.0, 2 * PERIOD_STEPS)
+    fine = r.chunk(RECORDS)
+    errs = []
+    for s, kk in ((sig, k), (fine, k2)):
+        e, _ = _exact(np.asarray(s["time"]), M, kk, 0.0)
+        errs.append(np.max(np.abs(np.asarray(s["drive_stretch"]) - e)) * np.sqrt(kk / M) / V)
+    assert errs[0] / errs[1] > 6.0, errs
+
+
+def test_the_anchors_work_is_the_energy_of_cover_and_spring(undamped):
+    """``KE + PE`` (the cover's horizontal motion and the spring's energy
+    included, step.observables) equals ``V M v_c`` at every record."""
+    sig, M, k = undamped
+    energy = np.asarray(sig["kinetic_energy"]) + np.asarray(sig["potential_energy"])
+    work = V * M * np.asarray(sig["cover_vx"])
+    np.testing.assert_allclose(energy, work, rtol=0, atol=1e-4 * M * V ** 2)   # 3.1e-5
+    assert np.ptp(work) > 1.5 * M * V ** 2          # the cover reaches about 2 V
+
+
+def test_the_drives_dashpot_damps_at_its_rate():
+    r, M, k, c = _free_cover(0.1)
+    sig = r.chunk(RECORDS)
+    t = np.asarray(sig["time"])
+    e, vc = _exact(t, M, k, c)
+    amp = V / np.sqrt(k / M)
+    # First order in c dt / M = 2 zeta w0 dt = 3.1e-3 (the half-step
+    # dashpot); measured 1.52e-3 and 1.50e-3.
+    np.testing.assert_allclose(sig["drive_stretch"], e, rtol=0, atol=3e-3 * amp)
+    np.testing.assert_allclose(sig["cover_vx"], vc, rtol=0, atol=3e-3 * V)
+    np.testing.assert_allclose(sig["drive_force"], k * e + c * (V - vc), rtol=0,
+                               atol=3e-3 * k * amp)
+
+
+def test_a_stiff_critically_damped_spring_holds_the_cover_to_the_rigid_drives_path():
+    """The small cell at 12 mm/s, 40 records: a spring of period 100 dt at
+    critical damping against the rigid drive. The disks' force on the
+    cover stays within 3 % of the rigid drive's (measured 1.15 %, the
+    cover's start-up transient included), and once the start is over the
+    spring carries the disks' force: ``drive_force = -cover_force_x``
+    within 3 % (measured 1.02 %: a record's mean force against the
+    spring's at its end, while the force rises 2.5 % a record)."""
+    rigid = Runner(jg.build_system("small", velocity_mm_s=12), verbose=False).chunk(RECORDS)
+    s = jg.build_system("small", velocity_mm_s=12)
+    M, dt = s.spec["cover_mass"], s.spec["dt"]
+    w0 = 2 * np.pi / (100 * dt)
+    s = jg.build_system("small", velocity_mm_s=12, overrides=[
+        ("compliant_drive", 1), ("k_drive", M * w0 ** 2), ("c_drive", 2 * M * w0)])
+    sig = Runner(s, verbose=False).chunk(RECORDS)
+    a, b = np.asarray(rigid["cover_force_x"]), np.asarray(sig["cover_force_x"])
+    assert np.max(np.abs(a - b)) < 0.03 * np.max(np.abs(a))
+    late = slice(RECORDS // 2, None)
+    fx, fs = b[late], np.asarray(sig["drive_force"])[late]
+    assert np.max(np.abs(fs + fx)) < 0.03 * np.mean(np.abs(fx)), (fs, fx)
+    assert np.max(np.abs(sig["drive_stretch"])) < 0.01 * s.spec["d"]
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ([("k_drive", 1e12)], "k_drive must be <= 3.03e+09 dyn/cm for cover_mass = 0.552 g"),
+    ([("k_drive", 1e6), ("c_drive", 1e6)], "c_drive must be <= 2.604e+04 g/s"),
+])
+def test_a_drive_the_step_cannot_resolve_is_refused(overrides, message):
+    from jaxgran.engine import system as S
+    from jaxgran.model.params import ParameterError
+    with pytest.raises(ParameterError, match=message.replace("+", r"\+")):
+        S.make_spec("small", [("compliant_drive", 1), *overrides])
+    S.make_spec("small", overrides)                    # the rigid drive does not read them
