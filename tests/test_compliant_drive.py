@@ -16,6 +16,7 @@ in ``w0 dt``; the drive's dashpot sees the half-step velocity, first order
 in ``c dt / M`` (drive.py). On a real bed the drive is run against the
 rigid one: a stiff spring holds the cover to the anchor's path."""
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -155,3 +156,24 @@ def test_a_drive_the_step_cannot_resolve_is_refused(overrides, message):
     with pytest.raises(ParameterError, match=message.replace("+", r"\+")):
         S.make_spec("small", [("compliant_drive", 1), *overrides])
     S.make_spec("small", overrides)                    # the rigid drive does not read them
+
+
+def test_the_stick_slip_map_quick_judges_the_springs_force(tmp_path):
+    """experiments/stick_slip_map.py --quick: two springs on the small cell,
+    one sweep; jaxgran.analyze_file judges each system's drive_force, and a
+    0.02 s record is too short to judge: every cell undetermined, not
+    guessed."""
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "experiments" / "stick_slip_map.py"
+    spec = importlib.util.spec_from_file_location("stick_slip_map", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main([str(tmp_path), "--quick"]) == 0
+    out = json.loads((tmp_path / "stick_slip_map.json").read_text())
+    assert [c["k_drive"] for c in out["cells"]] == [1e4, 1e6]
+    assert {c["verdict"] for c in out["cells"]} == {"undetermined"}
+    assert all(s["force_signal"] == "drive_force" and s["short"] for s in out["systems"])
+    assert mod.cell_verdict(["stick-slip", "stick-slip", None]) == "stick-slip"
+    assert mod.cell_verdict(["stick-slip", "noise"]) == "mixed"
+    assert mod.cell_verdict([None, None, "noise"]) == "undetermined"

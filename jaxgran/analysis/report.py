@@ -16,7 +16,10 @@ Per system (units in the key names or stated here):
   ``short`` (True when fewer than one blade passage is recorded or fewer than
   64 records: the spectral verdict is then *undetermined*);
 * stress signal (the horizontal force the grains exert on the cover, resisting
-  its motion: ``-cover_force_x``, dyn): ``force_mean_dyn``, ``force_std_dyn``,
+  its motion: ``-cover_force_x``, dyn; under the compliant drive the drive
+  spring's force ``drive_force``, what a gauge in the drive measures:
+  ``force_signal`` names it, ``k_drive`` the spring), judged by the spectrum and
+  the slip detector below: ``force_mean_dyn``, ``force_std_dyn``,
   ``mu_eff`` (<-F_x> / |<F_y>|, :func:`jaxgran.analysis.sigstats.effective_friction`);
 * spectrum (:func:`jaxgran.analysis.spectra.characteristic_peak`, Hann window, linear
   detrend, AR(1) red-noise background, Sidak-corrected chi^2_2 test at
@@ -214,13 +217,19 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
         sp = r.specs[b]
         d, v = sp["d"], sp["cover_velocity"]
         spacing = sp["L"] / sp["n_blades"]
-        fx = -sig["cover_force_x"][b]
+        # The force judged: under the compliant drive the spring's, what a
+        # gauge in the drive measures (docs/model.md 1.7); else the force
+        # the grains exert against the cover's motion.
+        compliant = "drive_force" in sig
+        fx = sig["drive_force"][b] if compliant else -sig["cover_force_x"][b]
         n = valid_prefix(fx)
         t = sig["time"][b][:n]
         rdt = float(sp["dt"] * sp["record_every"])
         T = n * rdt
         row = dict(system=b, preset=sp.get("preset", ""), velocity_mm_s=10.0 * v,
                    seed=int(seeds[b]), N=sp["N"],
+                   force_signal="drive_force" if compliant else "-cover_force_x",
+                   k_drive=float(sp.get("k_drive", 0.0)) if compliant else None,
                    L_cm=sp["L"], h_cm=sp["h"], d_cm=d, n_blades=sp["n_blades"],
                    stopped=(r.stopped.get(b) or {}).get("reason"),
                    steady=steady_each[b],
@@ -240,7 +249,7 @@ def analyze_file(path, *, significance: float = 0.99, store: bool = True,
             row["record_judged"] = (rec.get("judged_each") or [None])[0]
             fy = sig["cover_force_y"][b][:n]
             row.update(force_mean_dyn=float(fx[:n].mean()), force_std_dyn=float(fx[:n].std()),
-                       mu_eff=float(effective_friction(-fx[:n], fy)),
+                       mu_eff=float(effective_friction(sig["cover_force_x"][b][:n], fy)),
                        cover_height_d=float(sig["cover_height"][b][:n].mean() / d))
             st, spectrum = spectrum_stats(fx[:n], rdt, significance=significance)
             hst, _ = spectrum_stats(sig["cover_height"][b][:n], rdt, significance=significance)
