@@ -315,7 +315,10 @@ def test_cli_quick_is_a_protocol_fit_with_both_posteriors(capsys, tmp_path):
     for k in names:
         lo, hi = info["box"][k]
         assert lo <= info["estimate"][k] <= hi and info["sd_log"][k] > 0
-        assert info["sd_log"][k] == info["bootstrap"]["sd_log"][k]
+        # The bootstrap's sd; for a parameter not pinned down, the wider of
+        # it and the linearised one (protocol_fit.pinned, docs/output.md).
+        boot, lin = info["bootstrap"]["sd_log"][k], info["linearised_sd_log"][k]
+        assert info["sd_log"][k] == (boot if info["identifiable"][k] else max(boot, lin))
         assert info["linearised_sd_log"][k] > 0
         for post in info["posterior"].values():
             q = post["quantiles"][k]
