@@ -37,3 +37,32 @@ def test_import_changes_nothing_and_configure_applies():
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["done"] == {"cpu_devices": 2, "cache_dir": None}
     assert out["devices"] == 2 and not out["cache"]
+
+
+def test_jax_md_imports_without_jraph_and_absl():
+    """jaxgran.model._jaxmd on a machine without jraph and absl (the GPU
+    target environment has neither): stand-ins serve jax_md.partition's
+    module-level imports, are taken out after, and the neighbour list
+    works. Run in a fresh interpreter with both hidden from the import
+    system."""
+    import subprocess
+    import sys
+    code = """
+import importlib.abc, sys
+class Hide(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split('.')[0] in ('jraph', 'absl'):
+            raise ModuleNotFoundError(name)
+sys.meta_path.insert(0, Hide())
+import jax.numpy as jnp
+from jaxgran.model._jaxmd import partition, space
+assert 'jraph' not in sys.modules and 'absl' not in sys.modules
+disp, _ = space.periodic_general(jnp.array([1.0, 1.0]), fractional_coordinates=True)
+fn = partition.neighbor_list(disp, jnp.array([1.0, 1.0]), 0.3, format=partition.Dense)
+nbrs = fn.allocate(jnp.array([[0.1, 0.1], [0.2, 0.1], [0.7, 0.7]]))
+assert int((nbrs.idx[0] < 3).sum()) == 1, nbrs.idx
+print('ok')
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
