@@ -25,6 +25,7 @@ import pytest
 
 import jaxgran as jg
 from jaxgran.engine.runner import Runner
+from jaxgran.viz import stick_slip as SS
 
 V = 1.2                       # cm/s
 PERIOD_STEPS = 400            # the spring's period in time steps
@@ -174,6 +175,50 @@ def test_the_stick_slip_map_quick_judges_the_springs_force(tmp_path):
     assert [c["k_drive"] for c in out["cells"]] == [1e4, 1e6]
     assert {c["verdict"] for c in out["cells"]} == {"undetermined"}
     assert all(s["force_signal"] == "drive_force" and s["short"] for s in out["systems"])
-    assert mod.cell_verdict(["stick-slip", "stick-slip", None]) == "stick-slip"
-    assert mod.cell_verdict(["stick-slip", "noise"]) == "mixed"
-    assert mod.cell_verdict([None, None, "noise"]) == "undetermined"
+    assert (tmp_path / "stick_slip_map.png").stat().st_size > 0
+    assert out["laws"] == {"kind": None, "n_systems": 0}
+    assert SS.cell_verdict(["stick-slip", "stick-slip", None]) == "stick-slip"
+    assert SS.cell_verdict(["stick-slip", "noise"]) == "mixed"
+    assert SS.cell_verdict([None, None, "noise"]) == "undetermined"
+
+
+def _sawtooth_row(k, v_mm_s, drop, *, dt=1e-4, T=2.0, noise=0.02, seed=0):
+    """A spring-slider's force record: loads at k v while it sticks, drops
+    ``drop`` in one record when it slips (period drop / (k v)), small
+    Gaussian noise; its row as the map writes one."""
+    from jaxgran.analysis.slips import slip_statistics
+    kv = k * v_mm_s / 10.0
+    t = np.arange(int(T / dt)) * dt
+    f = 1000.0 + (kv * t) % drop + noise * np.random.default_rng(seed).standard_normal(len(t))
+    st = slip_statistics(f, dt)
+    return dict(k_drive=k, velocity_mm_s=v_mm_s, K=0.0, zeta=0.0, seed=seed, kind="stick-slip",
+                **{key: st[key] for key in ("slip_size_median_dyn", "slip_interval_s",
+                                            "loading_rate_dyn_s")})
+
+
+def test_the_spring_slider_laws_of_an_exact_sawtooth():
+    """A record that loads at k v and drops by Delta F gives loading / (k v)
+    = 1 and interval / (Delta F / (k v)) = 1 (to the record's step), and its
+    frequency k v / Delta F goes as v^1 over two rates; a map with no slip
+    kinds has no laws."""
+    rows = [_sawtooth_row(1e4, v, 50.0, seed=i) for i, v in enumerate((2.0, 6.0))]
+    laws = SS.spring_slider_laws(rows + [dict(rows[0], kind="noise", velocity_mm_s=30.0)])
+    assert laws["kind"] == "stick-slip" and laws["n_systems"] == 2
+    assert laws["loading_over_kv_median"] == pytest.approx(1.0, rel=1e-3)
+    assert laws["interval_over_spring_slider_median"] == pytest.approx(1.0, rel=2e-2)
+    (p,) = laws["frequency_power"]
+    assert p["velocities_mm_s"] == [2.0, 6.0] and p["power"] == pytest.approx(1.0, abs=2e-2)
+    assert SS.spring_slider_laws([dict(rows[0], kind="noise")]) == dict(kind=None, n_systems=0)
+    inter = SS.spring_slider_laws([dict(rows[0], kind="intermittent slips")])
+    assert inter["kind"] == "intermittent slips" and inter["frequency_power"] == []
+
+
+def test_the_map_refuses_a_bad_grid(tmp_path):
+    from jaxgran.model.params import ParameterError
+    for bad, msg in ((dict(preset="nope"), "unknown preset"),
+                     (dict(k_drive=[]), "k_drive needs"),
+                     (dict(velocities_mm_s=[-1.0]), "velocities_mm_s needs"),
+                     (dict(seeds=[0, 0]), "seeds must be distinct"),
+                     (dict(surrogates=-1), "surrogates must be")):
+        with pytest.raises(ParameterError, match=msg):
+            SS.stick_slip_map(tmp_path, **{"preset": "small", **bad})

@@ -17,9 +17,9 @@ nbclient = pytest.importorskip("nbclient")
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("[0-9][0-9]_*.py"))
 
 
-def test_three_notebooks():
+def test_four_notebooks():
     assert [p.name for p in NOTEBOOKS] == ["01_quickstart.py", "02_sweeps_and_spectra.py",
-                                           "03_calibration.py"]
+                                           "03_calibration.py", "04_stick_slip.py"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
