@@ -1,40 +1,17 @@
-"""A batch over JAX's multi-process runtime (jax.distributed): two local
-processes of one CPU device each run one sharded batch with ``jaxgran.run``
-(no output file), and the signals equal those of one process sharding the
-same batch over two local devices. Gloo carries the host gathers
-(io.host.to_host)."""
+"""Sweeps over JAX's multi-process runtime (jax.distributed) from the command
+line (docs/scaling.md): local processes of one CPU device each, started as a
+cluster starts them (--coordinator, --num-processes, --process-id). The file
+a job writes equals the one-process file bit for bit (its batch padded to the
+job's devices); a killed process stops the job with one line, and --resume
+completes it. Gloo carries the host gathers (io.host.to_host)."""
 
-import json
 import os
 import socket
 import subprocess
 import sys
 
 import numpy as np
-
-import jaxgran
-from jaxgran.engine.runner import Runner
-
-N_REC = 20
-
-WORKER = r"""
-import json, sys
-import jaxgran
-import jax
-jax.config.update("jax_cpu_collectives_implementation", "gloo")
-jax.distributed.initialize(coordinator_address=sys.argv[1], num_processes=2,
-                           process_id=int(sys.argv[2]))
-from jaxgran.engine.runner import Runner
-s = jaxgran.build_sweep(["small"], [8, 120], verbose=False)
-assert Runner(s, verbose=False).n_devices == 2 and jax.local_device_count() == 1
-n = int(sys.argv[3])
-rec = s.config.record_every
-res = jaxgran.run(s, duration=(n - 0.5) * rec * s.spec["dt"], chunk_steps=n * rec,
-                  progress=False, verbose=False)
-assert res.final_state["pos"].shape[0] == 2
-if jax.process_index() == 0:
-    print("SIGNALS " + json.dumps({k: v.tolist() for k, v in res.signals.items()}), flush=True)
-"""
+import pytest
 
 
 def _free_port():
@@ -43,23 +20,107 @@ def _free_port():
         return s.getsockname()[1]
 
 
-def test_two_processes_equal_one():
-    # The reference first: it also settles the packings into the test cache,
-    # so the two workers only read it.
-    system = jaxgran.build_sweep(["small"], [8, 120], verbose=False)
-    ref = Runner(system, verbose=False).chunk(N_REC)
-    assert np.all(np.isfinite(ref["cover_force_x"])) and np.ptp(ref["cover_force_x"]) > 0
-    addr = f"localhost:{_free_port()}"
+# --- the command line over several processes (issue 33) -------------------------
+
+# Three systems: a batch that divides neither 2 nor 4 devices, so both jobs pad.
+SWEEP = ["sweep", "--presets", "small", "--velocities", "8,30,120", "--warmup", "0.001",
+         "--chunk-steps", "200", "--save-every", "0.01", "--quiet"]
+
+
+def _h5_arrays(path):
+    import h5py
+    out = {}
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda k, v: out.__setitem__(k, v[()]) if isinstance(v, h5py.Dataset)
+                     else None)
+        attrs = {k: str(v) for k, v in f.attrs.items()}
+    return out, attrs
+
+
+def _assert_same_file(a, b):
+    """Every dataset and attribute of ``a`` equals ``b``'s, bit for bit
+    (NaN where NaN): signals, frames, final state, the systems table; the
+    time of creation aside."""
+    (A, aa), (B, ba) = _h5_arrays(a), _h5_arrays(b)
+    assert sorted(A) == sorted(B)
+    aa.pop("created"), ba.pop("created")          # when each file was made
+    assert aa == ba
+    for k in A:
+        x, y = A[k], B[k]
+        if np.asarray(x).dtype.kind in "fc":
+            np.testing.assert_array_equal(x, y, err_msg=k)
+        else:
+            assert np.array_equal(x, y), k
+
+
+def _job(args, n, *, env):
+    port = str(_free_port())
+    return [subprocess.Popen([sys.executable, "-m", "jaxgran.cli", *args, "--coordinator",
+                              f"localhost:{port}", "--num-processes", str(n), "--process-id",
+                              str(i)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True) for i in range(n)]
+
+
+def _finish(procs, timeout=600):
+    outs = [p.communicate(timeout=timeout) for p in procs]
+    return [(p.returncode,) + o for p, o in zip(procs, outs)]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The one-process file of the sweep (it also settles the packings into
+    the test cache, which the jobs then read)."""
     env = dict(os.environ, JAXGRAN_CPU_DEVICES="1")
-    procs = [subprocess.Popen([sys.executable, "-c", WORKER, addr, str(i), str(N_REC)], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for i in range(2)]
-    outs = [p.communicate(timeout=600) for p in procs]
-    for p, (out, err) in zip(procs, outs):
-        assert p.returncode == 0, err[-3000:]
-    line = [ln for ln in outs[0][0].splitlines() if ln.startswith("SIGNALS ")]
-    assert len(line) == 1, outs[0][0][-2000:]
-    got = json.loads(line[0][len("SIGNALS "):])
-    assert got.keys() == ref.keys()
-    for k in ref:
-        np.testing.assert_allclose(np.asarray(got[k]), ref[k], rtol=1e-6, atol=1e-12, err_msg=k)
+    out = tmp_path_factory.mktemp("one") / "one.h5"
+    r = subprocess.run([sys.executable, "-m", "jaxgran.cli", *SWEEP, "--duration", "0.03",
+                        "--out", str(out)], env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return out
+
+
+def test_four_processes_write_the_one_process_file(reference, tmp_path):
+    """`jaxgran sweep` as a job of 4 processes (one CPU device each): the
+    batch of 3 is padded to 4, process 0 writes, and the file equals the
+    one-process file bit for bit."""
+    env = dict(os.environ, JAXGRAN_CPU_DEVICES="1")
+    out = tmp_path / "four.h5"
+    res = _finish(_job([*SWEEP, "--duration", "0.03", "--out", str(out)], 4, env=env))
+    for i, (rc, so, se) in enumerate(res):
+        assert rc == 0, (i, se[-3000:])
+    # Only process 0 speaks (Gloo's own connection line aside, from C++).
+    said = [[ln for ln in r[1].splitlines() if not ln.startswith("[Gloo]")] for r in res]
+    assert "wrote" in res[0][1] and not any(said[1:]), said
+    _assert_same_file(reference, out)
+
+
+def test_a_killed_process_stops_the_job_in_one_line_and_resume_completes_it(reference,
+                                                                            tmp_path):
+    """Kill one process of a 2-process job mid-run: the other stops within
+    a minute with one line (exit 3), the output and its checkpoint agree;
+    the same command with --resume, again as 2 processes, completes a file
+    equal to the one-process file of the whole run."""
+    import signal
+    import time
+    env = dict(os.environ, JAXGRAN_CPU_DEVICES="1")
+    out = tmp_path / "two.h5"
+    args = [*SWEEP, "--duration", "0.03", "--out", str(out)]
+    procs = _job(args, 2, env=env)
+    ckpt = out.with_name(out.name + ".ckpt.npz")
+    t0 = time.monotonic()
+    while not ckpt.exists() and procs[0].poll() is None and time.monotonic() - t0 < 600:
+        time.sleep(0.2)
+    assert procs[0].poll() is None, "the job ended before it could be killed"
+    procs[1].send_signal(signal.SIGKILL)
+    t_kill = time.monotonic()
+    so, se = procs[0].communicate(timeout=120)
+    waited = time.monotonic() - t_kill
+    procs[1].wait(timeout=60)
+    assert procs[0].returncode == 3, se[-3000:]
+    assert waited < 60
+    lines = [ln for ln in se.splitlines() if ln.strip()]
+    assert lines[-1].startswith("jaxgran: process 0 of 2:") and "--resume" in lines[-1], se[-2000:]
+    assert not any("Traceback" in ln or "Check failure" in ln for ln in lines), se[-2000:]
+    assert ckpt.exists()
+    res = _finish(_job([*args, "--resume"], 2, env=env))
+    assert [r[0] for r in res] == [0, 0], res[0][2][-3000:] + res[1][2][-3000:]
+    _assert_same_file(reference, out)

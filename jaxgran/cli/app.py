@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import re
 import signal
 import sys
 import threading
@@ -36,6 +37,89 @@ def main(argv=None):
     if args.cmd is None:
         ap.print_help()
         return 2
+    if hasattr(args, "process_id") and os.environ.get(_SUPERVISED) != "1":
+        from jaxgran.engine.runtime import process_settings
+        try:
+            settings = process_settings(coordinator=args.coordinator,
+                                        num_processes=args.num_processes,
+                                        process_id=args.process_id)
+        except ValueError as e:             # ParameterError: bad input, one line
+            print(f"jaxgran: error: {e}", file=sys.stderr)
+            return 2
+        if settings is not None and settings.get("num_processes", 2) > 1:
+            return _supervise(sys.argv[1:] if argv is None else list(argv), settings)
+    status = _command(args)
+    if status != 0 and hasattr(args, "process_id"):
+        from jaxgran.engine.runtime import in_job, quit_job
+        if in_job():
+            # JAX's exit would wait at its shutdown barrier for peers that
+            # are stopping too, then abort with a stack trace.
+            quit_job(status)
+    return status
+
+
+# Set in the environment of the process that does a job's work under the
+# supervisor below.
+_SUPERVISED = "JAXGRAN_SUPERVISED"
+# The first line of a C++ check failure (glog/absl: "F1225 14:23:57.298880
+# 24056 client.h:80] ..."): what JAX's coordination agent prints before it
+# aborts the process when the job lost a peer.
+_FATAL = re.compile(r"^F\d{4} \d\d:\d\d:\d\d\.\d+ +\d+ [^\]]+\] ")
+_OURS = "jaxgran: process "
+
+
+def _supervise(argv, settings) -> int:
+    """Run this command of a multi-process job in a child process and pass
+    its output through, so that the job's end on a lost process is one
+    line: when JAX's coordination agent aborts the child (the job lost a
+    peer: its heartbeats stopped, or the coordinator went away), its check
+    failure and stack trace are replaced by jaxgran's line, and the status
+    is 3. SIGTERM (a scheduler's end of job) is passed on; Ctrl-C reaches
+    the child from the terminal."""
+    import subprocess
+    env = dict(os.environ, **{_SUPERVISED: "1"})
+    child = subprocess.Popen([sys.executable, "-m", "jaxgran.cli", *argv], env=env,
+                             stderr=subprocess.PIPE, text=True, errors="replace", bufsize=1,
+                             preexec_fn=_die_with_parent)
+    old = {sig: signal.signal(sig, handler) for sig, handler in (
+        (signal.SIGTERM, lambda s, f: child.send_signal(s)), (signal.SIGINT, lambda s, f: None))}
+    fatal, said = None, False
+    try:
+        for line in child.stderr:
+            if fatal is None and _FATAL.match(line):
+                fatal = line
+            if fatal is None:
+                said |= line.lstrip().startswith(_OURS)
+                sys.stderr.write(line)
+                sys.stderr.flush()
+        rc = child.wait()
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+    if rc < 0 and fatal is not None:
+        if not said:
+            why = fatal.split("absl::Status: ", 1)[-1].split(". ")[0].strip()
+            who = settings.get("process_id", os.environ.get("SLURM_PROCID", "?"))
+            n = settings.get("num_processes", os.environ.get("SLURM_STEP_NUM_TASKS", "?"))
+            print(f"\n{_OURS}{who} of {n}: the job lost a process (JAX's coordination "
+                  f"service: {why[:200]}); stopping; what was written so far is kept (the "
+                  "output and its checkpoint agree); run the same command again with --resume",
+                  file=sys.stderr)
+        return 3
+    return 128 - rc if rc < 0 else rc
+
+
+def _die_with_parent():
+    # Linux: the child is killed when its supervisor is (a kill of the
+    # process that the scheduler or the user sees stops the work too).
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _command(args) -> int:
     # Past the parser: the package, JAX with it, is needed from here on.
     from jaxgran.engine.batching import batch_mode
     from jaxgran.engine.runner import RunInterrupted, SimulationError
@@ -47,8 +131,14 @@ def main(argv=None):
         old_term, installed = signal.signal(signal.SIGTERM, _terminate_now(args)), True
     try:
         ensure_configured()  # devices and compilation cache (jaxgran.engine.runtime)
+        if hasattr(args, "process_id"):
+            _join_job(args)  # before anything starts JAX's backends
         batch_mode()        # a bad JAXGRAN_BATCH is refused before any work
-        return importlib.import_module(f"jaxgran.cli.{args.cmd}").command(args)
+        status = importlib.import_module(f"jaxgran.cli.{args.cmd}").command(args)
+        if hasattr(args, "process_id"):
+            from jaxgran.engine.runtime import leave_job
+            leave_job(ok=status == 0)
+        return status
     except (ParameterError, OutputExistsError, FileNotFoundError) as e:
         print(f"jaxgran: error: {e}", file=sys.stderr)
         return 2
@@ -71,9 +161,39 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f"\njaxgran: interrupted (SIGINT){_resume_hint(args)}", file=sys.stderr)
         return 130
+    except Exception as e:
+        # In a multi-process job a collective that lost its peer (Gloo's
+        # "connection reset") is the job's end, not a bug: one line.
+        from jaxgran.engine.runtime import in_job, lost_peer_message
+        if not (hasattr(args, "process_id") and in_job()):
+            raise
+        msg = lost_peer_message(e)
+        if msg is None:
+            import traceback
+            traceback.print_exc()
+            return 1
+        print(f"\njaxgran: {msg}", file=sys.stderr)
+        return 3
     finally:
+        if hasattr(args, "process_id"):
+            from jaxgran.engine.runtime import leave_job
+            leave_job(ok=False)     # (after a success: already left)
         if installed:   # (None: a handler not set from Python; the default stands in)
             signal.signal(signal.SIGTERM, signal.SIG_DFL if old_term is None else old_term)
+
+
+def _join_job(args):
+    """Join the multi-process job that the options, the environment or SLURM
+    describe (jaxgran.engine.runtime.start_processes). Only process 0 prints
+    its progress and results and writes the files; the others' errors still
+    reach their stderr."""
+    from jaxgran.engine.runtime import process_settings, start_processes
+    index, _ = start_processes(process_settings(
+        coordinator=args.coordinator, num_processes=args.num_processes,
+        process_id=args.process_id))
+    if index != 0:
+        args.quiet = True
+        sys.stdout = open(os.devnull, "w")
 
 
 def _terminate_now(args):

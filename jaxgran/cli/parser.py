@@ -91,6 +91,18 @@ def _add_run_args(p, *, duration, chunk, frame_steps):
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _add_process_args(p):
+    """A multi-process job (jax.distributed): run and sweep. Under SLURM
+    (``srun``) none is needed: the job step's environment says it."""
+    g = p.add_argument_group("multi-process job (docs/scaling.md)")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="address of process 0 of the job (or JAXGRAN_COORDINATOR)")
+    g.add_argument("--num-processes", default=None, metavar="N",
+                   help="processes in the job (or JAXGRAN_NUM_PROCESSES)")
+    g.add_argument("--process-id", default=None, metavar="I",
+                   help="this process's index, 0..N-1 (or JAXGRAN_PROCESS_ID); 0 writes the files")
+
+
 def _add_frames_args(p):
     """The saved frames of one system of a file: animate and export."""
     p.add_argument("file", metavar="FILE.h5")
@@ -110,6 +122,7 @@ def build_parser():
                        f"{DEFAULT_DURATION:g} s recorded).")
     _add_system_args(r)
     _add_run_args(r, duration=DEFAULT_DURATION, chunk=10000, frame_steps=10000)
+    _add_process_args(r)
 
     sw = sub.add_parser("sweep", help="run a grid of presets x cover velocities as one vmapped batch",
                         description="Every (preset, velocity) pair of the grid as one system of a "
@@ -131,6 +144,7 @@ def build_parser():
                     help="replicates: every (preset, velocity) once on each of these packing "
                     "seeds (instead of --seed); the file's /systems table holds each system's seed")
     _add_run_args(sw, duration=None, chunk=2000, frame_steps=2000)
+    _add_process_args(sw)
     sw.add_argument("--stop-on-failure", action="store_true",
                     help="stop the whole sweep when one system fails a check")
     sw.add_argument("--passages", type=float, default=None, metavar="P",

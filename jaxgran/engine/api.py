@@ -29,8 +29,9 @@ from jaxgran.model import params as P
 from jaxgran.engine import system as S
 from jaxgran.io.save import Save
 from jaxgran.engine.runner import Runner, plan_run, restore_state
+from jaxgran.engine.batching import pad_batch, padding_for_processes
 from jaxgran.analysis.steady import steady_report
-from jaxgran.io.host import to_host
+from jaxgran.io.host import barrier, is_main
 from jaxgran.io.result import Result, load, valid_prefix
 from jaxgran.analysis.sigstats import effective_friction
 from jaxgran.engine import packing
@@ -96,10 +97,6 @@ def print_diagnostics(specs, file=None):
         for w in warns:
             print(f"  WARNING: {w}", file=file)
     file.flush()
-
-
-def _state_host(system):
-    return {k: to_host(v) for k, v in system.state.__dict__.items()}
 
 
 def complete_result(out, n_main: int, *, verbose: bool = True) -> Result:
@@ -180,7 +177,16 @@ def _run(system, stack, o: RunOptions):
     # remat: the differentiable advance, each rebuild block checkpointed
     # (the same records as the forward one).
     policy = Differentiable(remat=True) if o.remat else Forward()
-    runner = Runner(system, policy=policy, verbose=verbose, keep_going=o.keep_going)
+    n_real = system.size
+    n_pad = padding_for_processes(n_real) if system.batched else 0
+    if n_pad:
+        system = pad_batch(system, n_pad)
+        if verbose:
+            print(f"batch of {n_real} padded with {n_pad} copies of its last member to "
+                  f"{system.size} = a multiple of the job's {jax.device_count()} devices",
+                  flush=True)
+    runner = Runner(system, policy=policy, verbose=verbose, keep_going=o.keep_going,
+                    n_real=n_real)
     if verbose and runner.n_devices > 1:
         print(f"batch of {system.size} sharded over {runner.n_devices} devices "
               f"({jax.devices()[0].platform})", flush=True)
@@ -191,8 +197,9 @@ def _run(system, stack, o: RunOptions):
     if out is not None:
         out = Path(out)
         ckpt = jio.checkpoint_path(out)
-        writer = stack.enter_context(jio.H5Writer(out, specs, system.seeds, batched=system.batched,
-                                                  overwrite=o.overwrite, resume=resume))
+        writer = stack.enter_context(jio.open_writer(out, specs, system.seeds[:n_real],
+                                                     batched=system.batched,
+                                                     overwrite=o.overwrite, resume=resume))
         if resume and not ckpt.exists():
             if jio.is_complete(out):
                 return complete_result(out, plan.n_main, verbose=verbose)
@@ -216,23 +223,37 @@ def _run(system, stack, o: RunOptions):
     sig = cat(collected["signals"])
     warm = cat(collected["warmup"])
     traj = jio.stack_frames(collected["frames"], batched=system.batched)
-    if resume:
-        # Only this process's chunks are in memory: the rest is in the file.
+
+    def from_file():
+        # Only this sitting's chunks are in memory: the rest is in the file.
         data = jio.read(out)
-        sig = data.get("signals", sig)
-        warm = data.get("warmup", warm)
-        traj = data.get("snapshots", traj)
+        return (data.get("signals", sig), data.get("warmup", warm),
+                data.get("snapshots", traj))
+    if resume and is_main():
+        sig, warm, traj = from_file()
     steady = steady_report(warm)
-    final = _state_host(system)
+    final = runner.real_state()
+    stopped = {b: v for b, v in runner.stopped.items() if b < n_real}
     if writer is not None:
         writer.finish(final, {"steady_json": json.dumps(steady),
                               "stopped_json": json.dumps(runner.stopped_json())})
-        ckpt.unlink(missing_ok=True)
+        if is_main():
+            ckpt.unlink(missing_ok=True)
+        # The other processes read the file only once it is written.
+        barrier(f"jaxgran-written:{out}")
+        if resume and not is_main():
+            sig, warm, traj = from_file()
+            steady = steady_report(warm)
+    if n_pad:
+        cut = lambda x: x[:n_real]
+        system = _dc.replace(system, params=jax.tree_util.tree_map(cut, system.params),
+                             state=jax.tree_util.tree_map(cut, system.state), specs=specs,
+                             seeds=system.seeds[:n_real], cover_y0=system.cover_y0[:n_real])
     if verbose:
-        summary(sig, steady, specs, batched=system.batched, stopped=runner.stopped,
+        summary(sig, steady, specs, batched=system.batched, stopped=stopped,
                 warmup=warmup, warmup_is_default=o.warmup_is_default)
     return Result(signals=sig, warmup=warm, steady=steady, path=str(out) if out else None,
-                  specs=specs, final_state=final, trajectory=traj, stopped=dict(runner.stopped),
+                  specs=specs, final_state=final, trajectory=traj, stopped=stopped,
                   system=system)
 
 

@@ -57,6 +57,37 @@ def batch_sharding(batch: int):
     return NamedSharding(mesh, PartitionSpec("batch"))
 
 
+def padding_for_processes(batch: int) -> int:
+    """How many members a batch of ``batch`` needs appended so that it
+    shards over every device of a multi-process job (jax.distributed: a
+    process whose devices held no member could not take part). 0 in one
+    process, where the batch keeps the largest device count that divides
+    it."""
+    if jax.process_count() == 1:
+        return 0
+    return -batch % jax.device_count()
+
+
+def pad_batch(system, n_pad: int):
+    """``system`` (a batched engine System) with ``n_pad`` copies of its last
+    member appended: its parameters, state, spec, seed and cover height.
+    The members are independent (``over_batch``), so the copies change no
+    real member's records; the Runner (``n_real``) never writes or returns
+    them."""
+    import dataclasses
+    if n_pad == 0:
+        return system
+    tail = lambda x: jax.numpy.concatenate(
+        [x, jax.numpy.broadcast_to(x[-1:], (n_pad,) + x.shape[1:])])
+    return dataclasses.replace(
+        system, params=jax.tree_util.tree_map(tail, system.params),
+        state=jax.tree_util.tree_map(tail, system.state),
+        specs=list(system.specs) + [system.specs[-1]] * n_pad,
+        seeds=list(system.seeds) + [system.seeds[-1]] * n_pad,
+        cover_y0=(list(system.cover_y0) + [system.cover_y0[-1]] * n_pad
+                  if len(system.cover_y0) else system.cover_y0))
+
+
 def place(tree, sharding):
     """``tree`` laid out along ``sharding`` (unchanged for None)."""
     return tree if sharding is None else jax.device_put(tree, sharding)

@@ -30,7 +30,7 @@ import numpy as np
 
 from jaxgran.model._jaxmd import partition
 from jaxgran.engine.programs import shared_program
-from jaxgran.io.host import to_host
+from jaxgran.io.host import is_main, to_host
 from jaxgran.io.progress import Progress
 from jaxgran.engine.batching import batch_mode, batch_sharding, over_batch, place
 from jaxgran.model.cell import cell_top
@@ -165,10 +165,15 @@ class Runner:
     or ``advance.Differentiable``); the same records to rounding."""
 
     def __init__(self, system, *, policy: Policy = Forward(), verbose: bool = True,
-                 keep_going: bool = False, shard: bool = True):
+                 keep_going: bool = False, shard: bool = True, n_real: int | None = None):
         self.system = system
+        # The batch's first n_real members are the run's; the rest pad it to
+        # a multiple of the job's devices (pad_batch): copies of the last
+        # real member, advanced alongside and never written or returned.
+        self.n_real = system.size if n_real is None else int(n_real)
         self.policy = policy
-        self.verbose = verbose
+        # (One process of a multi-process job speaks for all.)
+        self.verbose = verbose and is_main()
         # keep_going (batches only): a system that fails a check is stopped
         # (its records become NaN, its slot recomputes a copy of a healthy
         # member so the batch keeps its shape) and the others go on.
@@ -336,7 +341,7 @@ class Runner:
                 for b, (step, msg) in fails.items():
                     new[b] = dict(step=int(step), time=float(step * sysm.specs[b]["dt"]),
                                   reason=msg)
-                    if self.verbose:
+                    if self.verbose and b < self.n_real:
                         sp = sysm.specs[b]
                         print(f"\n  system {b} [{sp.get('preset', '?')}, v = "
                               f"{10 * sp['cover_velocity']:g} mm/s] stopped: "
@@ -372,12 +377,36 @@ class Runner:
         return sig
 
     def stopped_json(self) -> dict:
-        """The stopped systems keyed by str(index), as JSON stores them."""
-        return {str(b): v for b, v in self.stopped.items()}
+        """The stopped (real) systems keyed by str(index), as JSON stores them."""
+        return {str(b): v for b, v in self.stopped.items() if b < self.n_real}
+
+    def real(self, tree: dict) -> dict:
+        """Host arrays with a leading batch axis cut to the real members."""
+        if not self.system.batched or self.n_real == self.system.size:
+            return tree
+        return {k: v[:self.n_real] for k, v in tree.items()}
+
+    def real_state(self) -> dict:
+        """The real members' state as host arrays (every process gathers)."""
+        return self.real({k: to_host(v) for k, v in self.system.state.__dict__.items()})
+
+    def _fingerprint(self) -> str:
+        from jaxgran.io import hdf5 as jio
+        n = self.n_real
+        return jio.run_fingerprint(self.system.specs[:n], self.system.seeds[:n])
+
+    def repad(self):
+        """Make the padding members copies of the last real one again (after
+        a restore or a stop changed it)."""
+        sysm, n = self.system, self.n_real
+        if not sysm.batched or n == sysm.size:
+            return
+        fill = lambda x: x.at[n:].set(jnp.broadcast_to(x[n - 1], (sysm.size - n,) + x.shape[1:]))
+        sysm.params = self._place(jax.tree_util.tree_map(fill, sysm.params))
+        sysm.state = self._place(jax.tree_util.tree_map(fill, sysm.state))
 
     def _checkpoint_meta(self, plan: Plan, save, done: dict) -> dict:
-        from jaxgran.io import hdf5 as jio
-        return dict(run=jio.run_fingerprint(self.system.specs, self.system.seeds),
+        return dict(run=self._fingerprint(),
                     done=done, n_warm=plan.n_warm, n_main=plan.n_main, chunk=plan.chunk,
                     save_every_records=plan.every, save_fields=list(save.fields),
                     save_final=save.final, stopped=self.stopped_json(),
@@ -392,10 +421,11 @@ class Runner:
         from jaxgran.io import hdf5 as jio
         st, meta = jio.load_checkpoint(ckpt)
         sysm = self.system
-        run = jio.run_fingerprint(sysm.specs, sysm.seeds)
+        run = self._fingerprint()
+        real_shape = ((self.n_real,) if sysm.batched else ()) + tuple(sysm.state.pos.shape[
+            1 if sysm.batched else 0:])
         # (Checkpoints older than the fingerprint are checked by shape only.)
-        if (meta.get("run", run) != run
-                or tuple(np.shape(st.get("pos"))) != tuple(sysm.state.pos.shape)):
+        if (meta.get("run", run) != run or tuple(np.shape(st.get("pos"))) != real_shape):
             raise P.ParameterError(
                 f"--resume: {ckpt} is the checkpoint of another run (other parameters, seeds or "
                 f"disk counts than {writer.path}): delete it and rerun with --overwrite")
@@ -416,18 +446,25 @@ class Runner:
                 f"{saved[0]} records of {saved[1]}; asked: every {plan.every} of "
                 f"{list(save.fields)})")
         done = meta["done"]
+        if sysm.batched and self.n_real < sysm.size:
+            # The checkpoint holds the real members only (its job may have
+            # had another device count): pad it as this job's batch is.
+            st = {k: np.concatenate([v, np.repeat(v[-1:], sysm.size - self.n_real, axis=0)])
+                  for k, v in st.items()}
         # With the capacity it may have grown to before the kill.
         restore_state(sysm, st)
         self._setup()
         self.set_cadence(meta.get("rebuild_every", sysm.config.rebuild_every))
         self.restore_stopped(meta.get("stopped", {}))
+        self.repad()
         # A kill between an append and its checkpoint leaves one chunk (and
-        # frame) too many: cut the file back.
+        # frame) too many: cut the file back (the main process; the others
+        # do not read the file until it is written).
         want = dict(done, snapshots=save.n_frames(done["signals"], plan.n_main, plan.every))
         writer.truncate(want)
         # A file shorter than its checkpoint (an older copy put back, a file
         # from another run) would be continued with a gap.
-        have = jio.record_counts(writer.path, sysm.batched)
+        have = jio.record_counts(writer.path, sysm.batched) if is_main() else want
         if have != want:
             raise P.ParameterError(
                 f"--resume: {ckpt} is ahead of {writer.path} (the checkpoint has {want}, the file "
@@ -468,11 +505,13 @@ class Runner:
                         # Cut the chunk at the next frame: frames do not
                         # depend on the chunk length.
                         k = min(k, plan.every - done[phase] % plan.every)
-                    sig = self.chunk(k)
+                    sig = self.real(self.chunk(k))
                     done[phase] += k
                     fr = None
                     if phase == "signals" and save.is_frame(done[phase], n_total, plan.every):
                         fr = frame(sysm, save.fields, self.stopped)
+                        fr = dict(self.real({k: v for k, v in fr.items() if k != "time"}),
+                                  time=fr["time"][:self.n_real] if sysm.batched else fr["time"])
                         out["frames"].append(fr)
                     if writer is not None:
                         writer.append_signals(phase, sig)
@@ -485,7 +524,7 @@ class Runner:
                     stopping = stop.received
                     if checkpoint is not None and (since >= plan.chunk or done[phase] == n_total
                                                    or stopping is not None):
-                        jio.save_checkpoint(checkpoint, sysm.state,
+                        jio.save_checkpoint(checkpoint, self.real_state(),
                                             self._checkpoint_meta(plan, save, done))
                         since = 0
                     fx = sig["cover_force_x"]

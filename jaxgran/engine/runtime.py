@@ -243,3 +243,215 @@ def ensure_configured() -> dict | None:
     if _state["configured"] is None and os.environ.get("JAXGRAN_AUTO_CONFIGURE", "1") != "0":
         configure()
     return _state["configured"]
+
+
+# How long a process may stay silent before JAX's coordination service calls
+# it dead and stops the job (JAX's default is 100 s): a process that dies
+# takes the job down within a minute, not at the next collective's timeout.
+HEARTBEAT_S = 20
+# How long the processes wait for each other to join at the start.
+JOIN_TIMEOUT_S = 120
+
+_ENV = {"coordinator": "JAXGRAN_COORDINATOR", "num_processes": "JAXGRAN_NUM_PROCESSES",
+        "process_id": "JAXGRAN_PROCESS_ID"}
+
+
+def _slurm_tasks() -> int:
+    """The task count of the SLURM job step this process runs in (``srun``), 0
+    outside one."""
+    try:
+        return int(os.environ.get("SLURM_STEP_NUM_TASKS", "0"))
+    except ValueError:
+        return 0
+
+
+def process_settings(*, coordinator=None, num_processes=None, process_id=None) -> dict | None:
+    """The multi-process job this process belongs to, from the arguments, else
+    ``JAXGRAN_COORDINATOR`` / ``JAXGRAN_NUM_PROCESSES`` / ``JAXGRAN_PROCESS_ID``,
+    else a SLURM job step of several tasks (``{"slurm": True}``: JAX reads
+    the rest from SLURM's environment); None for a process on its own.
+    ParameterError (one line) for an incomplete or malformed set. Loads no
+    JAX (the command line's supervisor calls it)."""
+    def ParameterError(msg):
+        from jaxgran.model.params import ParameterError as E
+        return E(msg)
+    given = dict(coordinator=coordinator, num_processes=num_processes, process_id=process_id)
+    for k, var in _ENV.items():
+        if given[k] is None and os.environ.get(var, "").strip():
+            given[k] = os.environ[var].strip()
+    if all(v is None for v in given.values()):
+        return {"slurm": True} if _slurm_tasks() > 1 else None
+    missing = [f"--{k.replace('_', '-')} ({_ENV[k]})" for k, v in given.items() if v is None]
+    if missing:
+        raise ParameterError("a multi-process job needs --coordinator, --num-processes and "
+                             f"--process-id; missing: {', '.join(missing)}")
+    host, _, port = str(given["coordinator"]).rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ParameterError(f"--coordinator must be HOST:PORT (a port 1-65535), got "
+                             f"{given['coordinator']!r}")
+    try:
+        n, i = int(given["num_processes"]), int(given["process_id"])
+    except ValueError:
+        raise ParameterError("--num-processes and --process-id must be integers, got "
+                             f"{given['num_processes']!r} and {given['process_id']!r}") from None
+    if n < 1 or not 0 <= i < n:
+        raise ParameterError(f"--num-processes must be >= 1 and --process-id in 0..N-1, got "
+                             f"{n} and {i}")
+    return dict(coordinator=str(given["coordinator"]), num_processes=n, process_id=i)
+
+
+def start_processes(settings: dict | None) -> tuple[int, int]:
+    """Join the multi-process job of :func:`process_settings` (JAX's runtime,
+    ``jax.distributed.initialize``; Gloo for the CPU collectives) before any
+    JAX computation. Returns ``(process index, process count)``; ``(0, 1)``
+    for None or a job of one process."""
+    if settings is None or settings.get("num_processes") == 1:
+        return 0, 1
+    before_jax()
+    import jax
+    from jaxgran.model.params import ParameterError
+    if _backends_started():
+        raise ParameterError("a multi-process job must be joined before any JAX computation "
+                             "in this process")
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    kw = {} if settings.get("slurm") else dict(
+        coordinator_address=settings["coordinator"], num_processes=settings["num_processes"],
+        process_id=settings["process_id"])
+    try:
+        jax.distributed.initialize(**kw, initialization_timeout=JOIN_TIMEOUT_S,
+                                   heartbeat_timeout_seconds=HEARTBEAT_S)
+    except Exception as e:  # JAX raises a RuntimeError (XlaRuntimeError) with a C++ status
+        where = "SLURM's job step" if settings.get("slurm") else settings["coordinator"]
+        raise ParameterError(f"could not join the job at {where} within {JOIN_TIMEOUT_S} s: "
+                             f"{_first_line(e)}") from None
+    index, count = jax.process_index(), jax.process_count()
+    if count > 1:
+        _watch_peers(index, count)
+    return index, count
+
+
+def _first_line(e) -> str:
+    text = str(e).strip()
+    return (text.splitlines()[0] if text else type(e).__name__)[:300]
+
+
+# The peers' watch: every process writes a beat to the job's key-value store
+# (JAX's coordination service) every WATCH_S and reads the others'; a peer
+# whose beat has not moved for SILENT_S, or a store that no longer answers
+# (process 0, which hosts it, is gone), stops this process with one line
+# and exit status 3. SILENT_S is below HEARTBEAT_S, so the line comes before
+# JAX's own abort (a C++ check failure and a stack trace), within a minute.
+WATCH_S = 1.0
+SILENT_S = 10.0
+LOST_PEER_STATUS = 3
+_watch = {"stop": None}
+
+
+_RESUME_HINT = ("what was written so far is kept (the output and its checkpoint agree); run "
+                "the same command again with --resume")
+
+
+def in_job() -> bool:
+    """True in a process of a multi-process job (start_processes)."""
+    return _watch.get("done") is not None
+
+
+def lost_peer_message(e) -> str | None:
+    """The one line for an error raised by a collective whose peer is gone
+    (Gloo's read error or connection reset, the coordination service
+    unavailable); None for any other error."""
+    text = str(e)
+    if not any(s in text for s in ("Gloo", "Connection reset", "UNAVAILABLE",
+                                   "heartbeat timeout", "Connection refused")):
+        return None
+    import jax
+    return (f"process {jax.process_index()} of {jax.process_count()}: another process of the "
+            f"job is gone ({_first_line(e)}); stopping the job; {_RESUME_HINT}")
+
+
+def quit_job(status: int):
+    """Leave a multi-process job that failed at once, with exit ``status``:
+    its streams flushed, not in the middle of a file's write
+    (io.host.WRITING), and without JAX's shutdown barrier (it would wait
+    for the peers, which stop too, and then abort with a stack trace)."""
+    import io as _io
+    from jaxgran.io.host import WRITING
+    WRITING.acquire(timeout=2 * SILENT_S)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, _io.UnsupportedOperation):
+            pass
+    os._exit(status)
+
+
+def _stop_job(message: str):
+    """Print ``message`` as the job's one line and leave at once (other
+    threads are blocked in a collective that will never finish)."""
+    try:
+        sys.stderr.write(f"\njaxgran: {message}\n")
+    except (OSError, ValueError):
+        pass
+    quit_job(LOST_PEER_STATUS)
+
+
+def _watch_peers(index: int, count: int):
+    import threading
+    import time
+    from jax._src import distributed
+    client = distributed.global_state.client
+    stop = threading.Event()
+    _watch["stop"] = stop
+    prefix = "jaxgran/beat/"
+    hint = _RESUME_HINT
+
+    def loop():
+        beats, moved, n = {}, {}, 0
+        while not stop.wait(WATCH_S):
+            n += 1
+            try:
+                client.key_value_set(f"{prefix}{index}", str(n), allow_overwrite=True)
+                seen = {k.rsplit("/", 1)[-1]: v for k, v in client.key_value_dir_get(prefix)}
+            except Exception as e:
+                if stop.is_set():
+                    return
+                _stop_job(f"process {index} of {count}: the job's coordinator (process 0) no "
+                          f"longer answers ({_first_line(e)}); stopping; {hint}")
+            now = time.monotonic()
+            for j in range(count):
+                v = seen.get(str(j))
+                if j == index or v == "done":
+                    continue
+                if v == "failed" and not stop.is_set():
+                    _stop_job(f"process {index} of {count}: process {j} stopped with an error "
+                              f"(its own stderr says which); stopping the job; {hint}")
+                if v != beats.get(j, "unset"):
+                    beats[j], moved[j] = v, now
+                elif now - moved[j] > SILENT_S and not stop.is_set():
+                    _stop_job(f"process {index} of {count}: process {j} has not answered for "
+                              f"{SILENT_S:g} s (killed, crashed or its host lost); stopping "
+                              f"the job; {hint}")
+
+    def done(ok: bool = True):
+        # This process's work is over: its peers must not take the silence
+        # of its exit for a loss (ok), or must stop too (it failed).
+        if not stop.is_set():
+            stop.set()
+            try:
+                client.key_value_set(f"{prefix}{index}", "done" if ok else "failed",
+                                     allow_overwrite=True)
+            except Exception:
+                pass
+    import atexit
+    atexit.register(done)
+    _watch["done"] = done
+    threading.Thread(target=loop, name="jaxgran-peers", daemon=True).start()
+
+
+def leave_job(ok: bool = True):
+    """This process's work in the job is over: its peers stop watching it
+    (``ok``), or stop the job with one line (it failed). Nothing outside a
+    multi-process job."""
+    done = _watch.get("done")
+    if done is not None:
+        done(ok)

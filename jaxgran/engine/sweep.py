@@ -63,6 +63,7 @@ from jaxgran.engine.batching import batch_sharding
 from jaxgran.engine.options import (SWEEP_CHUNK_STEPS, RunOptions, check_run_options,
                                     keyword_defaults, options_or_keywords)
 from jaxgran.io.save import Save
+from jaxgran.io.host import barrier, is_main
 from jaxgran.analysis.sigstats import block_statistics
 from jaxgran.engine.runner import plan_run
 from jaxgran.analysis.steady import steady_report
@@ -309,13 +310,13 @@ def _run_groups(specs, seeds, groups, options: RunOptions, *, cache, durations=N
                 f"{stored or 'the same for every system'}, but these options ask for "
                 f"{durations_json or 'the same for every system'} (--duration, --passages, "
                 "--max-duration)")
-        with jio.H5Writer(out, specs, seeds, batched=True, resume=True):
+        with jio.open_writer(out, specs, seeds, batched=True, resume=True):
             return api.complete_result(out, n_main, verbose=verbose)
     # The sweep's own file first: refuses to clobber results (or checks that
     # --resume continues the same sweep) before anything runs, and holds the
     # file's lock until the merge is written.
-    with jio.H5Writer(out, specs, seeds, batched=True, overwrite=options.overwrite,
-                      resume=resume) as writer:
+    with jio.open_writer(out, specs, seeds, batched=True, overwrite=options.overwrite,
+                         resume=resume) as writer:
         results = []
         for k, (g, sysm, part) in enumerate(zip(groups, systems, parts)):
             ckpt = jio.checkpoint_path(part)
@@ -340,7 +341,12 @@ def _run_groups(specs, seeds, groups, options: RunOptions, *, cache, durations=N
         if durations_json is not None:
             attrs["durations_json"] = durations_json
         writer.finish(merged["final_state"], attrs)
-    shutil.rmtree(parts[0].parent)
+    # Every process has read the parts (api.run waits for each to be
+    # written); the main one removes them, and the others read the merged
+    # file once it is there.
+    barrier(f"jaxgran-merged:{out}")
+    if is_main():
+        shutil.rmtree(parts[0].parent)
     if verbose:
         api.summary(merged["signals"], steady, specs, batched=True, stopped=merged["stopped"])
     return load(out)

@@ -61,6 +61,7 @@ import numpy as np
 from jaxgran._version import __version__
 from jaxgran.model import params as P
 from jaxgran.model.params import ParameterError
+from jaxgran.io.host import WRITING, barrier, is_main, to_host
 
 
 class OutputExistsError(FileExistsError):
@@ -276,6 +277,49 @@ def run_fingerprint(specs, seeds) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def open_writer(path, specs, seeds, *, batched: bool, overwrite=False, resume=False):
+    """The writer of a job's output: an :class:`H5Writer` on the main process,
+    a :class:`NullWriter` on the others (io.host). Every process checks the
+    output first (the same refusal everywhere), and none goes on before all
+    have checked, so the main process's new file is not one the others
+    refuse."""
+    check_output(path, overwrite=overwrite, resume=resume)
+    barrier(f"jaxgran-checked:{path}")
+    if is_main():
+        return H5Writer(path, specs, seeds, batched=batched, overwrite=overwrite, resume=resume)
+    return NullWriter(path, batched=batched)
+
+
+class NullWriter:
+    """The writer of a process that does not write (not the main one of a
+    multi-process job): H5Writer's methods, doing nothing."""
+
+    def __init__(self, path, *, batched: bool):
+        self.path = Path(path)
+        self.batched = batched
+
+    def close(self):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def append_signals(self, phase, sig):
+        pass
+
+    def append_frame(self, frame):
+        pass
+
+    def truncate(self, counts):
+        pass
+
+    def finish(self, final_state, attrs):
+        pass
+
+
 class H5Writer:
     """Appends signals and snapshots to an HDF5 file. Holds the file's lock
     from construction to ``close()`` (or the end of a ``with`` block)."""
@@ -471,9 +515,11 @@ class _Writing:
         self.writer = writer
 
     def __enter__(self):
+        WRITING.acquire()
         try:
             self.f = h5py.File(self.writer.path, "a")
         except OSError as e:
+            WRITING.release()
             raise _write_failed(self.writer.path, self.writer.path, e) from None
         return self.f
 
@@ -483,6 +529,8 @@ class _Writing:
         except (OSError, RuntimeError) as e2:
             if typ is None:
                 raise _write_failed(self.writer.path, self.writer.path, e2) from None
+        finally:
+            WRITING.release()
         if typ is not None and issubclass(typ, (OSError, RuntimeError)):
             raise _write_failed(self.writer.path, self.writer.path, e) from None
         return False
@@ -498,17 +546,23 @@ def is_complete(path) -> bool:
 
 
 def save_checkpoint(path, state, meta: dict):
-    """The state and ``meta`` (plan, records done, run fingerprint) to ``path``, atomically
-    (a temporary file renamed)."""
+    """The state (a State, or a dict of its fields' host arrays) and ``meta``
+    (plan, records done, run fingerprint) to ``path``, atomically (a temporary
+    file renamed). Every process gathers the state; the main one writes
+    (io.host)."""
     path = Path(path)
-    arrays = {f"state.{k}": np.asarray(v) for k, v in state.__dict__.items()}
+    fields = state if isinstance(state, dict) else state.__dict__
+    arrays = {f"state.{k}": to_host(v) for k, v in fields.items()}
+    if not is_main():
+        return
     arrays["meta_json"] = np.array(json.dumps(meta, default=str))
     tmp = path.with_name(path.name + ".tmp.npz")
     try:
-        np.savez(tmp, **arrays)
-        _fault("checkpoint-tmp")
-        os.replace(tmp, path)
-        _fault("checkpoint")
+        with WRITING:
+            np.savez(tmp, **arrays)
+            _fault("checkpoint-tmp")
+            os.replace(tmp, path)
+            _fault("checkpoint")
     except OSError as e:
         # The previous checkpoint is untouched (the rename did not happen).
         tmp.unlink(missing_ok=True)
