@@ -78,49 +78,43 @@ def reference(tmp_path_factory):
     return out
 
 
-def test_four_processes_write_the_one_process_file(reference, tmp_path):
-    """`jaxgran sweep` as a job of 4 processes (one CPU device each): the
-    batch of 3 is padded to 4, process 0 writes, and the file equals the
-    one-process file bit for bit."""
-    env = dict(os.environ, JAXGRAN_CPU_DEVICES="1")
-    out = tmp_path / "four.h5"
-    res = _finish(_job([*SWEEP, "--duration", "0.03", "--out", str(out)], 4, env=env))
-    for i, (rc, so, se) in enumerate(res):
-        assert rc == 0, (i, se[-3000:])
-    # Only process 0 speaks (Gloo's own connection line aside, from C++).
-    said = [[ln for ln in r[1].splitlines() if not ln.startswith("[Gloo]")] for r in res]
-    assert "wrote" in res[0][1] and not any(said[1:]), said
-    _assert_same_file(reference, out)
-
-
-def test_a_killed_process_stops_the_job_in_one_line_and_resume_completes_it(reference,
-                                                                            tmp_path):
-    """Kill one process of a 2-process job mid-run: the other stops within
-    a minute with one line (exit 3), the output and its checkpoint agree;
-    the same command with --resume, again as 2 processes, completes a file
-    equal to the one-process file of the whole run."""
+def test_a_job_of_four_killed_then_resumed_as_two_writes_the_one_process_file(reference,
+                                                                             tmp_path):
+    """`jaxgran sweep` as a job of 4 processes (one CPU device each; the
+    batch of 3 padded to 4, process 0 writing), one process killed
+    (SIGKILL) after the first checkpoint: each of the 3 others stops within
+    a minute with one line (exit 3, no traceback) and the checkpoint is
+    there; the same command with --resume as a job of 2 processes (another
+    padding) completes a file equal bit for bit to the one-process file of
+    the whole run, and only its process 0 prints."""
     import signal
     import time
     env = dict(os.environ, JAXGRAN_CPU_DEVICES="1")
-    out = tmp_path / "two.h5"
+    out = tmp_path / "job.h5"
     args = [*SWEEP, "--duration", "0.03", "--out", str(out)]
-    procs = _job(args, 2, env=env)
+    procs = _job(args, 4, env=env)
     ckpt = out.with_name(out.name + ".ckpt.npz")
     t0 = time.monotonic()
     while not ckpt.exists() and procs[0].poll() is None and time.monotonic() - t0 < 600:
         time.sleep(0.2)
     assert procs[0].poll() is None, "the job ended before it could be killed"
-    procs[1].send_signal(signal.SIGKILL)
+    procs[2].send_signal(signal.SIGKILL)
     t_kill = time.monotonic()
-    so, se = procs[0].communicate(timeout=120)
-    waited = time.monotonic() - t_kill
-    procs[1].wait(timeout=60)
-    assert procs[0].returncode == 3, se[-3000:]
-    assert waited < 60
-    lines = [ln for ln in se.splitlines() if ln.strip()]
-    assert lines[-1].startswith("jaxgran: process 0 of 2:") and "--resume" in lines[-1], se[-2000:]
-    assert not any("Traceback" in ln or "Check failure" in ln for ln in lines), se[-2000:]
+    res = [(p.returncode,) + o for p, o in
+           zip(procs, [p.communicate(timeout=120) for p in procs])]
+    assert time.monotonic() - t_kill < 60
+    for i, (rc, so, se) in enumerate(res):
+        if i == 2:
+            continue
+        lines = [ln for ln in se.splitlines() if ln.strip()]
+        assert rc == 3, (i, rc, se[-3000:])
+        assert lines[-1].startswith(f"jaxgran: process {i} of 4:"), (i, se[-2000:])
+        assert "--resume" in lines[-1]
+        assert not any("Traceback" in ln or "Check failure" in ln for ln in lines), se[-2000:]
     assert ckpt.exists()
     res = _finish(_job([*args, "--resume"], 2, env=env))
     assert [r[0] for r in res] == [0, 0], res[0][2][-3000:] + res[1][2][-3000:]
+    # Only process 0 speaks (Gloo's own connection line aside, from C++).
+    said = [[ln for ln in r[1].splitlines() if not ln.startswith("[Gloo]")] for r in res]
+    assert "wrote" in res[0][1] and not any(said[1:]), said
     _assert_same_file(reference, out)

@@ -74,31 +74,58 @@ def _supervise(argv, settings) -> int:
     line: when JAX's coordination agent aborts the child (the job lost a
     peer: its heartbeats stopped, or the coordinator went away), its check
     failure and stack trace are replaced by jaxgran's line, and the status
-    is 3. SIGTERM (a scheduler's end of job) is passed on; Ctrl-C reaches
-    the child from the terminal."""
+    is 3; any other C++ check failure passes through as it is. The child
+    runs in its own session, so that SIGINT (Ctrl-C), SIGTERM (a scheduler's
+    end of job) and SIGHUP reach it once, through this process."""
     import subprocess
     env = dict(os.environ, **{_SUPERVISED: "1"})
     child = subprocess.Popen([sys.executable, "-m", "jaxgran.cli", *argv], env=env,
-                             stderr=subprocess.PIPE, text=True, errors="replace", bufsize=1,
-                             preexec_fn=_die_with_parent)
-    old = {sig: signal.signal(sig, handler) for sig, handler in (
-        (signal.SIGTERM, lambda s, f: child.send_signal(s)), (signal.SIGINT, lambda s, f: None))}
-    fatal, said = None, False
+                             stderr=subprocess.PIPE, preexec_fn=_die_with_parent,
+                             start_new_session=True)
+    old = {sig: signal.signal(sig, lambda s, f: child.send_signal(s))
+           for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)}
+    out = getattr(sys.stderr, "buffer", None)
+    fatal, said, held = None, False, b""
     try:
-        for line in child.stderr:
-            if fatal is None and _FATAL.match(line):
-                fatal = line
-            if fatal is None:
-                said |= line.lstrip().startswith(_OURS)
-                sys.stderr.write(line)
-                sys.stderr.flush()
+        # Bytes as they come: a progress bar's "\r" updates pass through at
+        # once. Only the text after the last line break or "\r" is held
+        # back while it may be the start of a check failure (it begins
+        # with F).
+        while True:
+            chunk = os.read(child.stderr.fileno(), 65536)
+            if not chunk:
+                break
+            if fatal is not None:
+                fatal += chunk
+                continue
+            held += chunk
+            cut = max(held.rfind(b"\n"), held.rfind(b"\r")) + 1
+            done, rest = held[:cut], held[cut:]
+            for seg in re.split(rb"(?<=[\r\n])", done):
+                text = seg.decode("utf-8", "replace")
+                if fatal is None and _FATAL.match(text):
+                    fatal = seg
+                elif fatal is not None:
+                    fatal += seg
+                else:
+                    said |= text.lstrip().startswith(_OURS)
+                    _write(out, seg)
+            if fatal is None and rest and not rest.startswith(b"F"):
+                _write(out, rest)
+                rest = b""
+            held = rest if fatal is None else b""
+            if fatal is not None and rest:
+                fatal += rest
+        if fatal is None and held:
+            _write(out, held)
         rc = child.wait()
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
-    if rc < 0 and fatal is not None:
+    text = (fatal or b"").decode("utf-8", "replace")
+    if rc < 0 and fatal is not None and _LOST.search(text):
         if not said:
-            why = fatal.split("absl::Status: ", 1)[-1].split(". ")[0].strip()
+            why = text.split("absl::Status: ", 1)[-1].split(". ")[0].strip().splitlines()[0]
             who = settings.get("process_id", os.environ.get("SLURM_PROCID", "?"))
             n = settings.get("num_processes", os.environ.get("SLURM_STEP_NUM_TASKS", "?"))
             print(f"\n{_OURS}{who} of {n}: the job lost a process (JAX's coordination "
@@ -106,7 +133,25 @@ def _supervise(argv, settings) -> int:
                   "output and its checkpoint agree); run the same command again with --resume",
                   file=sys.stderr)
         return 3
+    if fatal is not None:
+        _write(out, fatal)                 # not the job's loss: as it came
     return 128 - rc if rc < 0 else rc
+
+
+# What marks a check failure as the coordination agent's on a lost peer.
+_LOST = re.compile(r"distributed service|coordination service|heartbeat|[Bb]arrier")
+
+
+def _write(out, data: bytes):
+    try:
+        if out is not None:
+            out.write(data)
+            out.flush()
+        else:
+            sys.stderr.write(data.decode("utf-8", "replace"))
+            sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
 
 
 def _die_with_parent():
@@ -152,6 +197,9 @@ def _command(args) -> int:
         print(f"\njaxgran: {e}", file=sys.stderr)
         return 128 + int(e.signum)
     except RuntimeError as e:
+        lost = _lost_peer(args, e)
+        if lost is not None:
+            return lost
         # Only a calibration command gets here with one: its module is loaded.
         from jaxgran.calibration.history import CalibrationError
         if not isinstance(e, CalibrationError):
@@ -162,24 +210,34 @@ def _command(args) -> int:
         print(f"\njaxgran: interrupted (SIGINT){_resume_hint(args)}", file=sys.stderr)
         return 130
     except Exception as e:
-        # In a multi-process job a collective that lost its peer (Gloo's
-        # "connection reset") is the job's end, not a bug: one line.
-        from jaxgran.engine.runtime import in_job, lost_peer_message
-        if not (hasattr(args, "process_id") and in_job()):
+        lost = _lost_peer(args, e)
+        if lost is None:
             raise
-        msg = lost_peer_message(e)
-        if msg is None:
-            import traceback
-            traceback.print_exc()
-            return 1
-        print(f"\njaxgran: {msg}", file=sys.stderr)
-        return 3
+        return lost
     finally:
         if hasattr(args, "process_id"):
             from jaxgran.engine.runtime import leave_job
             leave_job(ok=False)     # (after a success: already left)
         if installed:   # (None: a handler not set from Python; the default stands in)
             signal.signal(signal.SIGTERM, signal.SIG_DFL if old_term is None else old_term)
+
+
+def _lost_peer(args, e) -> int | None:
+    """In a multi-process job, a collective that lost its peer (Gloo's
+    "connection reset", JAX's JaxRuntimeError or a ValueError) is the job's
+    end, not a bug: one line, status 3. Any other error of a job: its
+    traceback, status 1 (the job must not wait at JAX's shutdown barrier
+    for it). None outside a job."""
+    from jaxgran.engine.runtime import in_job, lost_peer_message
+    if not (hasattr(args, "process_id") and in_job()):
+        return None
+    msg = lost_peer_message(e)
+    if msg is None:
+        import traceback
+        traceback.print_exc()
+        return 1
+    print(f"\njaxgran: {msg}", file=sys.stderr)
+    return 3
 
 
 def _join_job(args):

@@ -162,6 +162,8 @@ _RUN_DEFAULTS = keyword_defaults(run)
 def _run(system, stack, o: RunOptions):
     specs = system.specs
     check_run_options(o, specs=specs)
+    # One process of a multi-process job speaks for all (docs/scaling.md).
+    o = o if is_main() else o.replace(verbose=False, progress=False)
     duration, warmup, out, resume, verbose = o.duration, o.warmup, o.out, o.resume, o.verbose
     save = Save() if o.save is None else o.save
     # The run advances a copy: the caller's system stays as it was (its

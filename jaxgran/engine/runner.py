@@ -30,7 +30,7 @@ import numpy as np
 
 from jaxgran.model._jaxmd import partition
 from jaxgran.engine.programs import shared_program
-from jaxgran.io.host import is_main, to_host
+from jaxgran.io.host import agreed_max, is_main, to_host
 from jaxgran.io.progress import Progress
 from jaxgran.engine.batching import batch_mode, batch_sharding, over_batch, place
 from jaxgran.model.cell import cell_top
@@ -520,8 +520,10 @@ class Runner:
                     out[phase].append(sig)
                     since += k
                     # Read once: a signal that lands after this line stops
-                    # the run after the next chunk, which checkpoints.
-                    stopping = stop.received
+                    # the run after the next chunk, which checkpoints. Every
+                    # process of a job stops after the same chunk (a signal
+                    # may reach one first, or only one).
+                    stopping = agreed_max(stop.received or 0) or None
                     if checkpoint is not None and (since >= plan.chunk or done[phase] == n_total
                                                    or stopping is not None):
                         jio.save_checkpoint(checkpoint, self.real_state(),

@@ -314,6 +314,10 @@ def start_processes(settings: dict | None) -> tuple[int, int]:
         raise ParameterError("a multi-process job must be joined before any JAX computation "
                              "in this process")
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    # JAX's preemption notifier would take SIGTERM from Python's handler:
+    # jaxgran's own handling (checkpoint, then stop: runner.StopSignals) is
+    # what a scheduler's end of job must reach.
+    jax.config.update("jax_enable_preemption_service", False)
     kw = {} if settings.get("slurm") else dict(
         coordinator_address=settings["coordinator"], num_processes=settings["num_processes"],
         process_id=settings["process_id"])
@@ -434,9 +438,12 @@ def _watch_peers(index: int, count: int):
 
     def done(ok: bool = True):
         # This process's work is over: its peers must not take the silence
-        # of its exit for a loss (ok), or must stop too (it failed).
+        # of its exit for a loss (ok), or must stop too (it failed). The
+        # watch ends first, so that no beat in flight lands after the word.
         if not stop.is_set():
             stop.set()
+            if watcher.is_alive() and watcher is not threading.current_thread():
+                watcher.join(timeout=5 * WATCH_S)
             try:
                 client.key_value_set(f"{prefix}{index}", "done" if ok else "failed",
                                      allow_overwrite=True)
@@ -445,7 +452,8 @@ def _watch_peers(index: int, count: int):
     import atexit
     atexit.register(done)
     _watch["done"] = done
-    threading.Thread(target=loop, name="jaxgran-peers", daemon=True).start()
+    watcher = threading.Thread(target=loop, name="jaxgran-peers", daemon=True)
+    watcher.start()
 
 
 def leave_job(ok: bool = True):

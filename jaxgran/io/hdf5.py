@@ -194,7 +194,9 @@ def check_output(path, *, overwrite=False, resume=False):
         if is_read_only(path):
             raise OutputPathError(f"{path} is read-only; make it writable (chmod u+w) or choose "
                                   "another --out")
-    if missing is None:
+    # (Process 0 alone: the lock is its to take, and two processes probing
+    # it at once would refuse each other.)
+    if missing is None and is_main():
         OutputLock(path).release()
     if resume:
         if not path.exists():

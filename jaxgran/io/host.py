@@ -40,6 +40,16 @@ def is_main() -> bool:
     return jax.process_index() == 0
 
 
+def agreed_max(value: int) -> int:
+    """The largest of every process's ``value`` (a collective: all must call
+    it), so that a decision one process takes alone (a signal it received)
+    is taken by all at the same point; ``value`` itself in one process."""
+    if jax.process_count() == 1:
+        return int(value)
+    from jax.experimental import multihost_utils
+    return int(np.max(multihost_utils.process_allgather(np.array([int(value)], np.int64))))
+
+
 def barrier(name: str):
     """Wait until every process of the job has reached the barrier ``name``
     (the same name on every process); nothing in one process."""
