@@ -57,7 +57,7 @@ from jaxgran.model import params as P
 
 SLIP_KEYS = ("force_signal", "slip_events", "rise_events", "slip_size_median_dyn", "slip_interval_s",
              "slip_interval_cv", "slip_fraction", "loading_rate_dyn_s", "force_mean_dyn",
-             "force_std_dyn", "n_records", "blade_passages", "short")
+             "force_std_dyn", "n_records", "blade_passages", "short", "peak_frequency_hz")
 
 # The verdicts a cell can get, in the order the map's legend lists them.
 VERDICTS = ("stick-slip", "intermittent slips", "resonance", "noise", "mixed", "undetermined")
@@ -80,6 +80,21 @@ def drive_dashpot(zeta: float, k_drive: float, cover_mass: float) -> float:
 def map_cells(k_drive, velocities_mm_s, K, drive_zeta) -> list[tuple]:
     """The grid's cells ``(k_drive, velocity_mm_s, K, zeta)``, zeta innermost."""
     return [(k, v, bk, z) for k in k_drive for v in velocities_mm_s for bk in K for z in drive_zeta]
+
+
+def cell_rows(systems, cells, n_seeds: int) -> list[dict]:
+    """Per cell (``cells`` in grid order, each on ``n_seeds`` consecutive
+    systems): its seeds' kinds, its verdict (:func:`cell_verdict`) and how
+    many of its systems were stopped by a check (their records end there:
+    a kind judged on the part before the stop)."""
+    out = []
+    for j, (k, v, bk, z) in enumerate(cells):
+        mine = systems[j * n_seeds:(j + 1) * n_seeds]
+        kinds = [s["kind"] for s in mine]
+        out.append(dict(k_drive=k, velocity_mm_s=v, K=bk, zeta=z, kinds=kinds,
+                        verdict=cell_verdict(kinds),
+                        stopped=sum(1 for s in mine if s.get("stopped"))))
+    return out
 
 
 def _finite(x):
@@ -190,11 +205,7 @@ def stick_slip_map(out_dir, *, preset: str = "paper-720", k_drive=(1e3, 1e4, 1e5
                             duration_s=duration if durations is None else durations[i],
                             kind=row.get("signal_kind"), stopped=row.get("stopped"),
                             **{key: row.get(key) for key in SLIP_KEYS}))
-    verdicts = []
-    for j, (k, v, bk, z) in enumerate(cells):
-        kinds = [s["kind"] for s in systems[j * len(seeds):(j + 1) * len(seeds)]]
-        verdicts.append(dict(k_drive=k, velocity_mm_s=v, K=bk, zeta=z, kinds=kinds,
-                             verdict=cell_verdict(kinds)))
+    verdicts = cell_rows(systems, cells, len(seeds))
     summary = dict(command=command, preset=preset, **grid, seeds=seeds, duration_s=duration,
                    warmup_s=warmup, passages=passages, max_duration_s=max_duration,
                    surrogates=surrogates, run_wall_s=run_s, wall_s=time.time() - t0,
@@ -212,7 +223,8 @@ def plot_map(summary: dict, *, axes=None):
     """One panel per (K, zeta) of ``summary`` (:func:`stick_slip_map`'s dict
     or its JSON read back): the drive velocity (mm/s, log) against k_drive
     (dyn/cm, log), each cell marked by its verdict and labelled with how
-    many of its seeds share it. Returns the axes (a new figure when None)."""
+    many of its seeds share it and how many were stopped by a check.
+    Returns the axes (a new figure when None)."""
     import matplotlib.pyplot as plt
     panels = sorted({(c["K"], c["zeta"]) for c in summary["cells"]})
     if axes is None:
@@ -229,16 +241,20 @@ def plot_map(summary: dict, *, axes=None):
             lab = c["verdict"] if c["verdict"] not in seen else None
             seen.add(c["verdict"])
             ax.scatter([c["velocity_mm_s"]], [c["k_drive"]], marker=m, color=col, s=60, label=lab)
-            if c["verdict"] not in ("mixed", "undetermined"):
-                ax.annotate(f"{named.count(c['verdict'])}/{len(named)}",
-                            (c["velocity_mm_s"], c["k_drive"]), textcoords="offset points",
-                            xytext=(5, 4), fontsize=7)
+            label = (f"{named.count(c['verdict'])}/{len(named)}"
+                     if c["verdict"] not in ("mixed", "undetermined") else "")
+            if c.get("stopped"):
+                label += f" ({c['stopped']} stopped)"
+            if label:
+                ax.annotate(label.strip(), (c["velocity_mm_s"], c["k_drive"]),
+                            textcoords="offset points", xytext=(5, 4), fontsize=7)
         for scale in ("x", "y"):
             vals = [c["velocity_mm_s" if scale == "x" else "k_drive"] for c in summary["cells"]]
             if min(vals) > 0:
                 getattr(ax, f"set_{scale}scale")("log")
         ax.set_xlabel("drive velocity (mm/s)")
         ax.set_title(f"K = {bk:g}, zeta = {z:g}", fontsize=9)
-        ax.legend(fontsize=7, loc="best")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3,
+                  frameon=False)
     axes[0].set_ylabel("k_drive (dyn/cm)")
     return axes
