@@ -475,3 +475,37 @@ def test_program_compile_quick(tmp_path):
     assert res["compile_s"] > 0 and len(res["run_s"]) == 1
     assert all(np.isfinite(v) for v in res["sums"].values())
     assert res["run_records"] > 0
+
+
+def test_crn_significance_tells_a_noise_column_from_a_slope(tmp_path, capsys):
+    """experiments/crn_significance.py on a synthetic fit: a shift that moves
+    every row by 10 standard errors of the paired differences is a slope
+    (t = 10 per row, exactly: the differences are 10 + a zero-mean pattern of
+    known spread), one that moves nothing is noise (t = 0, p = 1); the
+    chi-square's tail against scipy's; bad input: one line, exit 2."""
+    from scipy.stats import chi2
+    mod = _load("crn_significance")
+    rng = np.random.default_rng(3)
+    n = 12
+    base = rng.normal(size=(4, n))
+    pattern = np.tile(np.r_[np.ones(n // 2), -np.ones(n // 2)], (4, 1))   # mean 0
+    se = pattern.std(1, ddof=1)[0] / np.sqrt(n)
+    slope = base + 10 * se + pattern
+    flat = base + pattern
+    ev = [dict(rows=["a", "b", "c", "d"], values={"x": v}, member_stats=m.tolist())
+          for v, m in ((1.0, base), (1.4, slope), (1.4, flat))]
+    fit = tmp_path / "fit.json"
+    fit.write_text(json.dumps({"evaluations": ev}))
+    out = tmp_path / "sig.json"
+    assert mod.main([str(fit), "0", "1,2", "--out", str(out)]) == 0
+    res = json.loads(out.read_text())["shifts"]
+    np.testing.assert_allclose(res[0]["t"], 10.0, rtol=1e-12)
+    assert res[0]["chi2"] == pytest.approx(400.0) and res[0]["p_noise"] < 1e-70
+    np.testing.assert_allclose(res[1]["t"], 0.0, atol=1e-12)
+    assert res[1]["p_noise"] == pytest.approx(1.0)
+    for x, k in ((9.144, 6), (3.0, 1), (7.5, 5), (2.0, 2)):
+        assert mod._chi2_sf(x, k) == pytest.approx(chi2.sf(x, k), rel=1e-10)
+    capsys.readouterr()
+    assert mod.main([str(fit), "0", "7"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot read the evaluations" in err[0]
