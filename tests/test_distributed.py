@@ -100,8 +100,7 @@ def test_a_job_of_four_killed_then_resumed_as_two_writes_the_one_process_file(re
     assert procs[0].poll() is None, "the job ended before it could be killed"
     procs[2].send_signal(signal.SIGKILL)
     t_kill = time.monotonic()
-    res = [(p.returncode,) + o for p, o in
-           zip(procs, [p.communicate(timeout=120) for p in procs])]
+    res = _finish(procs, timeout=120)
     assert time.monotonic() - t_kill < 60
     for i, (rc, so, se) in enumerate(res):
         if i == 2:

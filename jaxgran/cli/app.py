@@ -123,16 +123,15 @@ def _supervise(argv, settings) -> int:
         for sig, h in old.items():
             signal.signal(sig, h)
     text = (fatal or b"").decode("utf-8", "replace")
+    from jaxgran.engine.runtime import LOST_PEER_STATUS, RESUME_HINT
     if rc < 0 and fatal is not None and _LOST.search(text):
         if not said:
             why = text.split("absl::Status: ", 1)[-1].split(". ")[0].strip().splitlines()[0]
             who = settings.get("process_id", os.environ.get("SLURM_PROCID", "?"))
             n = settings.get("num_processes", os.environ.get("SLURM_STEP_NUM_TASKS", "?"))
             print(f"\n{_OURS}{who} of {n}: the job lost a process (JAX's coordination "
-                  f"service: {why[:200]}); stopping; what was written so far is kept (the "
-                  "output and its checkpoint agree); run the same command again with --resume",
-                  file=sys.stderr)
-        return 3
+                  f"service: {why[:200]}); stopping; {RESUME_HINT}", file=sys.stderr)
+        return LOST_PEER_STATUS
     if fatal is not None:
         _write(out, fatal)                 # not the job's loss: as it came
     return 128 - rc if rc < 0 else rc
@@ -228,7 +227,7 @@ def _lost_peer(args, e) -> int | None:
     end, not a bug: one line, status 3. Any other error of a job: its
     traceback, status 1 (the job must not wait at JAX's shutdown barrier
     for it). None outside a job."""
-    from jaxgran.engine.runtime import in_job, lost_peer_message
+    from jaxgran.engine.runtime import LOST_PEER_STATUS, in_job, lost_peer_message
     if not (hasattr(args, "process_id") and in_job()):
         return None
     msg = lost_peer_message(e)
@@ -237,7 +236,7 @@ def _lost_peer(args, e) -> int | None:
         traceback.print_exc()
         return 1
     print(f"\njaxgran: {msg}", file=sys.stderr)
-    return 3
+    return LOST_PEER_STATUS
 
 
 def _join_job(args):

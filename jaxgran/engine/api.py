@@ -162,8 +162,7 @@ _RUN_DEFAULTS = keyword_defaults(run)
 def _run(system, stack, o: RunOptions):
     specs = system.specs
     check_run_options(o, specs=specs)
-    # One process of a multi-process job speaks for all (docs/scaling.md).
-    o = o if is_main() else o.replace(verbose=False, progress=False)
+    o = o.for_this_process()
     duration, warmup, out, resume, verbose = o.duration, o.warmup, o.out, o.resume, o.verbose
     save = Save() if o.save is None else o.save
     # The run advances a copy: the caller's system stays as it was (its
@@ -235,7 +234,7 @@ def _run(system, stack, o: RunOptions):
         sig, warm, traj = from_file()
     steady = steady_report(warm)
     final = runner.real_state()
-    stopped = {b: v for b, v in runner.stopped.items() if b < n_real}
+    stopped = runner.real_stopped()
     if writer is not None:
         writer.finish(final, {"steady_json": json.dumps(steady),
                               "stopped_json": json.dumps(runner.stopped_json())})

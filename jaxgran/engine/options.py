@@ -75,6 +75,13 @@ class RunOptions:
         """A copy with ``changes`` (the object itself is never changed)."""
         return _dc.replace(self, **changes)
 
+    def for_this_process(self) -> "RunOptions":
+        """These options as this process of a multi-process job runs them:
+        process 0 speaks for all, the others print nothing (docs/scaling.md);
+        unchanged in one process."""
+        from jaxgran.io.host import is_main
+        return self if is_main() else self.replace(verbose=False, progress=False)
+
 
 def sweep_options(**settings) -> RunOptions:
     """RunOptions with a sweep's defaults (``chunk_steps`` SWEEP_CHUNK_STEPS,

@@ -376,9 +376,13 @@ class Runner:
         sysm.state = state
         return sig
 
+    def real_stopped(self) -> dict:
+        """The stopped systems among the real members ``{index: info}``."""
+        return {b: v for b, v in self.stopped.items() if b < self.n_real}
+
     def stopped_json(self) -> dict:
         """The stopped (real) systems keyed by str(index), as JSON stores them."""
-        return {str(b): v for b, v in self.stopped.items() if b < self.n_real}
+        return {str(b): v for b, v in self.real_stopped().items()}
 
     def real(self, tree: dict) -> dict:
         """Host arrays with a leading batch axis cut to the real members."""
@@ -509,9 +513,7 @@ class Runner:
                     done[phase] += k
                     fr = None
                     if phase == "signals" and save.is_frame(done[phase], n_total, plan.every):
-                        fr = frame(sysm, save.fields, self.stopped)
-                        fr = dict(self.real({k: v for k, v in fr.items() if k != "time"}),
-                                  time=fr["time"][:self.n_real] if sysm.batched else fr["time"])
+                        fr = self.real(frame(sysm, save.fields, self.stopped))
                         out["frames"].append(fr)
                     if writer is not None:
                         writer.append_signals(phase, sig)

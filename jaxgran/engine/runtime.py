@@ -348,11 +348,11 @@ def _first_line(e) -> str:
 WATCH_S = 1.0
 SILENT_S = 10.0
 LOST_PEER_STATUS = 3
-_watch = {"stop": None}
+_watch: dict = {}
 
 
-_RESUME_HINT = ("what was written so far is kept (the output and its checkpoint agree); run "
-                "the same command again with --resume")
+RESUME_HINT = ("what was written so far is kept (the output and its checkpoint agree); run "
+               "the same command again with --resume")
 
 
 def in_job() -> bool:
@@ -370,7 +370,7 @@ def lost_peer_message(e) -> str | None:
         return None
     import jax
     return (f"process {jax.process_index()} of {jax.process_count()}: another process of the "
-            f"job is gone ({_first_line(e)}); stopping the job; {_RESUME_HINT}")
+            f"job is gone ({_first_line(e)}); stopping the job; {RESUME_HINT}")
 
 
 def quit_job(status: int):
@@ -405,9 +405,8 @@ def _watch_peers(index: int, count: int):
     from jax._src import distributed
     client = distributed.global_state.client
     stop = threading.Event()
-    _watch["stop"] = stop
     prefix = "jaxgran/beat/"
-    hint = _RESUME_HINT
+    hint = RESUME_HINT
 
     def loop():
         beats, moved, n = {}, {}, 0

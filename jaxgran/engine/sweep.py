@@ -191,8 +191,7 @@ def run_sweep(presets, velocities_mm_s, *, options: RunOptions | None = None,
         duration=duration, warmup=warmup, out=out, resume=resume, overwrite=overwrite,
         chunk_steps=chunk_steps, keep_going=keep_going, progress=progress, verbose=verbose,
         save=save), _SWEEP_DEFAULTS, who="run_sweep")
-    # One process of a multi-process job speaks for all (docs/scaling.md).
-    options = options if is_main() else options.replace(verbose=False, progress=False)
+    options = options.for_this_process()
     specs, sds = replicate(grid_specs(presets, velocities_mm_s, overrides),
                            [seed] if seeds is None else seeds)
     durations = None
@@ -230,7 +229,7 @@ def run_specs(specs, seeds, options: RunOptions, *, cache: bool = True, group: b
     gives a sweep's defaults); ``durations``: one recorded duration per
     system (None: ``options.duration`` for all)."""
     check_run_options(options, specs=specs)
-    options = options if is_main() else options.replace(verbose=False, progress=False)
+    options = options.for_this_process()
     if durations is not None:
         if len(durations) != len(specs):
             raise P.ParameterError(f"durations: one per system ({len(specs)}), got "

@@ -30,11 +30,6 @@ def to_host(x) -> np.ndarray:
     return np.asarray(x)
 
 
-def n_processes() -> int:
-    """The number of processes of the job (1 without jax.distributed)."""
-    return jax.process_count()
-
-
 def is_main() -> bool:
     """True on the process that writes the job's files (index 0)."""
     return jax.process_index() == 0
